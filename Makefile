@@ -1,0 +1,43 @@
+# drops — the two commands a newcomer needs:  `make run SEQ=demo`  and  `make test`.
+# Set-up is idempotent: .venv is (re)built only when requirements.txt or pyproject.toml change.
+
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+DROPS  := $(VENV)/bin/drops
+STAMP  := $(VENV)/.installed
+SEQ    ?= demo
+PROFILE ?= cpu
+ARGS   ?=
+
+.PHONY: setup run test test-slow bench demo status clean-artifacts
+
+$(STAMP): requirements.txt pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -r requirements.txt
+	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+# Generates the built-in demo scene when SEQ=demo and it is missing, then runs every stage (cached stages are skipped).
+run: $(STAMP)
+	@if [ "$(SEQ)" = "demo" ] && [ ! -f "$${DROPS_SCENES:-scenes}/demo/scene.json" ]; then \
+		$(DROPS) prepare demo --out "$${DROPS_SCENES:-scenes}/demo"; fi
+	$(DROPS) run $(SEQ) --profile $(PROFILE) $(ARGS)
+
+test: $(STAMP)
+	$(PY) -m pytest -q $(ARGS)
+
+test-slow: $(STAMP)
+	$(PY) -m pytest -q -m slow $(ARGS)
+
+status: $(STAMP)
+	$(DROPS) status $(SEQ)
+
+demo: $(STAMP)
+	$(DROPS) prepare demo --out "$${DROPS_SCENES:-scenes}/demo"
+
+bench: $(STAMP)
+	$(PY) bench/rasterizer.py

@@ -1,0 +1,76 @@
+"""OpenEXR read/write through OpenImageIO.
+
+Arrays are ``[H, W]`` or ``[H, W, C]`` float32 (or float16 when ``half=True``). Channel names are stored when
+given (e.g. ``("X", "Y", "Z")`` for a position grid) and come back from :func:`read_exr_channels`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from drops_core.errors import InputError
+
+
+def _oiio():
+    try:
+        import OpenImageIO as oiio
+    except ImportError as e:  # pragma: no cover - dependency is pinned
+        raise InputError("OpenImageIO is not installed: run `make setup` (pip package 'OpenImageIO')") from e
+    return oiio
+
+
+def write_exr(path, array, channels=None, half=False) -> Path:
+    """Write ``array`` ([H, W] or [H, W, C]) to an EXR file, lossless (ZIP). Returns the path."""
+    oiio = _oiio()
+    path = Path(path)
+    arr = np.asarray(array)
+    if arr.ndim == 2:
+        arr = arr[:, :, None]
+    if arr.ndim != 3:
+        raise ValueError(f"write_exr expects [H,W] or [H,W,C], got shape {arr.shape}")
+    h, w, c = arr.shape
+    arr = np.ascontiguousarray(arr.astype(np.float16 if half else np.float32))
+    spec = oiio.ImageSpec(w, h, c, "half" if half else "float")
+    if channels is not None:
+        if len(channels) != c:
+            raise ValueError(f"{len(channels)} channel names for {c} channels")
+        spec.channelnames = tuple(channels)
+    spec.attribute("compression", "zip")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    out = oiio.ImageOutput.create(str(path))
+    if out is None or not out.open(str(path), spec):
+        raise InputError(f"cannot write EXR {path}: {oiio.geterror()}")
+    ok = out.write_image(arr)
+    out.close()
+    if not ok:
+        raise InputError(f"cannot write EXR {path}: {oiio.geterror()}")
+    return path
+
+
+def read_exr_channels(path) -> tuple[np.ndarray, tuple[str, ...]]:
+    """Read an EXR as float32 ``[H, W, C]`` with its channel names."""
+    oiio = _oiio()
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"EXR file not found: {path}")
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise InputError(f"cannot read EXR {path}: {oiio.geterror()} (expected a float32/half OpenEXR file)")
+    try:
+        spec = inp.spec()
+        data = inp.read_image(0, 0, 0, spec.nchannels, "float")
+        names = tuple(spec.channelnames)
+    finally:
+        inp.close()
+    if data is None:
+        raise InputError(f"cannot decode EXR {path}")
+    data = np.asarray(data, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
+    return data, names
+
+
+def read_exr(path) -> np.ndarray:
+    """Read an EXR as float32: ``[H, W]`` for one channel, else ``[H, W, C]``."""
+    data, _ = read_exr_channels(path)
+    return data[:, :, 0] if data.shape[2] == 1 else data
