@@ -1,0 +1,263 @@
+"""The DAG runner: computes each stage's content key, tells what is cached / stale / missing and why, and runs
+what is not cached, in dependency order.
+
+A stage's key is sha256 over: its name, its code version (sha256 of its module and its ``code`` globs), its resolved
+params, the keys of the stages it needs and the digest of the scene's files.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import os
+import shutil
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from drops_core.errors import DropsError, MissingArtifactError
+from drops_core.pipeline.config import PipelineConfig
+from drops_core.pipeline.context import StageContext
+from drops_core.pipeline.hashing import FileDigestCache, code_digest, sha256_json
+from drops_core.pipeline.store import ArtifactStore
+from drops_core.scene import Scene, load_scene
+
+log = logging.getLogger("drops")
+
+
+def outputs_root() -> Path:
+    return Path(os.environ.get("DROPS_OUTPUTS", "outputs"))
+
+
+def resolve_device(device: str) -> str:
+    if device != "auto":
+        return device
+    try:
+        import torch
+
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    except ImportError:  # pragma: no cover
+        return "cpu"
+
+
+@dataclass
+class StageStatus:
+    stage: str
+    state: str  # "cached" | "stale" | "missing"
+    key: str
+    reasons: list[str] = field(default_factory=list)
+    folder: Path | None = None
+    info: dict = field(default_factory=dict)
+
+    def as_dict(self):
+        return {"stage": self.stage, "state": self.state, "key": self.key, "reasons": self.reasons,
+                "folder": None if self.folder is None else str(self.folder), "info": self.info}
+
+
+class Runner:
+    """Runs the stages of ``config`` on one scene, caching in ``store``."""
+
+    def __init__(self, config: PipelineConfig, scene: str | Path | Scene, store: ArtifactStore | None = None,
+                 show_progress: bool = True):
+        self.config = config
+        self.scene = scene if isinstance(scene, Scene) else load_scene(scene)
+        self.store = store or ArtifactStore()
+        self.show_progress = show_progress
+        self._digests = FileDigestCache(self.store.root / ".filehash.json")
+        self._keys: dict[str, str] = {}
+        self._ingredients: dict[str, dict] = {}
+        self._scene_digest = self._digest_scene()
+        for name in self.config.stages:
+            self._compute_key(name)
+        self._digests.save()
+
+    # -- keys ----------------------------------------------------------------------------------------------------
+    def _digest_scene(self) -> str:
+        root = self.scene.root
+        files = {"scene.json", "cameras.parquet"}
+        if (root / "gt_tracks.parquet").is_file():
+            files.add("gt_tracks.parquet")
+        for v in self.scene.views:
+            for p in (v.image, v.mask, v.depth):
+                if p is not None:
+                    files.add(str(Path(p).relative_to(root)))
+        return sha256_json({f: self._digests.digest(root / f) for f in sorted(files)})
+
+    def _compute_key(self, name: str) -> str:
+        spec = self.config.stages[name]
+        ingredients = {
+            "stage": name,
+            "code": code_digest(spec.module, spec.code, self.config.root),
+            "params": spec.params,
+            "inputs": {d: self._keys[d] for d in spec.needs},
+            "scene": self._scene_digest,
+        }
+        self._ingredients[name] = ingredients
+        self._keys[name] = sha256_json(ingredients)[:20]
+        return self._keys[name]
+
+    def key(self, name: str) -> str:
+        return self._keys[name]
+
+    def artifact(self, name: str) -> Path:
+        return self.store.artifact_dir(self.scene.name, name, self._keys[name])
+
+    # -- status --------------------------------------------------------------------------------------------------
+    def status(self, verify: bool = False) -> list[StageStatus]:
+        """Per stage: cached / stale / missing and why. With ``verify`` re-hash cached artifacts; altered ones are
+        moved aside (the next run rebuilds them) and reported stale."""
+        out = []
+        states: dict[str, str] = {}
+        for name in self.config.stages:
+            key = self._keys[name]
+            folder = self.artifact(name)
+            reasons: list[str] = []
+            info = {}
+            if self.store.is_complete(self.scene.name, name, key):
+                state = "cached"
+                m = self.store.read_manifest(folder) or {}
+                info = m.get("info", {})
+                if verify:
+                    bad = self.store.verify(self.scene.name, name, key)
+                    if bad:
+                        moved = self.store.quarantine(self.scene.name, name, key)
+                        state = "stale"
+                        reasons = [f"artifact altered on disk ({'; '.join(bad)}); moved to {moved.name}, "
+                                   "the next run rebuilds it"]
+            else:
+                last = self.store.last(self.scene.name, name)
+                if last is None:
+                    state, reasons = "missing", ["never run"]
+                else:
+                    state, reasons = "stale", self._why_changed(name, last)
+            if state != "cached":
+                for d in self.config.stages[name].needs:
+                    if states.get(d) != "cached":
+                        reasons.append(f"upstream '{d}' is {states.get(d)}")
+            states[name] = state
+            out.append(StageStatus(name, state, key, reasons, folder if state == "cached" else None, info))
+        return out
+
+    def _why_changed(self, name: str, last: dict) -> list[str]:
+        cur = self._ingredients[name]
+        reasons = []
+        for k, v in _diff(last.get("params", {}), cur["params"]):
+            reasons.append(f"param {k}: {v}")
+        old_code, new_code = last.get("code", {}), cur["code"]
+        for f in sorted(set(old_code) | set(new_code)):
+            if old_code.get(f) != new_code.get(f):
+                reasons.append(f"code changed: {f}")
+        for d, k in cur["inputs"].items():
+            if last.get("inputs", {}).get(d) != k:
+                reasons.append(f"input '{d}' changed")
+        if last.get("scene") != cur["scene"]:
+            reasons.append("scene files changed")
+        if not reasons:
+            reasons.append("artifact missing or incomplete (interrupted run, removed or altered)")
+        return reasons
+
+    # -- running -------------------------------------------------------------------------------------------------
+    def plan(self, until: str | None = None, only: str | None = None) -> list[str]:
+        if only is not None:
+            self._check_stage(only)
+            return [only]
+        if until is None:
+            return list(self.config.stages)
+        self._check_stage(until)
+        return self.config.upstream(until) + [until]
+
+    def _check_stage(self, name):
+        if name not in self.config.stages:
+            raise DropsError(f"unknown stage '{name}' (stages in {self.config.path.name}: "
+                             f"{', '.join(self.config.stages)})")
+
+    def run(self, until: str | None = None, force: tuple[str, ...] = (), only: str | None = None) -> dict[str, dict]:
+        """Run every stage not cached (``force`` re-runs the named ones). ``only`` runs one stage and requires its
+        upstream artifacts to exist. Returns {stage: {"cached": bool, "seconds": float, "folder": str}}."""
+        for f in force:
+            self._check_stage(f)
+        todo = self.plan(until=until, only=only)
+        if only is not None:
+            for d in self.config.stages[only].needs:
+                if not self.store.is_complete(self.scene.name, d, self._keys[d]):
+                    raise MissingArtifactError(
+                        f"stage '{only}' needs the '{d}' artifact for the current params/code/scene, which is not "
+                        f"in {self.store.root}; run `drops stage {d} {self.scene.name}` first or pass --with-deps")
+        summary = {}
+        out_dir = outputs_root() / self.scene.name
+        for name in todo:
+            key = self._keys[name]
+            cached = self.store.is_complete(self.scene.name, name, key) and name not in force
+            if cached:
+                log.info("[%s] cached (%s)", name, key)
+                summary[name] = {"cached": True, "seconds": 0.0, "folder": str(self.artifact(name))}
+            else:
+                summary[name] = self._execute(name, out_dir)
+            self._publish(name, out_dir)
+        if all(s["cached"] for s in summary.values()):
+            log.info("nothing to do: all %d stage(s) cached for scene '%s' (profile %s)", len(summary),
+                     self.scene.name, self.config.profile)
+        return summary
+
+    def _execute(self, name: str, out_dir: Path) -> dict:
+        spec = self.config.stages[name]
+        key = self._keys[name]
+        inputs = {d: self.artifact(d) for d in spec.needs}
+        for d, p in inputs.items():
+            if not self.store.is_complete(self.scene.name, d, self._keys[d]):
+                raise MissingArtifactError(f"stage '{name}' needs '{d}' but its artifact {p} is missing")
+        module = importlib.import_module(spec.module)
+        if not hasattr(module, "run"):
+            raise DropsError(f"stage module {spec.module} has no run(ctx) function")
+        tmp = self.store.begin(self.scene.name, name, key)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        ctx = StageContext(stage=name, scene=self.scene, params=spec.params, out=tmp, outputs_dir=out_dir,
+                           device=resolve_device(self.config.device), inputs=inputs, profile=self.config.profile,
+                           show_progress=self.show_progress and sys.stderr.isatty())
+        log.info("[%s] start (key %s)", name, key)
+        t0 = time.time()
+        try:
+            module.run(ctx)
+            missing = [o for o in spec.outs if not (tmp / o).exists()]
+            if missing:
+                raise DropsError(f"stage '{name}' did not write its declared outs: {', '.join(missing)}")
+        except BaseException:
+            self.store.abort(tmp)
+            log.error("[%s] failed after %.1f s; nothing was cached", name, time.time() - t0)
+            raise
+        seconds = time.time() - t0
+        record = dict(self._ingredients[name])
+        record.update({"key": key, "info": ctx.info, "seconds": seconds, "profile": self.config.profile})
+        final = self.store.commit(tmp, self.scene.name, name, key, record)
+        log.info("[%s] done in %.1f s -> %s", name, seconds, final)
+        return {"cached": False, "seconds": seconds, "folder": str(final)}
+
+    def _publish(self, name: str, out_dir: Path):
+        spec = self.config.stages[name]
+        if not spec.publish:
+            return
+        src = self.artifact(name)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        for rel in spec.publish:
+            p = src / rel
+            if p.is_dir():
+                shutil.copytree(p, out_dir / rel, dirs_exist_ok=True)
+            elif p.is_file():
+                (out_dir / rel).parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy2(p, out_dir / rel)
+
+    def referenced(self) -> set[tuple[str, str, str]]:
+        return {(self.scene.name, n, k) for n, k in self._keys.items()}
+
+
+def _diff(old, new, prefix=""):
+    """[(dotted key, "old -> new")] between two nested param dicts."""
+    out = []
+    for k in sorted(set(old) | set(new), key=str):
+        a, b = old.get(k, "<absent>"), new.get(k, "<absent>")
+        if isinstance(a, dict) and isinstance(b, dict):
+            out += _diff(a, b, f"{prefix}{k}.")
+        elif a != b:
+            out.append((f"{prefix}{k}", f"{a!r} -> {b!r}"))
+    return out
