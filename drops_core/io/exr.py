@@ -33,10 +33,14 @@ def write_exr(path, array, channels=None, half=False) -> Path:
     h, w, c = arr.shape
     arr = np.ascontiguousarray(arr.astype(np.float16 if half else np.float32))
     spec = oiio.ImageSpec(w, h, c, "half" if half else "float")
+    if channels is None and c > 4:
+        channels = tuple(f"c{i:03d}" for i in range(c))
     if channels is not None:
-        if len(channels) != c:
-            raise ValueError(f"{len(channels)} channel names for {c} channels")
+        if len(channels) != c or len(set(channels)) != c:
+            raise ValueError(f"need {c} distinct channel names, got {channels}")
         spec.channelnames = tuple(channels)
+        # EXR stores channels sorted by name; remember the intended order so reading restores it.
+        spec.attribute("drops:channels", ",".join(channels))
     spec.attribute("compression", "zip")
     path.parent.mkdir(parents=True, exist_ok=True)
     out = oiio.ImageOutput.create(str(path))
@@ -62,11 +66,17 @@ def read_exr_channels(path) -> tuple[np.ndarray, tuple[str, ...]]:
         spec = inp.spec()
         data = inp.read_image(0, 0, 0, spec.nchannels, "float")
         names = tuple(spec.channelnames)
+        order = spec.getattribute("drops:channels")
     finally:
         inp.close()
     if data is None:
         raise InputError(f"cannot decode EXR {path}")
     data = np.asarray(data, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
+    if order:
+        wanted = tuple(order.split(","))
+        if sorted(wanted) == sorted(names):
+            idx = [names.index(n) for n in wanted]
+            data, names = np.ascontiguousarray(data[:, :, idx]), wanted
     return data, names
 
 
