@@ -74,7 +74,7 @@ def _declare(lib: ctypes.CDLL) -> None:
         getattr(lib, f"drops_bin_count_{suf}").argtypes = [i64, i64, ptr, ptr, i64, i64, i64, ptr]
         getattr(lib, f"drops_bin_fill_{suf}").argtypes = [i64, i64, ptr, ptr, ptr, i64, i64, i64, ptr, ptr]
         getattr(lib, f"drops_forward_{suf}").argtypes = [i64] * 6 + [ptr] * 11 + [i64]
-        getattr(lib, f"drops_backward_{suf}").argtypes = [i64] * 6 + [ptr] * 19 + [i64]
+        getattr(lib, f"drops_backward_{suf}").argtypes = [i64] * 6 + [ptr] * 18 + [i64]
         for name in ("bin_count", "bin_fill", "forward", "backward"):
             getattr(lib, f"drops_{name}_{suf}").restype = None
 

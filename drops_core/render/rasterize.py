@@ -1,0 +1,121 @@
+"""The one entry point that renders Gaussians: :func:`rasterize`.
+
+Conventions: OpenCV cameras (x right, y down, z forward), ``w2c`` world-to-camera 4x4,
+``K`` with the centre of the top-left pixel at (0, 0).  Semantics: gsplat "classic"
+(EWA + Jacobian clamp, eps2d = 0.3 px^2, 3.33-sigma extent, near plane 0.01,
+alpha = min(0.999, o exp(-sigma)), skip alpha < 1/255, stop at T <= 1e-4).
+
+Backends:
+  "cpp"    C++ CPU kernel (built with g++ on first use, see _cpu_ext.py); float32/float64.
+  "torch"  pure-PyTorch tiled compositor (any device; slow but bounded memory).
+  "gsplat" gsplat CUDA kernels (CUDA tensors, gsplat installed).
+  "auto"   gsplat if the tensors are on CUDA and gsplat imports; else "cpp" for CPU
+           tensors when the kernel is available; else "torch".
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+from torch import Tensor
+
+from . import _cpu_ext, gsplat_backend
+from .cpu_backend import composite_cpp
+from .projection import project_gaussians
+from .torch_backend import composite_torch
+
+BACKENDS = ("auto", "cpp", "torch", "gsplat")
+TILE_SIZE = 16
+
+
+@dataclass
+class RasterOutput:
+    features: Tensor  # [C, H, W, D] = sum_i w_i f_i + T_final * background
+    depth: Tensor     # [C, H, W, 1] alpha-normalised expected camera z (0 where alpha == 0)
+    alpha: Tensor     # [C, H, W, 1] = 1 - T_final
+    meta: dict = field(default_factory=dict)
+
+
+def resolve_backend(backend: str, device: torch.device) -> str:
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; expected one of {BACKENDS}")
+    if backend != "auto":
+        return backend
+    if device.type == "cuda" and gsplat_backend.available():
+        return "gsplat"
+    if device.type == "cpu" and _cpu_ext.available():
+        return "cpp"
+    return "torch"
+
+
+def rasterize(
+    means: Tensor,       # [N, 3] world
+    quats: Tensor,       # [N, 4] (w, x, y, z), need not be normalised
+    scales: Tensor,      # [N, 3] std-devs, world units, > 0
+    opacities: Tensor,   # [N] in [0, 1]
+    features: Tensor,    # [N, D], D >= 1
+    K: Tensor,           # [C, 3, 3] (or [3, 3]) scene convention
+    w2c: Tensor,         # [C, 4, 4] (or [4, 4]) world-to-camera
+    width: int,
+    height: int,
+    background: Tensor | None = None,  # [D] or None (zeros)
+    backend: str = "auto",
+    tile_size: int = TILE_SIZE,
+) -> RasterOutput:
+    """Render N Gaussians into C cameras; differentiable w.r.t. means, quats, scales,
+    opacities, features and background.
+
+    ``out.meta``: ``means2d`` [C,N,2] (scene pixel coords for the CPU backends; it is a
+    non-leaf tensor in the autograd graph: call ``out.meta["means2d"].retain_grad()``
+    before ``backward()`` to read the view-space positional gradient used by 3DGS
+    densification), ``depths`` [C,N] camera z, ``radii`` [C,N,2] int32 (0 = culled),
+    ``conics`` [C,N,3], ``backend``, ``n_isects`` (CPU backends).
+    """
+    if K.dim() == 2:
+        K = K[None]
+    if w2c.dim() == 2:
+        w2c = w2c[None]
+    N = means.shape[0]
+    if features.dim() != 2 or features.shape[0] != N or features.shape[1] < 1:
+        raise ValueError(f"features must be [N, D>=1], got {tuple(features.shape)}")
+    for name, t, shape in (("means", means, (N, 3)), ("quats", quats, (N, 4)),
+                           ("scales", scales, (N, 3)), ("opacities", opacities, (N,))):
+        if tuple(t.shape) != shape:
+            raise ValueError(f"{name} must be {shape}, got {tuple(t.shape)}")
+    C = K.shape[0]
+    if tuple(K.shape) != (C, 3, 3) or tuple(w2c.shape) != (C, 4, 4):
+        raise ValueError(f"K must be [C,3,3] and w2c [C,4,4], got {tuple(K.shape)}, {tuple(w2c.shape)}")
+    D = features.shape[1]
+    width, height = int(width), int(height)
+    dt = means.dtype
+    K, w2c = K.to(dt), w2c.to(dt)
+    if background is not None and tuple(background.shape) != (D,):
+        raise ValueError(f"background must be [D]={D}, got {tuple(background.shape)}")
+
+    name = resolve_backend(backend, means.device)
+    if name == "gsplat":
+        feats, depth, alpha, meta = gsplat_backend.rasterize_gsplat(
+            means, quats, scales, opacities, features, K, w2c, width, height, background)
+        meta["backend"] = "gsplat"
+        return RasterOutput(feats, depth, alpha, meta)
+
+    proj = project_gaussians(means, quats, scales, K, w2c, width, height)
+    opac_c = opacities.to(dt)[None].expand(C, N)
+    feat_c = features.to(dt)[None].expand(C, N, D)
+    if name == "cpp":
+        if not _cpu_ext.available():
+            raise RuntimeError(f"backend='cpp' unavailable: {_cpu_ext.error()}")
+        comp = composite_cpp
+    else:
+        comp = composite_torch
+    acc, accd, T, n_isects = comp(proj.means2d, proj.conics, opac_c, feat_c, proj.depths,
+                                  proj.radii, width, height, tile_size)
+    T = T[..., None]                                   # [C,H,W,1]
+    alpha = 1 - T
+    feats = acc if background is None else acc + T * background.to(dt)
+    depth = torch.where(alpha > 0, accd[..., None] / alpha.clamp(min=1e-10), torch.zeros_like(alpha))
+    meta = {"means2d": proj.means2d, "depths": proj.depths, "radii": proj.radii,
+            "conics": proj.conics, "backend": name, "n_isects": n_isects,
+            "pixel_convention": "scene"}
+    return RasterOutput(feats, depth, alpha, meta)
