@@ -1,0 +1,108 @@
+"""Flow chaining, forward–backward occlusion marking and mask propagation on synthetic warps with exact motion."""
+
+import cv2
+import numpy as np
+
+from drops_core.preprocess import flow as F
+from drops_core.preprocess.masks import iou, propagate_masks
+from drops_core.preprocess.tracks import TrackerOptions, sample_queries, track_points
+
+
+def _texture(h, w, seed=0):
+    rng = np.random.default_rng(seed)
+    t = rng.random((h // 4, w // 4, 3)).astype(np.float32)
+    t = cv2.resize(t, (w, h), interpolation=cv2.INTER_CUBIC)
+    return (np.clip(t, 0, 1) * 255).astype(np.uint8)
+
+
+def _moving_disc(T=8, size=96, r=18, step=(1.5, 0.75), rot_deg=2.0):
+    """A textured disc on a grey background translating by ``step`` px and rotating per frame.
+    Returns frames, masks, and the affine A_t mapping frame-0 pixels to frame t."""
+    tex = _texture(size, size, seed=1)
+    c0 = np.array([size * 0.4, size * 0.45])
+    frames, masks, affs = [], [], []
+    yy, xx = np.mgrid[:size, :size]
+    disc = ((xx - c0[0]) ** 2 + (yy - c0[1]) ** 2 <= r * r).astype(np.float32)
+    for t in range(T):
+        A = cv2.getRotationMatrix2D((float(c0[0]), float(c0[1])), rot_deg * t, 1.0)
+        A[:, 2] += np.array(step) * t
+        img = cv2.warpAffine(tex, A, (size, size), flags=cv2.INTER_LINEAR)
+        m = cv2.warpAffine(disc, A, (size, size), flags=cv2.INTER_LINEAR) > 0.5
+        bg = np.full_like(img, 120)
+        frames.append(np.where(m[..., None], img, bg).astype(np.uint8))
+        masks.append(m)
+        affs.append(A)
+    return frames, masks, affs
+
+
+def test_flow_recovers_translation():
+    tex = _texture(64, 64)
+    A = np.float32([[1, 0, 1.5], [0, 1, -0.5]])
+    b = cv2.warpAffine(tex, A, (64, 64), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    f = F.FlowEstimator("dis")(tex, b)
+    inner = f[12:-12, 12:-12].reshape(-1, 2)
+    assert np.abs(np.median(inner, axis=0) - [1.5, -0.5]).max() < 0.1
+
+
+def test_compose_translations():
+    f1 = np.zeros((20, 20, 2), np.float32); f1[..., 0] = 1.0
+    f2 = np.zeros((20, 20, 2), np.float32); f2[..., 1] = 2.0
+    c = F.compose(f1, f2)
+    assert np.allclose(c[5, 5], [1.0, 2.0])
+
+
+def test_chained_tracks_follow_known_motion():
+    frames, masks, affs = _moving_disc()
+    q = sample_queries(masks[0], 64, erode=3)
+    res = track_points(frames, q, masks=masks)
+    errs = []
+    for t, A in enumerate(affs):
+        gt = q @ A[:, :2].T + A[:, 2]
+        errs.append(np.linalg.norm(res.xy[t] - gt, axis=1)[res.visible[t]])
+    e = np.concatenate(errs)
+    assert np.median(e) < 0.5
+    assert res.visible.mean() > 0.9
+    assert res.xy.shape == (len(frames), len(q), 2) and res.confidence.dtype == np.float32
+
+
+def test_forward_backward_marks_occlusion_and_refinds():
+    """A square occluder slides over the disc: points under it become invisible, then are re-found."""
+    frames, masks, affs = _moving_disc(T=10, step=(0.0, 0.0), rot_deg=0.0)
+    occl = []
+    for t, f in enumerate(frames):
+        f = f.copy()
+        x0 = 5 + 10 * t  # occluder sweeps left to right across the disc
+        f[20:70, x0:x0 + 12] = (30, 200, 30)
+        frames[t] = f
+        occl.append((x0, x0 + 12))
+    q = sample_queries(masks[0], 128, erode=3)
+    q = q[(q[:, 0] < 5) | (q[:, 0] > 5 + 12)]  # visible in frame 0
+    res = track_points(frames, q)
+    covered = np.zeros_like(res.visible)
+    for t, (a, b) in enumerate(occl):
+        covered[t] = (q[:, 0] >= a - 1) & (q[:, 0] <= b) & (q[:, 1] >= 20) & (q[:, 1] < 70)
+    far = np.zeros_like(covered)
+    for t, (a, b) in enumerate(occl):
+        far[t] = (q[:, 0] < a - 6) | (q[:, 0] > b + 6)
+    assert (~res.visible[covered]).mean() > 0.8  # occluded points are marked
+    assert res.visible[far].mean() > 0.8  # points far from the occluder (including re-found ones) are visible
+    refound = covered[3:6].any(0) & res.visible[-1] & far[-1]
+    assert refound.sum() > 5
+
+
+def test_sample_queries_spread_over_mask():
+    m = np.zeros((50, 50), bool); m[10:40, 5:45] = True
+    q = sample_queries(m, 100)
+    assert len(q) == 100 and m[q[:, 1].astype(int), q[:, 0].astype(int)].all()
+    # coverage: every mask pixel is within a few pixels of a query
+    ys, xs = np.nonzero(m)
+    d = np.linalg.norm(np.stack([xs, ys], 1)[:, None] - q[None], axis=2).min(1)
+    assert d.max() < 4.5
+
+
+def test_mask_propagation_on_moving_shape():
+    frames, masks, _ = _moving_disc(T=10, step=(2.0, 1.0), rot_deg=3.0)
+    out, conf = propagate_masks(frames, masks[0])
+    ious = [iou(o, m) for o, m in zip(out, masks)]
+    assert min(ious) > 0.9
+    assert conf.shape == (10,) and (conf > 0.5).all()
