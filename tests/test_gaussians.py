@@ -34,3 +34,17 @@ def test_ply_roundtrip_standard_layout(tmp_path):
     assert torch.allclose(a.opacities, b.opacities, atol=1e-5)
     assert torch.allclose(a.scales, b.scales, rtol=1e-5)
     assert np.allclose(a.quats.numpy(), b.quats.numpy(), atol=1e-6)
+
+
+def test_dynamic_model_roundtrip(tmp_path):
+    from drops_core.dynamic import DynamicModel
+
+    c = _random_set(20)
+    T = 4
+    means = c.means[None] + torch.arange(T, dtype=torch.float32)[:, None, None] * 0.1
+    quats = c.quats[None].repeat(T, 1, 1)
+    DynamicModel(c, means, quats).save(tmp_path / "m")
+    d = DynamicModel.load(tmp_path / "m")
+    assert d.num_frames == T and torch.equal(d.means, means) and torch.equal(d.quats, quats)
+    g2 = d.gaussians_at(2)
+    assert torch.equal(g2.means, means[2]) and torch.equal(g2.colors, c.colors)
