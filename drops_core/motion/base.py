@@ -1,0 +1,88 @@
+"""The common motion-model interface and the DMP wrapper.
+
+Every variant is a :class:`MotionModel` over the flat list of N canonical Gaussians
+(``CanonicalGrids`` order): ``forward_frame(t_index) -> (dq [N,4], dt [N,3])`` and
+``deformed(t_index) -> (means_t [N,3], quats_t [N,4])``.  Frames are indexed 0..T-1 and
+mapped to t_norm = t / (T - 1) in [0, 1] for the networks.  Rotations act about the
+canonical bbox centre (see :func:`drops_core.motion.deform.deform`).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from .deform import deform, identity_quats
+from .grids import CanonicalGrids
+from .unet import DeepMotionPrior
+
+
+class MotionModel(nn.Module):
+    """Base class: holds canonical means/quats [N,...], the centre [3] and scale (metres)."""
+
+    kind = "base"
+
+    def __init__(self, means: Tensor, num_frames: int, center: Tensor | None = None,
+                 scale: float | None = None, quats: Tensor | None = None):
+        super().__init__()
+        means = torch.as_tensor(means, dtype=torch.float32)
+        self.num_frames = int(num_frames)
+        self.num_gaussians = int(means.shape[0])
+        if center is None or scale is None:
+            if means.shape[0] > 0:
+                lo, hi = means.min(0).values, means.max(0).values
+            else:
+                lo = hi = torch.zeros(3)
+            center = 0.5 * (lo + hi) if center is None else center
+            if scale is None:
+                diag = float((hi - lo).norm())
+                scale = 0.5 * diag if diag > 0 else 1.0
+        self.scale = float(scale)
+        self.register_buffer("center", torch.as_tensor(center, dtype=torch.float32).reshape(3).clone())
+        self.register_buffer("canon_means", means.clone())
+        self.register_buffer("canon_quats", identity_quats(self.num_gaussians) if quats is None
+                             else torch.as_tensor(quats, dtype=torch.float32).clone())
+
+    def t_norm(self, t_index: int) -> float:
+        return float(t_index) / max(self.num_frames - 1, 1)
+
+    def forward_frame(self, t_index: int) -> tuple[Tensor, Tensor]:
+        """(dq [N,4] unit (w,x,y,z), dt [N,3] metres) for frame ``t_index``."""
+        raise NotImplementedError
+
+    def forward(self, t_index: int) -> tuple[Tensor, Tensor]:
+        return self.forward_frame(t_index)
+
+    def deformed(self, t_index: int) -> tuple[Tensor, Tensor]:
+        """(means_t [N,3], quats_t [N,4]) = rigid motion of frame t applied to the canonical Gaussians."""
+        dq, dt = self.forward_frame(t_index)
+        return deform(self.canon_means, self.canon_quats, dq, dt, center=self.center)
+
+
+class DMPMotion(MotionModel):
+    """The Deep Motion Prior (U-Net over the V virtual-view grids) as a MotionModel."""
+
+    kind = "dmp"
+
+    def __init__(self, grids: CanonicalGrids, num_frames: int, num_freqs: int = 4,
+                 enc=(16, 32, 128, 128), skip: int = 4, negative_slope: float = 0.2,
+                 center: Tensor | None = None, scale: float | None = None):
+        c, diag = grids.bbox()
+        center = c if center is None else center
+        scale = 0.5 * diag if scale is None else scale
+        super().__init__(grids.flat_positions(), num_frames, center=center, scale=scale)
+        self.register_buffer("pos_grid", grids.positions.permute(0, 3, 1, 2).contiguous().float())  # [V,3,H,W]
+        self.register_buffer("mask_grid", grids.mask[:, None].float())                      # [V,1,H,W]
+        self.register_buffer("valid", grids.mask.clone())                                   # [V,H,W]
+        self.net = DeepMotionPrior(3, num_freqs, enc, skip, center=self.center, scale=self.scale,
+                                   negative_slope=negative_slope)
+
+    def forward_grid(self, t_index: int) -> tuple[Tensor, Tensor]:
+        """(quat [V,4,H,W], trans [V,3,H,W]) on the grids."""
+        return self.net(self.pos_grid, self.mask_grid, self.t_norm(t_index))
+
+    def forward_frame(self, t_index: int) -> tuple[Tensor, Tensor]:
+        quat, trans = self.forward_grid(t_index)
+        q = quat.permute(0, 2, 3, 1)[self.valid]                          # [N, 4]
+        d = trans.permute(0, 2, 3, 1)[self.valid]                         # [N, 3]
+        return q, d

@@ -1,0 +1,82 @@
+"""Quaternion utilities and the per-Gaussian rigid deformation.
+
+Conventions: quaternions are (w, x, y, z), Hamilton product, ``q ⊗ p`` applies ``p``
+first; rotating a point is ``v' = q v q*``.  All functions broadcast over leading dims.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+
+def quat_normalize(q: Tensor, eps: float = 1e-12) -> Tensor:
+    """q [..., 4] -> unit quaternion [..., 4]."""
+    return q / q.norm(dim=-1, keepdim=True).clamp(min=eps)
+
+
+def quat_multiply(a: Tensor, b: Tensor) -> Tensor:
+    """Hamilton product a ⊗ b, [..., 4] x [..., 4] -> [..., 4] (rotation b, then a)."""
+    aw, ax, ay, az = a.unbind(-1)
+    bw, bx, by, bz = b.unbind(-1)
+    return torch.stack([
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    ], dim=-1)
+
+
+def quat_conjugate(q: Tensor) -> Tensor:
+    """q* [..., 4] (the inverse of a unit quaternion)."""
+    return q * q.new_tensor([1.0, -1.0, -1.0, -1.0])
+
+
+def quat_to_matrix(q: Tensor) -> Tensor:
+    """Unit quaternion [..., 4] -> rotation matrix [..., 3, 3] (normalises first)."""
+    w, x, y, z = quat_normalize(q).unbind(-1)
+    return torch.stack([
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    ], dim=-1).reshape(q.shape[:-1] + (3, 3))
+
+
+def quat_rotate(q: Tensor, v: Tensor) -> Tensor:
+    """Rotate points v [..., 3] by unit quaternions q [..., 4] -> [..., 3].
+
+    Uses v' = v + 2w (u × v) + 2 u × (u × v), u = (x, y, z); q must be unit length.
+    """
+    w, u = q[..., :1], q[..., 1:]
+    uv = torch.cross(u, v, dim=-1)
+    return v + 2.0 * (w * uv + torch.cross(u, uv, dim=-1))
+
+
+def identity_quats(n: int, device=None, dtype=torch.float32) -> Tensor:
+    """[n, 4] identity quaternions (1, 0, 0, 0)."""
+    q = torch.zeros(n, 4, device=device, dtype=dtype)
+    q[:, 0] = 1.0
+    return q
+
+
+def deform(means: Tensor, quats_canon: Tensor, dq: Tensor, dt: Tensor,
+           center: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    """Apply per-Gaussian rigid motions.
+
+    means [N, 3] canonical positions (world), quats_canon [N, 4] canonical orientations,
+    dq [N, 4] unit rotation, dt [N, 3] translation (world units), center [3] or None.
+
+    mu_t = R(dq) (mu - c) + c + dt,   q_t = dq ⊗ q_canon.
+
+    The paper writes mu_t = R mu + dt (rotation about the world origin).  Rotating about
+    the canonical bounding-box centre c is an exact reparametrisation (dt_paper =
+    dt + (I - R) c) that decouples rotation from translation when the object is far
+    from the origin; ``center=None`` gives the paper's form.
+    """
+    if center is None:
+        means_t = quat_rotate(dq, means) + dt                          # [N, 3]
+    else:
+        c = center.to(means)
+        means_t = quat_rotate(dq, means - c) + c + dt                  # [N, 3]
+    quats_t = quat_multiply(dq, quats_canon)                           # [N, 4]
+    return means_t, quats_t

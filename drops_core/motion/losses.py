@@ -1,0 +1,157 @@
+"""The DRoPS motion losses (paper Sec. 3.3), one small function each.
+
+Units: images in [0, 1]; pixel coordinates in the scene convention (centre of the
+top-left pixel is (0, 0)); depths in metres; isometry distances in units of the
+neighbour structure's ``length_scale`` (default in the trainer: the canonical bbox
+diagonal, so beta and the lambdas do not depend on the scene's metric scale).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from .neighbours import Neighbours
+from .ssim import ssim
+
+# Appendix "Hyperparameters": L = L1 + 0.25 SSIM-term + 1 track + 100 depth + 100 reproj
+#                               + 10 coarse-iso + 1 dense-iso + 10 rigid
+DEFAULT_WEIGHTS = {"ssim": 0.25, "track": 1.0, "depth": 100.0, "reproj": 100.0,
+                   "coarse_iso": 10.0, "dense_iso": 1.0, "rigid": 10.0}
+
+
+def _masked_mean(x: Tensor, w: Tensor) -> Tensor:
+    return (x * w).sum() / w.sum().clamp(min=1e-12)
+
+
+def photometric_loss(pred: Tensor, gt: Tensor, mask: Tensor | None = None,
+                     ssim_weight: float = 0.25) -> Tensor:
+    """L1 + ssim_weight * (1 - SSIM) of images [H, W, 3]; ``mask`` [H, W] restricts both means."""
+    l1 = (pred - gt).abs()
+    if mask is None:
+        loss = l1.mean()
+    else:
+        m = mask.to(l1.dtype)[..., None].expand_as(l1)
+        loss = _masked_mean(l1, m)
+    if ssim_weight:
+        loss = loss + ssim_weight * (1.0 - ssim(pred, gt, mask=mask))
+    return loss
+
+
+def track_loss(pred_xy: Tensor, gt_xy: Tensor, visible: Tensor | None = None,
+               confidence: Tensor | None = None, scale: float = 1.0) -> Tensor:
+    """Weighted mean over K tracks of ||pred - gt||_1 / scale (pixels by default).
+
+    pred_xy, gt_xy [K, 2]; visible [K] bool; confidence [K] in [0, 1].  Weight
+    w_k = visible_k * confidence_k; zero if no track has weight.
+    """
+    w = torch.ones(pred_xy.shape[0], device=pred_xy.device, dtype=pred_xy.dtype)
+    if visible is not None:
+        w = w * visible.to(w.dtype)
+    if confidence is not None:
+        w = w * confidence.to(w.dtype)
+    err = (pred_xy - gt_xy).abs().sum(-1) / scale                     # [K]
+    return _masked_mean(err, w)
+
+
+def depth_loss(pred_depth: Tensor, gt_depth: Tensor, pred_alpha: Tensor, gt_mask: Tensor,
+               alpha_thresh: float = 0.5) -> Tensor:
+    """Mean |pred - gt| over M_FG = gt_mask & (pred_alpha > alpha_thresh) & (gt_depth > 0).
+
+    All maps [H, W] or [H, W, 1]; pred_depth is the rasteriser's alpha-normalised depth.
+    """
+    pd, gd, pa = pred_depth.reshape(gt_mask.shape[:2]), gt_depth.reshape(gt_mask.shape[:2]), \
+        pred_alpha.reshape(gt_mask.shape[:2])
+    m = (gt_mask.reshape(pd.shape).bool() & (pa > alpha_thresh) & (gd > 0)).to(pd.dtype)
+    return _masked_mean((pd - gd).abs(), m)
+
+
+def sample_map(img: Tensor, xy: Tensor) -> Tensor:
+    """Bilinear sample of img [H, W, C] (or [H, W]) at scene-convention pixels xy [K, 2]
+    -> [K, C] (or [K]); zero outside the image."""
+    squeeze = img.dim() == 2
+    im = img[..., None] if squeeze else img
+    H, W = im.shape[:2]
+    gx = xy[:, 0] / max(W - 1, 1) * 2 - 1
+    gy = xy[:, 1] / max(H - 1, 1) * 2 - 1
+    grid = torch.stack([gx, gy], dim=-1).to(im.dtype)[None, :, None]   # [1, K, 1, 2]
+    out = F.grid_sample(im.permute(2, 0, 1)[None], grid, mode="bilinear",
+                        padding_mode="zeros", align_corners=True)      # [1, C, K, 1]
+    out = out[0, :, :, 0].T                                           # [K, C]
+    return out[:, 0] if squeeze else out
+
+
+def sample_depth(depth: Tensor, xy: Tensor, min_valid_weight: float = 0.5) -> tuple[Tensor, Tensor]:
+    """Depth [H, W] (0 = invalid) at pixels xy [K, 2] -> (depth [K], valid [K] bool).
+
+    Normalised bilinear interpolation over the valid neighbours only; a sample is valid
+    when the bilinear weight of valid neighbours is >= ``min_valid_weight`` (so invalid
+    zeros never pull the value down, and samples outside the image are invalid).
+    """
+    d = depth.reshape(depth.shape[0], depth.shape[1])
+    v = (d > 0).to(d.dtype)
+    num = sample_map(d * v, xy)
+    den = sample_map(v, xy)
+    valid = den >= min_valid_weight
+    return torch.where(valid, num / den.clamp(min=1e-12), torch.zeros_like(num)), valid
+
+
+def reprojected_depth_loss(pred_z: Tensor, gt_depth_map: Tensor, tracked_xy: Tensor,
+                           visible: Tensor | None = None, confidence: Tensor | None = None,
+                           min_valid_weight: float = 0.5) -> Tensor:
+    """Mean over tracks of |D_t[p_k^t] - z_k|.
+
+    pred_z [K]: camera-t z of the point rendered at the query pixel in frame 0;
+    gt_depth_map [H, W] (or [H, W, 1]) frame-t depth, 0 = invalid; tracked_xy [K, 2] p_k^t.
+    Tracks that are not visible or land on invalid depth are skipped.
+    """
+    gt, valid = sample_depth(gt_depth_map, tracked_xy, min_valid_weight)
+    w = valid.to(pred_z.dtype)
+    if visible is not None:
+        w = w * visible.to(w.dtype)
+    if confidence is not None:
+        w = w * confidence.to(w.dtype)
+    return _masked_mean((gt.detach() - pred_z).abs(), w)
+
+
+def _isometry(means_canon: Tensor, means_t: Tensor, nb: Neighbours) -> Tensor:
+    if nb.k == 0 or nb.anchors.numel() == 0:
+        return means_t.sum() * 0.0
+    a = nb.anchors[:, None]                                          # [P, 1]
+    d0 = (means_canon[a] - means_canon[nb.index]).norm(dim=-1)       # [P, k]
+    dt = (means_t[a] - means_t[nb.index]).norm(dim=-1)
+    return (nb.weight * (d0 - dt).abs()).sum() / (nb.anchors.numel() * nb.length_scale)
+
+
+def coarse_isometry_loss(means_canon: Tensor, means_t: Tensor, nb: Neighbours) -> Tensor:
+    """sum_{i in P, j in NN(i)} w_ij / |P| * | ||mu_i - mu_j|| - ||mu_i^t - mu_j^t|| |.
+
+    means [N, 3]; ``nb`` from ``build_coarse_neighbours`` (DINO cosine weights, 1 without
+    features).  Distances in units of ``nb.length_scale``; the sum over neighbours is
+    divided by the number of anchors only, as in the paper.
+    """
+    return _isometry(means_canon, means_t, nb)
+
+
+def dense_isometry_loss(means_canon: Tensor, means_t: Tensor, nb: Neighbours) -> Tensor:
+    """Same sum over every Gaussian and its 200 NN, weights exp(-beta d^2).
+
+    beta = 2000 is in the paper's (unnormalised) scene units; here d is measured in units of
+    ``nb.length_scale`` (the trainer passes the canonical bbox diagonal), i.e. weight 1/e at
+    d = 0.022 diagonals.  Pass ``length_scale=1`` to ``build_dense_neighbours`` for metres.
+    """
+    return _isometry(means_canon, means_t, nb)
+
+
+def rigidity_loss(quats_t: Tensor, nb: Neighbours) -> Tensor:
+    """sum_{i in P, j in NN(i)} w_ij / |P| * ||q_i^t - q_j^t||_1 (sign-invariant: q ~ -q).
+
+    quats_t [N, 4] unit quaternions (the DMP's rotations).
+    """
+    if nb.k == 0 or nb.anchors.numel() == 0:
+        return quats_t.sum() * 0.0
+    qi = quats_t[nb.anchors][:, None]                                # [P, 1, 4]
+    qj = quats_t[nb.index]                                           # [P, k, 4]
+    d = torch.minimum((qi - qj).abs().sum(-1), (qi + qj).abs().sum(-1))
+    return (nb.weight * d).sum() / nb.anchors.numel()

@@ -1,0 +1,81 @@
+"""Partial convolution (Liu et al. 2018, NVIDIA rule) and a masked BatchNorm.
+
+PartialConv2d:  S = conv(M, 1)  (the number of valid inputs under the window),
+    out  = W * (X ⊙ M) · sum(1) / S + b    where S > 0,
+    out  = 0                               where S = 0,
+    mask' = 1[S > 0].
+``sum(1)`` is the window size: kh·kw for a single-channel mask [B,1,H,W] (broadcast over
+the input channels), C_in·kh·kw for a per-channel mask [B,C_in,H,W].  The returned mask
+is always single-channel [B,1,H',W'] (it is the same for every output channel).
+Values of X where M = 0 never reach the output.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+
+class PartialConv2d(nn.Conv2d):
+    """nn.Conv2d with the partial-convolution rule; ``forward(x, mask) -> (out, new_mask)``."""
+
+    def forward(self, x: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:  # type: ignore[override]
+        # x [B, C_in, H, W]; mask [B, 1, H, W] or [B, C_in, H, W], values in {0, 1}
+        if self.groups != 1:
+            raise NotImplementedError("PartialConv2d supports groups=1 only")
+        mask = mask.to(x.dtype)
+        kh, kw = self.kernel_size
+        if mask.shape[1] == 1:
+            win = float(kh * kw)
+            m1 = mask
+        elif mask.shape[1] == x.shape[1]:
+            win = float(x.shape[1] * kh * kw)
+            m1 = mask.sum(dim=1, keepdim=True)                        # [B, 1, H, W]
+        else:
+            raise ValueError(f"mask must have 1 or {x.shape[1]} channels, got {mask.shape[1]}")
+        with torch.no_grad():
+            ones = torch.ones(1, 1, kh, kw, device=x.device, dtype=x.dtype)
+            S = F.conv2d(m1, ones, stride=self.stride, padding=self.padding,
+                         dilation=self.dilation)                       # [B, 1, H', W']
+            new_mask = (S > 0.5).to(x.dtype)                            # S is an integer count
+            ratio = win / S.clamp(min=1.0) * new_mask                   # [B, 1, H', W']
+        raw = F.conv2d(x * mask, self.weight, None, self.stride, self.padding,
+                       self.dilation)                                   # [B, C_out, H', W']
+        out = raw * ratio
+        if self.bias is not None:
+            out = out + self.bias.view(1, -1, 1, 1)
+        return out * new_mask, new_mask
+
+
+class MaskedBatchNorm2d(nn.Module):
+    """BatchNorm2d whose statistics are taken over valid pixels only.
+
+    ``forward(x [B,C,H,W], mask [B,1,H,W]) -> [B,C,H,W]`` (0 where mask = 0).  Mean and
+    (biased) variance per channel are computed over all B·H·W pixels with mask = 1, in
+    train *and* eval mode (no running statistics): in DRoPS the batch is always the full
+    set of V virtual views of one timestep, so batch statistics are deterministic and the
+    network is the same function at fit and export time.  Pixels with mask = 0 do not
+    enter the statistics, so empty pixels cannot leak through the normalisation.
+    """
+
+    def __init__(self, num_features: int, eps: float = 1e-5, affine: bool = True):
+        super().__init__()
+        self.num_features = num_features
+        self.eps = eps
+        if affine:
+            self.weight = nn.Parameter(torch.ones(num_features))
+            self.bias = nn.Parameter(torch.zeros(num_features))
+        else:
+            self.register_parameter("weight", None)
+            self.register_parameter("bias", None)
+
+    def forward(self, x: Tensor, mask: Tensor) -> Tensor:
+        m = mask.to(x.dtype)                                            # [B, 1, H, W]
+        n = m.sum().clamp(min=1.0)
+        mean = (x * m).sum(dim=(0, 2, 3), keepdim=True) / n             # [1, C, 1, 1]
+        var = (((x - mean) * m) ** 2).sum(dim=(0, 2, 3), keepdim=True) / n
+        y = (x - mean) / torch.sqrt(var + self.eps)
+        if self.weight is not None:
+            y = y * self.weight.view(1, -1, 1, 1) + self.bias.view(1, -1, 1, 1)
+        return y * m

@@ -1,0 +1,122 @@
+"""The Deep Motion Prior: a partial-convolution U-Net over the virtual-view grids.
+
+Architecture (paper Appendix "Architecture"):
+  input  = [normalised positions (3), mask (1), gamma(t) (2F, broadcast)]   -> 4 + 2F channels
+  encoder blocks e_i, i = 0..3, widths enc = (16, 32, 128, 128):
+      3x3 PartialConv (stride 1 for e_0, stride 2 for e_1..e_3) -> MaskedBatchNorm -> LeakyReLU
+  skips s_i = 1x1 PartialConv(e_i -> skip) -> MaskedBatchNorm -> LeakyReLU
+  decoder, deepest first: d_i = block(enc[i]) of the (upsampled) previous decoder output,
+      then concatenated with s_i; nearest-neighbour upsampling between levels
+  head   = 1x1 PartialConv(enc[0] + skip -> 7), weights and bias zero (identity at init).
+
+Choices:
+  * Downsampling is the stride-2 3x3 partial conv itself (its mask rule gives the coarse
+    mask); sizes need not be powers of two (upsampling goes to the skip's exact size).
+  * Concatenated tensors carry a per-channel mask (decoder mask for the decoder channels,
+    the level's encoder mask for the skip channels), so the partial-conv renormalisation
+    counts exactly the valid inputs.
+  * BatchNorm statistics are computed over valid pixels of all V views only
+    (:class:`MaskedBatchNorm2d`), in train and eval mode alike (no running stats): the
+    batch is always the V views of one timestep, so the network is one deterministic
+    function of (grids, t).  Empty pixels (mask 0 in the input) never influence valid outputs.
+  * Inputs: positions are normalised as (mu - center) / scale (scale = half the canonical
+    bbox diagonal by default), so they lie in the unit ball; the translation output is
+    multiplied back by ``scale`` (metres).
+  * Outputs: quat = normalise((1, 0, 0, 0) + head[:4]) (w, x, y, z), trans = scale * head[4:].
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from .encoding import time_encoding
+from .pconv import MaskedBatchNorm2d, PartialConv2d
+
+
+class PConvBlock(nn.Module):
+    """PartialConv -> MaskedBatchNorm -> LeakyReLU; ``forward(x, mask) -> (y, mask')``."""
+
+    def __init__(self, cin: int, cout: int, kernel: int = 3, stride: int = 1,
+                 negative_slope: float = 0.2):
+        super().__init__()
+        self.conv = PartialConv2d(cin, cout, kernel, stride=stride, padding=kernel // 2, bias=True)
+        self.bn = MaskedBatchNorm2d(cout)
+        self.negative_slope = negative_slope
+
+    def forward(self, x: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
+        y, m = self.conv(x, mask)
+        y = F.leaky_relu(self.bn(y, m), self.negative_slope) * m
+        return y, m
+
+
+def _up(x: Tensor, size) -> Tensor:
+    return F.interpolate(x, size=size, mode="nearest")
+
+
+class DeepMotionPrior(nn.Module):
+    """Partial-conv U-Net mapping canonical grids + time to per-pixel rigid motions.
+
+    forward(pos_grid [V,3,H,W] world, mask [V,1,H,W], t_norm float/0-dim tensor in [0,1])
+        -> quat [V,4,H,W] (w,x,y,z, unit), trans [V,3,H,W] (world units).
+    """
+
+    def __init__(self, in_pos: int = 3, num_freqs: int = 4, enc=(16, 32, 128, 128), skip: int = 4,
+                 center=None, scale: float = 1.0, negative_slope: float = 0.2):
+        super().__init__()
+        enc = tuple(int(c) for c in enc)
+        self.num_freqs = num_freqs
+        self.enc_widths = enc
+        self.register_buffer("center", torch.zeros(in_pos) if center is None
+                             else torch.as_tensor(center, dtype=torch.float32).reshape(in_pos).clone())
+        self.scale = float(scale)
+        cin = in_pos + 1 + 2 * num_freqs
+        self.encoder = nn.ModuleList()
+        self.skips = nn.ModuleList()
+        for i, c in enumerate(enc):
+            self.encoder.append(PConvBlock(cin, c, 3, stride=1 if i == 0 else 2,
+                                           negative_slope=negative_slope))
+            self.skips.append(PConvBlock(c, skip, 1, negative_slope=negative_slope))
+            cin = c
+        self.decoder = nn.ModuleList()
+        L = len(enc)
+        for i in reversed(range(L)):
+            dcin = enc[-1] if i == L - 1 else enc[i + 1] + skip
+            self.decoder.append(PConvBlock(dcin, enc[i], 3, negative_slope=negative_slope))
+        self.head = PartialConv2d(enc[0] + skip, 7, 1, bias=True)
+        nn.init.zeros_(self.head.weight)
+        nn.init.zeros_(self.head.bias)
+
+    def forward(self, pos_grid: Tensor, mask: Tensor, t_norm) -> tuple[Tensor, Tensor]:
+        V, _, H, W = pos_grid.shape
+        m = mask.to(pos_grid.dtype)                                       # [V, 1, H, W]
+        pos = (pos_grid - self.center.view(1, -1, 1, 1).to(pos_grid)) / self.scale
+        g = time_encoding(t_norm, self.num_freqs, device=pos.device, dtype=pos.dtype)  # [2F]
+        g = g.reshape(1, -1, 1, 1).expand(V, -1, H, W)
+        x = torch.cat([pos, m, g], dim=1) * m                             # [V, 4 + 2F, H, W]
+
+        feats, masks, skips = [], [], []
+        for blk, sk in zip(self.encoder, self.skips):
+            x, m = blk(x, m)
+            feats.append(x)
+            masks.append(m)
+            skips.append(sk(x, m)[0])
+
+        L = len(self.encoder)
+        d, md = feats[-1], masks[-1]
+        for k, blk in enumerate(self.decoder):
+            i = L - 1 - k
+            if k > 0:  # upsample the previous level's concatenated output to level i
+                size = feats[i].shape[-2:]
+                d, md = _up(d, size), _up(md, size)
+            d, dm = blk(d, md)                                            # [V, enc[i], h, w]
+            cd, cs = d.shape[1], skips[i].shape[1]
+            md = torch.cat([dm.expand(-1, cd, -1, -1), masks[i].expand(-1, cs, -1, -1)], dim=1)
+            d = torch.cat([d, skips[i]], dim=1)
+        out, _ = self.head(d, md)                                         # [V, 7, H, W]
+        ident = out.new_tensor([1.0, 0.0, 0.0, 0.0]).view(1, 4, 1, 1)
+        q = out[:, :4] + ident
+        quat = q / q.norm(dim=1, keepdim=True).clamp(min=1e-12)
+        trans = out[:, 4:] * self.scale
+        return quat, trans
