@@ -28,8 +28,8 @@ from drops_core.scene._pybullet import TinyRenderer, segmentation_body
 from drops_core.scene.format import write_scene
 
 FPS = 30.0
-FOV_DEG = 40.0                 # horizontal = vertical field of view (square images)
-CAMERA_DISTANCE = 2.5          # metres from the look-at target
+FOV_DEG = 36.0                 # horizontal = vertical field of view (square images)
+CAMERA_DISTANCE = 2.3          # metres from the look-at target
 TARGET = np.zeros(3)           # look-at point (torso centre at rest)
 VIDEO_ARC_DEG = (-20.0, 90.0)  # video camera azimuth from start to end (0° = in front of the creature, +x)
 VIDEO_ELEVATION_DEG = 15.0
@@ -126,12 +126,17 @@ def demo_part_meshes() -> list[trimesh.Trimesh]:
 
 
 def _dead_leaves(rng: np.random.Generator, size: int) -> np.ndarray:
-    """Feature-rich texture [size, size, 3] uint8: overlapping random coloured discs and rectangles."""
-    img = np.full((size, size, 3), 128, np.uint8)
-    for _ in range(size * 3):
-        col = tuple(int(c) for c in rng.integers(20, 236, 3))
+    """Feature-rich but muted texture [size, size, 3] uint8: overlapping random discs and rectangles in soft,
+    low-saturation tones, so the creature stays the most saturated thing in the image."""
+    base = rng.uniform(110, 170, 3)
+    img = np.empty((size, size, 3), np.uint8)
+    img[:] = base.astype(np.uint8)
+    for _ in range(size * 2):
+        grey = rng.uniform(60, 220)
+        col = np.clip(grey + rng.normal(0.0, 18.0, 3), 0, 255)
+        col = tuple(int(c) for c in col)
         x, y = (int(v) for v in rng.integers(0, size, 2))
-        r = int(size * 0.004 + size * 0.06 * rng.random() ** 3)
+        r = int(size * 0.006 + size * 0.07 * rng.random() ** 3)
         if rng.random() < 0.5:
             cv2.circle(img, (x, y), r, col, -1)
         else:
@@ -153,7 +158,7 @@ def _grid_quad(corner, edge_u, edge_v, n: int = 8):
 
 
 def _add_room(client: int, rng: np.random.Generator, texture_dir: Path) -> None:
-    """Static textured floor and four backdrop walls (inward-facing), for structure-from-motion features."""
+    """Static textured floor, ceiling and four backdrop walls (inward-facing), for structure-from-motion features."""
     h, z0, z1 = ROOM_HALF_SIZE, ROOM_FLOOR_Z, ROOM_TOP_Z
     up = (0.0, 0.0, z1 - z0)
     quads = {  # name: (corner, edge u, edge v); the front side (edge u × edge v) faces into the room
@@ -162,6 +167,7 @@ def _add_room(client: int, rng: np.random.Generator, texture_dir: Path) -> None:
         "wall_nx": ((-h, -h, z0), (0.0, 2 * h, 0.0), up),
         "wall_py": ((-h, h, z0), (2 * h, 0.0, 0.0), up),
         "wall_ny": ((h, -h, z0), (-2 * h, 0.0, 0.0), up),
+        "ceiling": ((-h, h, z1), (2 * h, 0.0, 0.0), (0.0, -2 * h, 0.0)),
     }
     for name, (corner, eu, ev) in quads.items():
         verts, faces, uvs = _grid_quad(corner, eu, ev)

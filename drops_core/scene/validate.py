@@ -1,0 +1,470 @@
+"""Scene format v1 validation: every problem of a scene folder at once, one line each, naming file and row.
+
+Checks scene.json (exact v1 keys and types), cameras.parquet (columns, types, values, duplicates, paths that
+stay inside the scene, files that exist and decode with the declared size) and gt_tracks.parquet when present.
+Image and mask files are checked from their headers (PNG/JPEG signature, size, bit depth, intact end marker);
+depth EXRs are decoded in full because their values are checked (float, finite, >= 0).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+
+from drops_core.errors import InputError, SceneValidationError
+from drops_core.io import read_table
+from drops_core.scene.format import FORMAT_NAME, FORMAT_VERSION, SPLITS
+
+ROTATION_TOLERANCE = 1e-4
+
+_INT_COLUMNS = ("frame", "view", "width", "height")
+_FLOAT_COLUMNS = ("fx", "fy", "cx", "cy")
+_STRING_COLUMNS = ("split", "image")
+_OPTIONAL_PATH_COLUMNS = ("mask", "depth")          # may be missing entirely (= all null)
+_REQUIRED_CAMERA_COLUMNS = ("split", "frame", "view", "image", "width", "height", "fx", "fy", "cx", "cy", "w2c")
+
+
+def validate_scene(root, raise_on_error: bool = False, check_files: bool = True) -> list[str]:
+    """Check a scene folder against scene format v1 and return the list of problems ([] = valid).
+
+    With ``raise_on_error`` a non-empty list raises :class:`SceneValidationError`. ``check_files=False`` skips
+    opening the image/mask/depth files (paths are still checked to stay inside the scene)."""
+    root = Path(root)
+    problems: list[str] = []
+    if not root.is_dir():
+        problems.append(f"{root}: scene folder does not exist (expected a folder with scene.json and cameras.parquet)")
+    else:
+        meta = _check_scene_json(root, problems)
+        num_frames = meta.get("num_frames") if isinstance(meta.get("num_frames"), int) else None
+        _check_cameras(root, num_frames, check_files, problems)
+        _check_gt_tracks(root, num_frames, problems)
+    if raise_on_error and problems:
+        raise SceneValidationError(root, problems)
+    return problems
+
+
+# ---------------------------------------------------------------------------------------------------- scene.json
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _check_scene_json(root: Path, problems: list[str]) -> dict:
+    """Validate scene.json; returns the parsed dict ({} when unusable)."""
+    path = root / "scene.json"
+    where = "scene.json"
+    if not path.is_file():
+        problems.append(f"{where}: missing (expected {{\"format\": \"{FORMAT_NAME}\", \"version\": {FORMAT_VERSION}, "
+                        f"\"name\", \"fps\", \"units\": \"meters\", \"num_frames\", \"background\"}})")
+        return {}
+    try:
+        meta = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        problems.append(f"{where}: not valid JSON ({e})")
+        return {}
+    if not isinstance(meta, dict):
+        problems.append(f"{where}: expected a JSON object, got {type(meta).__name__}")
+        return {}
+    required = ("format", "version", "name", "fps", "units", "num_frames", "background")
+    for key in required:
+        if key not in meta:
+            problems.append(f"{where}: missing key '{key}'")
+    if "format" in meta and meta["format"] != FORMAT_NAME:
+        problems.append(f"{where}: 'format' is {meta['format']!r}, expected {FORMAT_NAME!r}")
+    if "version" in meta and not (_is_int(meta["version"]) and meta["version"] == FORMAT_VERSION):
+        problems.append(f"{where}: 'version' is {meta['version']!r}, expected the integer {FORMAT_VERSION}")
+    if "name" in meta and not isinstance(meta["name"], str):
+        problems.append(f"{where}: 'name' is {meta['name']!r}, expected a string")
+    if "units" in meta and meta["units"] != "meters":
+        problems.append(f"{where}: 'units' is {meta['units']!r}, expected 'meters'")
+    if "fps" in meta:
+        fps = meta["fps"]
+        if not (_is_number(fps) and math.isfinite(fps) and fps > 0):
+            problems.append(f"{where}: 'fps' is {fps!r}, expected a number > 0")
+    if "num_frames" in meta:
+        n = meta["num_frames"]
+        if not (_is_int(n) and n > 0):
+            problems.append(f"{where}: 'num_frames' is {n!r}, expected an integer > 0")
+    if "background" in meta:
+        bg = meta["background"]
+        ok = bg is None or (isinstance(bg, list) and len(bg) == 3
+                            and all(_is_number(c) and math.isfinite(c) and 0.0 <= c <= 1.0 for c in bg))
+        if not ok:
+            problems.append(f"{where}: 'background' is {bg!r}, expected null or [r, g, b] with values in 0..1")
+    return meta
+
+
+# ------------------------------------------------------------------------------------------------ cameras.parquet
+
+def _kind_ok(typ: pa.DataType, kind: str) -> bool:
+    if pa.types.is_null(typ):
+        return kind == "path"  # an all-null optional column
+    if kind == "int":
+        return pa.types.is_integer(typ)
+    if kind == "float":
+        return pa.types.is_floating(typ) or pa.types.is_integer(typ)
+    if kind in ("string", "path"):
+        return pa.types.is_string(typ) or pa.types.is_large_string(typ)
+    if kind == "matrix":
+        return ((pa.types.is_list(typ) or pa.types.is_large_list(typ) or pa.types.is_fixed_size_list(typ))
+                and (pa.types.is_floating(typ.value_type) or pa.types.is_integer(typ.value_type)))
+    raise ValueError(kind)
+
+
+_EXPECTED = {**{c: ("int", "an integer (int32)") for c in _INT_COLUMNS},
+             **{c: ("float", "a float (float64)") for c in _FLOAT_COLUMNS},
+             **{c: ("string", "a string") for c in _STRING_COLUMNS},
+             **{c: ("path", "a string or null") for c in _OPTIONAL_PATH_COLUMNS},
+             "w2c": ("matrix", "a list of 16 float64")}
+
+
+def _check_cameras(root: Path, num_frames: int | None, check_files: bool, problems: list[str]) -> None:
+    where = "cameras.parquet"
+    path = root / where
+    if not path.is_file():
+        problems.append(f"{where}: missing (expected one row per image, see docs/scene-format.md)")
+        return
+    try:
+        table = read_table(path)
+    except InputError as e:
+        problems.append(f"{where}: cannot be read ({e})")
+        return
+    names = set(table.column_names)
+    for col in _REQUIRED_CAMERA_COLUMNS:
+        if col not in names:
+            problems.append(f"{where}: missing column '{col}' ({_EXPECTED[col][1]})")
+    usable = set()
+    for col, (kind, desc) in _EXPECTED.items():
+        if col in names:
+            typ = table.schema.field(col).type
+            if _kind_ok(typ, kind):
+                usable.add(col)
+            else:
+                problems.append(f"{where}: column '{col}' has type {typ}, expected {desc}")
+    cols = {c: table.column(c).to_pylist() for c in usable}
+    n = table.num_rows
+    if n == 0:
+        problems.append(f"{where}: has no rows (expected at least one prescan and one video row)")
+        return
+
+    def row_label(i: int) -> str:
+        parts = [f"{k}={cols[k][i]}" for k in ("split", "frame", "view") if k in cols]
+        return f"{where} row {i} ({', '.join(parts)})" if parts else f"{where} row {i}"
+
+    # Per-row values.
+    for col in usable:
+        if col in _OPTIONAL_PATH_COLUMNS:
+            continue
+        for i, v in enumerate(cols[col]):
+            if v is None:
+                problems.append(f"{row_label(i)}: '{col}' is null, expected {_EXPECTED[col][1]}")
+    if "split" in cols:
+        for i, s in enumerate(cols["split"]):
+            if s is not None and s not in SPLITS:
+                problems.append(f"{row_label(i)}: split {s!r} is not one of {', '.join(SPLITS)}")
+    if "frame" in cols:
+        for i, f in enumerate(cols["frame"]):
+            if f is None:
+                continue
+            if num_frames is not None and not 0 <= f < num_frames:
+                problems.append(f"{row_label(i)}: frame {f} is outside 0..{num_frames - 1} (scene.json num_frames)")
+            elif f < 0:
+                problems.append(f"{row_label(i)}: frame {f} is negative")
+            if cols.get("split", [None] * n)[i] == "prescan" and f != 0:
+                problems.append(f"{row_label(i)}: prescan rows must have frame 0 (the object at rest in the pose "
+                                f"of video frame 0), got {f}")
+    if "view" in cols:
+        for i, v in enumerate(cols["view"]):
+            if v is not None and v < 0:
+                problems.append(f"{row_label(i)}: view {v} is negative")
+    for col in ("width", "height"):
+        for i, v in enumerate(cols.get(col, [])):
+            if v is not None and v <= 0:
+                problems.append(f"{row_label(i)}: {col} {v} must be > 0")
+    for col in _FLOAT_COLUMNS:
+        for i, v in enumerate(cols.get(col, [])):
+            if v is None:
+                continue
+            if not math.isfinite(v):
+                problems.append(f"{row_label(i)}: {col} is {v}, expected a finite number")
+            elif col in ("fx", "fy") and v <= 0:
+                problems.append(f"{row_label(i)}: {col} is {v}, expected > 0 (focal length in pixels)")
+    if "w2c" in cols:
+        for i, m in enumerate(cols["w2c"]):
+            if m is not None:
+                for msg in _matrix_problems(m):
+                    problems.append(f"{row_label(i)}: w2c {msg}")
+
+    # Table-level structure.
+    if {"split", "frame", "view"} <= usable:
+        seen: dict[tuple, int] = {}
+        for i, key in enumerate(zip(cols["split"], cols["frame"], cols["view"])):
+            if None in key:
+                continue
+            if key in seen:
+                problems.append(f"{row_label(i)}: duplicate of row {seen[key]} (split, frame, view must be unique)")
+            else:
+                seen[key] = i
+    if "split" in cols:
+        present = set(cols["split"])
+        for need in ("prescan", "video"):
+            if need not in present:
+                problems.append(f"{where}: no '{need}' rows (a scene needs at least one prescan and one video row)")
+
+    # Files.
+    root_real = root.resolve()
+    for col in ("image", "mask", "depth"):
+        if col not in cols:
+            continue
+        for i, rel in enumerate(cols[col]):
+            if rel is None or (col != "image" and rel == ""):
+                continue
+            label = f"{row_label(i)}: {col} '{rel}'"
+            file = _inside(root, root_real, rel, label, problems)
+            if file is None:
+                continue
+            if not file.is_file():
+                problems.append(f"{label} does not exist")
+                continue
+            if not check_files:
+                continue
+            w = cols.get("width", [None] * n)[i]
+            h = cols.get("height", [None] * n)[i]
+            if col == "depth":
+                msgs = _depth_problems(file, w, h)
+            else:
+                msgs = _image_problems(file, w, h, mask=(col == "mask"))
+            problems.extend(f"{label}: {m}" for m in msgs)
+
+
+def _matrix_problems(m) -> list[str]:
+    """Problems of a row-major world-to-camera 4×4 given as a flat list."""
+    if len(m) != 16:
+        return [f"has {len(m)} values, expected 16 (row-major 4×4)"]
+    if any(v is None for v in m):
+        return ["contains null values"]
+    T = np.asarray(m, dtype=np.float64).reshape(4, 4)
+    if not np.all(np.isfinite(T)):
+        return ["contains NaN or inf"]
+    out = []
+    if not np.allclose(T[3], [0, 0, 0, 1], atol=1e-9):
+        out.append(f"last row is {T[3].tolist()}, expected [0, 0, 0, 1]")
+    R = T[:3, :3]
+    err = np.abs(R @ R.T - np.eye(3)).max()
+    if err > ROTATION_TOLERANCE:
+        out.append(f"rotation is not orthonormal (max |R Rᵀ − I| = {err:.2g}, tolerance {ROTATION_TOLERANCE:g})")
+    det = np.linalg.det(R)
+    if det < 0:
+        out.append(f"rotation has determinant {det:.4g}, expected +1 (a reflection, not a rotation)")
+    elif abs(det - 1.0) > ROTATION_TOLERANCE and err <= ROTATION_TOLERANCE:  # scale is already reported above
+        out.append(f"rotation has determinant {det:.4g}, expected +1")
+    return out
+
+
+def _inside(root: Path, root_real: Path, rel: str, label: str, problems: list[str]) -> Path | None:
+    """Resolve a scene-relative path; None (and a problem) if it is absolute, uses '..' or leaves the scene."""
+    if rel == "":
+        problems.append(f"{label}: path is empty")
+        return None
+    pure = Path(rel)
+    if pure.is_absolute() or rel.startswith(("/", "\\")) or (len(rel) > 1 and rel[1] == ":"):
+        problems.append(f"{label} is an absolute path; paths must be relative to the scene folder")
+        return None
+    if ".." in pure.parts or ".." in rel.replace("\\", "/").split("/"):
+        problems.append(f"{label} uses '..'; paths must stay inside the scene folder")
+        return None
+    file = root / pure
+    try:
+        real = file.resolve()
+    except (OSError, RuntimeError) as e:
+        problems.append(f"{label} cannot be resolved ({e})")
+        return None
+    if not real.is_relative_to(root_real):
+        problems.append(f"{label} resolves to {real}, outside the scene folder (symlink out of the scene)")
+        return None
+    return file
+
+
+# ------------------------------------------------------------------------------------------------------- files
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_PNG_CHANNELS = {0: 1, 2: 3, 3: 3, 4: 2, 6: 4}   # colour type → channels (palette decodes to RGB)
+
+
+def _png_header(data_head: bytes, tail: bytes):
+    """(width, height, bit depth, channels) of a PNG from its first 33 bytes; None if not a PNG. Raises
+    ValueError for a corrupt/truncated PNG."""
+    if not data_head.startswith(_PNG_SIGNATURE):
+        return None
+    if len(data_head) < 33 or data_head[12:16] != b"IHDR":
+        raise ValueError("corrupt PNG (no IHDR chunk)")
+    w, h, depth, ctype = struct.unpack(">IIBB", data_head[16:26])
+    if not tail.endswith(b"IEND\xaeB`\x82"):
+        raise ValueError("truncated PNG (no IEND chunk at the end)")
+    return w, h, depth, _PNG_CHANNELS.get(ctype, 0)
+
+
+def _jpeg_header(f, first: bytes, tail: bytes):
+    """(width, height, bit depth, channels) of a JPEG by scanning to its SOF marker; None if not a JPEG."""
+    if not first.startswith(b"\xff\xd8"):
+        return None
+    if b"\xff\xd9" not in tail:
+        raise ValueError("truncated JPEG (no end-of-image marker)")
+    f.seek(2)
+    while True:
+        b = f.read(1)
+        while b and b != b"\xff":
+            b = f.read(1)
+        while b == b"\xff":
+            b = f.read(1)
+        if not b:
+            raise ValueError("corrupt JPEG (no frame header)")
+        marker = b[0]
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
+            continue
+        seg = f.read(2)
+        if len(seg) < 2:
+            raise ValueError("corrupt JPEG (truncated segment)")
+        length = struct.unpack(">H", seg)[0]
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            sof = f.read(6)
+            if len(sof) < 6:
+                raise ValueError("corrupt JPEG (truncated frame header)")
+            depth, h, w, nc = struct.unpack(">BHHB", sof)
+            return w, h, depth, nc
+        f.seek(length - 2, 1)
+
+
+def _image_header(path: Path):
+    """(width, height, bit depth, channels) read from a PNG/JPEG header without decoding pixels."""
+    with open(path, "rb") as f:
+        head = f.read(64)
+        f.seek(0, 2)
+        size = f.tell()
+        f.seek(max(0, size - 32))
+        tail = f.read()
+        info = _png_header(head, tail)
+        if info is None:
+            info = _jpeg_header(f, head, tail)
+    if info is None:
+        raise ValueError("not a PNG or JPEG file")
+    return info
+
+
+def _image_problems(path: Path, width, height, mask: bool) -> list[str]:
+    what = "8-bit PNG mask (>127 = object)" if mask else "8-bit RGB PNG/JPEG"
+    try:
+        w, h, depth, channels = _image_header(path)
+    except (OSError, ValueError, struct.error) as e:
+        return [f"cannot be decoded as an {what}: {e}"]
+    out = []
+    if depth != 8:
+        out.append(f"has {depth}-bit channels, expected an {what}")
+    if channels not in (1, 2, 3, 4):
+        out.append(f"has an unsupported colour type, expected an {what}")
+    if width is not None and height is not None and (w, h) != (width, height):
+        out.append(f"is {w}×{h} pixels but the row says width={width}, height={height}")
+    return out
+
+
+def _depth_problems(path: Path, width, height) -> list[str]:
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        return [f"cannot be decoded as a float32 EXR ({oiio.geterror()})"]
+    try:
+        spec = inp.spec()
+        fmt = str(spec.format)
+        file_format = inp.format_name()
+        data = inp.read_image(0, 0, 0, 1, "float")
+    finally:
+        inp.close()
+    out = []
+    if file_format != "openexr":
+        out.append(f"is a {file_format} file, expected a float32 OpenEXR")
+    if fmt not in ("float", "half"):
+        out.append(f"has pixel type {fmt}, expected float32")
+    if spec.nchannels != 1:
+        out.append(f"has {spec.nchannels} channels, expected 1 (metric z)")
+    if width is not None and height is not None and (spec.width, spec.height) != (width, height):
+        out.append(f"is {spec.width}×{spec.height} pixels but the row says width={width}, height={height}")
+    if data is None:
+        out.append("pixel data cannot be decoded")
+        return out
+    d = np.asarray(data, dtype=np.float32)
+    bad = ~np.isfinite(d)
+    if bad.any():
+        out.append(f"has {int(bad.sum())} non-finite values (NaN/inf); use 0 for invalid pixels")
+    neg = np.sum(d[~bad] < 0)
+    if neg:
+        out.append(f"has {int(neg)} negative values; depth is metric z >= 0 (0 = invalid)")
+    return out
+
+
+# --------------------------------------------------------------------------------------------- gt_tracks.parquet
+
+def _check_gt_tracks(root: Path, num_frames: int | None, problems: list[str]) -> None:
+    where = "gt_tracks.parquet"
+    path = root / where
+    if not path.exists():
+        return
+    try:
+        table = read_table(path)
+    except InputError as e:
+        problems.append(f"{where}: cannot be read ({e})")
+        return
+    expected = {"track": "int", "frame": "int", "x": "float", "y": "float", "z": "float"}
+    names = set(table.column_names)
+    usable = set()
+    for col, kind in expected.items():
+        if col not in names:
+            problems.append(f"{where}: missing column '{col}' "
+                            f"({'an integer (int32)' if kind == 'int' else 'a float (float64), world metres'})")
+            continue
+        typ = table.schema.field(col).type
+        if _kind_ok(typ, kind):
+            usable.add(col)
+        else:
+            problems.append(f"{where}: column '{col}' has type {typ}, expected "
+                            f"{'an integer (int32)' if kind == 'int' else 'a float (float64)'}")
+    if "visible" in names and not pa.types.is_boolean(table.schema.field("visible").type):
+        problems.append(f"{where}: column 'visible' has type {table.schema.field('visible').type}, expected bool")
+    elif "visible" in names and table.column("visible").null_count:
+        problems.append(f"{where}: column 'visible' has {table.column('visible').null_count} null values")
+    for col in usable:
+        arr = table.column(col)
+        if arr.null_count:
+            problems.append(f"{where}: column '{col}' has {arr.null_count} null values")
+            continue
+        v = arr.to_numpy()
+        if col in ("x", "y", "z"):
+            bad = np.nonzero(~np.isfinite(v.astype(np.float64)))[0]
+            if len(bad):
+                problems.append(f"{where}: column '{col}' has {len(bad)} non-finite values (first at row {bad[0]})")
+        elif col == "frame":
+            upper = num_frames if num_frames is not None else np.iinfo(np.int64).max
+            out = np.nonzero((v < 0) | (v >= upper))[0]
+            if len(out):
+                allowed = f"0..{num_frames - 1}" if num_frames is not None else ">= 0"
+                problems.append(f"{where}: {len(out)} rows have a frame outside {allowed} "
+                                f"(first: row {out[0]}, frame {v[out[0]]})")
+    if {"track", "frame"} <= usable and not table.column("track").null_count and not table.column("frame").null_count:
+        t = table.column("track").to_numpy().astype(np.int64)
+        f = table.column("frame").to_numpy().astype(np.int64)
+        key = np.stack([t, f], axis=1)
+        _, first, counts = np.unique(key, axis=0, return_index=True, return_counts=True)
+        dup = counts > 1
+        if dup.any():
+            i = int(np.sort(first[dup])[0])
+            problems.append(f"{where}: {int((counts[dup] - 1).sum())} duplicate (track, frame) rows "
+                            f"(first: track {t[i]}, frame {f[i]})")
