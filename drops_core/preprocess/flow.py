@@ -23,17 +23,19 @@ def to_gray(image: np.ndarray) -> np.ndarray:
 
 
 class FlowEstimator:
-    """Dense flow between two images. ``method``: "dis" (DIS, preset ``medium`` refined with variational steps)
-    or "farneback". ``init`` (optional [H, W, 2]) warm-starts DIS (used for long-range flow)."""
+    """Dense flow between two images. ``method``: "dis" (DIS, preset ``medium`` with small dense patches —
+    ``patch_size`` 4 px, stride 1 — plus variational refinement) or "farneback". Small patches matter on small
+    objects over a static background: 8-px patches underestimate the object's motion by ~25% on the 128² demo.
+    ``init`` (optional [H, W, 2]) warm-starts the estimate (used for long-range flow)."""
 
-    def __init__(self, method: str = "dis"):
+    def __init__(self, method: str = "dis", patch_size: int = 4, patch_stride: int = 1):
         if method not in METHODS:
             raise ValueError(f"unknown flow method '{method}' (known: {', '.join(METHODS)})")
         self.method = method
         if method == "dis":
             dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
-            dis.setPatchSize(8)
-            dis.setPatchStride(3)
+            dis.setPatchSize(int(patch_size))
+            dis.setPatchStride(int(patch_stride))
             dis.setGradientDescentIterations(25)
             dis.setFinestScale(0)
             dis.setVariationalRefinementIterations(5)
