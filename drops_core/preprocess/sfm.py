@@ -1,0 +1,144 @@
+"""Structure from motion with pycolmap (SIFT, exhaustive matching, incremental mapping) for known intrinsics.
+
+Images are [H, W, 3] uint8 RGB; an optional ignore-mask per image ([H, W] bool, True = do not use, e.g. the moving
+object in video frames). Cameras come back as OpenCV w2c 4×4 (pixel centres at integer coordinates; COLMAP puts
+them at +0.5, converted here) in the reconstruction's arbitrary similarity frame; :func:`scale_from_depth` fixes
+the scale from metric depth maps.
+"""
+
+from __future__ import annotations
+
+import logging
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from drops_core.errors import DropsError
+
+log = logging.getLogger("drops")
+
+
+@dataclass
+class SfMResult:
+    w2c: dict  # name → [4, 4] OpenCV world-to-camera, reconstruction frame (arbitrary similarity)
+    points: dict = field(default_factory=dict)  # name → ([M, 2] pixels OpenCV, [M, 3] world points) observations
+    num_points3d: int = 0
+    num_images: int = 0
+
+
+def run_sfm(images: dict, intrinsics, ignore_masks: dict | None = None, workdir=None, upsample: int = 1,
+            num_threads: int = 2, max_features: int = 4096, seed: int = 0) -> SfMResult:
+    """Reconstruct ``images`` ({name: RGB}) taken by pinholes with ``intrinsics`` ({name: (fx, fy, cx, cy)} in
+    pixels of the given images, or one shared tuple). ``upsample`` enlarges images (and intrinsics) before
+    extraction, which helps SIFT on tiny images. Returns the largest reconstruction."""
+    import pycolmap
+
+    tmp = tempfile.TemporaryDirectory() if workdir is None else None
+    root = Path(workdir or tmp.name)
+    img_dir, mask_dir = root / "images", root / "masks"
+    img_dir.mkdir(parents=True, exist_ok=True)
+    mask_dir.mkdir(parents=True, exist_ok=True)
+    names = sorted(images)
+    if not isinstance(intrinsics, dict):
+        intrinsics = {n: intrinsics for n in names}
+    s = int(upsample)
+    for n in names:
+        im = images[n]
+        if s > 1:
+            im = cv2.resize(im, None, fx=s, fy=s, interpolation=cv2.INTER_CUBIC)
+        cv2.imwrite(str(img_dir / f"{n}.png"), im[:, :, ::-1])
+        m = (ignore_masks or {}).get(n)
+        keep = np.ones(im.shape[:2], np.uint8) * 255
+        if m is not None:
+            mm = cv2.dilate(np.asarray(m, np.uint8), np.ones((5, 5), np.uint8)) > 0
+            if s > 1:
+                mm = cv2.resize(mm.astype(np.uint8), None, fx=s, fy=s, interpolation=cv2.INTER_NEAREST) > 0
+            keep[mm] = 0
+        cv2.imwrite(str(mask_dir / f"{n}.png.png"), keep)  # COLMAP: <mask_path>/<image name>.png, 0 = ignore
+    db = root / "database.db"
+    if db.exists():
+        db.unlink()
+    # one COLMAP camera per distinct intrinsics; COLMAP's pixel centres are at +0.5
+    groups: dict[tuple, list[str]] = {}
+    for n in names:
+        groups.setdefault(tuple(float(v) for v in intrinsics[n]), []).append(n)
+    for (fx, fy, cx, cy), members in groups.items():
+        ro = pycolmap.ImageReaderOptions()
+        ro.camera_model = "PINHOLE"
+        ro.camera_params = f"{fx * s},{fy * s},{(cx + 0.5) * s},{(cy + 0.5) * s}"
+        ro.mask_path = str(mask_dir)
+        eo = pycolmap.FeatureExtractionOptions()
+        eo.num_threads = num_threads
+        eo.use_gpu = False
+        eo.max_image_size = max(4096, 128 * s)
+        eo.sift.max_num_features = max_features
+        eo.sift.peak_threshold = 0.004  # low-contrast small images: keep more features
+        pycolmap.extract_features(db, img_dir, image_names=[f"{n}.png" for n in members],
+                                  camera_mode=pycolmap.CameraMode.SINGLE, reader_options=ro, extraction_options=eo,
+                                  device=pycolmap.Device.cpu)
+    mo = pycolmap.FeatureMatchingOptions()
+    mo.num_threads = num_threads
+    mo.use_gpu = False
+    pycolmap.match_exhaustive(db, matching_options=mo, device=pycolmap.Device.cpu)
+    po = pycolmap.IncrementalPipelineOptions()
+    po.num_threads = num_threads
+    po.ba_refine_focal_length = False
+    po.ba_refine_principal_point = False
+    po.ba_refine_extra_params = False
+    po.random_seed = seed
+    po.min_model_size = 3
+    out = root / "sparse"
+    out.mkdir(exist_ok=True)
+    recs = pycolmap.incremental_mapping(db, img_dir, out, options=po)
+    if tmp is not None:
+        tmp.cleanup()
+    if not recs:
+        raise DropsError("structure from motion failed: COLMAP registered no images (too few features or "
+                         "matches; try `drops prepare demo --background textured` or a larger image size)")
+    rec = max(recs.values(), key=lambda r: r.num_reg_images())
+    res = SfMResult({}, {}, rec.num_points3D(), rec.num_reg_images())
+    for img in rec.images.values():
+        if not img.has_pose:
+            continue
+        n = img.name[:-4]
+        T = np.eye(4)
+        T[:3, :4] = np.asarray(img.cam_from_world().matrix())
+        res.w2c[n] = T
+        uv, xyz = [], []
+        for p2 in img.points2D:
+            if p2.has_point3D():
+                uv.append((np.asarray(p2.xy) / s) - 0.5)
+                xyz.append(rec.points3D[p2.point3D_id].xyz)
+        res.points[n] = (np.asarray(uv).reshape(-1, 2), np.asarray(xyz).reshape(-1, 3))
+    return res
+
+
+def scale_from_depth(res: SfMResult, depths: dict) -> float | None:
+    """Metric scale of ``res`` from depth maps ({name: [H, W] metres, 0 = invalid}): the median over observations
+    of GT z / reconstructed z at the observed pixels. None when no observation has depth."""
+    ratios = []
+    for n, d in depths.items():
+        if n not in res.w2c or d is None:
+            continue
+        uv, xyz = res.points[n]
+        if len(uv) == 0:
+            continue
+        T = res.w2c[n]
+        z = xyz @ T[2, :3] + T[2, 3]
+        c = np.round(uv).astype(int)
+        ok = (c[:, 0] >= 0) & (c[:, 0] < d.shape[1]) & (c[:, 1] >= 0) & (c[:, 1] < d.shape[0]) & (z > 0)
+        dz = np.zeros(len(z))
+        dz[ok] = d[c[ok, 1], c[ok, 0]]
+        ok &= dz > 0
+        ratios.extend((dz[ok] / z[ok]).tolist())
+    return float(np.median(ratios)) if ratios else None
+
+
+def scale_w2c(w2c: np.ndarray, s: float) -> np.ndarray:
+    """The same camera in a world scaled by ``s`` (x' = s x)."""
+    out = w2c.copy()
+    out[:3, 3] *= s
+    return out
