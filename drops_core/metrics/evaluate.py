@@ -1,0 +1,130 @@
+"""Evaluate a fitted DynamicModel on a scene: novel-view quality on the test cameras and 3D tracking vs GT tracks.
+
+Per test view (rendered at its frame over the scene background, black if the scene has none):
+``psnr`` / ``ssim`` = masked PSNR / SSIM with the view's GT mask (see :mod:`drops_core.metrics.image`), ``psnr_full``
+/ ``ssim_full`` on the full image, ``lpips`` masked LPIPS and ``clip`` CLIP score when their checkpoints are
+configured (:mod:`drops_core.metrics.learned`). Scene values are means over views (NaN views, e.g. an empty mask,
+excluded). Tracking: :mod:`drops_core.metrics.tracking`, candidates = Gaussians with ``fg >= track_fg_threshold``.
+A metric that cannot be computed (no checkpoint, no test views, no GT tracks, no visibility) is the string
+``"unavailable"``: never a number.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from drops_core.dynamic import DynamicModel
+from drops_core.metrics.image import masked_psnr, masked_ssim, psnr, ssim
+from drops_core.metrics.learned import UNAVAILABLE, load_learned
+from drops_core.metrics.tracking import tracking_metrics
+from drops_core.novel_view import render_model
+
+DEFAULTS = {"split": "test", "lpips_checkpoint": None, "clip_checkpoint": None, "track_fg_threshold": 0.5,
+            "num_previews": 6, "backend": "auto"}
+
+DEFINITIONS = {
+    "psnr": "masked PSNR (dB): 10 log10(1/MSE), MSE over GT-mask pixels x channels, images in [0,1]; mean over views",
+    "ssim": "masked SSIM: mean over GT-mask pixels of the SSIM map (Gaussian window sigma=1.5, population "
+            "covariance, data range 1, skimage-equivalent, 5 px border excluded); mean over views",
+    "psnr_full": "PSNR (dB) over the full image; mean over views",
+    "ssim_full": "SSIM over the full image (= skimage structural_similarity); mean over views",
+    "lpips": "masked LPIPS-AlexNet v0.1: mean of the spatial LPIPS map over GT-mask pixels; mean over views",
+    "clip": "CLIP score: cosine similarity of CLIP image embeddings of render and GT (full images); mean over views",
+    "epe": "3D end-point error (m) over all (track, frame) cells, occluded included; track = trajectory of the "
+           "Gaussian nearest the GT track's first-frame position",
+    "delta_0.05": "fraction of (track, frame) cells with error < 0.05 m, all frames",
+    "delta_0.1": "fraction of (track, frame) cells with error < 0.1 m, all frames",
+    "*_vis": "the same over the frames the GT marks visible",
+}
+
+VIEW_COLUMNS = ("split", "view", "frame", "psnr", "ssim", "psnr_full", "ssim_full", "lpips", "clip", "mask_fraction")
+
+
+@dataclass
+class Evaluation:
+    metrics: dict  # JSON-ready (non-finite → None; unavailable → "unavailable")
+    per_view: dict  # VIEW_COLUMNS → list
+    per_frame: dict | None  # tracking per frame (frame, epe_all, delta_0.05_all, ..., n_all[, *_vis]) or None
+    previews: list = field(default_factory=list)  # [(stem, render [H,W,3], gt [H,W,3])]
+
+
+def _mean(values) -> float | str:
+    v = [x for x in values if x is not None and not (isinstance(x, float) and math.isnan(x))]
+    return float(np.mean(v)) if v else UNAVAILABLE
+
+
+def json_ready(d):
+    """Replace NaN/inf floats by None, numpy scalars by Python ones (recursively)."""
+    if isinstance(d, dict):
+        return {k: json_ready(v) for k, v in d.items()}
+    if isinstance(d, (list, tuple)):
+        return [json_ready(v) for v in d]
+    if isinstance(d, (np.floating, float)):
+        return float(d) if math.isfinite(d) else None
+    if isinstance(d, np.integer):
+        return int(d)
+    return d
+
+
+def evaluate_model(model: DynamicModel, scene, params: dict | None = None, device="cpu", progress=None,
+                   log=None) -> Evaluation:
+    p = dict(DEFAULTS, **(params or {}))
+    lp, clip = load_learned(p["lpips_checkpoint"], p["clip_checkpoint"], device)
+    views = [v for v in scene.split(p["split"]) if v.frame < model.num_frames]
+    skipped = len(scene.split(p["split"])) - len(views)
+    if skipped and log:
+        log.warning("evaluate: %d %s view(s) lie beyond the model's %d frames; skipped", skipped, p["split"],
+                    model.num_frames)
+    bg = scene.background if scene.background is not None else (0.0, 0.0, 0.0)
+    cols = {c: [] for c in VIEW_COLUMNS}
+    n_prev = int(p["num_previews"])
+    pick = set(np.linspace(0, len(views) - 1, min(n_prev, len(views))).round().astype(int).tolist()) if views else set()
+    previews = []
+    it = views if progress is None else progress(views, total=len(views), desc="evaluate")
+    for i, v in enumerate(it):
+        r = render_model(model, v.camera, v.frame, background=bg, backend=p["backend"])
+        gt = v.load_image_float()
+        mask = v.load_mask()
+        row = {"split": v.split, "view": v.view, "frame": v.frame, "psnr_full": psnr(r.rgb, gt),
+               "ssim_full": ssim(r.rgb, gt)}
+        if mask is not None:
+            row.update(psnr=masked_psnr(r.rgb, gt, mask), ssim=masked_ssim(r.rgb, gt, mask),
+                       mask_fraction=float(mask.mean()))
+        else:
+            row.update(psnr=float("nan"), ssim=float("nan"), mask_fraction=float("nan"))
+        row["lpips"] = (lp.score(r.rgb, gt, mask) if lp is not None else None)
+        row["clip"] = (clip.score(r.rgb, gt) if clip is not None else None)
+        for c in VIEW_COLUMNS:
+            cols[c].append(row[c])
+        if i in pick:
+            previews.append((f"{v.split}_{v.view:03d}_{v.frame:04d}", r.rgb, gt))
+
+    m = {"scene": scene.name, "split": p["split"], "num_views": len(views)}
+    for k in ("psnr", "ssim", "psnr_full", "ssim_full"):
+        m[k] = _mean(cols[k])
+    m["lpips"] = _mean(cols["lpips"]) if lp is not None else UNAVAILABLE
+    m["clip"] = _mean(cols["clip"]) if clip is not None else UNAVAILABLE
+
+    per_frame = None
+    tr_keys = ("epe", "delta_0.05", "delta_0.1")
+    gt_tracks = scene.load_gt_tracks()
+    if gt_tracks is None:
+        for k in tr_keys:
+            m[k] = m[k + "_vis"] = UNAVAILABLE
+        m["num_tracks"] = 0
+    else:
+        xyz, vis, _ids = gt_tracks
+        fg = model.canonical.fg.detach().cpu().numpy()
+        cand = fg >= float(p["track_fg_threshold"])
+        res = tracking_metrics(xyz, vis, model.means.detach().cpu().numpy(), candidates=cand)
+        for k in tr_keys:
+            m[k] = res.summary[f"{k}_all"]
+            m[k + "_vis"] = res.summary.get(f"{k}_vis", UNAVAILABLE)
+        m["num_tracks"] = res.summary["num_tracks"]
+        m["num_track_cells"] = res.summary["num_cells_all"]
+        per_frame = res.per_frame
+    m["definitions"] = DEFINITIONS
+    return Evaluation(json_ready(m), cols, per_frame, previews)

@@ -1,0 +1,112 @@
+"""Render a fitted :class:`~drops_core.dynamic.DynamicModel` from arbitrary cameras (OpenCV pinholes, world-to-camera
+4×4, metres), and read / render camera tables in the scene format (``cameras.parquet`` rows).
+
+A camera table needs the columns ``frame``, ``fx``, ``fy``, ``cx``, ``cy``, ``w2c`` (16 floats, row-major), ``width``,
+``height``; ``split`` and ``view`` are optional (default ``"render"`` and the row index); other columns are ignored.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from drops_core.cameras import Camera
+from drops_core.dynamic import DynamicModel
+from drops_core.errors import InputError
+
+CAMERA_COLUMNS = ("frame", "fx", "fy", "cx", "cy", "w2c", "width", "height")
+
+
+@dataclass
+class Render:
+    rgb: np.ndarray  # [H, W, 3] float32, composited over ``background`` (premultiplied + (1 - alpha) · bg)
+    alpha: np.ndarray  # [H, W] float32 in [0, 1]
+    depth: np.ndarray  # [H, W] float32, alpha-normalised expected camera z in metres (0 where alpha = 0)
+
+
+@dataclass(frozen=True)
+class CameraRow:
+    split: str
+    view: int
+    frame: int
+    camera: Camera
+
+    @property
+    def stem(self) -> str:
+        return f"{self.split}_{self.view:03d}_{self.frame:04d}"
+
+
+def render_model(model: DynamicModel, camera: Camera, frame: int, background=None, backend: str = "auto") -> Render:
+    """Render ``model`` posed at ``frame`` from ``camera``; ``background`` RGB in [0, 1] or None (black)."""
+    if not 0 <= frame < model.num_frames:
+        raise InputError(f"frame {frame} is outside the fitted model's frames 0..{model.num_frames - 1}")
+    g = model.gaussians_at(int(frame))
+    dev, dt = g.means.device, g.means.dtype
+    K = torch.as_tensor(camera.K, dtype=dt, device=dev)
+    w2c = torch.as_tensor(np.asarray(camera.w2c), dtype=dt, device=dev)
+    bg = None if background is None else torch.as_tensor(np.asarray(background, np.float64), dtype=dt, device=dev)
+    with torch.no_grad():
+        out = rasterize(g.means, g.quats, g.scales, g.opacities, g.colors, K, w2c, camera.width, camera.height,
+                        background=bg, backend=backend)
+    f = lambda t: t[0].detach().float().cpu().numpy()  # noqa: E731
+    return Render(rgb=np.clip(f(out.features), 0, 1), alpha=np.clip(f(out.alpha)[..., 0], 0, 1),
+                  depth=f(out.depth)[..., 0])
+
+
+def rasterize(*a, **kw):  # imported lazily so modules that only read cameras stay light
+    from drops_core.render import rasterize as _r
+
+    return _r(*a, **kw)
+
+
+def read_camera_table(path) -> list[CameraRow]:
+    """Scene-format camera rows (see the module docstring) → [CameraRow]."""
+    from drops_core.io import read_table
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"camera table not found: {path}")
+    rows = read_table(path).to_pylist()
+    if not rows:
+        raise InputError(f"camera table {path} has no rows")
+    missing = [c for c in CAMERA_COLUMNS if c not in rows[0]]
+    if missing:
+        raise InputError(f"camera table {path} lacks column(s) {', '.join(missing)} (needs {', '.join(CAMERA_COLUMNS)})")
+    out = []
+    for i, r in enumerate(rows):
+        w2c = np.asarray(r["w2c"], dtype=np.float64)
+        if w2c.size != 16:
+            raise InputError(f"camera table {path} row {i}: w2c has {w2c.size} values, expected 16 (row-major 4×4)")
+        cam = Camera(float(r["fx"]), float(r["fy"]), float(r["cx"]), float(r["cy"]), w2c.reshape(4, 4),
+                     int(r["width"]), int(r["height"]))
+        split = r.get("split") or "render"
+        view = r.get("view")
+        out.append(CameraRow(str(split), i if view is None else int(view), int(r["frame"]), cam))
+    return out
+
+
+def straight_rgba(r: Render) -> np.ndarray:
+    """[H, W, 4] float32 straight (un-premultiplied) RGBA from a render made with a black background."""
+    a = r.alpha[..., None]
+    rgb = np.where(a > 1e-6, r.rgb / np.maximum(a, 1e-6), 0.0)
+    return np.concatenate([np.clip(rgb, 0, 1), a], -1).astype(np.float32)
+
+
+def render_camera_rows(model: DynamicModel, rows: list[CameraRow], out_dir, backend: str = "auto",
+                       progress=None) -> list[Path]:
+    """One RGBA PNG ``<split>_<view:03d>_<frame:04d>.png`` per row (straight alpha = rendered alpha) and the float32
+    depth EXR ``<stem>_depth.exr`` beside it. Returns the PNG paths."""
+    from drops_core.io import write_exr, write_png
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    it = rows if progress is None else progress(rows, total=len(rows), desc="render")
+    for row in it:
+        r = render_model(model, row.camera, row.frame, background=None, backend=backend)
+        written.append(write_png(out_dir / f"{row.stem}.png", straight_rgba(r)))
+        write_exr(out_dir / f"{row.stem}_depth.exr", r.depth.astype(np.float32))
+    return written

@@ -1,0 +1,100 @@
+"""PSNR / SSIM (and masked variants) against scikit-image and hand-computed toys."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from skimage.metrics import peak_signal_noise_ratio, structural_similarity
+
+from drops_core.metrics.image import SSIM_RADIUS, masked_psnr, masked_ssim, psnr, ssim, ssim_map
+
+
+@pytest.fixture
+def pair():
+    rng = np.random.default_rng(0)
+    gt = rng.random((37, 41, 3))
+    pred = np.clip(gt + 0.1 * rng.standard_normal(gt.shape), 0, 1)
+    return pred, gt
+
+
+def _sk_ssim(pred, gt, full=False):
+    return structural_similarity(gt, pred, gaussian_weights=True, sigma=1.5, use_sample_covariance=False,
+                                 data_range=1.0, channel_axis=-1, full=full)
+
+
+def test_psnr_matches_skimage(pair):
+    pred, gt = pair
+    assert psnr(pred, gt) == pytest.approx(peak_signal_noise_ratio(gt, pred, data_range=1.0), abs=1e-9)
+
+
+def test_psnr_hand_computed():
+    gt = np.zeros((4, 4, 3))
+    pred = np.full((4, 4, 3), 0.1)  # MSE = 0.01 → 20 dB
+    assert psnr(pred, gt) == pytest.approx(20.0)
+    assert psnr(gt, gt) == math.inf
+
+
+def test_masked_psnr_uses_only_mask_pixels():
+    gt = np.zeros((4, 4, 3))
+    pred = np.zeros((4, 4, 3))
+    pred[:2] = 0.1  # error only in the top half
+    pred[2:] = 0.5
+    mask = np.zeros((4, 4), bool)
+    mask[:2] = True
+    assert masked_psnr(pred, gt, mask) == pytest.approx(20.0)
+    # all-ones mask = plain PSNR; empty mask = nan
+    assert masked_psnr(pred, gt, np.ones((4, 4), bool)) == pytest.approx(psnr(pred, gt))
+    assert math.isnan(masked_psnr(pred, gt, np.zeros((4, 4), bool)))
+
+
+def test_masked_psnr_matches_skimage_on_mask_pixels(pair):
+    pred, gt = pair
+    mask = np.zeros(gt.shape[:2], bool)
+    mask[5:20, 8:30] = True
+    ref = peak_signal_noise_ratio(gt[mask], pred[mask], data_range=1.0)
+    assert masked_psnr(pred, gt, mask) == pytest.approx(ref, abs=1e-9)
+
+
+def test_ssim_matches_skimage(pair):
+    pred, gt = pair
+    assert ssim(pred, gt) == pytest.approx(_sk_ssim(pred, gt), abs=1e-9)
+    g = gt[..., 0]  # single channel
+    assert ssim(pred[..., 0], g) == pytest.approx(structural_similarity(
+        g, pred[..., 0], gaussian_weights=True, sigma=1.5, use_sample_covariance=False, data_range=1.0), abs=1e-9)
+
+
+def test_ssim_map_is_skimage_map_cropped(pair):
+    pred, gt = pair
+    _, S = _sk_ssim(pred, gt, full=True)
+    r = SSIM_RADIUS
+    np.testing.assert_allclose(ssim_map(pred, gt), S[r:-r, r:-r], atol=1e-9)
+
+
+def test_masked_ssim_is_mean_of_map_over_mask(pair):
+    pred, gt = pair
+    _, S = _sk_ssim(pred, gt, full=True)
+    mask = np.zeros(gt.shape[:2], bool)
+    mask[10:25, 3:35] = True
+    r = SSIM_RADIUS
+    valid = np.zeros_like(mask)
+    valid[r:-r, r:-r] = True
+    assert masked_ssim(pred, gt, mask) == pytest.approx(S[mask & valid].mean(), abs=1e-9)
+    assert masked_ssim(pred, gt, np.ones_like(mask)) == pytest.approx(ssim(pred, gt), abs=1e-12)
+
+
+def test_ssim_toys():
+    x = np.random.default_rng(1).random((16, 16, 3))
+    assert ssim(x, x) == pytest.approx(1.0)
+    # constant images a, b: SSIM = (2ab + C1) / (a² + b² + C1) (variances 0 → contrast term 1)
+    a, b, c1 = 0.2, 0.6, 0.01 ** 2
+    assert ssim(np.full((16, 16), a), np.full((16, 16), b)) == pytest.approx((2 * a * b + c1) / (a * a + b * b + c1))
+    with pytest.raises(ValueError):
+        ssim(np.zeros((8, 8)), np.zeros((8, 8)))
+
+
+def test_accepts_torch_tensors(pair):
+    torch = pytest.importorskip("torch")
+    pred, gt = pair
+    assert psnr(torch.from_numpy(pred).float(), torch.from_numpy(gt).float()) == pytest.approx(psnr(pred, gt), abs=1e-4)
