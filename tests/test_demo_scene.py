@@ -94,6 +94,14 @@ def test_demo_validates(demo128):
     assert {"format", "version", "name", "fps", "units", "num_frames", "background"} <= set(meta)
 
 
+def test_object_stays_inside_every_image(demo128):
+    for v in load_scene(demo128).views:
+        mask = v.load_mask()
+        assert mask.sum() > 200, (v.split, v.frame, v.view)
+        assert not (mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any()), \
+            (v.split, v.frame, v.view)
+
+
 def test_depth_backprojects_onto_gt_surface(demo128):
     scene = load_scene(demo128)
     poses = demo_part_poses(0, scene.num_frames)

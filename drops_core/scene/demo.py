@@ -29,7 +29,7 @@ from drops_core.scene.format import write_scene
 
 FPS = 30.0
 FOV_DEG = 36.0                 # horizontal = vertical field of view (square images)
-CAMERA_DISTANCE = 2.3          # metres from the look-at target
+CAMERA_DISTANCE = 2.1          # metres to the look-at target; the bounding sphere (r ≤ 0.57 m) stays in frame
 TARGET = np.zeros(3)           # look-at point (torso centre at rest)
 VIDEO_ARC_DEG = (-20.0, 90.0)  # video camera azimuth from start to end (0° = in front of the creature, +x)
 VIDEO_ELEVATION_DEG = 15.0
