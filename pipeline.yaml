@@ -13,4 +13,40 @@ profiles:
     device: auto
     params: {}
 
-stages: {}
+stages:
+  cameras:
+    module: stages.cameras
+    description: intrinsics and poses of the pre-scan and video images (scene, or pycolmap SfM)
+    code: [drops_core/preprocess/sfm.py, drops_core/preprocess/metrics.py]
+    needs: []
+    params: {provider: auto, upsample: 1, threads: 2, max_features: 4096, scale_from: depth, scale: null,
+             align_to_scene: false}
+    outs: [cameras.parquet]
+    publish: []
+  masks:
+    module: stages.masks
+    description: foreground masks, pre-scan and video (scene, flow propagation + GrabCut, or SAM2)
+    code: [drops_core/preprocess/masks.py, drops_core/preprocess/flow.py, drops_core/preprocess/adapters.py]
+    needs: []
+    params: {provider: auto, splits: [prescan, video], first_box: null, flow_method: dis, refine: true,
+             sam2_checkpoint: null, sam2_config: null}
+    outs: [masks.parquet]
+    publish: []
+  depth:
+    module: stages.depth
+    description: metric video depth (scene, SGBM stereo, FoundationStereo, or none)
+    code: [drops_core/preprocess/depth.py, drops_core/preprocess/adapters.py]
+    needs: []
+    params: {provider: auto, max_disparity: 64, checkpoint: null}
+    outs: [depth.parquet]
+    publish: []
+  tracks:
+    module: stages.tracks
+    description: 2D tracks of K frame-0 foreground queries through the video (opencv flow, learned, or oracle)
+    code: [drops_core/preprocess/tracks.py, drops_core/preprocess/flow.py, drops_core/preprocess/adapters.py,
+           drops_core/preprocess/metrics.py]
+    needs: [masks]
+    params: {provider: opencv, num_queries: 1024, seed: 0, flow_method: dis, fb_abs: 1.0, fb_rel: 0.05,
+             refind: true, use_masks: true, checkpoint: null}
+    outs: [tracks.parquet, queries.parquet]
+    publish: []

@@ -1,0 +1,1 @@
+"""Stage modules: each has ``run(ctx)``, declared in pipeline.yaml (see docs/stage-interface.md)."""

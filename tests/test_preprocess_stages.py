@@ -1,0 +1,72 @@
+"""The preprocessing stages through the Runner on a tiny demo scene: artifact layout, schemas and providers."""
+
+import numpy as np
+import pyarrow as pa
+import pytest
+
+from drops_core.errors import MissingCheckpointError
+from drops_core.io import read_table
+from drops_core.pipeline.config import load_pipeline
+from drops_core.pipeline.runner import Runner
+from drops_core.pipeline.store import ArtifactStore
+from drops_core.scene.format import load_scene
+from drops_core.upstream import read_cameras, read_depth, read_masks, read_tracks
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    from drops_core.scene.demo import generate_demo
+
+    root = tmp_path_factory.mktemp("scene") / "tiny"
+    generate_demo(root, res=64, frames=6, prescan_views=12)
+    return load_scene(root, validate=False)
+
+
+def _runner(tiny, tmp_path, sets=()):
+    cfg = load_pipeline(overrides=list(sets))
+    return Runner(cfg, tiny, ArtifactStore(tmp_path / "store"), show_progress=False)
+
+
+def test_default_preprocessing_stages(tiny, tmp_path, monkeypatch):
+    monkeypatch.setenv("DROPS_OUTPUTS", str(tmp_path / "out"))
+    r = _runner(tiny, tmp_path, ["masks.provider=flow", "tracks.num_queries=64"])
+    r.run(until="tracks")
+    r.run(until="depth")
+    r.run(until="cameras")
+    st = {s.stage: s for s in r.status()}
+    assert st["tracks"].info["provider"] == "opencv" and st["tracks"].info["oracle"] is False
+    assert st["masks"].info["video_provider"].startswith("flow")
+    assert st["depth"].info["provider"] == "scene" and st["cameras"].info["similarity"] == "fixed"
+    tab = read_table(r.artifact("tracks") / "tracks.parquet")
+    assert tab.schema.field("query").type == pa.int32() and tab.schema.field("frame").type == pa.int32()
+    assert tab.schema.field("x").type == pa.float32() and tab.schema.field("visible").type == pa.bool_()
+    assert tab.schema.field("confidence").type == pa.float32()
+    tr = read_tracks(r.artifact("tracks"), tiny.num_frames)
+    assert tr.xy.shape == (6, len(tr.ids), 2) and 0 < len(tr.ids) <= 64
+    assert np.allclose(tr.xy[0], tr.queries)
+    m = read_masks(r.artifact("masks"), split="video")
+    assert len(m) == 6 and all(v.shape == (64, 64) for v in m.values())
+    gt0 = tiny.video_frame(5).load_mask()
+    inter = ((m[("video", 5, 0)] > 0.5) & gt0).sum()
+    assert inter / ((m[("video", 5, 0)] > 0.5) | gt0).sum() > 0.7
+    assert len(read_depth(r.artifact("depth"))) == 6
+    cams = read_cameras(r.artifact("cameras"))
+    assert ("video", 0, 0) in cams and ("prescan", 0, 0) in cams
+
+
+def test_oracle_and_none_providers_are_recorded(tiny, tmp_path, monkeypatch):
+    monkeypatch.setenv("DROPS_OUTPUTS", str(tmp_path / "out"))
+    r = _runner(tiny, tmp_path, ["tracks.provider=oracle", "depth.provider=none"])
+    r.run(until="tracks")
+    r.run(until="depth")
+    st = {s.stage: s for s in r.status()}
+    assert st["tracks"].info["oracle"] is True and st["tracks"].info["provider"] == "oracle"
+    assert st["depth"].info["provider"] == "none" and st["depth"].info["depth_losses"] == "disabled"
+    assert read_depth(r.artifact("depth")) == {}
+
+
+def test_adapter_stage_without_checkpoint(tiny, tmp_path, monkeypatch):
+    monkeypatch.setenv("DROPS_OUTPUTS", str(tmp_path / "out"))
+    r = _runner(tiny, tmp_path, ["tracks.provider=cotracker", f"tracks.checkpoint={tmp_path}/cotracker.pth"])
+    with pytest.raises(MissingCheckpointError, match="cotracker.pth"):
+        r.run(until="tracks")
