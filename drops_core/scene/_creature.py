@@ -13,8 +13,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import pybullet as p
 import trimesh
+
+from drops_core.scene._pybullet import p
 
 
 @dataclass(frozen=True)

@@ -13,10 +13,31 @@ Conventions (measured, see tests/test_demo_scene.py for the check by back-projec
 
 from __future__ import annotations
 
+import os
+import sys
+
 import numpy as np
-import pybullet as p
 
 from drops_core.cameras import Camera
+
+
+def _import_pybullet_quietly():
+    """Import pybullet without its "pybullet build time: ..." banner (printed by C code to fd 1)."""
+    if "pybullet" in sys.modules:
+        return sys.modules["pybullet"]
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), 1)
+            import pybullet
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+    return pybullet
+
+
+p = _import_pybullet_quietly()  # the pybullet module; import it from here (`from ..._pybullet import p`)
 
 # OpenCV camera axes (x right, y down, z forward) → OpenGL eye axes (x right, y up, z backward).
 _CV_TO_GL = np.diag([1.0, -1.0, -1.0, 1.0])

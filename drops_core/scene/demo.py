@@ -16,7 +16,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import pybullet as p
 import trimesh
 from tqdm import tqdm
 
@@ -24,7 +23,7 @@ from drops_core.cameras import Camera, look_at, project
 from drops_core.errors import InputError
 from drops_core.io import write_exr, write_png
 from drops_core.scene._creature import PARTS, Creature, Motion, transform
-from drops_core.scene._pybullet import TinyRenderer, segmentation_body
+from drops_core.scene._pybullet import TinyRenderer, p, segmentation_body
 from drops_core.scene.format import write_scene
 
 FPS = 30.0
