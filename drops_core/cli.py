@@ -187,6 +187,88 @@ def prepare_demo(out, res, frames, background, seed):
     click.echo(f"wrote {path}")
 
 
+# -- evaluation outputs: render / export / bench (issue 7) -----------------------------------------------------------
+def _fitted_model_dir(r, seq) -> Path:
+    """The cached dmp_fit artifact of runner ``r``, or a clear error telling how to make it."""
+    from drops_core.errors import MissingArtifactError
+
+    if "dmp_fit" not in r.config.stages:
+        raise MissingArtifactError(f"{r.config.path} has no 'dmp_fit' stage, so there is no fitted model to use")
+    if not r.store.is_complete(r.scene.name, "dmp_fit", r.key("dmp_fit")):
+        raise MissingArtifactError(f"no fitted model for scene '{r.scene.name}' with the current params/code "
+                                   f"(profile {r.config.profile}): run `drops run {seq}` first")
+    return r.artifact("dmp_fit")
+
+
+@cli.command("render")
+@click.argument("seq")
+@click.option("--cameras", "cameras_path", required=True, type=click.Path(dir_okay=False),
+              help="Parquet of scene-format camera rows (frame, fx, fy, cx, cy, w2c, width, height[, split, view]).")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
+@_pipeline_options
+def render_cmd(seq, cameras_path, out_dir, profile, overrides, pipeline_path):
+    """Render arbitrary cameras with the fitted model of SEQ: <split>_<view:03d>_<frame:04d>.png (RGBA, alpha =
+    rendered alpha) and <same>_depth.exr (float32 camera z, metres) per row."""
+    from drops_core.dynamic import DynamicModel
+    from drops_core.novel_view import read_camera_table, render_camera_rows
+    from drops_core.pipeline.runner import resolve_device
+
+    r = _runner(seq, profile, overrides, pipeline_path)
+    model = DynamicModel.load(_fitted_model_dir(r, seq), device=resolve_device(r.config.device))
+    rows = read_camera_table(cameras_path)
+    written = render_camera_rows(model, rows, out_dir)
+    click.echo(f"rendered {len(written)} camera(s) into {out_dir}/")
+
+
+@cli.command("export")
+@click.argument("seq")
+@click.option("--out", "out_dir", default=None, type=click.Path(file_okay=False),
+              help="Output folder (default outputs/<scene name>/).")
+@click.option("--per-frame-ply", is_flag=True, default=None, help="Also write frames/frame_<t>.ply.")
+@_pipeline_options
+def export_cmd(seq, out_dir, per_frame_ply, profile, overrides, pipeline_path):
+    """Export the fitted model of SEQ: canonical.ply, trajectories.parquet, orbit.mp4, tracks.png/.mp4,
+    metrics.json (from the cached evaluate artifact, if any) and a self-contained report.html."""
+    from drops_core.dynamic import DynamicModel
+    from drops_core.export import export_all
+    from drops_core.pipeline.runner import outputs_root, resolve_device
+
+    r = _runner(seq, profile, overrides, pipeline_path)
+    dmp = _fitted_model_dir(r, seq)
+    device = resolve_device(r.config.device)
+    model = DynamicModel.load(dmp, device=device)
+    params = dict(r.config.stages["export"].params) if "export" in r.config.stages else {}
+    if per_frame_ply is not None:
+        params["per_frame_ply"] = per_frame_ply
+    ev = None
+    if "evaluate" in r.config.stages and r.store.is_complete(r.scene.name, "evaluate", r.key("evaluate")):
+        ev = r.artifact("evaluate")
+    else:
+        log.warning("no cached evaluate artifact for '%s': the report has no metrics (run `drops run %s`)",
+                    r.scene.name, seq)
+    out = Path(out_dir) if out_dir else outputs_root() / r.scene.name
+    written = export_all(model, r.scene, out, params, eval_dir=ev, dmp_dir=dmp, log=log)
+    click.echo(f"wrote {len(written)} file(s) into {out}/ (open {out / 'report.html'})")
+
+
+@cli.command("bench")
+@click.argument("suite_path", metavar="SUITE.yaml", type=click.Path(dir_okay=False))
+@click.option("--out", "out_dir", default=None, type=click.Path(file_okay=False),
+              help="Output folder (default outputs/bench/<suite name>/).")
+def bench_cmd(suite_path, out_dir):
+    """Run scenes x variants of SUITE.yaml (cached runs are reused) and write results.parquet + results.md."""
+    from drops_core.bench import default_out_dir, load_suite, run_suite, write_results
+
+    suite = load_suite(suite_path)
+    rows = run_suite(suite, log=log)
+    pq, md = write_results(rows, Path(out_dir) if out_dir else default_out_dir(suite), suite.name)
+    click.echo(md.read_text())
+    failed = sum(1 for r in rows if r.get("error"))
+    click.echo(f"{len(rows)} run(s), {failed} failed; wrote {pq} and {md}")
+    if failed:
+        sys.exit(1)
+
+
 def main(argv=None):  # console-script entry point
     """``--debug`` may stand anywhere on the command line."""
     global _DEBUG

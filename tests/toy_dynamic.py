@@ -4,6 +4,7 @@ rotation about z), and a scene-format folder whose images are that model's own r
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -76,3 +77,65 @@ def make_toy_scene(root, model: DynamicModel, size=40, name="toy", test_views=2,
                 gt["visible"].append(bool((t + k) % 3))
     write_scene(root, name=name, fps=10.0, num_frames=T, background=list(BG), rows=rows, gt_tracks=gt)
     return root
+
+
+STUB_DMP_FIT = '''
+"""Stub dmp_fit for tests: the toy model itself (plus an optional constant offset to make a worse variant)."""
+import torch
+from toy_dynamic import toy_model
+from drops_core.io import write_table
+
+def run(ctx):
+    m = toy_model(frames=ctx.scene.num_frames)
+    m.means = m.means + torch.tensor([float(ctx.params["offset"]), 0.0, 0.0])
+    m.save(ctx.out)
+    write_table(ctx.out / "losses.parquet", {"iteration": [0, 1, 2], "rgb": [1.0, 0.5, 0.2], "track": [2.0, 1.0, 0.9]})
+    ctx.record(provider="stub")
+'''
+
+PIPELINE_YAML = '''
+version: 1
+profiles:
+  cpu: {device: cpu, params: {}}
+stages:
+  dmp_fit: {module: toy_stub_stages.dmp_fit, needs: [], params: {offset: 0.0},
+            outs: [canonical_gaussians.parquet, trajectories.parquet]}
+  evaluate:
+    module: stages.evaluate
+    code: [../../drops_core/metrics/*.py]
+    needs: [dmp_fit]
+    params: {split: test, lpips_checkpoint: null, clip_checkpoint: null, track_fg_threshold: 0.5, num_previews: 3,
+             backend: auto}
+    outs: [metrics.json, per_view.parquet, per_frame_tracking.parquet]
+    publish: []
+  export:
+    module: stages.export
+    needs: [dmp_fit, evaluate]
+    params: {per_frame_ply: true, orbit_frames: 8, fps: null, num_tracks: 30, track_upscale: 2, track_tail: null,
+             num_previews: 3, backend: auto}
+    outs: [canonical.ply, trajectories.parquet, orbit.mp4, tracks.png, tracks.mp4, metrics.json, report.html]
+    publish: [canonical.ply, trajectories.parquet, frames, orbit.mp4, tracks.png, tracks.mp4, metrics.json,
+              report.html]
+'''
+
+
+def make_toy_project(root, monkeypatch):
+    """A pipeline (stub dmp_fit → the real evaluate and export stages) on the toy scene, artifacts and outputs
+    under ``root``. Returns (pipeline.yaml path, scene folder)."""
+    import sys
+
+    root = Path(root)
+    pkg = root / "proj" / "toy_stub_stages"
+    pkg.mkdir(parents=True, exist_ok=True)
+    (pkg / "__init__.py").write_text("")
+    (pkg / "dmp_fit.py").write_text(STUB_DMP_FIT)
+    (root / "proj" / "pipeline.yaml").write_text(PIPELINE_YAML)
+    monkeypatch.syspath_prepend(str(root / "proj"))
+    for m in [k for k in sys.modules if k.startswith("toy_stub_stages")]:
+        del sys.modules[m]
+    monkeypatch.setenv("DROPS_ARTIFACTS", str(root / "artifacts"))
+    monkeypatch.setenv("DROPS_OUTPUTS", str(root / "outputs"))
+    scene = root / "scenes" / "toy"
+    if not (scene / "scene.json").is_file():
+        make_toy_scene(scene, toy_model())
+    return root / "proj" / "pipeline.yaml", scene

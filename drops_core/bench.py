@@ -1,0 +1,208 @@
+"""Benchmarks: run scenes × variants through the Runner (cached runs reuse their artifacts), collect each run's
+evaluate ``metrics.json`` and write ``results.parquet`` and ``results.md`` (the paper's table layout).
+
+Suite YAML::
+
+    name: ablations            # optional, default: the file's stem
+    profile: cpu               # params profile of pipeline.yaml
+    pipeline: null             # optional pipeline.yaml (relative to the suite file)
+    until: evaluate            # the stage whose artifact holds metrics.json
+    scenes: [demo]
+    variants:                  # name: --set overrides (list of "STAGE.PARAM=VALUE", or a mapping)
+      ours: []
+      w/o DMP, w/ MLP: [dmp_fit.motion=mlp]
+
+``time_s`` of a run is the compute time of its stages as recorded in their manifests (what the run cost, even when
+this invocation reused it from the cache); ``wall_s`` is this invocation's wall-clock time.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import pyarrow as pa
+import yaml
+
+from drops_core.errors import DropsError, InputError
+
+METRICS = ("psnr", "ssim", "lpips", "clip", "epe", "delta_0.05", "delta_0.1")
+EXTRA_METRICS = ("psnr_full", "ssim_full", "epe_vis", "delta_0.05_vis", "delta_0.1_vis")
+HEADERS = {"psnr": "PSNR ↑", "ssim": "SSIM ↑", "lpips": "LPIPS ↓", "clip": "CLIP ↑", "epe": "EPE ↓",
+           "delta_0.05": "δ0.05 ↑", "delta_0.1": "δ0.1 ↑"}
+LOWER_IS_BETTER = {"lpips", "epe"}
+
+RESULT_SCHEMA = pa.schema([("suite", pa.string()), ("scene", pa.string()), ("variant", pa.string()),
+                           ("overrides", pa.string()), ("profile", pa.string())]
+                          + [(m, pa.float64()) for m in METRICS + EXTRA_METRICS]
+                          + [("time_s", pa.float64()), ("wall_s", pa.float64()), ("stages_ran", pa.int32()),
+                             ("evaluate_artifact", pa.string()), ("error", pa.string())])
+
+
+@dataclass
+class Suite:
+    name: str
+    scenes: list[str]
+    variants: dict[str, list[str]]
+    profile: str = "cpu"
+    pipeline: Path | None = None
+    until: str = "evaluate"
+
+
+def _overrides(name, v) -> list[str]:
+    if v is None:
+        return []
+    if isinstance(v, dict):
+        return [f"{k}={json.dumps(x) if not isinstance(x, str) else x}" for k, x in v.items()]
+    if isinstance(v, str):
+        v = [v]
+    if not isinstance(v, list):
+        raise InputError(f"variant '{name}': expected a list of STAGE.PARAM=VALUE overrides, got {v!r}")
+    out = []
+    for s in v:
+        s = str(s).strip()
+        s = s[len("--set"):].strip() if s.startswith("--set") else s
+        out.append(s)
+    return out
+
+
+def load_suite(path) -> Suite:
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"bench suite not found: {path}")
+    try:
+        d = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise InputError(f"bench suite {path} is not valid YAML: {e}") from e
+    scenes = d.get("scenes")
+    if not scenes or not isinstance(scenes, list):
+        raise InputError(f"bench suite {path}: 'scenes' must be a non-empty list")
+    variants = d.get("variants") or {"default": []}
+    if not isinstance(variants, dict):
+        raise InputError(f"bench suite {path}: 'variants' must be a mapping name -> overrides")
+    pipe = d.get("pipeline")
+    return Suite(name=str(d.get("name") or path.stem), scenes=[str(s) for s in scenes],
+                 variants={str(k): _overrides(k, v) for k, v in variants.items()},
+                 profile=str(d.get("profile", "cpu")),
+                 pipeline=None if pipe is None else (path.parent / pipe).resolve(),
+                 until=str(d.get("until", "evaluate")))
+
+
+def _num(v):
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) else None
+
+
+def run_one(scene: str, variant: str, overrides: list[str], suite: Suite, store=None, show_progress=False,
+            log=None) -> dict:
+    """Run one scene × variant up to ``suite.until``; returns a results row (errors are recorded, not raised)."""
+    from drops_core.pipeline import Runner, load_pipeline
+
+    row = {"suite": suite.name, "scene": scene, "variant": variant, "overrides": " ".join(overrides),
+           "profile": suite.profile, "error": None, "evaluate_artifact": None, "stages_ran": 0}
+    t0 = time.time()
+    try:
+        cfg = load_pipeline(suite.pipeline, profile=suite.profile, overrides=overrides)
+        r = Runner(cfg, scene, store=store, show_progress=show_progress)
+        summary = r.run(until=suite.until)
+        row["stages_ran"] = sum(1 for v in summary.values() if not v["cached"])
+        seconds = 0.0
+        for name in summary:
+            m = r.store.read_manifest(r.artifact(name)) or {}
+            seconds += float(m.get("seconds", 0.0))
+        row["time_s"] = seconds
+        art = r.artifact(suite.until)
+        row["evaluate_artifact"] = str(art)
+        mpath = art / "metrics.json"
+        if not mpath.is_file():
+            raise DropsError(f"stage '{suite.until}' wrote no metrics.json ({art})")
+        metrics = json.loads(mpath.read_text())
+        for k in METRICS + EXTRA_METRICS:
+            row[k] = _num(metrics.get(k))
+    except DropsError as e:
+        row["error"] = str(e)
+        if log:
+            log.error("bench %s / %s failed: %s", scene, variant, e)
+    row["wall_s"] = time.time() - t0
+    return row
+
+
+def run_suite(suite: Suite, store=None, show_progress=False, log=None) -> list[dict]:
+    rows = []
+    for scene in suite.scenes:
+        for variant, ov in suite.variants.items():
+            if log:
+                log.info("bench %s: scene %s, variant %s %s", suite.name, scene, variant, ov)
+            rows.append(run_one(scene, variant, ov, suite, store, show_progress, log))
+    return rows
+
+
+def _cell(v, k=None):
+    if v is None:
+        return "n/a"
+    return f"{v:.2f}" if k == "psnr" else (f"{v:.1f}" if k == "time_s" else f"{v:.3f}")
+
+
+def _table(rows: list[dict], label_key: str = "variant") -> list[str]:
+    cols = list(METRICS) + ["time_s"]
+    best = {}
+    for k in METRICS:
+        vals = [r.get(k) for r in rows if r.get(k) is not None]
+        if len(vals) >= 2:
+            best[k] = min(vals) if k in LOWER_IS_BETTER else max(vals)
+    out = ["| Method | " + " | ".join(HEADERS.get(c, "time (s)") for c in cols) + " |",
+           "|" + "---|" * (len(cols) + 1)]
+    for r in rows:
+        cells = []
+        for c in cols:
+            s = _cell(r.get(c), c)
+            if c in best and r.get(c) == best[c]:
+                s = f"**{s}**"
+            cells.append(s)
+        name = r[label_key] + (" (failed)" if r.get("error") else "")
+        out.append(f"| {name} | " + " | ".join(cells) + " |")
+    return out
+
+
+def results_markdown(rows: list[dict], suite_name: str) -> str:
+    lines = [f"# Bench: {suite_name}", "",
+             "PSNR/SSIM/LPIPS masked with GT masks (foreground), CLIP on full images; EPE in metres and δ over all "
+             "frames (occluded included). n/a = not computed (no checkpoint / no GT). time = stage compute seconds.",
+             ""]
+    scenes = list(dict.fromkeys(r["scene"] for r in rows))
+    for s in scenes:
+        lines += [f"## {s}", ""] + _table([r for r in rows if r["scene"] == s]) + [""]
+    if len(scenes) > 1:
+        mean_rows = []
+        for v in dict.fromkeys(r["variant"] for r in rows):
+            rs = [r for r in rows if r["variant"] == v]
+            m = {"variant": v, "error": any(r.get("error") for r in rs) or None}
+            for k in list(METRICS) + ["time_s"]:
+                vals = [r.get(k) for r in rs]
+                m[k] = None if any(x is None for x in vals) else sum(vals) / len(vals)
+            mean_rows.append(m)
+        lines += ["## Mean over scenes", ""] + _table(mean_rows) + [""]
+    errs = [r for r in rows if r.get("error")]
+    if errs:
+        lines += ["## Failures", ""] + [f"- {r['scene']} / {r['variant']}: {r['error']}" for r in errs] + [""]
+    return "\n".join(lines)
+
+
+def write_results(rows: list[dict], out_dir, suite_name: str) -> tuple[Path, Path]:
+    from drops_core.io import write_table
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cols = {f.name: [r.get(f.name) for r in rows] for f in RESULT_SCHEMA}
+    pq = write_table(out / "results.parquet", cols, RESULT_SCHEMA)
+    md = out / "results.md"
+    md.write_text(results_markdown(rows, suite_name))
+    return pq, md
+
+
+def default_out_dir(suite: Suite) -> Path:
+    from drops_core.pipeline.runner import outputs_root
+
+    return outputs_root() / "bench" / suite.name

@@ -1,0 +1,119 @@
+"""Exports of a fitted model: ``canonical.ply`` (3DGS PLY), ``trajectories.parquet``, optional per-frame PLYs
+(``frames/frame_<t:04d>.ply``), ``orbit.mp4`` (360° around the object while time advances), ``tracks.png`` /
+``tracks.mp4`` (coloured 3D trajectories over a novel view), ``metrics.json`` and ``report.html``.
+
+Shared by the ``export`` stage and ``drops export``. ``eval_dir`` (an evaluate artifact) provides metrics.json and
+the test-view previews; ``dmp_dir`` (a dmp_fit artifact) the loss curves (``loss_curves.png`` or ``losses.parquet``).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from drops_core.dynamic import DynamicModel, write_trajectories
+
+DEFAULTS = {"per_frame_ply": False, "orbit_frames": None, "fps": None, "num_tracks": 200, "track_upscale": 1,
+            "track_tail": None, "num_previews": 6, "backend": "auto"}
+
+FILES = ("canonical.ply", "trajectories.parquet", "orbit.mp4", "tracks.png", "tracks.mp4", "metrics.json",
+         "report.html")
+
+
+def _previews_from_eval(eval_dir: Path):
+    from drops_core.io import read_image
+
+    out = []
+    for p in sorted((eval_dir / "previews").glob("*_render.png")):
+        gt = p.with_name(p.name.replace("_render.png", "_gt.png"))
+        if gt.is_file():
+            out.append((p.name[: -len("_render.png")], read_image(p) / 255.0, read_image(gt) / 255.0))
+    return out
+
+
+def _render_previews(model, scene, num, backend):
+    from drops_core.novel_view import render_model
+
+    views = [v for v in scene.split("test") if v.frame < model.num_frames]
+    if not views:
+        return []
+    pick = np.unique(np.linspace(0, len(views) - 1, min(num, len(views))).round().astype(int))
+    bg = scene.background or (0.0, 0.0, 0.0)
+    return [(f"{views[i].split}_{views[i].view:03d}_{views[i].frame:04d}",
+             render_model(model, views[i].camera, views[i].frame, background=bg, backend=backend).rgb,
+             views[i].load_image_float()) for i in pick]
+
+
+def _loss_curve(dmp_dir: Path | None):
+    from drops_core.viz.report import file_data_uri, loss_curve_png
+
+    if dmp_dir is None:
+        return None
+    if (dmp_dir / "loss_curves.png").is_file():
+        return file_data_uri(dmp_dir / "loss_curves.png")
+    if (dmp_dir / "losses.parquet").is_file():
+        from drops_core.io import read_table
+
+        t = read_table(dmp_dir / "losses.parquet").to_pydict()
+        if "iteration" in t and len(t) > 1:
+            return loss_curve_png(t)
+    return None
+
+
+def track_camera(model, scene):
+    """The novel view of the track visualisation: the first test camera, else an orbit camera at 45°."""
+    from drops_core.viz.orbit import object_centre, orbit_cameras, reference_cameras
+
+    test = scene.split("test")
+    if test:
+        return test[0].camera
+    return orbit_cameras(reference_cameras(scene), object_centre(model), 8)[1]
+
+
+def export_all(model: DynamicModel, scene, out_dir, params: dict | None = None, eval_dir=None, dmp_dir=None,
+               progress=None, log=None) -> list[Path]:
+    """Write every export into ``out_dir``; returns the paths written."""
+    from drops_core.viz.orbit import render_orbit
+    from drops_core.viz.report import write_report
+    from drops_core.viz.tracks_viz import track_visualisation
+    from drops_core.viz.video import write_mp4
+    from drops_core.io import write_png
+
+    p = dict(DEFAULTS, **(params or {}))
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    eval_dir = None if eval_dir is None else Path(eval_dir)
+    dmp_dir = None if dmp_dir is None else Path(dmp_dir)
+    written = [model.canonical.save_ply(out / "canonical.ply"),
+               write_trajectories(out / "trajectories.parquet", model.means, model.quats)]
+    if p["per_frame_ply"]:
+        for t in range(model.num_frames):
+            written.append(model.gaussians_at(t).save_ply(out / "frames" / f"frame_{t:04d}.ply"))
+    fps = float(p["fps"] or scene.fps)
+    bg = scene.background or (1.0, 1.0, 1.0)
+    written.append(write_mp4(out / "orbit.mp4", render_orbit(model, scene, p["orbit_frames"], bg, p["backend"],
+                                                             progress), fps=fps))
+    still, frames = track_visualisation(model, track_camera(model, scene), int(p["num_tracks"]), bg, p["backend"],
+                                        p["track_tail"], int(p["track_upscale"]), progress)
+    written.append(write_png(out / "tracks.png", still))
+    written.append(write_mp4(out / "tracks.mp4", frames, fps=fps))
+
+    metrics = None
+    if eval_dir is not None and (eval_dir / "metrics.json").is_file():
+        shutil.copy2(eval_dir / "metrics.json", out / "metrics.json")
+        metrics = json.loads((out / "metrics.json").read_text())
+        previews = _previews_from_eval(eval_dir)
+    else:
+        (out / "metrics.json").write_text(json.dumps({"scene": scene.name, "evaluated": False}, indent=2) + "\n")
+        previews = _render_previews(model, scene, int(p["num_previews"]), p["backend"])
+    written.append(out / "metrics.json")
+    if log and metrics is None:
+        log.warning("export: no evaluate artifact; metrics.json says evaluated=false")
+    info = {"scene": scene.name, "gaussians": len(model.canonical), "frames": model.num_frames}
+    written.append(write_report(out / "report.html", f"drops: {scene.name}", metrics, previews,
+                                _loss_curve(dmp_dir), still,
+                                {"orbit (360°, time advancing)": "orbit.mp4", "3D tracks": "tracks.mp4"}, info))
+    return written

@@ -1,0 +1,130 @@
+"""``report.html``: one self-contained page (opens from disk, no server). Images are embedded as base64 PNG data
+URIs; videos are ``<video>`` tags referencing MP4 files beside the page (only files that exist are referenced)."""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+
+METRIC_ROWS = [("psnr", "PSNR (masked) ↑", "dB"), ("ssim", "SSIM (masked) ↑", ""), ("lpips", "LPIPS (masked) ↓", ""),
+               ("clip", "CLIP score ↑", ""), ("psnr_full", "PSNR (full image) ↑", "dB"),
+               ("ssim_full", "SSIM (full image) ↑", ""), ("epe", "EPE, all frames ↓", "m"),
+               ("delta_0.05", "δ0.05, all frames ↑", ""), ("delta_0.1", "δ0.1, all frames ↑", ""),
+               ("epe_vis", "EPE, visible frames ↓", "m"), ("delta_0.05_vis", "δ0.05, visible frames ↑", ""),
+               ("delta_0.1_vis", "δ0.1, visible frames ↑", ""), ("num_views", "test views", ""),
+               ("num_tracks", "GT tracks", "")]
+
+
+def png_data_uri(image) -> str:
+    """[H, W, 3|4] uint8 / float in [0, 1] → ``data:image/png;base64,...``."""
+    import cv2
+
+    a = np.asarray(image)
+    if a.dtype != np.uint8:
+        a = (np.clip(a, 0, 1) * 255 + 0.5).astype(np.uint8)
+    bgr = a[..., [2, 1, 0]] if a.shape[-1] == 3 else a[..., [2, 1, 0, 3]]
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(bgr))
+    return "data:image/png;base64," + base64.b64encode(buf.tobytes()).decode("ascii")
+
+
+def file_data_uri(path) -> str:
+    return "data:image/png;base64," + base64.b64encode(Path(path).read_bytes()).decode("ascii")
+
+
+def loss_curve_png(losses: dict) -> str:
+    """{"iteration": [...], term: [...], ...} → data URI of a log-scale line plot (matplotlib, Agg)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 3.5), dpi=100)
+    it = np.asarray(losses["iteration"])
+    for k, v in losses.items():
+        if k != "iteration":
+            v = np.asarray(v, dtype=np.float64)
+            ax.plot(it, np.where(v > 0, v, np.nan), label=k, lw=1)
+    ax.set_yscale("log")
+    ax.set_xlabel("iteration")
+    ax.legend(fontsize=7, ncol=3)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+def _fmt(v, unit=""):
+    if isinstance(v, float):
+        s = f"{v:.4f}" if abs(v) < 10 else f"{v:.3f}"
+    elif v is None:
+        s = "n/a"
+    else:
+        s = str(v)
+    return html.escape(s + (f" {unit}" if unit and isinstance(v, float) else ""))
+
+
+_CSS = """body{font-family:system-ui,sans-serif;margin:2em;max-width:1100px;color:#222}
+table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:4px 10px;text-align:left}
+th{background:#f3f3f3}.grid{display:flex;flex-wrap:wrap;gap:12px}.grid figure{margin:0}
+img{image-rendering:pixelated;max-width:100%}figcaption{font-size:12px;color:#555}video{max-width:100%}"""
+
+
+def write_report(path, title: str, metrics: dict | None, previews=(), loss_curve: str | None = None,
+                 tracks_png=None, videos: dict | None = None, extra: dict | None = None) -> Path:
+    """Write the report.
+
+    metrics: metrics.json content or None ("not evaluated"); previews: [(caption, render, gt)] images;
+    loss_curve: a data URI or None; tracks_png: an image array or a PNG path; videos: {caption: file name beside
+    the report} (missing files are skipped); extra: {key: value} shown under "Run"."""
+    path = Path(path)
+    out = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
+           f"<style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>"]
+    out.append("<h2>Metrics</h2>")
+    if metrics is None:
+        out.append("<p>Not evaluated (run <code>drops run SEQ</code> to compute metrics).</p>")
+    else:
+        out.append("<table><tr><th>metric</th><th>value</th></tr>")
+        for k, label, unit in METRIC_ROWS:
+            if k in metrics:
+                out.append(f"<tr><td>{html.escape(label)}</td><td>{_fmt(metrics[k], unit)}</td></tr>")
+        out.append("</table>")
+        defs = metrics.get("definitions")
+        if defs:
+            out.append("<details><summary>definitions</summary><ul>" + "".join(
+                f"<li><b>{html.escape(k)}</b>: {html.escape(str(v))}</li>" for k, v in defs.items()) + "</ul></details>")
+    if extra:
+        out.append("<h2>Run</h2><table>" + "".join(
+            f"<tr><td>{html.escape(str(k))}</td><td>{html.escape(json.dumps(v) if not isinstance(v, str) else v)}"
+            f"</td></tr>" for k, v in extra.items()) + "</table>")
+    if loss_curve:
+        out.append(f"<h2>Loss curves</h2><img src='{loss_curve}' alt='loss curves'>")
+    if previews:
+        out.append("<h2>Test views: render | ground truth</h2><div class='grid'>")
+        for cap, render, gt in previews:
+            pair = np.concatenate([np.asarray(render, np.float32), np.asarray(gt, np.float32)], axis=1)
+            out.append(f"<figure><img src='{png_data_uri(pair)}' alt='{html.escape(cap)}' "
+                       f"style='width:{2 * max(256, pair.shape[0]) }px'>"
+                       f"<figcaption>{html.escape(cap)}</figcaption></figure>")
+        out.append("</div>")
+    if tracks_png is not None:
+        src = file_data_uri(tracks_png) if isinstance(tracks_png, (str, Path)) else png_data_uri(tracks_png)
+        out.append(f"<h2>3D tracks</h2><img src='{src}' alt='3D tracks' style='width:512px'>")
+    vids = [(c, f) for c, f in (videos or {}).items() if (path.parent / f).is_file()]
+    if vids:
+        out.append("<h2>Videos</h2><div class='grid'>")
+        for cap, f in vids:
+            out.append(f"<figure><video src='{html.escape(f)}' controls loop muted autoplay width='384'></video>"
+                       f"<figcaption>{html.escape(cap)} (<a href='{html.escape(f)}'>{html.escape(f)}</a>)"
+                       f"</figcaption></figure>")
+        out.append("</div>")
+    out.append("</body></html>\n")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(out), encoding="utf-8")
+    return path
