@@ -102,7 +102,10 @@ def test_gradcheck_float64(backend):
         return out.features, out.depth * out.alpha, out.alpha
 
     args = tuple(t.clone().requires_grad_(True) for t in (means, quats, scales, opac, feats, bg))
-    assert torch.autograd.gradcheck(fn, args, eps=1e-6, atol=1e-6, rtol=1e-4)
+    # full (slow) Jacobian check for the C++ kernel; the pure-torch path (autograd through
+    # checkpointed chunks, many tiny ops) uses gradcheck's random-projection fast mode.
+    assert torch.autograd.gradcheck(fn, args, eps=1e-6, atol=1e-6, rtol=1e-4,
+                                    fast_mode=(backend == "torch"))
 
 
 def test_binning_cpp_equals_torch(scene):
@@ -133,8 +136,8 @@ def test_long_tile_lists_not_truncated(backend):
         features=torch.rand(n, 2, generator=g, dtype=torch.float64),
         K=K, w2c=torch.eye(4, dtype=torch.float64)[None], width=W, height=H)
     ref = rasterize_reference(**scene)
-    out = rasterize(**scene, backend=backend)
-    assert out.meta["n_isects"] == n
+    out = rasterize(**scene, backend=backend, tile_size=16)
+    assert out.meta["n_isects"] == n  # one tile, every Gaussian listed
     assert (out.features - ref[0]).abs().max() <= 1e-9
     assert (out.alpha - ref[2]).abs().max() <= 1e-9
     assert ref[2].max() > 0.5  # many faint layers actually add up
@@ -252,3 +255,22 @@ def test_gsplat_means2d_convention(scene):
     cpu = rasterize(**_cast(scene, torch.float32), backend="auto")
     vis = (cpu.meta["radii"] > 0).all(-1)
     assert torch.allclose(gs.meta["means2d_scene"].cpu()[vis], cpu.meta["means2d"].detach()[vis], atol=1e-3)
+
+
+@pytest.mark.parametrize("backend", CPU_BACKENDS)
+def test_tile_size_does_not_change_result(scene, backend):
+    outs = [rasterize(**scene, backend=backend, tile_size=ts) for ts in (5, 8, 16)]
+    for o in outs[1:]:
+        assert torch.allclose(o.features, outs[0].features, atol=1e-12)
+        assert torch.allclose(o.alpha, outs[0].alpha, atol=1e-12)
+
+
+@pytest.mark.parametrize("backend", CPU_BACKENDS)
+def test_no_gaussians(backend):
+    K = intrinsics(8, 6)[None]
+    z = torch.zeros(0, 3, dtype=torch.float64)
+    out = rasterize(z, torch.zeros(0, 4, dtype=torch.float64), z, torch.zeros(0, dtype=torch.float64),
+                    torch.zeros(0, 2, dtype=torch.float64), K, torch.eye(4, dtype=torch.float64)[None], 8, 6,
+                    background=torch.tensor([0.3, 0.7], dtype=torch.float64), backend=backend)
+    assert out.features.shape == (1, 6, 8, 2) and (out.alpha == 0).all() and (out.depth == 0).all()
+    assert torch.allclose(out.features[0, 0, 0], torch.tensor([0.3, 0.7], dtype=torch.float64))

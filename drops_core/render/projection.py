@@ -62,11 +62,12 @@ def project_gaussians(
     near_plane: float = NEAR_PLANE,
     far_plane: float = FAR_PLANE,
 ) -> Projected:
-    cov = covariance_3d(quats, scales)                      # [N, 3, 3]
+    # Written component-wise (no batched 3x3 matmuls): much faster on CPU for large N.
+    R = quat_to_rotmat(quats)                               # [N, 3, 3]
+    M = [[R[:, i, k] * scales[:, k] for k in range(3)] for i in range(3)]  # M = R S, [N] each
     Rc = w2c[:, :3, :3]                                     # [C, 3, 3]
     tc = w2c[:, :3, 3]                                      # [C, 3]
     mc = torch.einsum("cij,nj->cni", Rc, means) + tc[:, None, :]  # [C, N, 3]
-    covc = torch.einsum("cij,njk,clk->cnil", Rc, cov, Rc)   # [C, N, 3, 3]
     x, y, z = mc.unbind(-1)                                 # [C, N]
     valid_z = (z > near_plane) & (z < far_plane)
     zs = torch.where(valid_z, z, torch.ones_like(z))        # safe divisor for culled ones
@@ -80,21 +81,26 @@ def project_gaussians(
     lim_x_neg = cxg / fx + 0.3 * tan_fovx
     lim_y_pos = (height - cyg) / fy + 0.3 * tan_fovy
     lim_y_neg = cyg / fy + 0.3 * tan_fovy
-    tx = zs * torch.maximum(torch.minimum(x / zs, lim_x_pos), -lim_x_neg)
-    ty = zs * torch.maximum(torch.minimum(y / zs, lim_y_pos), -lim_y_neg)
+    rz = 1.0 / zs
+    ux = torch.maximum(torch.minimum(x * rz, lim_x_pos), -lim_x_neg)  # clamped x/z
+    uy = torch.maximum(torch.minimum(y * rz, lim_y_pos), -lim_y_neg)
 
-    zero = torch.zeros_like(zs)
-    J = torch.stack([fx / zs, zero, -fx * tx / (zs * zs),
-                     zero, fy / zs, -fy * ty / (zs * zs)], dim=-1).reshape(z.shape + (2, 3))
-    cov2d = J @ covc @ J.transpose(-1, -2)                  # [C, N, 2, 2]
-    eye = torch.eye(2, dtype=cov2d.dtype, device=cov2d.device)
-    cov2d = cov2d + eps2d * eye
-    a, b, d = cov2d[..., 0, 0], 0.5 * (cov2d[..., 0, 1] + cov2d[..., 1, 0]), cov2d[..., 1, 1]
+    # EWA: cov2d = J Rc Sigma Rc^T J^T = A A^T with A = J Rc M (2 x 3 per Gaussian and camera),
+    # J = [[fx/z, 0, -fx ux/z], [0, fy/z, -fy uy/z]].
+    Rcc = [[Rc[:, i, l, None] for l in range(3)] for i in range(3)]  # [C, 1] each
+    T0 = [fx * rz * (Rcc[0][l] - ux * Rcc[2][l]) for l in range(3)]  # [C, N] each
+    T1 = [fy * rz * (Rcc[1][l] - uy * Rcc[2][l]) for l in range(3)]
+    A0 = [T0[0] * M[0][k] + T0[1] * M[1][k] + T0[2] * M[2][k] for k in range(3)]
+    A1 = [T1[0] * M[0][k] + T1[1] * M[1][k] + T1[2] * M[2][k] for k in range(3)]
+    a = A0[0] * A0[0] + A0[1] * A0[1] + A0[2] * A0[2] + eps2d
+    b = A0[0] * A1[0] + A0[1] * A1[1] + A0[2] * A1[2]
+    d = A1[0] * A1[0] + A1[1] * A1[1] + A1[2] * A1[2] + eps2d
     det_raw = a * d - b * b
     det = det_raw.clamp(min=1e-10)
     conics = torch.stack([d / det, -b / det, a / det], dim=-1)  # [C, N, 3]
+    cov2d = torch.stack([a, b, b, d], dim=-1).reshape(a.shape + (2, 2))
 
-    means2d = torch.stack([fx * x / zs + cx, fy * y / zs + cy], dim=-1)  # [C, N, 2]
+    means2d = torch.stack([fx * x * rz + cx, fy * y * rz + cy], dim=-1)  # [C, N, 2]
 
     with torch.no_grad():
         half = 0.5 * (a + d)

@@ -26,7 +26,7 @@ from .projection import project_gaussians
 from .torch_backend import composite_torch
 
 BACKENDS = ("auto", "cpp", "torch", "gsplat")
-TILE_SIZE = 16
+TILE_SIZE = {"cpp": 8, "torch": 16}  # measured: 8 is faster for the C++ kernel at sigma 1-3 px
 
 
 @dataclass
@@ -61,7 +61,7 @@ def rasterize(
     height: int,
     background: Tensor | None = None,  # [D] or None (zeros)
     backend: str = "auto",
-    tile_size: int = TILE_SIZE,
+    tile_size: int | None = None,
 ) -> RasterOutput:
     """Render N Gaussians into C cameras; differentiable w.r.t. means, quats, scales,
     opacities, features and background.
@@ -71,6 +71,7 @@ def rasterize(
     before ``backward()`` to read the view-space positional gradient used by 3DGS
     densification), ``depths`` [C,N] camera z, ``radii`` [C,N,2] int32 (0 = culled),
     ``conics`` [C,N,3], ``backend``, ``n_isects`` (CPU backends).
+    ``tile_size`` (CPU backends) only affects speed, never the result.
     """
     if K.dim() == 2:
         K = K[None]
@@ -109,6 +110,7 @@ def rasterize(
         comp = composite_cpp
     else:
         comp = composite_torch
+    tile_size = int(tile_size or TILE_SIZE[name])
     acc, accd, T, n_isects = comp(proj.means2d, proj.conics, opac_c, feat_c, proj.depths,
                                   proj.radii, width, height, tile_size)
     T = T[..., None]                                   # [C,H,W,1]
