@@ -1,0 +1,120 @@
+"""Exports parse: PLYs read back by plyfile and trimesh, MP4s decode with the expected frame counts, report.html
+references only files that exist (or data URIs); `drops run` publishes them into outputs/<scene>/ and
+`drops export --out` writes the same set."""
+
+from __future__ import annotations
+
+import json
+from html.parser import HTMLParser
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from drops_core.cli import cli
+from drops_core.dynamic import read_trajectories
+from drops_core.gaussians import GaussianSet
+from toy_dynamic import make_toy_project, toy_model
+
+FILES = ["canonical.ply", "trajectories.parquet", "orbit.mp4", "tracks.png", "tracks.mp4", "metrics.json",
+         "report.html"]
+
+
+class _Refs(HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.refs = []
+
+    def handle_starttag(self, tag, attrs):
+        self.refs += [v for k, v in attrs if k in ("src", "href") and v is not None]
+
+
+def report_refs(path: Path) -> list[str]:
+    p = _Refs()
+    p.feed(path.read_text(encoding="utf-8"))
+    return p.refs
+
+
+@pytest.fixture
+def ran(tmp_path, monkeypatch):
+    pipe, scene = make_toy_project(tmp_path, monkeypatch)
+    res = CliRunner().invoke(cli, ["run", str(scene), "--pipeline", str(pipe)])
+    assert res.exit_code == 0, res.output
+    return pipe, scene, tmp_path / "outputs" / "toy"
+
+
+def _check_exports(out: Path, frames: int, orbit_frames: int, per_frame: bool):
+    from plyfile import PlyData
+    import trimesh
+
+    from drops_core.viz.video import count_frames
+
+    for f in FILES:
+        assert (out / f).is_file(), f
+    model = toy_model()
+    ply = PlyData.read(str(out / "canonical.ply"))["vertex"]
+    assert ply.count == len(model.canonical)
+    assert {"x", "f_dc_0", "opacity", "scale_0", "rot_0"} <= set(ply.data.dtype.names)
+    mesh = trimesh.load(str(out / "canonical.ply"))
+    np.testing.assert_allclose(np.asarray(mesh.vertices), model.canonical.means.numpy(), atol=1e-6)
+    g = GaussianSet.load_ply(out / "canonical.ply")
+    np.testing.assert_allclose(g.colors.numpy(), model.canonical.colors.numpy(), atol=1e-5)
+    means, _ = read_trajectories(out / "trajectories.parquet")
+    np.testing.assert_allclose(means.numpy(), model.means.numpy(), atol=1e-6)
+    plys = sorted((out / "frames").glob("frame_*.ply")) if (out / "frames").exists() else []
+    assert len(plys) == (frames if per_frame else 0)
+    if per_frame:
+        v = PlyData.read(str(plys[-1]))["vertex"]
+        np.testing.assert_allclose(np.stack([v["x"], v["y"], v["z"]], 1), model.means[-1].numpy(), atol=1e-6)
+    assert count_frames(out / "orbit.mp4") == orbit_frames
+    assert count_frames(out / "tracks.mp4") == frames
+    refs = report_refs(out / "report.html")
+    assert any(r.startswith("data:image/png;base64,") for r in refs)
+    assert "orbit.mp4" in refs and "tracks.mp4" in refs
+    for r in refs:
+        assert r.startswith("data:") or (out / r).is_file(), r
+    html = (out / "report.html").read_text()
+    assert "Loss curves" in html and "3D tracks" in html and "render | ground truth" in html
+
+
+def test_drops_run_publishes_exports(ran):
+    pipe, scene, out = ran
+    _check_exports(out, frames=4, orbit_frames=8, per_frame=True)
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["psnr"] > 40 and m["lpips"] == "unavailable" and m["epe"] == pytest.approx(0.0, abs=1e-6)
+    assert "PSNR (masked)" in (out / "report.html").read_text()
+
+
+def test_drops_export_cli(ran, tmp_path):
+    pipe, scene, _ = ran
+    out = tmp_path / "exported"
+    res = CliRunner().invoke(cli, ["export", str(scene), "--out", str(out), "--pipeline", str(pipe),
+                                   "--set", "export.per_frame_ply=false", "--set", "export.orbit_frames=6"])
+    assert res.exit_code == 0, res.output
+    # --set changes export params only: dmp_fit and evaluate are still cached, so metrics are in the report
+    _check_exports(out, frames=4, orbit_frames=6, per_frame=False)
+    assert json.loads((out / "metrics.json").read_text())["num_views"] == 8
+
+
+def test_report_without_metrics_and_missing_videos(tmp_path):
+    from drops_core.viz.report import write_report
+
+    p = write_report(tmp_path / "r" / "report.html", "t", None, previews=[("v", np.zeros((12, 12, 3)),
+                                                                            np.ones((12, 12, 3)))],
+                     videos={"orbit": "orbit.mp4"})
+    assert "Not evaluated" in p.read_text()
+    assert all(r.startswith("data:") for r in report_refs(p))  # the absent orbit.mp4 is not referenced
+
+
+def test_mp4_odd_size_is_padded(tmp_path):
+
+    from drops_core.viz.video import count_frames, write_mp4
+
+    frames = [np.full((15, 21, 3), i / 5.0) for i in range(5)]
+    p = write_mp4(tmp_path / "v.mp4", frames, fps=5)
+    assert count_frames(p) == 5
+    import imageio_ffmpeg
+
+    meta = next(imageio_ffmpeg.read_frames(str(p)))
+    assert tuple(meta["size"]) == (22, 16) and "h264" in meta["codec"]
