@@ -1,16 +1,23 @@
 """drops_core.motion losses, SSIM, neighbours, track rendering (toy cases with known answers)."""
 
-import math
-
 import numpy as np
 import pytest
 import torch
 
-from drops_core.motion import (Neighbours, build_coarse_neighbours, build_dense_neighbours,
+from drops_core.motion import (build_coarse_neighbours, build_dense_neighbours,
                                build_neighbours, coarse_isometry_loss, dense_isometry_loss,
                                depth_loss, photometric_loss, predicted_tracks, quat_normalize,
                                quat_rotate, render_track_features, reprojected_depth_loss,
                                rigidity_loss, sample_depth, ssim, track_loss)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    """Tiny tensors: intra-op threading only adds overhead (and oversubscribes shared CPUs)."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
 
 
 # -- SSIM / photometric --------------------------------------------------------------------

@@ -10,6 +10,16 @@ from drops_core.motion import (CanonicalGrids, DeepMotionPrior, MaskedBatchNorm2
                                quat_rotate, quat_to_matrix, time_encoding)
 from drops_core.motion.factory import MOTION_KINDS
 
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    """Tiny tensors: intra-op threading only adds overhead (and oversubscribes shared CPUs)."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 ID = torch.tensor([1.0, 0.0, 0.0, 0.0])
 
 
@@ -220,3 +230,16 @@ def test_centred_rotation_is_a_reparametrisation():
     b, qb = deform(mu, q0, dq, dt + c - quat_rotate(dq, c.expand(N, 3)), center=None)
     torch.testing.assert_close(a, b, atol=1e-5, rtol=0)
     torch.testing.assert_close(qa, qb)
+
+
+def test_dmp_output_depends_on_time_in_the_interior():
+    """gamma(t) is a per-batch constant; FiLM after BatchNorm keeps it (see unet.py)."""
+    torch.manual_seed(0)
+    pos, mask = torch.randn(2, 3, 16, 16), torch.ones(2, 1, 16, 16)
+    net = DeepMotionPrior(time_film=True)
+    _perturb(net)
+    _, a = net(pos, mask, 0.1)
+    _, b = net(pos, mask, 0.9)
+    assert (a - b)[:, :, 4:-4, 4:-4].abs().amax() > 0.1 * a.abs().amax()
+    literal = DeepMotionPrior(time_film=False)
+    assert not any("film" in n for n, _ in literal.named_parameters())

@@ -15,6 +15,7 @@ from .neighbours import (Neighbours, build_coarse_neighbours, build_dense_neighb
                          build_neighbours, coarse_subset, knn)
 from .pconv import MaskedBatchNorm2d, PartialConv2d
 from .ssim import ssim, ssim_map
+from .trainer import FrameData, MotionTrainer
 from .tracks import predicted_tracks, project, render_track_features, world_to_camera
 from .unet import DeepMotionPrior
 

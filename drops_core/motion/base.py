@@ -66,7 +66,7 @@ class DMPMotion(MotionModel):
 
     def __init__(self, grids: CanonicalGrids, num_frames: int, num_freqs: int = 4,
                  enc=(16, 32, 128, 128), skip: int = 4, negative_slope: float = 0.2,
-                 center: Tensor | None = None, scale: float | None = None):
+                 time_film: bool = True, center: Tensor | None = None, scale: float | None = None):
         c, diag = grids.bbox()
         center = c if center is None else center
         scale = 0.5 * diag if scale is None else scale
@@ -75,7 +75,7 @@ class DMPMotion(MotionModel):
         self.register_buffer("mask_grid", grids.mask[:, None].float())                      # [V,1,H,W]
         self.register_buffer("valid", grids.mask.clone())                                   # [V,H,W]
         self.net = DeepMotionPrior(3, num_freqs, enc, skip, center=self.center, scale=self.scale,
-                                   negative_slope=negative_slope)
+                                   negative_slope=negative_slope, time_film=time_film)
 
     def forward_grid(self, t_index: int) -> tuple[Tensor, Tensor]:
         """(quat [V,4,H,W], trans [V,3,H,W]) on the grids."""

@@ -14,7 +14,8 @@ def build_motion_model(kind: str, canonical_grids: CanonicalGrids, num_frames: i
                        **cfg) -> MotionModel:
     """Build a motion model over the grids' N valid Gaussians.
 
-    dmp:    cfg num_freqs=4, enc=(16,32,128,128), skip=4, negative_slope=0.2
+    dmp:    cfg num_freqs=4, enc=(16,32,128,128), skip=4, negative_slope=0.2,
+            time_film=True (FiLM time conditioning after each BatchNorm; False = paper-literal)
     mlp:    cfg hidden=256, depth=4, pos_freqs=6, num_freqs=4, chunk=None
     direct: no cfg
     All: center / scale (default: canonical bbox centre and half diagonal).

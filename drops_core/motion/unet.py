@@ -19,6 +19,12 @@ Choices:
     (:class:`MaskedBatchNorm2d`), in train and eval mode alike (no running stats): the
     batch is always the V views of one timestep, so the network is one deterministic
     function of (grids, t).  Empty pixels (mask 0 in the input) never influence valid outputs.
+  * Time conditioning: gamma(t) is concatenated to the input (paper) *and*, by default
+    (``time_film=True``), modulates every block after its BatchNorm (FiLM, zero-initialised).
+    Reason: the batch is one timestep, so gamma(t) is a per-batch constant; after a conv it
+    is a per-channel constant at every pixel whose window is fully valid, and batch
+    normalisation subtracts exactly such constants -- only mask-border pixels would carry
+    time.  ``time_film=False`` gives the paper-literal network.
   * Inputs: positions are normalised as (mu - center) / scale (scale = half the canonical
     bbox diagonal by default), so they lie in the unit ball; the translation output is
     multiplied back by ``scale`` (metres).
@@ -36,18 +42,33 @@ from .pconv import MaskedBatchNorm2d, PartialConv2d
 
 
 class PConvBlock(nn.Module):
-    """PartialConv -> MaskedBatchNorm -> LeakyReLU; ``forward(x, mask) -> (y, mask')``."""
+    """PartialConv -> MaskedBatchNorm [-> FiLM(gamma(t))] -> LeakyReLU;
+    ``forward(x, mask, cond=None) -> (y, mask')``.
+
+    With ``cond_dim`` > 0 the normalised activations are modulated by the time encoding,
+    y = BN(x) (1 + s(t)) + b(t), with (s, b) a zero-initialised linear map of gamma(t)
+    (conditional BatchNorm, de Vries et al. 2017).
+    """
 
     def __init__(self, cin: int, cout: int, kernel: int = 3, stride: int = 1,
-                 negative_slope: float = 0.2):
+                 negative_slope: float = 0.2, cond_dim: int = 0):
         super().__init__()
         self.conv = PartialConv2d(cin, cout, kernel, stride=stride, padding=kernel // 2, bias=True)
         self.bn = MaskedBatchNorm2d(cout)
         self.negative_slope = negative_slope
+        self.film = None
+        if cond_dim > 0:
+            self.film = nn.Linear(cond_dim, 2 * cout)
+            nn.init.zeros_(self.film.weight)
+            nn.init.zeros_(self.film.bias)
 
-    def forward(self, x: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
+    def forward(self, x: Tensor, mask: Tensor, cond: Tensor | None = None) -> tuple[Tensor, Tensor]:
         y, m = self.conv(x, mask)
-        y = F.leaky_relu(self.bn(y, m), self.negative_slope) * m
+        y = self.bn(y, m)
+        if self.film is not None and cond is not None:
+            s, b = self.film(cond).view(1, -1, 1, 1).chunk(2, dim=1)         # [1, C, 1, 1] each
+            y = y * (1 + s) + b
+        y = F.leaky_relu(y, self.negative_slope) * m
         return y, m
 
 
@@ -63,7 +84,8 @@ class DeepMotionPrior(nn.Module):
     """
 
     def __init__(self, in_pos: int = 3, num_freqs: int = 4, enc=(16, 32, 128, 128), skip: int = 4,
-                 center=None, scale: float = 1.0, negative_slope: float = 0.2):
+                 center=None, scale: float = 1.0, negative_slope: float = 0.2,
+                 time_film: bool = True):
         super().__init__()
         enc = tuple(int(c) for c in enc)
         self.num_freqs = num_freqs
@@ -72,18 +94,20 @@ class DeepMotionPrior(nn.Module):
                              else torch.as_tensor(center, dtype=torch.float32).reshape(in_pos).clone())
         self.scale = float(scale)
         cin = in_pos + 1 + 2 * num_freqs
+        cd = 2 * num_freqs if time_film else 0
+        self.time_film = bool(time_film)
         self.encoder = nn.ModuleList()
         self.skips = nn.ModuleList()
         for i, c in enumerate(enc):
             self.encoder.append(PConvBlock(cin, c, 3, stride=1 if i == 0 else 2,
-                                           negative_slope=negative_slope))
-            self.skips.append(PConvBlock(c, skip, 1, negative_slope=negative_slope))
+                                           negative_slope=negative_slope, cond_dim=cd))
+            self.skips.append(PConvBlock(c, skip, 1, negative_slope=negative_slope, cond_dim=cd))
             cin = c
         self.decoder = nn.ModuleList()
         L = len(enc)
         for i in reversed(range(L)):
             dcin = enc[-1] if i == L - 1 else enc[i + 1] + skip
-            self.decoder.append(PConvBlock(dcin, enc[i], 3, negative_slope=negative_slope))
+            self.decoder.append(PConvBlock(dcin, enc[i], 3, negative_slope=negative_slope, cond_dim=cd))
         self.head = PartialConv2d(enc[0] + skip, 7, 1, bias=True)
         nn.init.zeros_(self.head.weight)
         nn.init.zeros_(self.head.bias)
@@ -93,15 +117,16 @@ class DeepMotionPrior(nn.Module):
         m = mask.to(pos_grid.dtype)                                       # [V, 1, H, W]
         pos = (pos_grid - self.center.view(1, -1, 1, 1).to(pos_grid)) / self.scale
         g = time_encoding(t_norm, self.num_freqs, device=pos.device, dtype=pos.dtype)  # [2F]
+        cond = g if self.time_film else None
         g = g.reshape(1, -1, 1, 1).expand(V, -1, H, W)
         x = torch.cat([pos, m, g], dim=1) * m                             # [V, 4 + 2F, H, W]
 
         feats, masks, skips = [], [], []
         for blk, sk in zip(self.encoder, self.skips):
-            x, m = blk(x, m)
+            x, m = blk(x, m, cond)
             feats.append(x)
             masks.append(m)
-            skips.append(sk(x, m)[0])
+            skips.append(sk(x, m, cond)[0])
 
         L = len(self.encoder)
         d, md = feats[-1], masks[-1]
@@ -110,7 +135,7 @@ class DeepMotionPrior(nn.Module):
             if k > 0:  # upsample the previous level's concatenated output to level i
                 size = feats[i].shape[-2:]
                 d, md = _up(d, size), _up(md, size)
-            d, dm = blk(d, md)                                            # [V, enc[i], h, w]
+            d, dm = blk(d, md, cond)                                            # [V, enc[i], h, w]
             cd, cs = d.shape[1], skips[i].shape[1]
             md = torch.cat([dm.expand(-1, cd, -1, -1), masks[i].expand(-1, cs, -1, -1)], dim=1)
             d = torch.cat([d, skips[i]], dim=1)

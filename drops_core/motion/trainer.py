@@ -1,0 +1,182 @@
+"""MotionTrainer: one optimisation step of the DRoPS motion fit (batch 1 = one frame).
+
+The fit stage owns the loop (which frame, how many iterations, logging, checkpoints);
+the trainer owns the model, Adam, the loss weights, the neighbour structures and the RNG
+(de-duplication set sampling, frame sampling), and can be saved/restored exactly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import torch
+from torch import Tensor
+
+from .base import MotionModel
+from .deform import deform
+from .grids import CanonicalGrids
+from .losses import (DEFAULT_WEIGHTS, coarse_isometry_loss, dense_isometry_loss, depth_loss,
+                     photometric_loss, reprojected_depth_loss, rigidity_loss, track_loss)
+from .neighbours import build_coarse_neighbours, build_dense_neighbours
+from .tracks import predicted_tracks, render_track_features
+
+
+@dataclass
+class FrameData:
+    """Supervision for frame t (scene pixel convention, OpenCV cameras, metres)."""
+
+    t: int
+    image: Tensor                       # [H, W, 3] in [0, 1]
+    K: Tensor                           # [3, 3] camera t
+    w2c: Tensor                         # [4, 4] camera t
+    mask: Tensor | None = None          # [H, W] bool GT foreground
+    depth: Tensor | None = None         # [H, W] metres, 0 = invalid
+    K_ref: Tensor | None = None         # [3, 3] reference camera (frame 0); None -> skip tracks
+    w2c_ref: Tensor | None = None       # [4, 4]
+    query_xy: Tensor | None = None      # [K, 2] query pixels at the reference frame
+    track_xy: Tensor | None = None      # [K, 2] tracked pixels at frame t
+    visible: Tensor | None = None       # [K] bool
+    confidence: Tensor | None = None    # [K] in [0, 1]
+    background: Tensor | None = None    # [3] render background (None = black)
+
+
+class MotionTrainer:
+    """Adam(lr) over ``model``; ``step(frame, render_fn) -> {loss name: float}``.
+
+    weights: DEFAULT_WEIGHTS overridden by ``weights`` (0 disables a term; "l1" = 1 is the
+    photometric L1 weight).  length_scale: the unit of the isometry distances and of the
+    dense beta (default: canonical bbox diagonal).  track_scale: track errors are divided by
+    it (1 = pixels, the paper's formula).  photometric_mask: restrict L1/SSIM to the GT mask.
+    opacity: fixed canonical opacity (paper 0.98).  detach_reference: compute the frame-0
+    pose for the track rendering without gradient (one network pass less per step).
+    """
+
+    def __init__(self, model: MotionModel, grids: CanonicalGrids, weights: dict | None = None,
+                 lr: float = 2e-3, seed: int = 0, opacity: float = 0.98,
+                 coarse_fraction: float = 0.01, coarse_min_points: int = 64,
+                 coarse_k_fraction: float = 0.01, coarse_min_k: int = 1,
+                 dense_k: int = 200, beta: float = 2000.0, length_scale: float | None = None,
+                 track_scale: float = 1.0, photometric_mask: bool = False,
+                 detach_reference: bool = True, alpha_thresh: float = 0.5):
+        self.model, self.grids = model, grids
+        self.weights = {"l1": 1.0, **DEFAULT_WEIGHTS, **(weights or {})}
+        unknown = set(self.weights) - {"l1", *DEFAULT_WEIGHTS}
+        if unknown:
+            raise ValueError(f"unknown loss weights {sorted(unknown)}")
+        self.seed = int(seed)
+        self.track_scale, self.photometric_mask = float(track_scale), bool(photometric_mask)
+        self.detach_reference, self.alpha_thresh = bool(detach_reference), float(alpha_thresh)
+        dev = model.canon_means.device
+        self.generator = torch.Generator().manual_seed(self.seed)  # CPU RNG: dedup + frame sampling
+        self.step_count = 0
+        self.optimizer = torch.optim.Adam(model.parameters(), lr=lr)
+
+        means = model.canon_means                                     # [N, 3]
+        N = means.shape[0]
+        self.length_scale = float(length_scale) if length_scale is not None else grids.bbox()[1]
+        self.colors = (grids.flat_colors() if grids.colors is not None else torch.full((N, 3), 0.5)).to(dev)
+        s = grids.flat_scales() if grids.scales is not None else torch.full((N,), 0.01 * self.length_scale)
+        self.scales = s.to(dev)[:, None].expand(-1, 3).contiguous()   # [N, 3]
+        self.opacities = torch.full((N,), float(opacity), device=dev)
+        self.coarse = self.dense = None
+        if self.weights["coarse_iso"] or self.weights["rigid"]:
+            feats = grids.flat_features()
+            self.coarse = build_coarse_neighbours(
+                means, features=feats, fraction=coarse_fraction, min_points=coarse_min_points,
+                k_fraction=coarse_k_fraction, min_k=coarse_min_k, length_scale=self.length_scale,
+                generator=torch.Generator().manual_seed(self.seed + 1)).to(dev)
+        if self.weights["dense_iso"]:
+            self.dense = build_dense_neighbours(means, k=dense_k, beta=beta,
+                                                length_scale=self.length_scale).to(dev)
+
+    # -- sampling ------------------------------------------------------------------------
+    def sample_frame(self) -> int:
+        """Uniform random frame index from the trainer's RNG (part of the saved state)."""
+        return int(torch.randint(self.model.num_frames, (1,), generator=self.generator))
+
+    # -- one step ------------------------------------------------------------------------
+    def _render(self, render_fn, means, quats, active, K, w2c, W, H, background):
+        a = active
+        return render_fn(means[a], quats[a], self.scales[a], self.opacities[a], self.colors[a],
+                         K, w2c, W, H, background=background)
+
+    def losses(self, frame: FrameData, render_fn: Callable) -> dict[str, Tensor]:
+        """The weighted-loss terms of one frame (unweighted values), for the current model."""
+        w = self.weights
+        model = self.model
+        H, W = frame.image.shape[:2]
+        _, active = self.grids.sample_dedup(self.generator)
+        active = active.to(model.canon_means.device)
+        dq, dt = model.forward_frame(frame.t)                         # [N, 4], [N, 3]
+        means_t, quats_t = deform(model.canon_means, model.canon_quats, dq, dt, center=model.center)
+        out: dict[str, Tensor] = {}
+
+        if w["l1"] or w["ssim"] or w["depth"]:
+            r = self._render(render_fn, means_t, quats_t, active, frame.K, frame.w2c, W, H,
+                             frame.background)
+            pred = r.features[0]                                      # [H, W, 3]
+            pmask = frame.mask if (self.photometric_mask and frame.mask is not None) else None
+            if w["l1"] or w["ssim"]:
+                out["l1"] = photometric_loss(pred, frame.image, pmask, ssim_weight=0.0)
+                if w["ssim"]:
+                    out["ssim"] = photometric_loss(pred, frame.image, pmask, ssim_weight=1.0) - out["l1"]
+            if w["depth"] and frame.depth is not None and frame.mask is not None:
+                out["depth"] = depth_loss(r.depth[0], frame.depth, r.alpha[0], frame.mask,
+                                          self.alpha_thresh)
+
+        if (w["track"] or w["reproj"]) and frame.query_xy is not None and frame.K_ref is not None:
+            if frame.t == 0 and not self.detach_reference:
+                means_0, quats_0 = means_t, quats_t
+            else:
+                with torch.set_grad_enabled(not self.detach_reference):
+                    means_0, quats_0 = model.deformed(0)
+            a = active
+            fmap, _ = render_track_features(
+                render_fn, means_0[a], quats_0[a], self.scales[a],
+                self.opacities[a], means_t[a], frame.K_ref, frame.w2c_ref, frame.w2c, W, H)
+            xy, z = predicted_tracks(fmap, frame.K, frame.query_xy)
+            if w["track"] and frame.track_xy is not None:
+                out["track"] = track_loss(xy, frame.track_xy, frame.visible, frame.confidence,
+                                          scale=self.track_scale)
+            if w["reproj"] and frame.depth is not None and frame.track_xy is not None:
+                out["reproj"] = reprojected_depth_loss(z, frame.depth, frame.track_xy, frame.visible,
+                                                       frame.confidence)
+
+        if w["coarse_iso"] and self.coarse is not None:
+            out["coarse_iso"] = coarse_isometry_loss(model.canon_means, means_t, self.coarse)
+        if w["dense_iso"] and self.dense is not None:
+            out["dense_iso"] = dense_isometry_loss(model.canon_means, means_t, self.dense)
+        if w["rigid"] and self.coarse is not None:
+            out["rigid"] = rigidity_loss(dq, self.coarse)
+        return out
+
+    def step(self, frame: FrameData, render_fn: Callable) -> dict[str, float]:
+        """One Adam step on frame ``frame.t``; returns the unweighted terms and "total"."""
+        self.model.train()
+        self.optimizer.zero_grad(set_to_none=True)
+        terms = self.losses(frame, render_fn)
+        total = sum(self.weights[k] * v for k, v in terms.items())
+        if isinstance(total, Tensor) and total.requires_grad:
+            total.backward()
+            self.optimizer.step()
+        self.step_count += 1
+        rep = {k: float(v.detach()) for k, v in terms.items()}
+        rep["total"] = float(total.detach()) if isinstance(total, Tensor) else float(total)
+        return rep
+
+    # -- exact resume --------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        return {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "generator": self.generator.get_state(), "step": self.step_count,
+                "seed": self.seed, "weights": dict(self.weights)}
+
+    def load_state_dict(self, state: dict) -> None:
+        if int(state["seed"]) != self.seed:
+            raise ValueError(f"checkpoint seed {state['seed']} != trainer seed {self.seed} "
+                             "(the coarse neighbour subset depends on it)")
+        self.model.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.generator.set_state(state["generator"])
+        self.step_count = int(state["step"])
+        self.weights = dict(state["weights"])
