@@ -71,9 +71,11 @@ class DMPMotion(MotionModel):
         center = c if center is None else center
         scale = 0.5 * diag if scale is None else scale
         super().__init__(grids.flat_positions(), num_frames, center=center, scale=scale)
-        self.register_buffer("pos_grid", grids.positions.permute(0, 3, 1, 2).contiguous().float())  # [V,3,H,W]
-        self.register_buffer("mask_grid", grids.mask[:, None].float())                      # [V,1,H,W]
-        self.register_buffer("valid", grids.mask.clone())                                   # [V,H,W]
+        # grid buffers are derived from ``grids``: not saved in state_dict (canon_means is)
+        self.register_buffer("pos_grid", grids.positions.permute(0, 3, 1, 2).contiguous().float(),
+                             persistent=False)                                    # [V,3,H,W]
+        self.register_buffer("mask_grid", grids.mask[:, None].float(), persistent=False)  # [V,1,H,W]
+        self.register_buffer("valid", grids.mask.clone(), persistent=False)              # [V,H,W]
         self.net = DeepMotionPrior(3, num_freqs, enc, skip, center=self.center, scale=self.scale,
                                    negative_slope=negative_slope, time_film=time_film)
 

@@ -19,6 +19,7 @@ from .grids import CanonicalGrids
 from .losses import (DEFAULT_WEIGHTS, coarse_isometry_loss, dense_isometry_loss, depth_loss,
                      photometric_loss, reprojected_depth_loss, rigidity_loss, track_loss)
 from .neighbours import build_coarse_neighbours, build_dense_neighbours
+from .ssim import ssim
 from .tracks import predicted_tracks, render_track_features
 
 
@@ -120,7 +121,7 @@ class MotionTrainer:
             if w["l1"] or w["ssim"]:
                 out["l1"] = photometric_loss(pred, frame.image, pmask, ssim_weight=0.0)
                 if w["ssim"]:
-                    out["ssim"] = photometric_loss(pred, frame.image, pmask, ssim_weight=1.0) - out["l1"]
+                    out["ssim"] = 1.0 - ssim(pred, frame.image, mask=pmask)
             if w["depth"] and frame.depth is not None and frame.mask is not None:
                 out["depth"] = depth_loss(r.depth[0], frame.depth, r.alpha[0], frame.mask,
                                           self.alpha_thresh)
