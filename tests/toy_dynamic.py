@@ -102,7 +102,6 @@ stages:
             outs: [canonical_gaussians.parquet, trajectories.parquet]}
   evaluate:
     module: stages.evaluate
-    code: [../../drops_core/metrics/*.py]
     needs: [dmp_fit]
     params: {split: test, lpips_checkpoint: null, clip_checkpoint: null, track_fg_threshold: 0.5, num_previews: 3,
              backend: auto}

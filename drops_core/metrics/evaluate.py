@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from drops_core.dynamic import DynamicModel
-from drops_core.metrics.image import masked_psnr, masked_ssim, psnr, ssim
+from drops_core.metrics.image import masked_psnr, masked_ssim, psnr, ssim_map
 from drops_core.metrics.learned import UNAVAILABLE, load_learned
 from drops_core.metrics.tracking import tracking_metrics
 from drops_core.novel_view import render_model
@@ -88,10 +88,11 @@ def evaluate_model(model: DynamicModel, scene, params: dict | None = None, devic
         r = render_model(model, v.camera, v.frame, background=bg, backend=p["backend"])
         gt = v.load_image_float()
         mask = v.load_mask()
+        smap = ssim_map(r.rgb, gt)
         row = {"split": v.split, "view": v.view, "frame": v.frame, "psnr_full": psnr(r.rgb, gt),
-               "ssim_full": ssim(r.rgb, gt)}
+               "ssim_full": float(smap.mean())}
         if mask is not None:
-            row.update(psnr=masked_psnr(r.rgb, gt, mask), ssim=masked_ssim(r.rgb, gt, mask),
+            row.update(psnr=masked_psnr(r.rgb, gt, mask), ssim=masked_ssim(r.rgb, gt, mask, smap),
                        mask_fraction=float(mask.mean()))
         else:
             row.update(psnr=float("nan"), ssim=float("nan"), mask_fraction=float("nan"))

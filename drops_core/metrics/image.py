@@ -91,9 +91,10 @@ def ssim(pred, gt) -> float:
     return float(ssim_map(pred, gt).mean())
 
 
-def masked_ssim(pred, gt, mask) -> float:
-    """Mean of the SSIM map over the mask pixels inside the valid region × channels; ``nan`` if none."""
-    s = ssim_map(pred, gt)
+def masked_ssim(pred, gt, mask, smap=None) -> float:
+    """Mean of the SSIM map over the mask pixels inside the valid region × channels; ``nan`` if none.
+    ``smap``: a precomputed ``ssim_map(pred, gt)`` to reuse."""
+    s = ssim_map(pred, gt) if smap is None else smap
     r = SSIM_RADIUS
     m = _m(mask).cpu().numpy()[r:-r, r:-r]
     if int(m.sum()) == 0:
