@@ -44,13 +44,14 @@ class DensityController:
 
     @torch.no_grad()
     def accumulate(self, means2d_grad: torch.Tensor, radii: torch.Tensor, width: int, height: int):
-        """Add one iteration's statistics: ``means2d_grad`` [C, N, 2] (∂L/∂pixel), ``radii`` [C, N, 2] px."""
-        vis = radii.max(-1).values > 0                                    # [C, N]
+        """Add one iteration's statistics: ``means2d_grad`` [C, N, 2] (∂L/∂pixel), ``radii`` [C, N, 2] px (3σ)."""
+        rad = radii.max(-1).values if radii.dim() == 3 else radii         # [C, N] (gsplat may give [C, N])
+        vis = rad > 0                                                     # [C, N]
         g = means2d_grad * torch.tensor([width / 2.0, height / 2.0], device=means2d_grad.device)
         norm = g.norm(dim=-1) * vis                                       # [C, N]
         self.grad_accum += norm.sum(0).to(self.grad_accum.dtype)
         self.denom += vis.sum(0).to(self.denom.dtype)
-        r = (radii.max(-1).values * vis).max(0).values.to(self.max_radii.dtype)
+        r = (rad * vis).max(0).values.to(self.max_radii.dtype)
         self.max_radii = torch.maximum(self.max_radii, r)
 
     @torch.no_grad()

@@ -1,0 +1,106 @@
+"""Stage ``prescan_3dgs``: a 3D Gaussian Splatting fit of the pre-scan views with a distilled per-Gaussian
+foreground probability m_i (paper Sec. 3.1; library: drops_core/prescan/).
+
+Needs ``cameras`` (poses) and ``masks`` (pre-scan masks); images and pre-scan depth come from the scene rows.
+Every ``holdout_every``-th view of the sorted pre-scan list (indices 0, 10, 20, …) is evaluation only.
+Artifact: ``gaussians.parquet`` (GaussianSet), ``prescan_3dgs.ply`` (standard 3DGS layout), ``metrics.json``
+(held-out masked PSNR, train PSNR, N, fg fraction, …), ``holdout.json`` ({every, indices, keys}),
+``history.parquet`` (loss curve) and ``preview.png`` (held-out GT | render | rendered fg).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+
+from drops_core.errors import InputError
+from drops_core.io import write_png, write_table
+from drops_core.prescan.densify import DensifyConfig
+from drops_core.prescan.evaluate import evaluate, preview_sheet
+from drops_core.prescan.init import initialise
+from drops_core.prescan.trainer import TrainConfig, fit
+from drops_core.prescan.views import PrescanView, camera_extent, split_holdout
+from drops_core.upstream import read_cameras, read_masks
+
+
+def load_views(ctx) -> list[PrescanView]:
+    """Pre-scan views sorted by (frame, view): cameras and masks from the upstream artifacts, image and depth from
+    the scene. Rows the cameras stage did not register are skipped (with a warning)."""
+    cams = read_cameras(ctx.input("cameras"))
+    masks = read_masks(ctx.input("masks"), "prescan")
+    views, skipped = [], []
+    for v in sorted(ctx.scene.split("prescan"), key=lambda v: (v.frame, v.view)):
+        key = ("prescan", v.frame, v.view)
+        if key not in cams:
+            skipped.append(key)
+            continue
+        if key not in masks:
+            raise InputError(f"prescan_3dgs: the masks artifact has no mask for pre-scan row {key}; re-run masks "
+                             f"with splits including 'prescan'")
+        views.append(PrescanView(cams[key], v.load_image_float(), masks[key].astype(np.float32), v.load_depth(), key))
+    if skipped:
+        ctx.log.warning("prescan_3dgs: %d pre-scan rows have no camera (not registered), skipped", len(skipped))
+    if len(views) < 2:
+        raise InputError(f"prescan_3dgs needs at least 2 pre-scan views with cameras and masks, got {len(views)}")
+    return views
+
+
+def configs(p: dict) -> TrainConfig:
+    d = DensifyConfig(grad_threshold=float(p["grad_threshold"]), percent_dense=float(p["percent_dense"]),
+                      min_opacity=float(p["min_opacity"]), max_world_scale=float(p["max_world_scale"]),
+                      max_screen_fraction=float(p["max_screen_fraction"]), max_gaussians=int(p["max_gaussians"]))
+    keys = ("iterations", "batch_size", "densify_from", "densify_until", "densify_every", "opacity_reset_every",
+            "seed", "torch_threads")
+    fl = ("lr_means", "lr_means_final", "lr_scales", "lr_quats", "lr_opacity", "lr_colors", "lr_fg",
+          "ssim_weight", "fg_weight")
+    return TrainConfig(**{k: int(p[k]) for k in keys}, **{k: float(p[k]) for k in fl}, densify=d,
+                       backend=str(p.get("backend", "auto")))
+
+
+def run(ctx):
+    p = ctx.params
+    t0 = time.time()
+    views = load_views(ctx)
+    train, held, held_idx = split_holdout(views, int(p["holdout_every"]))
+    bg = tuple(ctx.scene.background) if ctx.scene.background is not None else (0.0, 0.0, 0.0)
+    _, extent = camera_extent([v.camera for v in views])
+    rng = np.random.default_rng(int(p["seed"]))
+    init, mode = initialise(train, p["init"], int(p["init_points"]), rng,
+                            plain_background=ctx.scene.background is not None,
+                            hull_resolution=int(p["hull_resolution"]), hull_min_fraction=float(p["hull_min_fraction"]))
+    ctx.log.info("prescan_3dgs: %d train / %d held-out views, init %s with %d Gaussians, extent %.3f m",
+                 len(train), len(held), mode, len(init), extent)
+    cfg = configs(p)
+    g, history = fit(train, init, cfg, background=bg, extent=extent, device=ctx.device,
+                     progress=lambda it: ctx.progress(it, total=cfg.iterations, desc="prescan_3dgs"))
+    t_fit = time.time() - t0
+
+    ev_held = evaluate(g, held, bg, cfg.backend, ctx.device)
+    ev_train = evaluate(g, train, bg, cfg.backend, ctx.device)
+    fg = g.fg > 0.5
+    metrics = {
+        "heldout_masked_psnr": ev_held["masked_psnr"], "heldout_psnr": ev_held["psnr"],
+        "heldout_fg_iou": ev_held["fg_iou"], "train_masked_psnr": ev_train["masked_psnr"],
+        "train_psnr": ev_train["psnr"], "train_fg_iou": ev_train["fg_iou"],
+        "num_gaussians": len(g), "num_fg": int(fg.sum()), "fg_fraction": float(fg.float().mean()),
+        "init": mode, "init_gaussians": len(init), "iterations": cfg.iterations, "extent_m": extent,
+        "num_train_views": len(train), "num_heldout_views": len(held), "runtime_s": time.time() - t0,
+        "fit_s": t_fit, "sh_degree": 0, "heldout_per_view": ev_held["per_view"]}
+    g.save(ctx.out / "gaussians.parquet")
+    g.save_ply(ctx.out / "prescan_3dgs.ply")
+    (ctx.out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    (ctx.out / "holdout.json").write_text(json.dumps(
+        {"every": int(p["holdout_every"]), "indices": held_idx, "keys": [list(v.key) for v in held]}) + "\n")
+    write_table(ctx.out / "history.parquet", {k: [h[k] for h in history] for k in ("it", "loss", "l1", "fg_bce", "n")})
+    if ev_held["renders"] is not None:
+        write_png(ctx.out / "preview.png", preview_sheet(held, ev_held["renders"]))
+    else:  # nothing held out: preview the first training views
+        write_png(ctx.out / "preview.png", preview_sheet(train, ev_train["renders"]))
+    ctx.log.info("prescan_3dgs: held-out masked PSNR %.2f dB, train PSNR %.2f dB, %d Gaussians (%.0f%% fg), %.0f s",
+                 metrics["heldout_masked_psnr"], metrics["train_psnr"], len(g), 100 * metrics["fg_fraction"],
+                 metrics["runtime_s"])
+    ctx.record(provider="3dgs", heldout_masked_psnr=round(metrics["heldout_masked_psnr"], 3),
+               train_psnr=round(metrics["train_psnr"], 3), gaussians=len(g), fg_fraction=round(metrics["fg_fraction"], 4),
+               init=mode)
