@@ -20,6 +20,8 @@ class StageContext:
       ``outputs_dir``: ``outputs/<scene name>/`` for user-facing copies; ``device``: torch device string.
     * ``input(name)``: the artifact folder of an upstream stage (read-only).
     * ``record(**info)``: facts stored in the manifest and shown by ``drops status`` (e.g. ``provider="opencv"``).
+    * ``scratch``: a folder keyed by this run's content key that survives an interrupted run (checkpoints go
+      here, so a re-run with the same key resumes); it is deleted once the artifact is committed.
     """
 
     stage: str
@@ -30,6 +32,7 @@ class StageContext:
     device: str
     inputs: dict[str, Path]
     profile: str = "cpu"
+    scratch: Path | None = None
     log: logging.Logger = field(default_factory=lambda: logging.getLogger("drops"))
     info: dict = field(default_factory=dict)
     show_progress: bool = True

@@ -211,10 +211,11 @@ class Runner:
         if not hasattr(module, "run"):
             raise DropsError(f"stage module {spec.module} has no run(ctx) function")
         tmp = self.store.begin(self.scene.name, name, key)
+        scratch = self.store.scratch_dir(self.scene.name, name, key)
         out_dir.mkdir(parents=True, exist_ok=True)
         ctx = StageContext(stage=name, scene=self.scene, params=spec.params, out=tmp, outputs_dir=out_dir,
                            device=resolve_device(self.config.device), inputs=inputs, profile=self.config.profile,
-                           show_progress=self.show_progress and sys.stderr.isatty())
+                           scratch=scratch, show_progress=self.show_progress and sys.stderr.isatty())
         log.info("[%s] start (key %s)", name, key)
         t0 = time.time()
         try:
@@ -230,6 +231,7 @@ class Runner:
         record = dict(self._ingredients[name])
         record.update({"key": key, "info": ctx.info, "seconds": seconds, "profile": self.config.profile})
         final = self.store.commit(tmp, self.scene.name, name, key, record)
+        shutil.rmtree(scratch, ignore_errors=True)
         log.info("[%s] done in %.1f s -> %s", name, seconds, final)
         return {"cached": False, "seconds": seconds, "folder": str(final)}
 

@@ -36,6 +36,12 @@ class ArtifactStore:
     def artifact_dir(self, scene: str, stage: str, key: str) -> Path:
         return self.stage_dir(scene, stage) / key
 
+    def scratch_dir(self, scene: str, stage: str, key: str) -> Path:
+        """Resumable work space of a run (``.scratch-<key>``): survives interruption, removed on commit."""
+        d = self.stage_dir(scene, stage) / f".scratch-{key}"
+        d.mkdir(parents=True, exist_ok=True)
+        return d
+
     # -- queries -------------------------------------------------------------------------------------------------
     def is_complete(self, scene: str, stage: str, key: str) -> bool:
         """Manifest present and every listed file present with its recorded size (cheap; no re-hash)."""

@@ -1,0 +1,124 @@
+"""The motion fit loop: supervision per video frame, iterations with checkpoints, and the export of the result.
+
+The loop is resumable: every ``checkpoint_every`` iterations the trainer state (model, Adam, RNG, step) and the
+loss log are written atomically to ``checkpoint_dir``; a new call with the same inputs continues from there and
+ends with the same result as an uninterrupted run (fixed seed).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from drops_core.dynamic import DynamicModel
+from drops_core.gaussians import GaussianSet
+from drops_core.motion.grids import CanonicalGrids
+from drops_core.motion.trainer import FrameData, MotionTrainer
+
+log = logging.getLogger("drops")
+CHECKPOINT = "checkpoint.pt"
+
+
+def build_frames(images, masks, depths, cameras, tracks=None, background=None, device="cpu") -> list[FrameData]:
+    """Supervision for every video frame.
+
+    images: list of [H, W, 3] float in [0, 1]; masks: list of [H, W] (float/bool) or None; depths: {t: [H, W]}
+    (metres, 0 = invalid; empty = no depth); cameras: list of Camera (frame t); tracks: Tracks2D or None;
+    background: [3] or None. Where a mask is given the target image is composited over the background so the
+    photometric loss sees only the object (the background is not modelled).
+    """
+    bg = torch.tensor(background if background is not None else (0.0, 0.0, 0.0), dtype=torch.float32)
+    K0 = torch.tensor(cameras[0].K, dtype=torch.float32)
+    w2c0 = torch.tensor(cameras[0].w2c, dtype=torch.float32)
+    frames = []
+    for t, (img, cam) in enumerate(zip(images, cameras)):
+        image = torch.as_tensor(np.asarray(img), dtype=torch.float32)
+        m = masks[t] if masks is not None else None
+        mask = None if m is None else torch.as_tensor(np.asarray(m) > 0.5)
+        if mask is not None:
+            image = torch.where(mask[..., None], image, bg)
+        d = depths.get(t) if depths else None
+        fd = FrameData(t=t, image=image, K=torch.tensor(cam.K, dtype=torch.float32),
+                       w2c=torch.tensor(cam.w2c, dtype=torch.float32), mask=mask,
+                       depth=None if d is None else torch.as_tensor(d, dtype=torch.float32), background=bg)
+        if tracks is not None:
+            fd.K_ref, fd.w2c_ref = K0, w2c0
+            fd.query_xy = torch.as_tensor(tracks.queries, dtype=torch.float32)
+            fd.track_xy = torch.as_tensor(tracks.xy[t], dtype=torch.float32)
+            fd.visible = torch.as_tensor(tracks.visible[t])
+            fd.confidence = torch.as_tensor(tracks.confidence[t], dtype=torch.float32)
+        frames.append(_to(fd, device))
+    return frames
+
+
+def _to(fd: FrameData, device) -> FrameData:
+    for k, v in vars(fd).items():
+        if isinstance(v, torch.Tensor):
+            setattr(fd, k, v.to(device))
+    return fd
+
+
+def _save_atomic(obj, path: Path):
+    tmp = path.with_suffix(f".part{os.getpid()}")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def fit(trainer: MotionTrainer, frames: list[FrameData], iterations: int, render_fn: Callable,
+        checkpoint_dir: Path | None = None, checkpoint_every: int = 100, progress: Callable | None = None,
+        stop_after: int | None = None) -> list[dict]:
+    """Run ``iterations`` steps (resuming from ``checkpoint_dir`` if a checkpoint is there).
+
+    Returns the loss log: one dict per iteration with ``iteration``, ``frame`` and every unweighted term.
+    ``stop_after`` ends the call early after that many iterations of this call (to test resumption).
+    """
+    history: list[dict] = []
+    ckpt = None if checkpoint_dir is None else Path(checkpoint_dir) / CHECKPOINT
+    if ckpt is not None:
+        ckpt.parent.mkdir(parents=True, exist_ok=True)
+    if ckpt is not None and ckpt.is_file():
+        state = torch.load(ckpt, map_location=trainer.model.canon_means.device, weights_only=False)
+        trainer.load_state_dict(state["trainer"])
+        history = state["history"]
+        log.info("resuming the motion fit from iteration %d (%s)", trainer.step_count, ckpt)
+    bar = progress(total=iterations, initial=trainer.step_count, desc="dmp_fit") if progress else None
+    done_here = 0
+    while trainer.step_count < iterations:
+        t = trainer.sample_frame()
+        rep = trainer.step(frames[t], render_fn)
+        history.append({"iteration": trainer.step_count, "frame": t, **rep})
+        done_here += 1
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix({k: f"{v:.3g}" for k, v in rep.items() if k in ("total", "l1", "track", "depth")})
+        if ckpt is not None and (trainer.step_count % checkpoint_every == 0 or trainer.step_count == iterations):
+            _save_atomic({"trainer": trainer.state_dict(), "history": history}, ckpt)
+        if stop_after is not None and done_here >= stop_after:
+            break
+    if bar is not None:
+        bar.close()
+    return history
+
+
+@torch.no_grad()
+def export_dynamic(trainer: MotionTrainer, grids: CanonicalGrids, dedup_set: int | None = 0) -> DynamicModel:
+    """The fitted model as a DynamicModel: the Gaussians kept by de-duplication set ``dedup_set`` (the fixed,
+    documented export set; None = all) and their poses at every frame."""
+    model = trainer.model
+    model.eval()
+    keep = grids.dedup_active(dedup_set if grids.dedup_masks is not None else None).to(model.canon_means.device)
+    means, quats = [], []
+    for t in range(model.num_frames):
+        m, q = model.deformed(t)
+        means.append(m[keep])
+        quats.append(torch.nn.functional.normalize(q[keep], dim=-1))
+    n = int(keep.sum())
+    canonical = GaussianSet(means=model.canon_means[keep], quats=model.canon_quats[keep],
+                            scales=trainer.scales[keep], opacities=trainer.opacities[keep],
+                            colors=trainer.colors[keep].clamp(0, 1), fg=torch.ones(n, device=keep.device))
+    return DynamicModel(canonical.detach().to("cpu"), torch.stack(means).cpu(), torch.stack(quats).cpu())

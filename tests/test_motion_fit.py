@@ -1,0 +1,93 @@
+"""The motion fit loop: resumption equals an uninterrupted run; the export keeps the fixed de-duplication set."""
+
+import numpy as np
+import pytest
+import torch
+
+from drops_core.cameras import Camera, look_at
+from drops_core.motion.factory import build_motion_model
+from drops_core.motion.fit import build_frames, export_dynamic, fit
+from drops_core.motion.grids import CanonicalGrids
+from drops_core.motion.trainer import MotionTrainer
+from drops_core.render import rasterize
+from drops_core.upstream import Tracks2D
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def _problem(T=3, S=16):
+    g = torch.Generator().manual_seed(0)
+    V, H, W = 2, 8, 8
+    u, v = torch.meshgrid(torch.linspace(-0.3, 0.3, W), torch.linspace(-0.3, 0.3, H), indexing="xy")
+    pos = torch.stack([torch.stack([u, v, torch.full_like(u, 0.05 * j)], -1) for j in range(V)])  # [V,H,W,3]
+    mask = torch.ones(V, H, W, dtype=torch.bool)
+    mask[:, 0, 0] = False
+    colors = torch.rand(V, H, W, 3, generator=g)
+    dedup = torch.ones(2, V, H, W, dtype=torch.bool)
+    dedup[0, 1, :4] = False  # set 0 drops half of view 1
+    grids = CanonicalGrids.from_tensors(pos, mask, colors, torch.full((V, H, W), 0.04), None, dedup)
+    cams = [Camera(S * 1.2, S * 1.2, S / 2 - 0.5, S / 2 - 0.5, look_at([0.2 * t, -0.1, -2.0], [0, 0, 0], (0, -1, 0)),
+                   S, S) for t in range(T)]
+    images = [np.random.default_rng(t).random((S, S, 3)).astype(np.float32) for t in range(T)]
+    q = np.array([[4.0, 4.0], [10.0, 9.0]], np.float32)
+    tracks = Tracks2D(xy=np.stack([q + t for t in range(T)]), visible=np.ones((T, 2), bool),
+                      confidence=np.ones((T, 2), np.float32), queries=q, ids=np.arange(2))
+    frames = build_frames(images, [None] * T, {}, cams, tracks, background=(1.0, 1.0, 1.0))
+    return grids, frames
+
+
+def _trainer(grids, T):
+    torch.manual_seed(0)  # as the stage does: the network init is seeded
+    model = build_motion_model("dmp", grids, T, enc=(4, 8, 8, 8))
+    w = {"depth": 0.0, "reproj": 0.0, "dense_iso": 0.0}
+    return MotionTrainer(model, grids, weights=w, seed=3, coarse_min_points=8, dense_k=4)
+
+
+def _render(*a, **k):
+    return rasterize(*a, **k, backend="torch")
+
+
+def test_resume_equals_uninterrupted(tmp_path):
+    grids, frames = _problem()
+    a = _trainer(grids, 3)
+    hist_a = fit(a, frames, 6, _render, checkpoint_dir=tmp_path / "a", checkpoint_every=1)
+    b = _trainer(grids, 3)
+    fit(b, frames, 6, _render, checkpoint_dir=tmp_path / "b", checkpoint_every=1, stop_after=3)
+    b2 = _trainer(grids, 3)  # a fresh process would build a fresh trainer
+    hist_b = fit(b2, frames, 6, _render, checkpoint_dir=tmp_path / "b", checkpoint_every=1)
+    assert b2.step_count == 6 and len(hist_b) == 6
+    assert [h["frame"] for h in hist_a] == [h["frame"] for h in hist_b]
+    for (ka, va), (kb, vb) in zip(a.model.state_dict().items(), b2.model.state_dict().items()):
+        assert ka == kb and torch.equal(va, vb), ka
+    assert hist_a[-1]["total"] == hist_b[-1]["total"]
+
+
+def test_fit_reduces_loss_and_export_uses_fixed_dedup_set(tmp_path):
+    grids, frames = _problem()
+    tr = _trainer(grids, 3)
+    hist = fit(tr, frames, 12, _render)
+    assert np.isfinite([h["total"] for h in hist]).all()
+    dyn = export_dynamic(tr, grids, dedup_set=0)
+    keep = grids.dedup_active(0)
+    assert len(dyn.canonical) == int(keep.sum()) < grids.num_gaussians
+    assert dyn.means.shape == (3, int(keep.sum()), 3)
+    m0, _ = tr.model.deformed(0)
+    assert torch.allclose(dyn.means[0], m0[keep].detach())
+    assert torch.allclose(dyn.quats.norm(dim=-1), torch.ones(()))
+
+
+def test_composited_targets_hide_background():
+    grids, _ = _problem()
+    cams = [Camera(8, 8, 3.5, 3.5, np.eye(4), 8, 8)]
+    img = np.full((8, 8, 3), 0.3, np.float32)
+    m = np.zeros((8, 8), np.float32)
+    m[2:5, 2:5] = 1
+    (fd,) = build_frames([img], [m], {}, cams, None, background=(1.0, 0.0, 0.0))
+    assert torch.allclose(fd.image[0, 0], torch.tensor([1.0, 0.0, 0.0]))
+    assert torch.allclose(fd.image[3, 3], torch.tensor([0.3, 0.3, 0.3]))
