@@ -11,6 +11,15 @@ Backends:
   "gsplat" gsplat CUDA kernels (CUDA tensors, gsplat installed).
   "auto"   gsplat if the tensors are on CUDA and gsplat imports; else "cpp" for CPU
            tensors when the kernel is available; else "torch".
+
+Known differences from gsplat (CPU backends):
+  * 2D covariance is formed as (J Rc R S)(J Rc R S)^T instead of J (Rc Sigma Rc^T) J^T:
+    identical maths, different float rounding.
+  * Tile lists use the closed radius box around the pixel centres; gsplat's tile rectangle
+    differs at the edges but only by pixels where alpha < 1/255, so images are identical.
+  * Not implemented: antialiased mode / compensation, opacity-tightened radii, packed mode,
+    absgrad, camera models other than pinhole, far-plane other than 1e10.
+  * Depth is 0 where alpha == 0 (gsplat: 0/clamp(alpha, 1e-10) = 0 as well).
 """
 
 from __future__ import annotations
@@ -66,10 +75,11 @@ def rasterize(
     """Render N Gaussians into C cameras; differentiable w.r.t. means, quats, scales,
     opacities, features and background.
 
-    ``out.meta``: ``means2d`` [C,N,2] (scene pixel coords for the CPU backends; it is a
-    non-leaf tensor in the autograd graph: call ``out.meta["means2d"].retain_grad()``
-    before ``backward()`` to read the view-space positional gradient used by 3DGS
-    densification), ``depths`` [C,N] camera z, ``radii`` [C,N,2] int32 (0 = culled),
+    ``out.meta``: ``means2d`` [C,N,2] is the non-leaf tensor in the autograd graph: call
+    ``out.meta["means2d"].retain_grad()`` before ``backward()`` to read the view-space
+    positional gradient used by 3DGS densification (the gradient is the same in any pixel
+    convention; the *values* are scene coords on CPU, gsplat's +0.5 coords on gsplat);
+    ``means2d_scene`` [C,N,2] detached values in scene coords (all backends), ``depths`` [C,N] camera z, ``radii`` [C,N,2] int32 (0 = culled),
     ``conics`` [C,N,3], ``backend``, ``n_isects`` (CPU backends).
     ``tile_size`` (CPU backends) only affects speed, never the result.
     """
@@ -117,7 +127,7 @@ def rasterize(
     alpha = 1 - T
     feats = acc if background is None else acc + T * background.to(dt)
     depth = torch.where(alpha > 0, accd[..., None] / alpha.clamp(min=1e-10), torch.zeros_like(alpha))
-    meta = {"means2d": proj.means2d, "depths": proj.depths, "radii": proj.radii,
+    meta = {"means2d": proj.means2d, "means2d_scene": proj.means2d.detach(), "depths": proj.depths, "radii": proj.radii,
             "conics": proj.conics, "backend": name, "n_isects": n_isects,
             "pixel_convention": "scene"}
     return RasterOutput(feats, depth, alpha, meta)
