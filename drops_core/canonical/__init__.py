@@ -1,0 +1,6 @@
+"""The canonical model (paper Sec. 3.1): virtual stereo views of the pre-scan foreground, surface-aligned
+Gaussians organised in per-view pixel grids, their photometric refinement and the de-duplication masks.
+
+Modules: ``virtual_cameras`` (box + inward cameras), ``stereo`` (depth providers), ``features`` (DINOv2 adapter),
+``grids`` (grid <-> Gaussians, canonical artifact I/O), ``ssim``, ``refine``, ``dedup``, ``metrics``.
+"""

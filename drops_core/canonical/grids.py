@@ -1,0 +1,152 @@
+"""Canonical pixel grids ↔ Gaussians, and the canonical artifact on disk.
+
+Back-projection (paper Sec. 3.1): pixel (x, y) of view j with depth D becomes an isotropic Gaussian at
+μ = c2w_j · (ray_j(x, y) · D) with ray at unit depth (z = 1, camera space), std s = D / f_j · 0.95
+(f_j = fx of view j), identity rotation and opacity 0.98.
+
+On disk (the ``canonical_refine`` artifact): ``views.parquet`` (one row per virtual left camera, columns
+``VIEW_SCHEMA``), ``grid_{j:02d}.exr`` with channels X,Y,Z (world metres), R,G,B, mask, scale (std, metres),
+depth (camera z, metres), optional ``features_{j:02d}.exr`` (channels f000..), and ``dedup_{s:02d}.exr`` per
+starting view s with one channel per view ``v00``, ``v01``, … (1 = keep).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import torch
+
+from drops_core.cameras import Camera, invert_rigid, pixel_rays
+from drops_core.errors import InputError
+from drops_core.io import read_table, write_exr, write_table
+from drops_core.io.exr import read_exr_channels
+from drops_core.motion.grids import CanonicalGrids
+
+SCALE_FACTOR = 0.95   # s = depth / f · 0.95
+OPACITY = 0.98
+GRID_CHANNELS = ("X", "Y", "Z", "R", "G", "B", "mask", "scale", "depth")
+
+VIEW_SCHEMA = pa.schema([("view", pa.int32()), ("width", pa.int32()), ("height", pa.int32()),
+                         ("fx", pa.float64()), ("fy", pa.float64()), ("cx", pa.float64()), ("cy", pa.float64()),
+                         ("w2c", pa.list_(pa.float64())), ("baseline", pa.float64())])
+
+
+# -- geometry -----------------------------------------------------------------------------------------------------
+def world_rays(cams: list[Camera], device="cpu", dtype=torch.float32):
+    """(origins [V, 3], rays [V, H, W, 3]): camera centres and world-space pixel rays scaled to unit camera z, so
+    that the world point of depth D is ``origin + ray · D``."""
+    o, r = [], []
+    for c in cams:
+        c2w = invert_rigid(c.w2c)
+        o.append(c2w[:3, 3])
+        r.append(pixel_rays(c.K, c.width, c.height) @ c2w[:3, :3].T)
+    return (torch.tensor(np.stack(o), dtype=dtype, device=device),
+            torch.tensor(np.stack(r), dtype=dtype, device=device))
+
+
+def backproject_grids(depth: torch.Tensor, cams: list[Camera]) -> tuple[torch.Tensor, torch.Tensor]:
+    """depth [V, H, W] (camera z, metres) → (positions [V, H, W, 3] world, scales [V, H, W] std); differentiable."""
+    o, r = world_rays(cams, depth.device, depth.dtype)
+    pos = o[:, None, None, :] + r * depth[..., None]
+    f = torch.tensor([c.fx for c in cams], dtype=depth.dtype, device=depth.device)
+    return pos, depth / f[:, None, None] * SCALE_FACTOR
+
+
+def grids_from_depth(depth, mask, colors, cams: list[Camera], features=None, dedup_masks=None) -> CanonicalGrids:
+    """CanonicalGrids from depth [V,H,W], mask [V,H,W], colors [V,H,W,3] (numpy or torch)."""
+    d = torch.as_tensor(np.asarray(depth) if not torch.is_tensor(depth) else depth).float()
+    m = torch.as_tensor(np.asarray(mask) if not torch.is_tensor(mask) else mask).bool() & (d > 0)
+    pos, s = backproject_grids(d, cams)
+    return CanonicalGrids.from_tensors(pos * m[..., None], m, colors, s * m, features, dedup_masks)
+
+
+def depth_of(grids: CanonicalGrids, cams: list[Camera]) -> torch.Tensor:
+    """[V, H, W] camera z of every grid position (0 outside the mask)."""
+    w2c = torch.tensor(np.stack([c.w2c for c in cams]), dtype=grids.positions.dtype)
+    z = torch.einsum("vhwk,vk->vhw", grids.positions, w2c[:, 2, :3]) + w2c[:, 2, 3][:, None, None]
+    return z * grids.mask
+
+
+def to_gaussian_set(grids: CanonicalGrids, keep: torch.Tensor | None = None):
+    """The valid (optionally de-duplicated: ``keep`` [V, H, W] bool) grid pixels as a GaussianSet."""
+    from drops_core.gaussians import GaussianSet
+
+    m = grids.mask if keep is None else grids.mask & keep.bool()
+    n = int(m.sum())
+    q = torch.zeros(n, 4)
+    q[:, 0] = 1.0
+    s = grids.scales[m][:, None].expand(-1, 3).contiguous()
+    return GaussianSet(grids.positions[m].contiguous(), q, s, torch.full((n,), OPACITY), grids.colors[m].contiguous(),
+                       torch.ones(n))
+
+
+# -- views table --------------------------------------------------------------------------------------------------
+def write_views(path, cams: list[Camera], baseline: float) -> Path:
+    cols = {"view": list(range(len(cams))), "width": [c.width for c in cams], "height": [c.height for c in cams],
+            "fx": [c.fx for c in cams], "fy": [c.fy for c in cams], "cx": [c.cx for c in cams],
+            "cy": [c.cy for c in cams], "w2c": [[float(v) for v in c.w2c.reshape(16)] for c in cams],
+            "baseline": [float(baseline)] * len(cams)}
+    return write_table(path, cols, VIEW_SCHEMA)
+
+
+def read_views(path) -> tuple[list[Camera], float]:
+    """views.parquet → (cameras sorted by view, baseline)."""
+    rows = sorted(read_table(path).to_pylist(), key=lambda r: r["view"])
+    cams = [Camera(r["fx"], r["fy"], r["cx"], r["cy"], np.asarray(r["w2c"], np.float64).reshape(4, 4),
+                   int(r["width"]), int(r["height"])) for r in rows]
+    return cams, float(rows[0]["baseline"]) if rows else 0.0
+
+
+# -- canonical artifact -------------------------------------------------------------------------------------------
+def save_canonical(folder, grids: CanonicalGrids, cams: list[Camera], baseline: float = 0.0) -> Path:
+    """Write views.parquet, grid_XX.exr, features_XX.exr (if any) and dedup_XX.exr (if any) into ``folder``."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    write_views(folder / "views.parquet", cams, baseline)
+    depth = depth_of(grids, cams)
+    for j in range(grids.num_views):
+        m = grids.mask[j].float()
+        arr = torch.cat([grids.positions[j], grids.colors[j], m[..., None], grids.scales[j][..., None],
+                         depth[j][..., None]], -1)
+        write_exr(folder / f"grid_{j:02d}.exr", arr.detach().numpy(), GRID_CHANNELS)
+        if grids.features is not None:
+            F = grids.features.shape[-1]
+            write_exr(folder / f"features_{j:02d}.exr", grids.features[j].detach().numpy(),
+                      tuple(f"f{k:03d}" for k in range(F)))
+    if grids.dedup_masks is not None:
+        names = tuple(f"v{j:02d}" for j in range(grids.num_views))
+        for s in range(grids.num_dedup_sets):
+            write_exr(folder / f"dedup_{s:02d}.exr", grids.dedup_masks[s].permute(1, 2, 0).float().numpy(), names)
+    return folder
+
+
+def load_canonical(folder) -> tuple[CanonicalGrids, list[Camera]]:
+    """Read a canonical artifact folder → (CanonicalGrids, virtual left cameras)."""
+    folder = Path(folder)
+    if not (folder / "views.parquet").is_file():
+        raise InputError(f"{folder} is not a canonical artifact (no views.parquet); run `drops run <scene> "
+                         f"--until canonical_refine`")
+    cams, _ = read_views(folder / "views.parquet")
+    pos, col, mask, scale, feats = [], [], [], [], []
+    for j in range(len(cams)):
+        a, names = read_exr_channels(folder / f"grid_{j:02d}.exr")
+        ch = {n: a[..., i] for i, n in enumerate(names)}
+        pos.append(np.stack([ch["X"], ch["Y"], ch["Z"]], -1))
+        col.append(np.stack([ch["R"], ch["G"], ch["B"]], -1))
+        mask.append(ch["mask"] > 0.5)
+        scale.append(ch["scale"])
+        fp = folder / f"features_{j:02d}.exr"
+        if fp.is_file():
+            feats.append(read_exr_channels(fp)[0])
+    dedup = []
+    s = 0
+    while (folder / f"dedup_{s:02d}.exr").is_file():
+        a, names = read_exr_channels(folder / f"dedup_{s:02d}.exr")
+        dedup.append(np.moveaxis(a, -1, 0)[[names.index(f"v{j:02d}") for j in range(len(cams))]] > 0.5)
+        s += 1
+    grids = CanonicalGrids.from_tensors(np.stack(pos), np.stack(mask), np.stack(col), np.stack(scale),
+                                        np.stack(feats) if len(feats) == len(cams) and feats else None,
+                                        np.stack(dedup) if dedup else None)
+    return grids, cams

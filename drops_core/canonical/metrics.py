@@ -1,0 +1,43 @@
+"""Figures of merit for the canonical model: masked PSNR, geometry vs GT surface samples, de-dup overlap.
+
+Lengths are metres; the geometry figures are also given relative to the foreground box diagonal.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+def masked_psnr(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray) -> float:
+    """PSNR (dB, peak 1) over the pixels of ``mask`` [H, W] (all 3 channels) of images [H, W, 3] in [0, 1]."""
+    m = np.asarray(mask, bool)
+    if not m.any():
+        return float("nan")
+    mse = float(np.mean((np.asarray(pred, np.float64)[m] - np.asarray(gt, np.float64)[m]) ** 2))
+    return float(10 * np.log10(1.0 / max(mse, 1e-12)))
+
+
+def geometry_stats(points: np.ndarray, gt_surface: np.ndarray, diagonal: float,
+                   coverage_radius: float = 0.02) -> dict:
+    """points [N, 3] (Gaussian centres) vs gt_surface [M, 3] samples: median / p90 centre→surface distance and the
+    fraction of surface samples with a centre within ``coverage_radius``·diagonal."""
+    d_ps, _ = cKDTree(gt_surface).query(points, k=1, workers=1)
+    d_sp, _ = cKDTree(points).query(gt_surface, k=1, workers=1)
+    return {"num_points": int(len(points)), "num_surface_samples": int(len(gt_surface)),
+            "median_dist": float(np.median(d_ps)), "median_dist_rel": float(np.median(d_ps) / diagonal),
+            "p90_dist_rel": float(np.quantile(d_ps, 0.9) / diagonal),
+            "coverage": float(np.mean(d_sp <= coverage_radius * diagonal)), "coverage_radius_rel": coverage_radius}
+
+
+def dedup_overlap(positions: np.ndarray, view: np.ndarray, footprint: np.ndarray) -> float:
+    """Fraction of Gaussians (positions [N, 3], view id [N], pixel footprint depth/f [N] metres) that have a
+    Gaussian from another view within their own footprint."""
+    hit = np.zeros(len(positions), bool)
+    for v in np.unique(view):
+        own, other = view == v, view != v
+        if not other.any():
+            continue
+        d, _ = cKDTree(positions[other]).query(positions[own], k=1, workers=1)
+        hit[own] = d < footprint[own]
+    return float(hit.mean()) if len(hit) else 0.0

@@ -1,0 +1,105 @@
+"""Photometric refinement of the canonical depth and colour grids on the pre-scan views (paper Eq. canonref):
+
+    L = mean_r [ L1(Î_r, I_r) + λ_ssim (1 − SSIM(Î_r, I_r)) ] + λ_tv Σ_j [ TV(log D_j) + TV(C_j) ]
+
+Parametrisation: D_j = D0_j · exp(δ_j) (log-depth offset, so steps are scale-relative), colours C_j clamped to
+[0, 1]; only mask pixels are Gaussians (μ = o_j + ray · D, s = D / f · 0.95, opacity 0.98, identity rotation).
+Each iteration renders a random batch of ``batch_views`` pre-scan views (scene cameras, images composited on the
+scene background) with Adam.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from drops_core.cameras import Camera
+from drops_core.canonical.grids import OPACITY, SCALE_FACTOR, world_rays
+from drops_core.canonical.render import camera_tensors, isotropic
+from drops_core.canonical.tv import masked_tv
+from drops_core.motion.ssim import ssim
+from drops_core.render import rasterize
+
+
+@dataclass
+class RefineConfig:
+    iterations: int = 300
+    batch_views: int = 4
+    lr_depth: float = 2e-3       # Adam step on log-depth (≈ 0.2 % of depth)
+    lr_color: float = 1e-2
+    ssim_weight: float = 0.25
+    tv_weight: float = 0.1
+    seed: int = 0
+
+
+class GridModel(torch.nn.Module):
+    """Differentiable canonical grids: depth0 [V,H,W] (metres), colors0 [V,H,W,3], mask [V,H,W] bool."""
+
+    def __init__(self, depth0, colors0, mask, cams: list[Camera]):
+        super().__init__()
+        self.register_buffer("depth0", torch.as_tensor(depth0, dtype=torch.float32))
+        self.register_buffer("mask", torch.as_tensor(mask).bool() & (self.depth0 > 0))
+        o, r = world_rays(cams)
+        self.register_buffer("origins", o)                                   # [V, 3]
+        self.register_buffer("rays", r)                                      # [V, H, W, 3]
+        self.register_buffer("focal", torch.tensor([c.fx for c in cams], dtype=torch.float32))
+        self.log_offset = torch.nn.Parameter(torch.zeros_like(self.depth0))  # [V, H, W]
+        self.color = torch.nn.Parameter(torch.as_tensor(colors0, dtype=torch.float32).clone())  # [V, H, W, 3]
+
+    def depth(self) -> torch.Tensor:                                         # [V, H, W]
+        return self.depth0 * torch.exp(self.log_offset) * self.mask
+
+    def colors(self) -> torch.Tensor:                                        # [V, H, W, 3]
+        return self.color.clamp(0, 1)
+
+    def gaussians(self):
+        """(means [N,3], quats [N,4], scales [N,3], opacities [N], colors [N,3]) of the mask pixels."""
+        d = self.depth()
+        m = self.mask
+        pos = self.origins[:, None, None, :] + self.rays * d[..., None]      # [V, H, W, 3]
+        s = d / self.focal[:, None, None] * SCALE_FACTOR
+        q, sc = isotropic(s[m])
+        return pos[m], q, sc, torch.full_like(s[m], OPACITY), self.colors()[m]
+
+    def tv(self) -> torch.Tensor:
+        logd = torch.log(self.depth0.clamp(min=1e-6)) + self.log_offset
+        return masked_tv(logd, self.mask) + masked_tv(self.colors(), self.mask)
+
+
+def render_model(model: GridModel, cams: list[Camera], background) -> torch.Tensor:
+    """Render the grid Gaussians into ``cams`` → [C, H, W, 3] composited on ``background`` [3]."""
+    means, q, s, o, c = model.gaussians()
+    K, w2c = camera_tensors(cams)
+    bg = torch.as_tensor(background, dtype=torch.float32)
+    out = rasterize(means, q, s, o, c, K, w2c, cams[0].width, cams[0].height, background=bg)
+    return out.features
+
+
+def refine(model: GridModel, cams: list[Camera], images: np.ndarray, background, cfg: RefineConfig,
+           progress=None, log=None) -> list[float]:
+    """Optimise ``model`` on pre-scan views (cams, images [R, H, W, 3] in [0, 1] on ``background``); returns the
+    loss history. ``progress``: optional wrapper (e.g. ctx.progress) around the iteration range."""
+    target = torch.as_tensor(images, dtype=torch.float32)
+    opt = torch.optim.Adam([{"params": [model.log_offset], "lr": cfg.lr_depth},
+                            {"params": [model.color], "lr": cfg.lr_color}])
+    g = torch.Generator().manual_seed(cfg.seed)
+    R = len(cams)
+    history = []
+    it = range(cfg.iterations)
+    for i in (progress(it, total=cfg.iterations) if progress else it):
+        idx = torch.randperm(R, generator=g)[:min(cfg.batch_views, R)].tolist()
+        pred = render_model(model, [cams[k] for k in idx], background)       # [B, H, W, 3]
+        gt = target[idx]
+        loss = (pred - gt).abs().mean() + cfg.ssim_weight * (1 - ssim(pred.permute(0, 3, 1, 2),
+                                                                      gt.permute(0, 3, 1, 2)))
+        if cfg.tv_weight > 0:
+            loss = loss + cfg.tv_weight * model.tv()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        history.append(float(loss))
+        if log is not None and (i % 50 == 0 or i == cfg.iterations - 1):
+            log.debug("canonical refine it %d loss %.4f", i, history[-1])
+    return history

@@ -1,0 +1,159 @@
+"""Stage ``canonical_refine``: the canonical grid model (paper Sec. 3.1 "Canonical Refinement" and Appendix
+"Deduplication Masks").
+
+Needs ``virtual_stereo`` (views, colour, mask, depth, features), ``prescan_3dgs`` (gaussians.parquet for the
+baseline PSNR, holdout.json: indices into the sorted pre-scan list) and ``cameras`` (pre-scan poses, the frame the
+3DGS was fitted in). Images and GT masks/depth come from the scene's ``prescan`` split, sorted by (frame, view);
+held-out views are never optimised on. The geometry figures use the scene's GT depth (when it has any) with the
+scene cameras. Writes the canonical artifact (drops_core.canonical.grids:
+views.parquet, grid_XX.exr, features_XX.exr, dedup_XX.exr), ``metrics.json``, ``canonical.ply`` (dedup set 0
+applied; published to outputs/<scene>/) and ``grids.png``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import torch
+
+from drops_core.cameras import backproject_depth
+from drops_core.canonical.dedup import dedup_masks
+from drops_core.canonical.grids import grids_from_depth, read_views, save_canonical, to_gaussian_set
+from drops_core.canonical.metrics import dedup_overlap, geometry_stats, masked_psnr
+from drops_core.canonical.preview import contact_sheet
+from drops_core.canonical.refine import GridModel, RefineConfig, refine, render_model
+from drops_core.canonical.render import render
+from drops_core.gaussians import GaussianSet
+from drops_core.io import write_png
+from drops_core.upstream import read_cameras
+from drops_core.io.exr import read_exr_channels
+
+
+def read_holdout(folder, num_prescan: int) -> list[int]:
+    """Held-out indices into the sorted pre-scan list: holdout.json (a list, or a dict with one list value);
+    every 10th view when the file is absent."""
+    p = folder / "holdout.json"
+    if not p.is_file():
+        return list(range(0, num_prescan, 10))
+    h = json.loads(p.read_text())
+    if isinstance(h, dict):
+        h = next(v for k, v in h.items() if isinstance(v, list) and k in ("holdout", "indices", "views", "heldout"))
+    return sorted(int(i) for i in h)
+
+
+def load_virtual_views(folder):
+    cams, baseline = read_views(folder / "views.parquet")
+    col, mask, depth, feats = [], [], [], []
+    for j in range(len(cams)):
+        a, names = read_exr_channels(folder / f"view_{j:02d}.exr")
+        ch = {n: a[..., i] for i, n in enumerate(names)}
+        col.append(np.stack([ch["R"], ch["G"], ch["B"]], -1))
+        mask.append(ch["A"] > 0.5)
+        depth.append(ch["Z"])
+        fp = folder / f"features_{j:02d}.exr"
+        if fp.is_file():
+            feats.append(read_exr_channels(fp)[0])
+    return cams, baseline, np.stack(col), np.stack(mask), np.stack(depth), (np.stack(feats) if feats else None)
+
+
+def run(ctx):
+    p = ctx.params
+    torch.manual_seed(0)
+    vs = ctx.input("virtual_stereo")
+    cams, baseline, colors, masks, depths, feats = load_virtual_views(vs)
+    diag = float(json.loads((vs / "bbox.json").read_text())["diagonal"])
+    if feats is None:
+        ctx.log.info("canonical_refine: no DINO features (virtual_stereo has none): feature weights w_ij = 1")
+
+    # -- pre-scan views: training / held-out -----------------------------------------------------------------------
+    pre = ctx.scene.split("prescan")
+    held = [i for i in read_holdout(ctx.input("prescan_3dgs"), len(pre)) if 0 <= i < len(pre)]
+    train = [i for i in range(len(pre)) if i not in set(held)] or list(range(len(pre)))
+    bg = np.asarray(ctx.scene.background if ctx.scene.background is not None else (0.0, 0.0, 0.0), np.float32)
+    images, gt_masks = [], []
+    for v in pre:
+        img = v.load_image_float()
+        m = v.load_mask()
+        if ctx.scene.background is None and m is not None:       # no plain backdrop: compare on black
+            img = np.where(m[..., None], img, bg)
+        images.append(img)
+        gt_masks.append(m if m is not None else np.ones(img.shape[:2], bool))
+    images, gt_masks = np.stack(images), np.stack(gt_masks)
+    cams_up = read_cameras(ctx.input("cameras"))                  # the frame the pre-scan 3DGS was fitted in
+    pcams = [cams_up.get((v.split, v.frame, v.view), v.camera) for v in pre]
+
+    def psnr_of(render_fn):
+        out = []
+        for i in held:
+            with torch.no_grad():
+                pred = render_fn([pcams[i]])[0].numpy()
+            out.append(masked_psnr(pred, images[i], gt_masks[i]))
+        return float(np.mean(out)) if out else float("nan")
+
+    metrics = {"held_out_views": held, "num_train_views": len(train), "psnr_masked": {}}
+    gs = GaussianSet.load(ctx.input("prescan_3dgs") / "gaussians.parquet")
+    bgt = torch.from_numpy(bg)
+    metrics["psnr_masked"]["prescan_3dgs"] = psnr_of(
+        lambda c: render(gs.means, gs.quats, gs.scales, gs.opacities, gs.colors, c, background=bgt)[0])
+
+    # -- refinement ------------------------------------------------------------------------------------------------
+    model = GridModel(depths, colors, masks, cams)
+    metrics["psnr_masked"]["grids_before"] = psnr_of(lambda c: render_model(model, c, bg))
+    cfg = RefineConfig(iterations=int(p["iterations"]), batch_views=int(p["batch_views"]),
+                       lr_depth=float(p["lr_depth"]), lr_color=float(p["lr_color"]),
+                       ssim_weight=float(p["ssim_weight"]), tv_weight=float(p["tv_weight"]))
+    t0 = time.time()
+    hist = refine(model, [pcams[i] for i in train], images[train], bg, cfg, progress=ctx.progress, log=ctx.log)
+    metrics["refine_seconds"] = time.time() - t0
+    metrics["loss_first_last"] = [hist[0], hist[-1]] if hist else []
+    metrics["psnr_masked"]["grids_after"] = psnr_of(lambda c: render_model(model, c, bg))
+
+    with torch.no_grad():
+        depth_ref, color_ref = model.depth().numpy(), model.colors().numpy()
+    grids = grids_from_depth(depth_ref, model.mask.numpy(), color_ref, cams, feats)
+
+    # -- de-duplication masks --------------------------------------------------------------------------------------
+    dd = dedup_masks(grids.positions, grids.scales, grids.mask, torch.from_numpy(depth_ref), cams,
+                     float(p["dedup_transmittance"]), float(p["dedup_depth_tau"]))
+    grids.dedup_masks = dd
+
+    # -- geometry / dedup figures ----------------------------------------------------------------------------------
+    f = np.array([c.fx for c in cams])
+    view_id = np.broadcast_to(np.arange(len(cams))[:, None, None], masks.shape)
+    footprint = depth_ref / f[:, None, None]
+    gt_pts = [backproject_depth(v.load_depth(), v.camera.K, v.camera.w2c, v.load_mask())[0]
+              for v in pre if v.depth is not None]
+    init = grids_from_depth(depths, masks, colors, cams)
+    if gt_pts:
+        gt = np.concatenate(gt_pts)
+        metrics["geometry_before"] = geometry_stats(init.flat_positions().numpy(), gt, diag)
+        metrics["geometry_after"] = geometry_stats(grids.flat_positions().numpy(), gt, diag)
+    per_set = []
+    for s in range(dd.shape[0]):
+        keep = (dd[s] & grids.mask).numpy()
+        e = {"start": s, "kept": int(keep.sum()),
+             "overlap": dedup_overlap(grids.positions.numpy()[keep], view_id[keep], footprint[keep])}
+        if gt_pts:
+            e["coverage"] = geometry_stats(grids.positions.numpy()[keep], gt, diag)["coverage"]
+        per_set.append(e)
+    metrics["dedup"] = {"sets": per_set, "all_gaussians": int(grids.mask.sum()),
+                        "overlap_without_dedup": dedup_overlap(grids.positions.numpy()[masks], view_id[masks],
+                                                               footprint[masks]),
+                        "max_overlap": max(e["overlap"] for e in per_set),
+                        "min_coverage": min((e.get("coverage", np.nan) for e in per_set), default=None)}
+    metrics["diagonal"] = diag
+
+    # -- write -----------------------------------------------------------------------------------------------------
+    save_canonical(ctx.out, grids, cams, baseline)
+    to_gaussian_set(grids, dd[0]).save_ply(ctx.out / "canonical.ply")
+    write_png(ctx.out / "grids.png", contact_sheet(color_ref, grids.mask.numpy(), depth_ref))
+    (ctx.out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    pm = metrics["psnr_masked"]
+    ctx.log.info("canonical_refine: held-out masked PSNR 3DGS %.2f, grids before %.2f, after %.2f dB; "
+                 "dedup max overlap %.3f", pm["prescan_3dgs"], pm["grids_before"], pm["grids_after"],
+                 metrics["dedup"]["max_overlap"])
+    ctx.record(provider=ctx.input_info("virtual_stereo").get("provider", "?"), gaussians=int(grids.mask.sum()),
+               psnr_after=pm["grids_after"], psnr_before=pm["grids_before"], dedup_sets=int(dd.shape[0]),
+               cameras_from="cameras stage")
