@@ -14,6 +14,8 @@ profiles:
     params:
       prescan_3dgs: {iterations: 30000, init_points: 100000, max_gaussians: 0, densify_from: 500,
                      densify_until: 15000, densify_every: 100, opacity_reset_every: 3000, torch_threads: 0}
+      virtual_stereo: {num_views: 8, placement: corners, resolution: 512, provider: foundationstereo}
+      canonical_refine: {iterations: 5000, batch_views: 4}
 
 stages:
   cameras:
@@ -65,3 +67,24 @@ stages:
              ssim_weight: 0.2, fg_weight: 0.1, holdout_every: 10, seed: 0, torch_threads: 1, backend: auto}
     outs: [gaussians.parquet, metrics.json, holdout.json, prescan_3dgs.ply, preview.png]
     publish: [prescan_3dgs.ply]
+  virtual_stereo:
+    module: stages.virtual_stereo
+    description: inward virtual stereo views of the FG Gaussians' box, rendered colour/mask + depth (Sec. 3.1)
+    code: [drops_core/canonical/virtual_cameras.py, drops_core/canonical/views.py, drops_core/canonical/stereo.py,
+           drops_core/canonical/render.py, drops_core/canonical/features.py, drops_core/canonical/grids.py,
+           drops_core/canonical/preview.py]
+    needs: [prescan_3dgs]
+    params: {num_views: 6, placement: faces, resolution: 128, baseline: 0.1, provider: render, render_depth: median,
+             fg_threshold: 0.5, margin: 0.05, distance: 1.0, alpha_threshold: 0.5, bbox_quantile: 0.0,
+             sgbm_block: 5, checkpoint: null, dino_checkpoint: null, dino_hub_dir: null, feature_dim: 32}
+    outs: [views.parquet, bbox.json, views.png]
+    publish: []
+  canonical_refine:
+    module: stages.canonical_refine
+    description: surface-aligned grid Gaussians refined on the pre-scan views, de-duplication masks (Sec. 3.1)
+    code: [drops_core/canonical/*.py]
+    needs: [virtual_stereo, prescan_3dgs, cameras]
+    params: {iterations: 200, batch_views: 2, lr_depth: 0.002, lr_color: 0.01, ssim_weight: 0.25, tv_weight: 0.1,
+             dedup_transmittance: 0.1, dedup_depth_tau: 0.01}
+    outs: [views.parquet, metrics.json, canonical.ply, grids.png, dedup_00.exr]
+    publish: [canonical.ply]
