@@ -269,6 +269,140 @@ def bench_cmd(suite_path, out_dir):
         sys.exit(1)
 
 
+# -- dataset adapters and batch runs (issue 8) -----------------------------------------------------------------------
+def _out_or_default(out, src) -> Path:
+    from drops_core.scene.format import scenes_root
+
+    return Path(out) if out else scenes_root() / Path(src).stem
+
+
+@prepare.command("panoptic")
+@click.argument("src", type=click.Path(exists=True, file_okay=False))
+@click.option("--video-cam", required=True, help="Camera id of the monocular video (e.g. 0); the others are test views.")
+@click.option("--frames", default=None, metavar="A:B", help="Frame range (B exclusive; default all).")
+@click.option("--tapvid3d", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="TAP-Vid-3D .npz of the video camera → gt_tracks.parquet (world coordinates).")
+@click.option("--fps", default=30.0, show_default=True)
+@click.option("--out", type=click.Path(file_okay=False), default=None, help="Scene folder (default scenes/<SRC name>).")
+def prepare_panoptic_cmd(src, video_cam, frames, tapvid3d, fps, out):
+    """Panoptic Studio sequence SRC in the Dynamic3DGaussians layout (train_meta.json, ims/, seg/)."""
+    from drops_core.datasets.panoptic import prepare_panoptic
+
+    path = prepare_panoptic(src, _out_or_default(out, src), video_cam, frames=frames, tapvid3d=tapvid3d, fps=fps)
+    click.echo(f"wrote {path}")
+
+
+@prepare.command("meshseq")
+@click.argument("src", type=click.Path(exists=True, file_okay=False))
+@click.option("--res", default=256, show_default=True, help="Image width = height in pixels.")
+@click.option("--prescan-views", default=150, show_default=True, help="Fibonacci-sphere pre-scan cameras.")
+@click.option("--frames", default=None, metavar="A:B", help="Mesh range (B exclusive; default all).")
+@click.option("--fps", default=30.0, show_default=True)
+@click.option("--up", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
+              help="Up axis of the meshes (Truebones/GLB exports are usually y).")
+@click.option("--fov", "fov_deg", default=40.0, show_default=True, help="Field of view in degrees.")
+@click.option("--max-tracks", default=10000, show_default=True, help="GT tracks: at most this many vertices.")
+@click.option("--seed", default=0, show_default=True)
+@click.option("--out", type=click.Path(file_okay=False), default=None, help="Scene folder (default scenes/<SRC name>).")
+def prepare_meshseq_cmd(src, res, prescan_views, frames, fps, up, fov_deg, max_tracks, seed, out):
+    """Per-frame meshes in SRC (OBJ/PLY/GLB, constant topology) rendered with the paper's camera protocol."""
+    from drops_core.datasets.meshseq import prepare_meshseq
+
+    path = prepare_meshseq(src, _out_or_default(out, src), res=res, prescan_views=prescan_views, frames=frames,
+                           fps=fps, up=up, fov_deg=fov_deg, max_tracks=max_tracks, seed=seed, progress=True)
+    click.echo(f"wrote {path}")
+
+
+@prepare.command("urdf")
+@click.argument("urdf", type=click.Path(exists=True, dir_okay=False))
+@click.option("--motion", required=True, type=click.Path(exists=True, dir_okay=False),
+              help="YAML/JSON motion spec: joints: {name: {amplitude, period, phase} | {keyframes: [[t, v], ...]}}.")
+@click.option("--res", default=256, show_default=True)
+@click.option("--prescan-views", default=150, show_default=True)
+@click.option("--frames", type=int, default=None, help="Frames (default: the motion spec's, else 60).")
+@click.option("--fps", type=float, default=None, help="Frame rate (default: the motion spec's, else 30).")
+@click.option("--num-tracks", default=2000, show_default=True, help="GT tracks: link surface samples.")
+@click.option("--fov", "fov_deg", default=40.0, show_default=True)
+@click.option("--seed", default=0, show_default=True)
+@click.option("--out", type=click.Path(file_okay=False), default=None, help="Scene folder (default scenes/<URDF stem>).")
+def prepare_urdf_cmd(urdf, motion, res, prescan_views, frames, fps, num_tracks, fov_deg, seed, out):
+    """Articulated URDF posed over time by a motion spec, rendered with the paper's camera protocol."""
+    from drops_core.datasets.urdf import prepare_urdf
+
+    path = prepare_urdf(urdf, motion, _out_or_default(out, urdf), res=res, prescan_views=prescan_views,
+                        frames=frames, fps=fps, num_tracks=num_tracks, fov_deg=fov_deg, seed=seed, progress=True)
+    click.echo(f"wrote {path}")
+
+
+def _box(value):
+    if value is None:
+        return None
+    try:
+        box = tuple(float(v) for v in value.split(","))
+    except ValueError:
+        box = ()
+    if len(box) != 4:
+        raise click.BadParameter(f"expected x0,y0,x1,y1 pixels, got {value!r}")
+    return box
+
+
+@prepare.command("video")
+@click.argument("video", type=click.Path(exists=True))
+@click.option("--prescan", type=click.Path(exists=True, file_okay=False), default=None,
+              help="Folder of walk-around images of the static object.")
+@click.option("--split-frame", type=int, default=None, help="Or: the first N frames of VIDEO are the walk-around.")
+@click.option("--focal", type=float, default=None, help="Focal length in pixels (default: a guess, 1.2·max(W, H)).")
+@click.option("--mask", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="Object mask of the first video frame (PNG, >127 = object).")
+@click.option("--box", default=None, metavar="X0,Y0,X1,Y1", help="Or: object box in the first video frame.")
+@click.option("--every", default=1, show_default=True, help="Keep every N-th video frame.")
+@click.option("--fps", type=float, default=None, help="Frame rate (default: the video's, else 30).")
+@click.option("--scale", type=float, default=None, help="Metres per SfM unit (default: unknown similarity).")
+@click.option("--upsample", default=1, show_default=True, help="SfM image upsampling (helps small images).")
+@click.option("--threads", default=2, show_default=True)
+@click.option("--out", type=click.Path(file_okay=False), default=None, help="Scene folder (default scenes/<VIDEO stem>).")
+def prepare_video_cmd(video, prescan, split_frame, focal, mask, box, every, fps, scale, upsample, threads, out):
+    """A casual capture: walk around the static object, then film it moving (COLMAP cameras, CPU masks)."""
+    from drops_core.datasets.video import prepare_video
+
+    path = prepare_video(video, _out_or_default(out, video), prescan=prescan, split_frame=split_frame, focal=focal,
+                         mask=mask, box=_box(box), every=every, fps=fps, scale=scale, threads=threads,
+                         upsample=upsample)
+    click.echo(f"wrote {path}")
+
+
+@cli.command("batch")
+@click.argument("suite_path", metavar="SUITE.yaml", type=click.Path(dir_okay=False))
+@click.option("--executor", type=click.Choice(["local", "slurm", "inline"]), default="local", show_default=True,
+              help="local: one subprocess per job (submitit); slurm: job arrays; inline: in this process.")
+@click.option("--partition", default=None, help="Slurm partition.")
+@click.option("--gpus-per-job", default=0, show_default=True)
+@click.option("--cpus-per-job", type=int, default=None)
+@click.option("--timeout", "timeout_min", default=60, show_default=True, help="Per-job time limit in minutes.")
+@click.option("--parallel", default=1, show_default=True, help="Jobs at once (local) / array parallelism (slurm).")
+@click.option("--no-skip-cached", is_flag=True, help="Submit every job, even when all its stages are cached.")
+@click.option("--out", "out_dir", default=None, type=click.Path(file_okay=False),
+              help="Output folder (default outputs/batch/<suite name>/).")
+def batch_cmd(suite_path, executor, partition, gpus_per_job, cpus_per_job, timeout_min, parallel, no_skip_cached,
+              out_dir):
+    """One job per scene x variant of SUITE.yaml (resumable: cached runs are not resubmitted); writes
+    results.parquet + results.md with a failure report. Exit 1 if any job failed."""
+    from drops_core.batch import BatchOptions, load_batch_suite, run_batch, write_batch_results
+    from drops_core.pipeline.runner import outputs_root
+
+    suite = load_batch_suite(suite_path)
+    out = Path(out_dir) if out_dir else outputs_root() / "batch" / suite.name
+    opts = BatchOptions(executor=executor, partition=partition, gpus_per_job=gpus_per_job,
+                        cpus_per_job=cpus_per_job, timeout_min=timeout_min, parallel=parallel)
+    rows = run_batch(suite, opts, out, skip_cached=not no_skip_cached)
+    pq, md = write_batch_results(rows, out, suite.name)
+    click.echo(md.read_text())
+    failed = [r for r in rows if r.get("state") == "failed"]
+    click.echo(f"{len(rows)} job(s), {len(failed)} failed; wrote {pq} and {md}")
+    if failed:
+        sys.exit(1)
+
+
 def main(argv=None):  # console-script entry point
     """``--debug`` may stand anywhere on the command line."""
     global _DEBUG

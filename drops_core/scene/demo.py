@@ -49,15 +49,17 @@ def intrinsics(res: int) -> tuple[float, float, float, float]:
     return f, f, c, c
 
 
-def orbit_w2c(azimuth_deg: float, elevation_deg: float, distance: float = CAMERA_DISTANCE) -> np.ndarray:
-    """World-to-camera 4×4 for a camera on a sphere around TARGET, looking at it, image-up towards world +z."""
+def orbit_w2c(azimuth_deg: float, elevation_deg: float, distance: float = CAMERA_DISTANCE,
+              target=TARGET) -> np.ndarray:
+    """World-to-camera 4×4 for a camera on a sphere around ``target`` (default TARGET), looking at it, image-up
+    towards world +z."""
     az, el = np.deg2rad(azimuth_deg), np.deg2rad(elevation_deg)
     d = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
-    return sphere_w2c(d, distance)
+    return sphere_w2c(d, distance, target)
 
 
-def sphere_w2c(direction: np.ndarray, distance: float = CAMERA_DISTANCE) -> np.ndarray:
-    """World-to-camera 4×4 for a camera at TARGET + distance·direction looking at TARGET.
+def sphere_w2c(direction: np.ndarray, distance: float = CAMERA_DISTANCE, target=TARGET) -> np.ndarray:
+    """World-to-camera 4×4 for a camera at target + distance·direction looking at ``target`` (default TARGET).
 
     Image-up is the meridian tangent towards +z (``z − (z·d) d``), well defined everywhere except exactly at the
     poles, where any horizontal up is used; this keeps the roll continuous in azimuth."""
@@ -66,7 +68,8 @@ def sphere_w2c(direction: np.ndarray, distance: float = CAMERA_DISTANCE) -> np.n
     up = np.array([0.0, 0.0, 1.0]) - d[2] * d
     if np.linalg.norm(up) < 1e-6:
         up = np.array([1.0, 0.0, 0.0])
-    return look_at(TARGET + distance * d, TARGET, up / np.linalg.norm(up))
+    target = np.asarray(target, dtype=np.float64)
+    return look_at(target + distance * d, target, up / np.linalg.norm(up))
 
 
 def fibonacci_directions(n: int, min_elevation_deg: float = -90.0) -> np.ndarray:

@@ -1,0 +1,214 @@
+"""Articulated URDF assets posed over time → scene format v1, rendered with the paper's protocol (pybullet
+``loadURDF`` + TinyRenderer, the same camera layout as ``meshseq``).
+
+Motion spec (YAML or JSON)::
+
+    fps: 30              # optional (default 30)
+    frames: 60           # optional (default 60)
+    joints:              # joint name → sinusoid or keyframes; revolute joints in degrees, prismatic in metres
+      elbow: {amplitude: 40, period: 2.0, phase: 0, offset: 0}      # offset + amplitude·sin(2π t/period + phase°)
+      wrist: {keyframes: [[0.0, 0], [1.0, 60], [2.0, 0]]}           # (time s, value), linear, held at the ends
+
+Joints not named stay at 0. GT tracks are surface samples of the links' visual geometry (boxes, spheres,
+cylinders, capsules, meshes), moved with their links by pybullet forward kinematics; ``visible`` by a depth test in
+the video camera. World frame: the URDF's (z up by default), base fixed at the origin, metres.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import trimesh
+import yaml
+
+from drops_core.datasets.common import SceneBuilder, protocol_layout, render_layout, track_columns
+from drops_core.errors import InputError
+
+
+def load_motion(path) -> dict:
+    """Parse a motion spec file → {"fps": float, "frames": int, "joints": {name: spec}}; errors name the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"motion spec not found: {path}")
+    try:
+        text = path.read_text()
+        d = json.loads(text) if path.suffix.lower() == ".json" else yaml.safe_load(text)
+    except (json.JSONDecodeError, yaml.YAMLError) as e:
+        raise InputError(f"motion spec {path} cannot be parsed ({e})") from None
+    if not isinstance(d, dict) or not isinstance(d.get("joints"), dict) or not d["joints"]:
+        raise InputError(f"motion spec {path}: expected a mapping with 'joints: {{name: {{amplitude, period, "
+                         f"phase}} | {{keyframes: [[t, value], ...]}}}}'")
+    for name, spec in d["joints"].items():
+        ok = isinstance(spec, dict) and (("keyframes" in spec and len(spec["keyframes"]) > 0)
+                                         or ("amplitude" in spec and "period" in spec))
+        if not ok:
+            raise InputError(f"motion spec {path}: joint '{name}' needs amplitude + period (+ phase, offset) or "
+                             f"keyframes [[t, value], ...], got {spec!r}")
+        if "period" in spec and not float(spec["period"]) > 0:
+            raise InputError(f"motion spec {path}: joint '{name}' period must be > 0 seconds")
+    return {"fps": float(d.get("fps", 30.0)), "frames": int(d.get("frames", 60)), "joints": d["joints"]}
+
+
+def joint_value(spec: dict, t: float, revolute: bool) -> float:
+    """The joint position at time ``t`` seconds: radians for revolute joints (spec in degrees), metres else."""
+    if "keyframes" in spec:
+        k = np.asarray(spec["keyframes"], dtype=np.float64).reshape(-1, 2)
+        order = np.argsort(k[:, 0])
+        v = float(np.interp(t, k[order, 0], k[order, 1]))
+    else:
+        phase = np.deg2rad(float(spec.get("phase", 0.0)))
+        v = float(spec.get("offset", 0.0)) + float(spec["amplitude"]) * np.sin(
+            2 * np.pi * t / float(spec["period"]) + phase)
+    return float(np.deg2rad(v)) if revolute else v
+
+
+def _pose(pos, quat, p) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = np.asarray(p.getMatrixFromQuaternion(quat), dtype=np.float64).reshape(3, 3)
+    T[:3, 3] = pos
+    return T
+
+
+def _geometry_mesh(item, p) -> trimesh.Trimesh | None:
+    """One getVisualShapeData entry → a trimesh in its URDF link frame."""
+    gtype, dims, fname = item[2], item[3], item[4]
+    if gtype == p.GEOM_BOX:
+        m = trimesh.creation.box(extents=dims[:3])
+    elif gtype == p.GEOM_SPHERE:
+        m = trimesh.creation.icosphere(subdivisions=2, radius=dims[0])
+    elif gtype == p.GEOM_CYLINDER:
+        m = trimesh.creation.cylinder(radius=dims[1], height=dims[0])
+    elif gtype == p.GEOM_CAPSULE:
+        m = trimesh.creation.capsule(height=dims[0], radius=dims[1])
+    elif gtype == p.GEOM_MESH:
+        f = fname.decode() if isinstance(fname, bytes) else str(fname)
+        try:
+            m = trimesh.load(f, force="mesh", process=False)
+        except Exception as e:
+            raise InputError(f"URDF mesh {f} cannot be read for GT tracks ({type(e).__name__}: {e})") from None
+        m = trimesh.Trimesh(np.asarray(m.vertices) * np.asarray(dims[:3]), m.faces, process=False)
+    else:
+        return None
+    m.apply_transform(_pose(item[5], item[6], p))
+    return m
+
+
+class Articulation:
+    """A URDF loaded into a pybullet client with its base fixed; poses joints by name, reports link poses."""
+
+    def __init__(self, client: int, urdf: Path):
+        from drops_core.scene._pybullet import p
+
+        self.p, self.client = p, client
+        try:
+            self.body = p.loadURDF(str(urdf), useFixedBase=True, physicsClientId=client)
+        except p.error as e:
+            raise InputError(f"{urdf}: pybullet cannot load this URDF ({e}); check its XML and mesh paths") from None
+        self.joints = {}
+        for j in range(p.getNumJoints(self.body, physicsClientId=client)):
+            info = p.getJointInfo(self.body, j, physicsClientId=client)
+            self.joints[info[1].decode()] = (j, info[2])
+        self.links = [-1] + list(range(p.getNumJoints(self.body, physicsClientId=client)))
+
+    def set(self, values: dict) -> None:
+        """Joint positions {name: radians or metres}."""
+        for name, v in values.items():
+            self.p.resetJointState(self.body, self.joints[name][0], v, physicsClientId=self.client)
+
+    def link_poses(self) -> dict:
+        """{link index: [4, 4] URDF-link-frame-to-world} (−1 = base). ``getVisualShapeData`` reports visual origins
+        in these frames (the URDF ``<visual><origin>``), not in the inertial frames (checked by the tests)."""
+        p = self.p
+        base_com = _pose(*p.getBasePositionAndOrientation(self.body, physicsClientId=self.client), p)
+        info = p.getDynamicsInfo(self.body, -1, physicsClientId=self.client)
+        out = {-1: base_com @ np.linalg.inv(_pose(info[3], info[4], p))}   # COM pose · (local inertial)⁻¹
+        for j in self.links[1:]:
+            st = p.getLinkState(self.body, j, computeForwardKinematics=True, physicsClientId=self.client)
+            out[j] = _pose(st[4], st[5], p)                                 # worldLinkFramePosition/Orientation
+        return out
+
+    def visual_meshes(self) -> tuple[list[trimesh.Trimesh], list[int]]:
+        """(meshes in their link frame, link index of each)."""
+        meshes, links = [], []
+        for item in self.p.getVisualShapeData(self.body, physicsClientId=self.client):
+            m = _geometry_mesh(item, self.p)
+            if m is not None:
+                meshes.append(m)
+                links.append(int(item[1]))
+        return meshes, links
+
+
+def prepare_urdf(urdf, motion, out, res: int = 256, prescan_views: int = 150, frames: int | None = None,
+                 fps: float | None = None, num_tracks: int = 2000, fov_deg: float = 40.0, seed: int = 0,
+                 name: str | None = None, progress: bool = False) -> Path:
+    """Render URDF ``urdf`` moved by the motion spec file ``motion`` into the scene folder ``out``."""
+    from drops_core.scene._pybullet import TinyRenderer, p
+
+    urdf = Path(urdf)
+    if not urdf.is_file():
+        raise InputError(f"URDF not found: {urdf}")
+    spec = load_motion(motion)
+    T = int(frames or spec["frames"])
+    fps = float(fps or spec["fps"])
+    if T < 2:
+        raise InputError(f"a URDF sequence needs at least 2 frames (got {T})")
+    r = TinyRenderer()
+    try:
+        art = Articulation(r.client, urdf)
+        unknown = [j for j in spec["joints"] if j not in art.joints]
+        if unknown:
+            raise InputError(f"motion spec {motion}: joint(s) {', '.join(unknown)} not in {urdf.name} "
+                             f"(joints: {', '.join(art.joints) or 'none'})")
+
+        def values(t):
+            return {j: joint_value(s, t / fps, art.joints[j][1] == p.JOINT_REVOLUTE)
+                    for j, s in spec["joints"].items()}
+
+        meshes, links = art.visual_meshes()
+        if not meshes:
+            raise InputError(f"{urdf}: no visual geometry to render")
+        merged = trimesh.util.concatenate(meshes)
+        link_of_face = np.concatenate([np.full(len(m.faces), li) for m, li in zip(meshes, links)])
+        pts, face = trimesh.sample.sample_surface(merged, num_tracks, seed=seed)
+        pt_link = link_of_face[face]
+        pts = np.asarray(pts, dtype=np.float64)
+
+        def tracks_at(t):
+            art.set(values(t))
+            poses = art.link_poses()
+            out_pts = np.empty_like(pts)
+            for li, P in poses.items():
+                sel = pt_link == li
+                out_pts[sel] = pts[sel] @ P[:3, :3].T + P[:3, 3]
+            return out_pts
+
+        world = np.stack([tracks_at(t) for t in range(T)])            # [T, K, 3] for framing
+        verts = world.reshape(-1, 3)
+        lo, hi = verts.min(0), verts.max(0)
+        centre = (lo + hi) / 2.0
+        radius = float(np.linalg.norm(verts - centre, axis=1).max())
+        layout = protocol_layout(centre, radius, res, T, prescan_views, fov_deg, "z")
+        dist = np.linalg.norm(layout[0][3].center - centre)
+        r.near, r.far = max(1e-3, 0.05 * dist), 10.0 * dist + radius
+
+        def set_frame(t):
+            art.set(values(t))
+            return [art.body]
+
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = lambda it: tqdm(it, desc=f"urdf {Path(out).name}", unit="img")  # noqa: E731
+        with SceneBuilder(out) as b:
+            xyz, vis = render_layout(b, r, layout, set_frame, tracks_at=tracks_at, progress=bar)
+            return b.finish(name or Path(out).name, fps, T, (1.0, 1.0, 1.0), gt_tracks=track_columns(xyz, vis),
+                            extra_meta={"generator": {
+                                "tool": "drops prepare urdf", "source": str(urdf), "motion": str(motion),
+                                "joints": list(spec["joints"]), "renderer": "pybullet TinyRenderer", "res": res,
+                                "prescan_views": prescan_views, "fov_deg": fov_deg, "centre": centre.tolist(),
+                                "radius": radius, "tracks": f"{num_tracks} link surface samples"}})
+    finally:
+        r.close()
