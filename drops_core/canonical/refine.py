@@ -99,7 +99,7 @@ def refine(model: GridModel, cams: list[Camera], images: np.ndarray, background,
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
-        history.append(float(loss))
+        history.append(loss.item())
         if log is not None and (i % 50 == 0 or i == cfg.iterations - 1):
             log.debug("canonical refine it %d loss %.4f", i, history[-1])
     return history
