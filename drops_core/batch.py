@@ -91,9 +91,10 @@ def run_job(spec: dict, only_if_cached: bool = False) -> dict:
     """Run one (scene, variant) up to ``spec["until"]``; never raises. Returns a results row: ``state`` "ok" (ran),
     "cached" (nothing to run), "failed" (``error`` says why, naming the scene), or "todo" (``only_if_cached`` and
     something is not cached). Metrics come from the ``until`` artifact's metrics.json when it has one."""
-    os.environ.update(spec["env"])
-    if spec["cwd"] and Path(spec["cwd"]).is_dir() and not only_if_cached:
-        os.chdir(spec["cwd"])
+    if not only_if_cached:  # in the job's process: the submitting shell's environment and folder
+        os.environ.update(spec["env"])
+        if spec["cwd"] and Path(spec["cwd"]).is_dir():
+            os.chdir(spec["cwd"])
     if spec["pipeline"]:  # stage modules next to a custom pipeline.yaml are importable, like the project's stages/
         root = str(Path(spec["pipeline"]).parent)
         if root not in sys.path:
