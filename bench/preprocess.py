@@ -1,0 +1,89 @@
+"""Preprocessing figures on the demo scenes (issue 5): tracks (opencv) and masks (flow) on scenes/demo, cameras
+(colmap) on scenes/demo_textured.
+
+    .venv/bin/python bench/preprocess.py [--scene scenes/demo] [--textured scenes/demo_textured] [--skip-cameras]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from drops_core.preprocess import metrics as M
+from drops_core.preprocess.masks import propagate_masks
+from drops_core.preprocess.tracks import track_points
+from drops_core.scene.format import load_scene
+
+
+def tracks_figures(scene):
+    """Track the GT points visible at frame 0 (their projections are the queries) and compare with GT."""
+    video = [scene.video_frame(t) for t in range(scene.num_frames)]
+    xyz, vis, _ = scene.load_gt_tracks()
+    gt = M.project_gt_tracks(xyz, [v.camera for v in video])
+    sel = vis[0] & np.isfinite(gt[0]).all(-1)
+    masks = [v.load_mask() for v in video]
+    t0 = time.time()
+    r = track_points([v.load_image() for v in video], gt[0, sel].astype(np.float32), masks=masks)
+    out = M.track_metrics(r.xy, r.visible, gt[:, sel], vis[:, sel])
+    out.update(queries=int(sel.sum()), seconds=round(time.time() - t0, 1))
+    return out
+
+
+def masks_figures(scene):
+    video = [scene.video_frame(t) for t in range(scene.num_frames)]
+    gt = [v.load_mask() for v in video]
+    pred, conf = propagate_masks([v.load_image() for v in video], gt[0])
+    out = M.mask_metrics(pred[1:], gt[1:])
+    out["confidence_min"] = float(conf.min())
+    return out
+
+
+def cameras_figures(scene, upsample=1):
+    from drops_core.preprocess.sfm import run_sfm
+
+    views = scene.split("prescan") + scene.split("video")
+    name = lambda v: f"{v.split}_{v.frame:04d}_{v.view:02d}"  # noqa: E731
+    t0 = time.time()
+    res = run_sfm({name(v): v.load_image() for v in views},
+                  {name(v): (v.camera.fx, v.camera.fy, v.camera.cx, v.camera.cy) for v in views},
+                  {name(v): v.load_mask() for v in views if v.split == "video" and v.mask is not None},
+                  upsample=upsample)
+    gt = {name(v): v.camera.w2c for v in views}
+    out = {"all": M.camera_metrics(res.w2c, gt)}
+    for split in ("prescan", "video"):
+        out[split] = M.camera_metrics(res.w2c, {k: w for k, w in gt.items() if k.startswith(split)},
+                                      extent=out["all"].get("extent"))
+    out["seconds"] = round(time.time() - t0, 1)
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scene", default="scenes/demo")
+    ap.add_argument("--textured", default="scenes/demo_textured")
+    ap.add_argument("--upsample", type=int, default=1, help="SfM image upsampling factor")
+    ap.add_argument("--skip-cameras", action="store_true")
+    a = ap.parse_args(argv)
+    sc = load_scene(a.scene, validate=False)
+    res = {"scene": a.scene, "tracks": tracks_figures(sc), "masks": masks_figures(sc)}
+    print("tracks:", json.dumps(res["tracks"]))
+    print("masks:", json.dumps(res["masks"]))
+    if not a.skip_cameras:
+        res["cameras"] = cameras_figures(load_scene(a.textured, validate=False), a.upsample)
+        print("cameras:", json.dumps(res["cameras"]))
+    t, m = res["tracks"], res["masks"]
+    print(f"\nSUMMARY tracks median {t['median_px']:.2f} px (≤1.5), within 3 px {100 * t['within_3px']:.1f}% (≥85), "
+          f"visibility acc {100 * t['visibility_accuracy']:.1f}% (≥85); masks mean IoU {m['mean_iou']:.3f} (≥0.9)")
+    if "cameras" in res:
+        c = res["cameras"]["all"]
+        print(f"cameras: {c['registered']}/{c['images']} registered, rot err median {c.get('rot_err_median_deg', 'nan')}"
+              f" deg, centre err median {c.get('centre_err_median_rel', 'nan')} of extent, within (1 deg, 2%): "
+              f"{100 * c['fraction_ok']:.1f}% of images (≥90)")
+    return res
+
+
+if __name__ == "__main__":
+    main()
