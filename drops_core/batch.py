@@ -127,7 +127,10 @@ def run_job(spec: dict, only_if_cached: bool = False) -> dict:
             row["state"] = "todo"   # let the real job report it (with its log)
             return row
         row["state"] = "failed"
-        row["error"] = f"scene '{spec['scene']}' (variant {spec['variant']}): {type(e).__name__}: {e}"
+        from drops_core.errors import DropsError
+
+        what = str(e) if isinstance(e, DropsError) else f"{type(e).__name__}: {e}"
+        row["error"] = f"scene '{spec['scene']}' (variant {spec['variant']}): {what}"
         row["traceback"] = traceback.format_exc()
     row["seconds"] = time.time() - t0
     row["wall_s"] = row["seconds"]
