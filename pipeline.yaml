@@ -16,6 +16,7 @@ profiles:
                      densify_until: 15000, densify_every: 100, opacity_reset_every: 3000, torch_threads: 0}
       virtual_stereo: {num_views: 8, placement: corners, resolution: 512, provider: foundationstereo}
       canonical_refine: {iterations: 5000, batch_views: 4}
+      dmp_fit: {iterations: 50000, checkpoint_every: 1000}
 
 stages:
   cameras:
@@ -88,3 +89,52 @@ stages:
              dedup_transmittance: 0.1, dedup_depth_tau: 0.01}
     outs: [views.parquet, metrics.json, canonical.ply, grids.png, dedup_00.exr]
     publish: [canonical.ply]
+  dmp_fit:
+    module: stages.dmp_fit
+    description: Deep Motion Prior (or mlp / direct ablation) fitted to the video (Sec. 3.2-3.3, Appendix)
+    code: [drops_core/motion/*.py, drops_core/dynamic.py, drops_core/upstream.py, drops_core/canonical/grids.py,
+           drops_core/render/*.py, drops_core/render/*.cpp, drops_core/viz/curves.py]
+    needs: [canonical_refine, cameras, masks, depth, tracks]
+    params:
+      motion: dmp              # dmp | mlp | direct (the paper's ablations)
+      iterations: 600
+      lr: 0.002
+      seed: 0
+      checkpoint_every: 50
+      weights: {l1: 1.0, ssim: 0.25, track: 1.0, depth: 100.0, reproj: 100.0, coarse_iso: 10.0, dense_iso: 1.0,
+                rigid: 10.0}  # Appendix values; 0 disables a term
+      beta: 2000.0             # dense-isometry falloff, distances in units of the canonical bbox diagonal
+      dense_k: 200
+      coarse_fraction: 0.01
+      coarse_min_points: 64
+      coarse_k_fraction: 0.01
+      coarse_min_k: 1
+      track_scale: 1.0         # track errors in pixels (the paper's formula)
+      opacity: 0.98
+      export_dedup_set: 0      # the fixed de-duplication set used for exports and evaluation
+      model: {dmp: {}, mlp: {}, direct: {}}
+      backend: auto
+    outs: [canonical_gaussians.parquet, trajectories.parquet, motion_model.pt, losses.parquet, loss_curves.png,
+           fit.json]
+    publish: [trajectories.parquet, loss_curves.png]
+  evaluate:
+    module: stages.evaluate
+    description: novel-view PSNR/SSIM (GT-masked + full), LPIPS/CLIP from local checkpoints, 3D tracking EPE/δ
+    code: [drops_core/metrics/*.py, drops_core/novel_view.py, drops_core/dynamic.py, drops_core/gaussians.py,
+           drops_core/render/*.py]
+    needs: [dmp_fit]
+    params: {split: test, lpips_checkpoint: null, clip_checkpoint: null, track_fg_threshold: 0.5, num_previews: 6,
+             backend: auto}
+    outs: [metrics.json, per_view.parquet, per_frame_tracking.parquet]
+    publish: [metrics.json, per_view.parquet, per_frame_tracking.parquet]
+  export:
+    module: stages.export
+    description: canonical.ply, trajectories, orbit + 3D-track videos, self-contained report.html
+    code: [drops_core/export.py, drops_core/viz/*.py, drops_core/novel_view.py, drops_core/dynamic.py,
+           drops_core/gaussians.py, drops_core/render/*.py]
+    needs: [dmp_fit, evaluate]
+    params: {per_frame_ply: false, orbit_frames: null, fps: null, num_tracks: 200, track_upscale: 1,
+             track_tail: null, num_previews: 6, backend: auto}
+    outs: [canonical.ply, trajectories.parquet, orbit.mp4, tracks.png, tracks.mp4, metrics.json, report.html]
+    publish: [canonical.ply, trajectories.parquet, frames, orbit.mp4, tracks.png, tracks.mp4, metrics.json,
+              report.html]
