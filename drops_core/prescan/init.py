@@ -151,12 +151,12 @@ def _hull_colors(views: list[PrescanView], pts: np.ndarray, centre: np.ndarray) 
 
 def init_from_hull(views: list[PrescanView], budget: int, rng: np.random.Generator, resolution: int = 64,
                    min_fraction: float = 0.95, background_points: int = 0) -> GaussianSet:
-    """Gaussians on the surface voxels of the masks' visual hull (jittered within their voxel, fg = 1), plus
+    """``budget`` Gaussians on the surface voxels of the masks' visual hull (jittered within their voxel, fg = 1), plus
     ``background_points`` fg = 0 Gaussians on a sphere enclosing the cameras (for scenes whose background is not
     a plain colour), coloured with the images' mean background colour."""
     surf, kept, size = visual_hull(views, resolution, min_fraction)
-    n = min(len(surf), budget - background_points)
-    pts = surf[rng.choice(len(surf), n, replace=False)] + rng.uniform(-0.5, 0.5, (n, 3)) * size
+    n = max(budget - background_points, 1)  # fewer surface voxels than that: several jittered copies of each
+    pts = surf[rng.choice(len(surf), n, replace=n > len(surf))] + rng.uniform(-0.5, 0.5, (n, 3)) * size
     cols = _hull_colors(views, pts, kept.mean(0))
     fg = np.ones(n)
     if background_points > 0:
