@@ -48,7 +48,7 @@ def _chunk(xy, conic, opac, feat, depth, ids, pad, pxy, T_in, Traw_in):
 
 def composite_torch(means2d: Tensor, conics: Tensor, opac: Tensor, feat: Tensor, depths: Tensor,
                     radii: Tensor, width: int, height: int, tile_size: int = 16,
-                    chunk: int = 64, budget: int = 1 << 21):
+                    chunk: int = 64, budget: int = 1 << 20):
     """Returns (accum [C,H,W,D], depth_acc [C,H,W], T_final [C,H,W], n_isects)."""
     C, N, D = feat.shape
     dev, dt = feat.device, feat.dtype
