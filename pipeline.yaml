@@ -50,9 +50,9 @@ stages:
     description: 2D tracks of K frame-0 foreground queries through the video (opencv flow, learned, or oracle)
     code: [drops_core/preprocess/tracks.py, drops_core/preprocess/flow.py, drops_core/preprocess/adapters.py,
            drops_core/preprocess/metrics.py]
-    needs: [masks]
+    needs: [masks, depth]
     params: {provider: opencv, num_queries: 1024, seed: 0, flow_method: dis, fb_abs: 1.0, fb_rel: 0.05,
-             refind: true, use_masks: true, checkpoint: null}
+             refind: true, use_masks: true, use_depth: true, checkpoint: null}
     outs: [tracks.parquet, queries.parquet]
     publish: []
   prescan_3dgs:

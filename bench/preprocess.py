@@ -2,6 +2,7 @@
 (colmap) on scenes/demo_textured.
 
     .venv/bin/python bench/preprocess.py [--scene scenes/demo] [--textured scenes/demo_textured] [--skip-cameras]
+        [--tracks-2d] [--upsample N]
 """
 
 from __future__ import annotations
@@ -14,21 +15,29 @@ import numpy as np
 
 from drops_core.preprocess import metrics as M
 from drops_core.preprocess.masks import propagate_masks
-from drops_core.preprocess.tracks import track_points
+from drops_core.preprocess.tracks import track_points, track_points_depth
 from drops_core.scene.format import load_scene
 
 
-def tracks_figures(scene):
-    """Track the GT points visible at frame 0 (their projections are the queries) and compare with GT."""
+def tracks_figures(scene, use_depth=True):
+    """Track the GT points visible at frame 0 (their projections are the queries) and compare with GT.
+
+    ``use_depth``: the scene's depth maps and intrinsics (what the tracks stage gets from the depth stage's
+    ``auto``/``scene`` provider) drive the depth-aware tracker; False: the 2D-only tracker (depth provider none)."""
     video = [scene.video_frame(t) for t in range(scene.num_frames)]
     xyz, vis, _ = scene.load_gt_tracks()
     gt = M.project_gt_tracks(xyz, [v.camera for v in video])
     sel = vis[0] & np.isfinite(gt[0]).all(-1)
     masks = [v.load_mask() for v in video]
+    frames, q = [v.load_image() for v in video], gt[0, sel].astype(np.float32)
     t0 = time.time()
-    r = track_points([v.load_image() for v in video], gt[0, sel].astype(np.float32), masks=masks)
+    if use_depth:
+        r = track_points_depth(frames, q, [v.load_depth() for v in video],
+                               [(v.camera.fx, v.camera.fy, v.camera.cx, v.camera.cy) for v in video], masks=masks)
+    else:
+        r = track_points(frames, q, masks=masks)
     out = M.track_metrics(r.xy, r.visible, gt[:, sel], vis[:, sel])
-    out.update(queries=int(sel.sum()), seconds=round(time.time() - t0, 1))
+    out.update(queries=int(sel.sum()), mode="depth" if use_depth else "2d", seconds=round(time.time() - t0, 1))
     return out
 
 
@@ -66,10 +75,14 @@ def main(argv=None):
     ap.add_argument("--textured", default="scenes/demo_textured")
     ap.add_argument("--upsample", type=int, default=1, help="SfM image upsampling factor")
     ap.add_argument("--skip-cameras", action="store_true")
+    ap.add_argument("--tracks-2d", action="store_true", help="also run the 2D-only tracker (depth provider none)")
     a = ap.parse_args(argv)
     sc = load_scene(a.scene, validate=False)
     res = {"scene": a.scene, "tracks": tracks_figures(sc), "masks": masks_figures(sc)}
     print("tracks:", json.dumps(res["tracks"]))
+    if a.tracks_2d:
+        res["tracks_2d"] = tracks_figures(sc, use_depth=False)
+        print("tracks (2d only):", json.dumps(res["tracks_2d"]))
     print("masks:", json.dumps(res["masks"]))
     if not a.skip_cameras:
         res["cameras"] = cameras_figures(load_scene(a.textured, validate=False), a.upsample)

@@ -1,6 +1,9 @@
 """Stage ``tracks``: K foreground query points on frame 0 tracked through every video frame.
 
-Providers: ``opencv`` (chained DIS flow, forward–backward occlusion, re-finding; CPU), ``cotracker`` /
+Providers: ``opencv`` (chained DIS flow, forward–backward occlusion; with the depth artifact's metric depth
+(``use_depth``, skipped when the depth provider is ``none``) each point also carries a 3D position that moves
+with the local rigid motion of its tracked neighbours and its visibility is that position's depth test, otherwise
+2D re-finding by long-range flow; CPU), ``cotracker`` /
 ``alltracker`` (learned trackers from ``checkpoint``), ``oracle`` (GT tracks visible at frame 0 projected into the
 video cameras — ablations only, recorded ``oracle=True``). Queries: ``num_queries`` pixels spread over frame 0's mask
 (from the masks artifact) by farthest-point sampling.
@@ -15,7 +18,7 @@ import pyarrow as pa
 
 from drops_core.errors import InputError
 from drops_core.io import write_table
-from drops_core.upstream import read_masks
+from drops_core.upstream import read_depth, read_masks
 
 TRACK_SCHEMA = pa.schema([("query", pa.int32()), ("frame", pa.int32()), ("x", pa.float32()), ("y", pa.float32()),
                           ("visible", pa.bool_()), ("confidence", pa.float32())])
@@ -57,6 +60,7 @@ def run(ctx):
     from drops_core.preprocess.tracks import TrackerOptions, sample_queries, track_points
 
     p = ctx.params["provider"]
+    mode = None  # opencv: "depth" (3D-aware) or "2d"
     T = ctx.scene.num_frames
     video = [ctx.scene.video_frame(t) for t in range(T)]
     masks = read_masks(ctx.input("masks"), split="video")
@@ -71,10 +75,20 @@ def run(ctx):
         q = sample_queries(mlist[0], int(ctx.params["num_queries"]), seed=int(ctx.params["seed"]))
         frames = [v.load_image() for v in video]
         if p == "opencv":
+            from drops_core.preprocess.tracks import track_points_depth
+
             o = TrackerOptions(method=ctx.params["flow_method"], fb_abs=ctx.params["fb_abs"],
                                fb_rel=ctx.params["fb_rel"], refind=ctx.params["refind"])
-            r = track_points(frames, q, masks=mlist if ctx.params["use_masks"] else None, options=o,
-                             progress=ctx.progress)
+            depth = read_depth(ctx.input("depth")) if ctx.params.get("use_depth", True) else {}
+            ms = mlist if ctx.params["use_masks"] else None
+            if depth and all(t in depth for t in range(T)):
+                intr = [(v.camera.fx, v.camera.fy, v.camera.cx, v.camera.cy) for v in video]
+                r = track_points_depth(frames, q, [depth[t] for t in range(T)], intr, masks=ms, options=o,
+                                       progress=ctx.progress)
+                mode = "depth"
+            else:
+                r = track_points(frames, q, masks=ms, options=o, progress=ctx.progress)
+                mode = "2d"
             xy, vis, conf = r.xy, r.visible, r.confidence
         elif p in ("cotracker", "alltracker"):
             from drops_core.preprocess import adapters
@@ -84,5 +98,5 @@ def run(ctx):
         else:
             raise InputError(f"unknown tracks provider '{p}' (known: opencv, oracle, cotracker, alltracker)")
     write_tracks(ctx.out, xy, vis, conf, q)
-    ctx.record(provider=p, oracle=(p == "oracle"), num_queries=int(len(q)), frames=T,
+    ctx.record(provider=p, mode=mode, oracle=(p == "oracle"), num_queries=int(len(q)), frames=T,
                visible_fraction=float(vis.mean()))

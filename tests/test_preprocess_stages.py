@@ -35,6 +35,7 @@ def test_default_preprocessing_stages(tiny, tmp_path, monkeypatch):
     r.run(until="cameras")
     st = {s.stage: s for s in r.status()}
     assert st["tracks"].info["provider"] == "opencv" and st["tracks"].info["oracle"] is False
+    assert st["tracks"].info["mode"] == "depth"  # the depth stage's scene depth drives the 3D-aware tracker
     assert st["masks"].info["video_provider"].startswith("flow")
     assert st["depth"].info["provider"] == "scene" and st["cameras"].info["similarity"] == "fixed"
     tab = read_table(r.artifact("tracks") / "tracks.parquet")
@@ -63,6 +64,16 @@ def test_oracle_and_none_providers_are_recorded(tiny, tmp_path, monkeypatch):
     assert st["tracks"].info["oracle"] is True and st["tracks"].info["provider"] == "oracle"
     assert st["depth"].info["provider"] == "none" and st["depth"].info["depth_losses"] == "disabled"
     assert read_depth(r.artifact("depth")) == {}
+
+
+def test_opencv_tracks_without_depth_fall_back_to_2d(tiny, tmp_path, monkeypatch):
+    monkeypatch.setenv("DROPS_OUTPUTS", str(tmp_path / "out"))
+    r = _runner(tiny, tmp_path, ["masks.provider=scene", "depth.provider=none", "tracks.num_queries=32"])
+    r.run(until="tracks")
+    st = {s.stage: s for s in r.status()}
+    assert st["tracks"].info["mode"] == "2d"
+    tr = read_tracks(r.artifact("tracks"), tiny.num_frames)
+    assert tr.xy.shape == (6, len(tr.ids), 2) and np.allclose(tr.xy[0], tr.queries)
 
 
 def test_adapter_stage_without_checkpoint(tiny, tmp_path, monkeypatch):
