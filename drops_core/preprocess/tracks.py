@@ -300,9 +300,5 @@ def track_points_depth(frames, queries, depths, intrinsics, masks=None, options:
         X[~use_m & ok] = _lift(uP[~use_m & ok], dP[~use_m & ok], Kt1)
         c = np.where(use_m, np.exp(-err / max(o.fb_abs, 1e-6)), np.where(ok, 0.5, 0.0))
         xy[t + 1], vis[t + 1], conf[t + 1] = nxt, ok, c
-        if _DEBUG is not None:
-            _DEBUG(t, dict(good=good, agree=agree, use_m=use_m, front=front, ok=ok, uP=uP, moved=moved, P=P, Xm=Xm))
     return TrackResult(xy, vis, conf.astype(np.float32))
 
-
-_DEBUG = None
