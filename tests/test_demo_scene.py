@@ -200,10 +200,16 @@ def test_deterministic_for_a_seed(small_plain, tmp_path):
 
 
 def test_plain_background_is_uniform(small_plain):
+    """Exactly white away from the object; colour is anti-aliased, so the ring of pixels next to the silhouette
+    may blend the object with the background."""
+    import cv2
+
     scene = load_scene(small_plain)
     for v in scene.views:
         img, mask = v.load_image(), v.load_mask()
-        assert np.all(img[~mask] == 255)
+        near = cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        assert np.all(img[~near] == 255)
+        assert img[mask].mean() < 250  # the object itself is not washed out
 
 
 def test_textured_variant_masks_cover_only_the_object(small_plain, small_textured):

@@ -102,9 +102,27 @@ class TinyRenderer:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def render(self, camera: Camera):
+    def render(self, camera: Camera, supersample: int = 1, background_rgb=None):
         """Render one view → (rgb [H, W, 3] uint8, depth [H, W] float64 metres with ``inf`` where nothing was
-        hit, segmentation [H, W] int64: ``body | ((link + 1) << 24)``, −1 for background)."""
+        hit, segmentation [H, W] int64: ``body | ((link + 1) << 24)``, −1 for background).
+
+        ``supersample`` > 1 anti-aliases the colour like a real camera's pixel footprint: RGB is rendered at
+        ``supersample``× the resolution (same pinhole, pixel-centre convention kept) and area-averaged down;
+        depth and segmentation stay point-sampled at the pixel centres. ``background_rgb`` (uint8 [3]) replaces
+        background pixels before averaging, so silhouettes blend with it."""
+        rgb, depth, seg = self._render_once(camera)
+        if background_rgb is not None:
+            rgb[seg < 0] = np.asarray(background_rgb, dtype=np.uint8)
+        if supersample > 1:
+            import cv2
+
+            hi_rgb, _, hi_seg = self._render_once(camera.scaled(supersample))
+            if background_rgb is not None:
+                hi_rgb[hi_seg < 0] = np.asarray(background_rgb, dtype=np.uint8)
+            rgb = cv2.resize(hi_rgb, (camera.width, camera.height), interpolation=cv2.INTER_AREA)
+        return rgb, depth, seg
+
+    def _render_once(self, camera: Camera):
         w, h = camera.width, camera.height
         _, _, rgba, buf, seg = p.getCameraImage(
             w, h,

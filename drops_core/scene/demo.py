@@ -36,6 +36,7 @@ TEST_ELEVATION_DEG = 10.0
 TEST_AZIMUTHS = {"front": 0.0, "left": 90.0, "back": 180.0, "right": 270.0}  # view index = insertion order
 PLAIN_BACKGROUND = (1.0, 1.0, 1.0)  # TinyRenderer's clear colour
 NUM_TRACKS = 800
+SUPERSAMPLE = 3  # colour is area-averaged over 3x3 samples per pixel (anti-aliased, like a real sensor)
 ROOM_FLOOR_Z = -1.0            # textured variant: floor height, metres
 ROOM_HALF_SIZE = 4.5           # textured variant: walls at x, y = ±4.5 m
 ROOM_TOP_Z = 3.0
@@ -264,11 +265,11 @@ def generate_demo(out, res: int = 128, frames: int = 30, seed: int = 0, backgrou
                     creature.set_pose(*motion.at(t, frames))
                     poses = creature.part_poses()
                     posed_frame = t
-                rgb, depth, seg = renderer.render(cam)
+                rgb, depth, seg = renderer.render(
+                    cam, supersample=SUPERSAMPLE,
+                    background_rgb=np.round(bg * 255).astype(np.uint8) if background == "plain" else None)
                 mask = segmentation_body(seg) == creature.body          # [H, W] object only
                 depth = np.where(mask, depth, 0.0).astype(np.float32)   # [H, W] metres, 0 = background
-                if background == "plain":
-                    rgb[seg < 0] = np.round(bg * 255).astype(np.uint8)
                 stem = f"{split}/{{}}/f{t:03d}_v{view:03d}"
                 write_png(tmp / (stem.format("rgb") + ".png"), rgb)
                 write_png(tmp / (stem.format("mask") + ".png"), mask)
