@@ -14,8 +14,8 @@ profiles:
     params:
       prescan_3dgs: {iterations: 30000, init_points: 100000, max_gaussians: 0, densify_from: 500,
                      densify_until: 15000, densify_every: 100, opacity_reset_every: 3000, torch_threads: 0}
-      virtual_stereo: {num_views: 8, placement: corners, resolution: 512, provider: foundationstereo}
-      canonical_refine: {iterations: 5000, batch_views: 4}
+      virtual_stereo: {num_views: 8, placement: corners, resolution: 512, provider: foundationstereo, torch_threads: 0}
+      canonical_refine: {iterations: 5000, batch_views: 4, dedup_depth_tau: 0.01, torch_threads: 0}
       dmp_fit: {iterations: 50000, checkpoint_every: 1000}
 
 stages:
@@ -77,7 +77,8 @@ stages:
     needs: [prescan_3dgs]
     params: {num_views: 6, placement: faces, resolution: 128, baseline: 0.1, provider: render, render_depth: median,
              fg_threshold: 0.5, margin: 0.05, distance: 1.0, alpha_threshold: 0.5, bbox_quantile: 0.0,
-             sgbm_block: 5, checkpoint: null, dino_checkpoint: null, dino_hub_dir: null, feature_dim: 32}
+             sgbm_block: 5, checkpoint: null, dino_checkpoint: null, dino_hub_dir: null, feature_dim: 32,
+             torch_threads: 1}
     outs: [views.parquet, bbox.json, views.png]
     publish: []
   canonical_refine:
@@ -85,8 +86,9 @@ stages:
     description: surface-aligned grid Gaussians refined on the pre-scan views, de-duplication masks (Sec. 3.1)
     code: [drops_core/canonical/*.py]
     needs: [virtual_stereo, prescan_3dgs, cameras]
-    params: {iterations: 200, batch_views: 2, lr_depth: 0.002, lr_color: 0.01, ssim_weight: 0.25, tv_weight: 0.1,
-             dedup_transmittance: 0.1, dedup_depth_tau: 0.01}
+    params: {iterations: 300, batch_views: 2, lr_depth: 0.0001, lr_color: 0.005, lr_final_factor: 0.05,
+             ssim_weight: 0.25, tv_weight: 0.1,
+             dedup_transmittance: 0.1, dedup_depth_tau: 0.05, torch_threads: 1}
     outs: [views.parquet, metrics.json, canonical.ply, grids.png, dedup_00.exr]
     publish: [canonical.ply]
   dmp_fit:

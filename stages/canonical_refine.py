@@ -60,6 +60,7 @@ def load_virtual_views(folder):
 
 def run(ctx):
     p = ctx.params
+    torch.set_num_threads(int(p.get("torch_threads", 1)) or torch.get_num_threads())  # 1: no spin-wait on shared cores
     torch.manual_seed(0)
     vs = ctx.input("virtual_stereo")
     cams, baseline, colors, masks, depths, feats = load_virtual_views(vs)
@@ -103,7 +104,8 @@ def run(ctx):
     metrics["psnr_masked"]["grids_before"] = psnr_of(lambda c: render_model(model, c, bg))
     cfg = RefineConfig(iterations=int(p["iterations"]), batch_views=int(p["batch_views"]),
                        lr_depth=float(p["lr_depth"]), lr_color=float(p["lr_color"]),
-                       ssim_weight=float(p["ssim_weight"]), tv_weight=float(p["tv_weight"]))
+                       ssim_weight=float(p["ssim_weight"]), tv_weight=float(p["tv_weight"]),
+                       lr_final_factor=float(p.get("lr_final_factor", 0.05)))
     t0 = time.time()
     hist = refine(model, [pcams[i] for i in train], images[train], bg, cfg, progress=ctx.progress, log=ctx.log)
     metrics["refine_seconds"] = time.time() - t0

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import torch
 
 from drops_core.canonical.features import dino_features
 from drops_core.canonical.grids import write_views
@@ -23,6 +24,7 @@ from drops_core.io import write_exr, write_png
 
 def run(ctx):
     p = ctx.params
+    torch.set_num_threads(int(p.get("torch_threads", 1)) or torch.get_num_threads())  # 1: no spin-wait on shared cores
     gs = GaussianSet.load(ctx.input("prescan_3dgs") / "gaussians.parquet")
     vv = build_virtual_views(
         gs, num_views=int(p["num_views"]), placement=p["placement"], resolution=int(p["resolution"]),

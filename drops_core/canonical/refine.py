@@ -5,7 +5,7 @@
 Parametrisation: D_j = D0_j · exp(δ_j) (log-depth offset, so steps are scale-relative), colours C_j clamped to
 [0, 1]; only mask pixels are Gaussians (μ = o_j + ray · D, s = D / f · 0.95, opacity 0.98, identity rotation).
 Each iteration renders a random batch of ``batch_views`` pre-scan views (scene cameras, images composited on the
-scene background) with Adam.
+scene background) with Adam; both learning rates decay exponentially to ``lr_final_factor`` of their start.
 """
 
 from __future__ import annotations
@@ -27,10 +27,11 @@ from drops_core.render import rasterize
 class RefineConfig:
     iterations: int = 300
     batch_views: int = 4
-    lr_depth: float = 2e-3       # Adam step on log-depth (≈ 0.2 % of depth)
-    lr_color: float = 1e-2
+    lr_depth: float = 1e-4       # Adam step on log-depth (≈ 0.01 % of depth)
+    lr_color: float = 5e-3
     ssim_weight: float = 0.25
     tv_weight: float = 0.1
+    lr_final_factor: float = 0.05   # both learning rates decay exponentially to this fraction at the end
     seed: int = 0
 
 
@@ -84,6 +85,8 @@ def refine(model: GridModel, cams: list[Camera], images: np.ndarray, background,
     target = torch.as_tensor(images, dtype=torch.float32)
     opt = torch.optim.Adam([{"params": [model.log_offset], "lr": cfg.lr_depth},
                             {"params": [model.color], "lr": cfg.lr_color}])
+    gamma = cfg.lr_final_factor ** (1.0 / max(cfg.iterations, 1))
+    sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma)
     g = torch.Generator().manual_seed(cfg.seed)
     R = len(cams)
     history = []
@@ -99,6 +102,7 @@ def refine(model: GridModel, cams: list[Camera], images: np.ndarray, background,
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
+        sched.step()
         history.append(loss.item())
         if log is not None and (i % 50 == 0 or i == cfg.iterations - 1):
             log.debug("canonical refine it %d loss %.4f", i, history[-1])
