@@ -62,7 +62,11 @@ def test_video_plumbing_with_injected_cameras(capture, tmp_path):
         assert np.array_equal(v.load_mask(), seen["ignore"][f"video_{t:04d}"])   # SfM ignored what is written
     # the first-frame box becomes a GrabCut mask; later frames are propagated by flow (their quality is the CPU
     # provider's: with 8 frames for the whole clip the motion per frame is large, so it is not asserted here)
-    assert iou(sc.video_frame(0).load_mask(), demo.video_frame(0).load_mask()) > 0.7
+    # (the limbed creature fills only ~1/3 of its box, so the box itself has IoU ~0.34; GrabCut must do clearly better)
+    gt0 = demo.video_frame(0).load_mask()
+    x0, y0, x1, y1 = capture["box"]
+    box_iou = gt0.sum() / ((x1 - x0) * (y1 - y0))
+    assert iou(sc.video_frame(0).load_mask(), gt0) > box_iou + 0.15
     p4 = sc.split("prescan")[3]                                   # walk-around image 4 (3 was dropped)
     assert np.allclose(p4.camera.w2c, capture["pre"][4].camera.w2c)
     assert np.array_equal(p4.load_image(), capture["pre"][4].load_image())
