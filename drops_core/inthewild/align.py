@@ -125,7 +125,8 @@ def align_mesh(renderer: MeshRenderer, video_img: np.ndarray, video_mask: np.nda
     cands = score_candidates(renderer, video_img, video_mask, video_cam, matcher, cfg.candidates, cfg.hemisphere,
                              cfg.up, score_by=cfg.score_by, pnp_px=cfg.ransac_px)
     report["candidates"] = [{"index": c.index, "direction": c.direction.round(4).tolist(), "f_inliers": c.f_inliers,
-                             "pnp_inliers": c.pnp.num_inliers if c.pnp else 0} for c in cands[: max(cfg.verify_top, 5)]]
+                             "pnp_inliers": c.pnp.num_inliers if c.pnp else 0,
+                             "silhouette_iou": round(c.silhouette_iou, 4)} for c in cands[: max(cfg.verify_top, 5)]]
     hyps = []
     for c in cands[: cfg.verify_top]:
         res0 = c.pnp

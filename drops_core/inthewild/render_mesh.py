@@ -73,13 +73,15 @@ class MeshRenderer:
     with the mesh placed by a similarity. Use as a context manager (or call :meth:`close`)."""
 
     def __init__(self, parts: list[trimesh.Trimesh], light_direction=(0.4, -0.3, 1.0), ambient: float = 0.62,
-                 diffuse: float = 0.35):
+                 diffuse: float = 0.35, supersample: int = 3, background=(255, 255, 255)):
         from drops_core.datasets.meshseq import MeshAppearance
         from drops_core.scene._pybullet import TinyRenderer, p
 
         self._p = p
         self.centre, self.radius = parts_bounds(parts)
         self.light_world = np.asarray(light_direction, dtype=np.float64)
+        self.supersample = int(supersample)                       # colour anti-aliasing (as the demo's camera)
+        self.background = np.asarray(background, dtype=np.uint8)  # [3] RGB behind the mesh
         self._r = TinyRenderer(light_direction=light_direction, ambient=ambient, diffuse=diffuse)
         self.bodies = []
         with tempfile.TemporaryDirectory() as texdir:
@@ -107,10 +109,13 @@ class MeshRenderer:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def render(self, camera: Camera, mesh_to_world: np.ndarray | None = None, light_mesh=None):
+    def render(self, camera: Camera, mesh_to_world: np.ndarray | None = None, light_mesh=None,
+               supersample: int | None = None):
         """Render the mesh placed by ``mesh_to_world`` (4×4 similarity, default identity) from ``camera`` →
-        (rgb [H, W, 3] uint8 with the renderer's white background, depth [H, W] float32 metric z with 0 off the
-        mesh, mask [H, W] bool). The light is the world one unless ``light_mesh`` [3] gives it in mesh axes."""
+        (rgb [H, W, 3] uint8 on ``background``, depth [H, W] float32 metric z with 0 off the
+        mesh, mask [H, W] bool). The light is the world one unless ``light_mesh`` [3] gives it in mesh axes.
+        Colour is area-averaged over ``supersample``² samples per pixel (default: the renderer's; 1 when only
+        the mask is needed); depth and mask are point-sampled at pixel centres."""
         S = np.eye(4) if mesh_to_world is None else np.asarray(mesh_to_world, dtype=np.float64)
         R, t, s = decompose_similarity(S)
         w2c = np.asarray(camera.w2c, dtype=np.float64)
@@ -124,7 +129,8 @@ class MeshRenderer:
         self._r.far = max(zc + 1.5 * self.radius, 2.0 * self._r.near)
         light = R.T @ self.light_world if light_mesh is None else np.asarray(light_mesh, dtype=np.float64)
         self._r.light_direction = [float(x) for x in light]
-        rgb, depth, seg = self._r.render(cam)
+        ss = self.supersample if supersample is None else int(supersample)
+        rgb, depth, seg = self._r.render(cam, supersample=ss, background_rgb=self.background)
         mask = seg >= 0
         depth = np.where(mask, depth * s, 0.0).astype(np.float32)
         return rgb, depth, mask

@@ -38,6 +38,7 @@ class Candidate:
     f_inliers: int            # fundamental-matrix RANSAC inliers among them
     pnp: PnPResult | None     # PnP of the lifted matches (pose: mesh → video camera), None if it failed
     score: int                # f_inliers or pnp inliers (``score_by``)
+    silhouette_iou: float = 0.0  # frame-0 mask IoU after distance / roll / centroid normalisation
 
 
 def fibonacci_sphere(n: int, hemisphere: bool = False, up=(0.0, 0.0, 1.0)) -> np.ndarray:
@@ -74,7 +75,7 @@ def matching_distance(renderer: MeshRenderer, like: Camera, target_area: float |
     d0 = renderer.radius * f / (0.3 * min(like.width, like.height))
     if target_area is None or target_area <= 0:
         return d0
-    areas = [renderer.render(orbit_camera(like, renderer.centre, d, d0))[2].sum()
+    areas = [renderer.render(orbit_camera(like, renderer.centre, d, d0), supersample=1)[2].sum()
              for d in fibonacci_sphere(probes)]
     a0 = float(np.mean(areas))
     return max(d0 * np.sqrt(a0 / target_area), 1.2 * renderer.radius) if a0 > 0 else d0
@@ -97,33 +98,100 @@ def video_light_in_mesh(renderer: MeshRenderer, cam: Camera, video_cam: Camera) 
     return cam.w2c[:3, :3].T @ (video_cam.w2c[:3, :3] @ renderer.light_world)
 
 
+def mask_moments(mask: np.ndarray):
+    """(area px, centroid (x, y) [2], major-axis angle rad in image axes x right / y down) of a bool mask."""
+    ys, xs = np.nonzero(mask)
+    if len(xs) == 0:
+        return 0.0, np.zeros(2), 0.0
+    c = np.array([xs.mean(), ys.mean()])
+    cov = np.cov(np.stack([xs - c[0], ys - c[1]]))
+    w, v = np.linalg.eigh(cov)
+    return float(len(xs)), c, float(np.arctan2(v[1, 1], v[0, 1]))
+
+
+def rolled(cam: Camera, phi: float) -> Camera:
+    """``cam`` rolled about its optical axis so image points turn by ``phi`` rad about the principal point."""
+    c, s = np.cos(phi), np.sin(phi)
+    Rz = np.eye(4)
+    Rz[:2, :2] = [[c, -s], [s, c]]
+    return Camera(cam.fx, cam.fy, cam.cx, cam.cy, Rz @ cam.w2c, cam.width, cam.height)
+
+
+def silhouette_iou(mask: np.ndarray, ref: np.ndarray, ref_centroid: np.ndarray) -> float:
+    """IoU of ``mask`` shifted so its centroid lands on ``ref_centroid`` with ``ref`` (both [H, W] bool)."""
+    import cv2
+
+    a, c, _ = mask_moments(mask)
+    if a == 0:
+        return 0.0
+    dx, dy = ref_centroid - c
+    M = np.float32([[1, 0, dx], [0, 1, dy]])
+    m = cv2.warpAffine(mask.astype(np.uint8), M, (mask.shape[1], mask.shape[0]), flags=cv2.INTER_NEAREST) > 0
+    u = (m | ref).sum()
+    return float((m & ref).sum() / u) if u else 0.0
+
+
+def normalised_views(renderer: MeshRenderer, like: Camera, direction: np.ndarray, dist: float,
+                     video_mask: np.ndarray | None):
+    """Cameras for one candidate direction, normalised to frame 0's silhouette: the distance makes the rendered
+    area equal the frame-0 mask area and the roll aligns the silhouettes' major axes (two options, 180° apart).
+    → [(camera, silhouette IoU after centroid alignment)] (one un-normalised camera without a mask)."""
+    cam = orbit_camera(like, renderer.centre, direction, dist)
+    if video_mask is None or not video_mask.any():
+        return [(cam, 0.0)]
+    a_v, c_v, th_v = mask_moments(video_mask)
+    a_c, _, _ = mask_moments(renderer.render(cam, supersample=1)[2])
+    if a_c == 0:
+        return [(cam, 0.0)]
+    cam = orbit_camera(like, renderer.centre, direction, max(dist * np.sqrt(a_c / a_v), 1.05 * renderer.radius))
+    _, _, th_c = mask_moments(renderer.render(cam, supersample=1)[2])
+    out = []
+    for phi in (th_v - th_c, th_v - th_c + np.pi):
+        c = rolled(cam, phi)
+        out.append((c, silhouette_iou(renderer.render(c, supersample=1)[2], video_mask, c_v)))
+    return out
+
+
 def score_candidates(renderer: MeshRenderer, video_img: np.ndarray, video_mask: np.ndarray | None, like: Camera,
                      matcher, n: int = 96, hemisphere: bool = False, up=(0.0, 0.0, 1.0),
-                     ransac_px: float = 1.5, refine_top: int = 4, ring: int = 6, score_by: str = "pnp",
-                     pnp_px: float = 2.0) -> list[Candidate]:
-    """Render ``n`` candidates and score each against frame 0, then add ``ring`` views around each of the
-    ``refine_top`` best at half the lattice spacing (coarse to fine); returns all of them best first."""
+                     ransac_px: float = 1.5, refine_top: int = 8, ring: int = 6, score_by: str = "pnp",
+                     pnp_px: float = 2.0, match_top: int = 24) -> list[Candidate]:
+    """Candidate views, coarse to fine, best first.
+
+    1. ``n`` directions on the sphere (hemisphere), each normalised to frame 0's silhouette (distance for equal
+       area, roll aligning the major axes: :func:`normalised_views`) and ranked by silhouette IoU — renders only;
+    2. ``ring`` extra directions around each of the ``refine_top`` best at half the lattice spacing;
+    3. the ``match_top`` best camera options are matched against frame 0 and scored (``score_by``)."""
     if score_by not in ("pnp", "fundamental"):
         raise ValueError(f"score_by must be 'pnp' or 'fundamental', got {score_by!r}")
     area = None if video_mask is None else float(video_mask.sum())
     dist = matching_distance(renderer, like, area)
-    out = []
+    options = []                                                 # (iou, direction index, direction, camera)
 
-    def score(i, d):
-        cam = orbit_camera(like, renderer.centre, d, dist)
+    def add(d):
+        k = len({o[1] for o in options})
+        options.extend((iou, k, d, cam) for cam, iou in normalised_views(renderer, like, d, dist, video_mask))
+
+    for d in fibonacci_sphere(n, hemisphere, up):
+        add(d)
+    spacing = np.degrees(np.sqrt((2.0 if hemisphere else 4.0) * np.pi / n))
+    best_dirs = {}
+    for o in sorted(options, key=lambda o: -o[0]):
+        best_dirs.setdefault(o[1], o[2])
+        if len(best_dirs) == refine_top:
+            break
+    for d0 in best_dirs.values():
+        for d in ring_directions(d0, 0.5 * spacing, ring):
+            add(d)
+    options.sort(key=lambda o: -o[0])
+    out = []
+    for iou, k, d, cam in options[:match_top]:
         rgb, depth, mask = renderer.render(cam, light_mesh=video_light_in_mesh(renderer, cam, like))
         m = matcher(video_img, video_mask, rgb, mask)
         f_inl = int(verify_fundamental(m, ransac_px).sum())
         X, valid = lift_to_3d(m.b, depth, cam)
         res = solve_pnp(X[valid], m.a[valid], like.K, ransac_px=pnp_px) if f_inl >= 6 else None
         n_pnp = res.num_inliers if res is not None else 0
-        out.append(Candidate(i, d, cam, rgb, depth, mask, m, f_inl, res, n_pnp if score_by == "pnp" else f_inl))
-
-    for i, d in enumerate(fibonacci_sphere(n, hemisphere, up)):
-        score(i, d)
-    spacing = np.degrees(np.sqrt((2.0 if hemisphere else 4.0) * np.pi / n))
-    for c in sorted(out, key=lambda c: -c.score)[:refine_top]:
-        for d in ring_directions(c.direction, 0.5 * spacing, ring):
-            score(len(out), d)
+        out.append(Candidate(k, d, cam, rgb, depth, mask, m, f_inl, res, n_pnp if score_by == "pnp" else f_inl, iou))
     out.sort(key=lambda c: -c.score)
     return out
