@@ -403,6 +403,46 @@ def batch_cmd(suite_path, executor, partition, gpus_per_job, cpus_per_job, timeo
         sys.exit(1)
 
 
+# -- in-the-wild pre-scan from a mesh (issue 9) ----------------------------------------------------------------------
+@prepare.command("mesh-prescan")
+@click.argument("mesh", type=click.Path(exists=True, dir_okay=False))
+@click.argument("video_scene")
+@click.option("--out", type=click.Path(file_okay=False), default=None,
+              help="New scene folder (default <VIDEO_SCENE>_meshprescan beside it; the input is never modified).")
+@click.option("--views", default=64, show_default=True, help="Pre-scan views of the aligned mesh (>= 60).")
+@click.option("--candidates", default=96, show_default=True, help="Candidate renders for view selection.")
+@click.option("--hemisphere", is_flag=True, help="Candidates only above the mesh's --mesh-up axis.")
+@click.option("--mesh-up", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
+              help="The mesh's up axis (used with --hemisphere).")
+@click.option("--score", "score_by", type=click.Choice(["pnp", "fundamental"]), default="pnp", show_default=True,
+              help="Candidate score: PnP-RANSAC or fundamental-matrix RANSAC inliers of the SIFT matches.")
+@click.option("--matcher", type=click.Choice(["sift", "mast3r"]), default="sift", show_default=True)
+@click.option("--mast3r-checkpoint", type=click.Path(dir_okay=False), default=None,
+              help="Local MASt3R checkpoint (with --matcher mast3r).")
+@click.option("--rounds", default=5, show_default=True, help="Max re-render-and-rematch refinement rounds.")
+@click.option("--scale", type=float, default=None,
+              help="Mesh units -> metres; required when the video has no depth (else measured from depth).")
+@click.option("--min-inliers", default=30, show_default=True, help="Fail below this many PnP inliers.")
+@click.option("--max-reproj-px", default=1.5, show_default=True, help="Fail above this RMS reprojection error.")
+@click.option("--up", type=click.Choice(["camera", "x", "y", "z"]), default="camera", show_default=True,
+              help="Up axis of the pre-scan sphere: frame 0's image-up, or a world axis.")
+def prepare_mesh_prescan_cmd(mesh, video_scene, out, views, candidates, hemisphere, mesh_up, score_by, matcher,
+                             mast3r_checkpoint, rounds, scale, min_inliers, max_reproj_px, up):
+    """Align MESH (no pre-scan captured: a generated / scanned / CAD mesh) to frame 0 of VIDEO_SCENE and write a
+    new scene whose pre-scan is rendered from the aligned mesh, with alignment_report.json."""
+    from drops_core.inthewild.align import AlignConfig
+    from drops_core.inthewild.prescan import prepare_mesh_prescan
+
+    cfg = AlignConfig(candidates=candidates, hemisphere=hemisphere, up=tuple(float(a == mesh_up) for a in "xyz"),
+                      score_by=score_by, rounds=rounds, min_inliers=min_inliers, max_reproj_px=max_reproj_px,
+                      scale=scale)
+    path, al = prepare_mesh_prescan(mesh, video_scene, out, views=views, matcher=matcher,
+                                    checkpoint=mast3r_checkpoint, cfg=cfg, up=up, log=click.echo)
+    r = al.report
+    click.echo(f"wrote {path}: {r['inliers']} inliers, {r['reprojection_rms_px']:.3f} px RMS, scale {al.s:.4f}, "
+               f"mask IoU {r['mask_iou']}; report {path / 'alignment_report.json'}")
+
+
 def main(argv=None):  # console-script entry point
     """``--debug`` may stand anywhere on the command line."""
     global _DEBUG
