@@ -1,5 +1,6 @@
 # drops pipeline: one block per stage. Each stage's code is the module named by `module` (find it in stages/);
-# `code` adds library files whose content is part of the stage's code version; `needs` are upstream stages;
+# its code version is the digest of that module and every drops_core module it imports (found automatically),
+# plus optional `code` globs for other files it reads at run time; `needs` are upstream stages;
 # `params` are the defaults (the `cpu` profile's base); `outs` must exist in the artifact after a run;
 # `publish` files are copied to outputs/<scene name>/ after every run.
 # A stage re-runs when its code, its resolved params, an upstream artifact or the scene's files change.
@@ -22,7 +23,6 @@ stages:
   cameras:
     module: stages.cameras
     description: intrinsics and poses of the pre-scan and video images (scene, or pycolmap SfM)
-    code: [drops_core/preprocess/sfm.py, drops_core/preprocess/metrics.py]
     needs: []
     params: {provider: auto, upsample: 1, threads: 2, max_features: 4096, scale_from: depth, scale: null,
              align_to_scene: false}
@@ -31,7 +31,6 @@ stages:
   masks:
     module: stages.masks
     description: foreground masks, pre-scan and video (scene, flow propagation + GrabCut, or SAM2)
-    code: [drops_core/preprocess/masks.py, drops_core/preprocess/flow.py, drops_core/preprocess/adapters.py]
     needs: []
     params: {provider: auto, splits: [prescan, video], first_box: null, flow_method: dis, refine: true,
              sam2_checkpoint: null, sam2_config: null}
@@ -40,7 +39,6 @@ stages:
   depth:
     module: stages.depth
     description: metric video depth (scene, SGBM stereo, FoundationStereo, or none)
-    code: [drops_core/preprocess/depth.py, drops_core/preprocess/adapters.py]
     needs: []
     params: {provider: auto, max_disparity: 64, checkpoint: null}
     outs: [depth.parquet]
@@ -48,8 +46,6 @@ stages:
   tracks:
     module: stages.tracks
     description: 2D tracks of K frame-0 foreground queries through the video (opencv flow, learned, or oracle)
-    code: [drops_core/preprocess/tracks.py, drops_core/preprocess/flow.py, drops_core/preprocess/adapters.py,
-           drops_core/preprocess/metrics.py]
     needs: [masks, depth]
     params: {provider: opencv, num_queries: 1024, seed: 0, flow_method: dis, fb_abs: 1.0, fb_rel: 0.05,
              refind: true, use_masks: true, use_depth: true, checkpoint: null}
@@ -58,7 +54,6 @@ stages:
   prescan_3dgs:
     module: stages.prescan_3dgs
     description: 3DGS fit of the pre-scan views with a distilled per-Gaussian foreground probability (Sec. 3.1)
-    code: [drops_core/prescan/*.py]
     needs: [cameras, masks]
     params: {init: auto, init_points: 8000, hull_resolution: 64, hull_min_fraction: 0.95, iterations: 2000,
              batch_size: 1, max_gaussians: 40000, densify_from: 100, densify_until: 1500, densify_every: 100,
@@ -71,9 +66,6 @@ stages:
   virtual_stereo:
     module: stages.virtual_stereo
     description: inward virtual stereo views of the FG Gaussians' box, rendered colour/mask + depth (Sec. 3.1)
-    code: [drops_core/canonical/virtual_cameras.py, drops_core/canonical/views.py, drops_core/canonical/stereo.py,
-           drops_core/canonical/render.py, drops_core/canonical/features.py, drops_core/canonical/grids.py,
-           drops_core/canonical/preview.py]
     needs: [prescan_3dgs]
     params: {num_views: 6, placement: faces, resolution: 128, baseline: 0.1, provider: render, render_depth: median,
              fg_threshold: 0.5, margin: 0.05, distance: 1.0, alpha_threshold: 0.5, bbox_quantile: 0.0,
@@ -84,7 +76,6 @@ stages:
   canonical_refine:
     module: stages.canonical_refine
     description: surface-aligned grid Gaussians refined on the pre-scan views, de-duplication masks (Sec. 3.1)
-    code: [drops_core/canonical/*.py]
     needs: [virtual_stereo, prescan_3dgs, cameras]
     params: {iterations: 300, batch_views: 2, lr_depth: 0.0001, lr_color: 0.005, lr_final_factor: 0.05,
              ssim_weight: 0.25, tv_weight: 0.1,
@@ -94,8 +85,6 @@ stages:
   dmp_fit:
     module: stages.dmp_fit
     description: Deep Motion Prior (or mlp / direct ablation) fitted to the video (Sec. 3.2-3.3, Appendix)
-    code: [drops_core/motion/*.py, drops_core/dynamic.py, drops_core/upstream.py, drops_core/canonical/grids.py,
-           drops_core/render/*.py, drops_core/render/*.cpp, drops_core/viz/curves.py]
     needs: [canonical_refine, cameras, masks, depth, tracks]
     params:
       motion: dmp              # dmp | mlp | direct (the paper's ablations)
@@ -122,8 +111,6 @@ stages:
   evaluate:
     module: stages.evaluate
     description: novel-view PSNR/SSIM (GT-masked + full), LPIPS/CLIP from local checkpoints, 3D tracking EPE/δ
-    code: [drops_core/metrics/*.py, drops_core/novel_view.py, drops_core/dynamic.py, drops_core/gaussians.py,
-           drops_core/render/*.py]
     needs: [dmp_fit]
     params: {split: test, lpips_checkpoint: null, clip_checkpoint: null, track_fg_threshold: 0.5, num_previews: 6,
              backend: auto}
@@ -132,8 +119,6 @@ stages:
   export:
     module: stages.export
     description: canonical.ply, trajectories, orbit + 3D-track videos, self-contained report.html
-    code: [drops_core/export.py, drops_core/viz/*.py, drops_core/novel_view.py, drops_core/dynamic.py,
-           drops_core/gaussians.py, drops_core/render/*.py]
     needs: [dmp_fit, evaluate]
     params: {per_frame_ply: false, orbit_frames: null, fps: null, num_tracks: 200, track_upscale: 1,
              track_tail: null, num_previews: 6, backend: auto}

@@ -17,8 +17,9 @@ from drops_core.pipeline import ArtifactStore, Runner, load_pipeline
 
 STAGE_A = '''
 import json
+from toystages.helper import double
 def run(ctx):
-    n = ctx.params["n"]
+    n = double(ctx.params["n"]) // 2
     (ctx.out / "a.json").write_text(json.dumps({"n": n, "views": len(ctx.scene.views)}))
     ctx.record(provider="toy")
 '''
@@ -45,7 +46,7 @@ def toy(tmp_path, monkeypatch, tiny_scene):
     pkg = tmp_path / "toyproj" / "toystages"
     pkg.mkdir(parents=True)
     (pkg / "__init__.py").write_text("")
-    for name, src in {"a": STAGE_A, "b": STAGE_B, "c": STAGE_C}.items():
+    for name, src in {"a": STAGE_A, "b": STAGE_B, "c": STAGE_C, "helper": "def double(x):\n    return 2 * x\n"}.items():
         (pkg / f"{name}.py").write_text(textwrap.dedent(src))
     (tmp_path / "toyproj" / "pipeline.yaml").write_text(textwrap.dedent('''
         version: 1
@@ -116,6 +117,15 @@ def test_code_change_invalidates_stage_and_downstream(toy):
     assert st["a"].state == "cached"
     assert st["b"].state == "stale" and any("code changed" in w and "b.py" in w for w in st["b"].reasons)
     assert _ran(toy().run()) == ["b", "c"]
+
+
+def test_change_in_an_imported_module_invalidates_the_stage(toy):
+    toy().run()
+    (toy.pkg / "helper.py").write_text("def double(x):\n    return x + x\n")
+    st = {s.stage: s for s in toy().status()}
+    assert st["a"].state == "stale" and any("helper.py" in w for w in st["a"].reasons)
+    assert st["b"].state == "stale"  # downstream of a
+    assert _ran(toy().run()) == ["a", "b", "c"]
 
 
 def test_scene_change_invalidates_everything(toy):

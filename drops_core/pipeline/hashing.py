@@ -68,9 +68,66 @@ def module_file(module: str) -> Path:
     return Path(spec.origin)
 
 
+PROJECT_PACKAGES = ("drops_core", "stages")
+NATIVE_SOURCES = (".cpp", ".h", ".cu")
+
+
+def _imported_project_modules(path: Path, package: str) -> set[str]:
+    """Dotted names of project modules imported by the source file ``path`` (static, via the AST)."""
+    import ast
+
+    try:
+        tree = ast.parse(path.read_text(), filename=str(path))
+    except (OSError, SyntaxError):
+        return set()
+    names = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:  # relative import: resolve against the module's package
+                base = package.split(".")
+                base = base[: len(base) - node.level + 1] if node.level > 1 else base
+                mod = ".".join(base + ([node.module] if node.module else []))
+            else:
+                mod = node.module or ""
+            names.add(mod)
+            names.update(f"{mod}.{a.name}" for a in node.names)  # `from pkg import module`
+    return {n for n in names if n.split(".")[0] in PROJECT_PACKAGES}
+
+
+def module_closure(module: str) -> set[Path]:
+    """Source files of ``module`` and every project module it imports, transitively."""
+    seen: dict[str, Path] = {}
+    todo = [module]
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        try:
+            spec = importlib.util.find_spec(name)
+        except (ImportError, ValueError):
+            spec = None
+        if spec is None or spec.origin is None or not spec.origin.endswith(".py"):
+            continue
+        path = Path(spec.origin)
+        seen[name] = path
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        parents = [".".join(name.split(".")[:i]) for i in range(1, name.count(".") + 1)]
+        todo.extend(parents)  # package __init__ files run on import too
+        todo.extend(_imported_project_modules(path, package))
+    return set(seen.values())
+
+
 def code_digest(module: str, extra_globs: list[str], root: Path) -> dict[str, str]:
-    """{file: sha256} for the stage module and every file matching its ``code`` globs (repo-relative)."""
-    files = {str(module_file(module))}
+    """{file: sha256} for the stage module, every project module it imports (transitively, found statically),
+    native sources (.cpp/.h/.cu) beside those modules, and every file matching the stage's ``code`` globs
+    (repo-relative; for anything else the stage reads at run time)."""
+    module_file(module)  # a clear error for a missing stage module
+    closure = module_closure(module)
+    files = {str(p) for p in closure}
+    for d in {p.parent for p in closure}:  # compiled-on-demand sources beside the modules (the C++ rasteriser)
+        files.update(str(p) for ext in NATIVE_SOURCES for p in d.glob(f"*{ext}"))
     for g in extra_globs:
         matches = sorted(root.glob(g))
         files.update(str(p) for p in matches if p.is_file())
