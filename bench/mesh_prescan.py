@@ -6,7 +6,11 @@ Errors against the truth ``S_true = perturbation⁻¹`` (mesh → world): rotati
 translation = distance between the estimated and true world positions of the perturbed mesh's bounding-box centre,
 in % of the object extent (the longest side of the GT mesh's bounding box); scale = |s_est / s_true − 1| (%).
 A run succeeds when it writes a scene and rot ≤ 2°, trans ≤ 2 %, scale ≤ 2 %; a raised alignment failure is
-reported as a failure.
+reported as a failure. Perturbation k uses ``np.random.default_rng(1000 + k)``.
+
+``prescan PSNR``: the aligned mesh rendered from the *captured* pre-scan cameras vs the captured pre-scan images
+(mean over views, full image, dB) — how close the mesh pre-scan is to the one it replaces (the GT mesh gives the
+renderer-parity ceiling, printed first).
 
     .venv/bin/python bench/mesh_prescan.py [--scene scenes/demo] [--seeds 10] [--out DIR] [--keep]
 """
@@ -29,7 +33,8 @@ from drops_core.errors import InputError  # noqa: E402
 from drops_core.inthewild.demo_mesh import (demo_frame0_parts, export_parts, random_similarity,  # noqa: E402
                                             transformed_parts)
 from drops_core.inthewild.prescan import prepare_mesh_prescan  # noqa: E402
-from drops_core.inthewild.render_mesh import decompose_similarity, parts_bounds  # noqa: E402
+from drops_core.inthewild.render_mesh import load_mesh_parts  # noqa: E402
+from drops_core.inthewild.render_mesh import MeshRenderer, decompose_similarity, parts_bounds  # noqa: E402
 from drops_core.scene import load_scene  # noqa: E402
 from drops_core.scene.validate import validate_scene  # noqa: E402
 
@@ -45,6 +50,17 @@ def errors(S_est: np.ndarray, perturbation: np.ndarray, centre_gt: np.ndarray, e
     c = perturbation[:3, :3] @ centre_gt + perturbation[:3, 3]          # perturbed mesh's centre
     trans = np.linalg.norm((S_est[:3, :3] @ c + S_est[:3, 3]) - centre_gt) / extent * 100
     return {"rot_deg": float(rot), "trans_pct": float(trans), "scale_pct": float(abs(se / st - 1) * 100)}
+
+
+def prescan_psnr(parts, S: np.ndarray, scene) -> float:
+    """Mean PSNR (dB) of ``parts`` placed by ``S`` rendered from the scene's pre-scan cameras vs its images."""
+    vals = []
+    with MeshRenderer(parts) as r:
+        for v in scene.split("prescan"):
+            rgb, _, _ = r.render(v.camera, S)
+            mse = np.mean((rgb.astype(np.float64) - v.load_image()) ** 2)
+            vals.append(10 * np.log10(255.0 ** 2 / max(mse, 1e-12)))
+    return float(np.mean(vals))
 
 
 def main(argv=None) -> int:
@@ -71,8 +87,9 @@ def main(argv=None) -> int:
     work = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="mesh_prescan_bench_"))
     rows = []
     print(f"scene {scene_dir} ({sc.video_frame(0).camera.width} px), object extent {extent:.3f} m, work {work}")
+    print(f"GT mesh from the captured pre-scan cameras: {prescan_psnr(gt, np.eye(4), sc):.2f} dB (renderer parity)")
     print(f"{'seed':>4} | {'rot err °':>9} | {'trans err % ext':>15} | {'scale err %':>11} | {'inliers':>7} | "
-          f"{'reproj px':>9} | {'time s':>6} | ok")
+          f"{'reproj px':>9} | {'prescan PSNR':>12} | {'time s':>6} | ok")
     for k in range(args.first_seed, args.first_seed + args.seeds):
         P = random_similarity(np.random.default_rng(1000 + k), extent)
         mesh = export_parts(transformed_parts(gt, P), work / f"seed{k}" / "mesh.glb")
@@ -83,6 +100,9 @@ def main(argv=None) -> int:
             row.update(errors(al.mesh_to_world, P, centre, extent), inliers=al.report["inliers"],
                        reproj_px=al.report["reprojection_rms_px"], valid=not validate_scene(out))
             row["ok"] = row["valid"] and all(row[key] <= lim for key, lim in LIMITS.items())
+            t1 = time.time()
+            row["prescan_psnr"] = prescan_psnr(load_mesh_parts(mesh), al.mesh_to_world, sc)
+            t0 += time.time() - t1                                            # not part of the alignment time
         except InputError as e:
             rep = getattr(e, "report", {})
             row.update(ok=False, failure=str(e), inliers=rep.get("inliers"), reproj_px=rep.get("reprojection_rms_px"))
@@ -90,7 +110,7 @@ def main(argv=None) -> int:
         rows.append(row)
         f = lambda key, fmt: format(row[key], fmt) if row.get(key) is not None else "—"  # noqa: E731
         print(f"{k:>4} | {f('rot_deg', '9.3f')} | {f('trans_pct', '15.3f')} | {f('scale_pct', '11.3f')} | "
-              f"{f('inliers', '>7')} | {f('reproj_px', '9.3f')} | {row['time_s']:6.1f} | "
+              f"{f('inliers', '>7')} | {f('reproj_px', '9.3f')} | {f('prescan_psnr', '12.2f')} | {row['time_s']:6.1f} | "
               f"{'yes' if row['ok'] else 'NO: ' + row.get('failure', 'error above limit')}", flush=True)
     n_ok = sum(r["ok"] for r in rows)
     print(f"succeeded {n_ok}/{len(rows)} (limits: rot ≤ {LIMITS['rot_deg']}°, trans ≤ {LIMITS['trans_pct']}% of "
