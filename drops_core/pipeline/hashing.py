@@ -72,7 +72,7 @@ PROJECT_PACKAGES = ("drops_core", "stages")
 NATIVE_SOURCES = (".cpp", ".h", ".cu")
 
 
-def _imported_project_modules(path: Path, package: str) -> set[str]:
+def _imported_project_modules(path: Path, package: str, roots: tuple[str, ...]) -> set[str]:
     """Dotted names of project modules imported by the source file ``path`` (static, via the AST)."""
     import ast
 
@@ -93,11 +93,13 @@ def _imported_project_modules(path: Path, package: str) -> set[str]:
                 mod = node.module or ""
             names.add(mod)
             names.update(f"{mod}.{a.name}" for a in node.names)  # `from pkg import module`
-    return {n for n in names if n.split(".")[0] in PROJECT_PACKAGES}
+    return {n for n in names if n.split(".")[0] in roots}
 
 
 def module_closure(module: str) -> set[Path]:
-    """Source files of ``module`` and every project module it imports, transitively."""
+    """Source files of ``module`` and every project module it imports, transitively (project = drops_core, stages
+    and the stage module's own top-level package)."""
+    roots = PROJECT_PACKAGES + (module.split(".")[0],)
     seen: dict[str, Path] = {}
     todo = [module]
     while todo:
@@ -115,7 +117,7 @@ def module_closure(module: str) -> set[Path]:
         package = name if path.name == "__init__.py" else name.rpartition(".")[0]
         parents = [".".join(name.split(".")[:i]) for i in range(1, name.count(".") + 1)]
         todo.extend(parents)  # package __init__ files run on import too
-        todo.extend(_imported_project_modules(path, package))
+        todo.extend(_imported_project_modules(path, package, roots))
     return set(seen.values())
 
 
