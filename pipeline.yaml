@@ -88,10 +88,10 @@ stages:
     needs: [canonical_refine, cameras, masks, depth, tracks]
     params:
       motion: dmp              # dmp | mlp | direct (the paper's ablations)
-      iterations: 600
+      iterations: 500
       lr: 0.002
       seed: 0
-      checkpoint_every: 50
+      checkpoint_every: 50     # a multiple of reference_refresh
       weights: {l1: 1.0, ssim: 0.25, track: 1.0, depth: 100.0, reproj: 100.0, coarse_iso: 10.0, dense_iso: 1.0,
                 rigid: 10.0}  # Appendix values; 0 disables a term
       beta: 2000.0             # dense-isometry falloff, distances in units of the canonical bbox diagonal
@@ -101,6 +101,7 @@ stages:
       coarse_k_fraction: 0.01
       coarse_min_k: 1
       track_scale: 1.0         # track errors in pixels (the paper's formula)
+      reference_refresh: 10    # steps between recomputing the (detached) frame-0 pose used by the track losses
       opacity: 0.98
       export_dedup_set: 0      # the fixed de-duplication set used for exports and evaluation
       model: {dmp: {}, mlp: {}, direct: {}}

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from drops_core.canonical.grids import load_canonical
+from drops_core.errors import DropsError
 from drops_core.io import write_table
 from drops_core.motion.factory import build_motion_model
 from drops_core.motion.fit import build_frames, export_dynamic, fit
@@ -55,7 +56,11 @@ def run(ctx):
                             opacity=float(p["opacity"]), coarse_fraction=float(p["coarse_fraction"]),
                             coarse_min_points=int(p["coarse_min_points"]),
                             coarse_k_fraction=float(p["coarse_k_fraction"]), coarse_min_k=int(p["coarse_min_k"]),
-                            dense_k=int(p["dense_k"]), beta=float(p["beta"]), track_scale=float(p["track_scale"]))
+                            dense_k=int(p["dense_k"]), beta=float(p["beta"]), track_scale=float(p["track_scale"]),
+                            reference_refresh=int(p["reference_refresh"]))
+    if int(p["checkpoint_every"]) % int(p["reference_refresh"]):
+        raise DropsError(f"dmp_fit.checkpoint_every ({p['checkpoint_every']}) must be a multiple of "
+                         f"dmp_fit.reference_refresh ({p['reference_refresh']}) so a resumed fit is exact")
     backend = p["backend"]
 
     def render_fn(means, quats, scales, opacities, colors, K, w2c, W, H, background=None):

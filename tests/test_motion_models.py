@@ -6,8 +6,9 @@ import pytest
 import torch
 
 from drops_core.motion import (CanonicalGrids, DeepMotionPrior, MaskedBatchNorm2d, PartialConv2d,
-                               build_motion_model, deform, quat_multiply, quat_normalize,
+                               build_motion_model, quat_multiply, quat_normalize,
                                quat_rotate, quat_to_matrix, time_encoding)
+from drops_core.motion.deform import deform
 from drops_core.motion.factory import MOTION_KINDS
 
 

@@ -19,7 +19,7 @@ from drops_core.cameras import Camera
 from drops_core.canonical.grids import OPACITY, SCALE_FACTOR, world_rays
 from drops_core.canonical.render import camera_tensors, isotropic
 from drops_core.canonical.tv import masked_tv
-from drops_core.motion.ssim import ssim
+from drops_core.ssim import ssim
 from drops_core.render import rasterize
 
 

@@ -1,22 +1,39 @@
-"""drops.motion: motion models (DMP U-Net, MLP, direct) and the DRoPS motion losses."""
+"""drops.motion: motion models (DMP U-Net, MLP, direct) and the DRoPS motion losses.
 
-from .base import DMPMotion, MotionModel
-from .deform import (deform, identity_quats, quat_conjugate, quat_multiply, quat_normalize,
-                     quat_rotate, quat_to_matrix)
-from .direct import DirectMotion
-from .encoding import positional_encoding, time_encoding
-from .factory import MOTION_KINDS, build_motion_model
-from .grids import CanonicalGrids
-from .losses import (DEFAULT_WEIGHTS, coarse_isometry_loss, dense_isometry_loss, depth_loss,
-                     photometric_loss, reprojected_depth_loss, rigidity_loss, sample_depth,
-                     sample_map, track_loss)
-from .mlp import MotionMLP
-from .neighbours import (Neighbours, build_coarse_neighbours, build_dense_neighbours,
-                         build_neighbours, coarse_subset, knn)
-from .pconv import MaskedBatchNorm2d, PartialConv2d
-from .ssim import ssim, ssim_map
-from .trainer import FrameData, MotionTrainer
-from .tracks import predicted_tracks, project, render_track_features, world_to_camera
-from .unet import DeepMotionPrior
+Names are imported lazily (PEP 562), so ``import drops_core.motion.grids`` loads only that module: a stage that
+needs the grids dataclass does not depend on (and is not invalidated by) the trainer or the networks.
+"""
 
-__all__ = [n for n in dir() if not n.startswith("_")]
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    "base": ("DMPMotion", "MotionModel"),
+    # (the function ``deform`` shares its submodule's name: import it as drops_core.motion.deform.deform)
+    "deform": ("identity_quats", "quat_conjugate", "quat_multiply", "quat_normalize", "quat_rotate",
+               "quat_to_matrix"),
+    "direct": ("DirectMotion",),
+    "encoding": ("positional_encoding", "time_encoding"),
+    "factory": ("MOTION_KINDS", "build_motion_model"),
+    "grids": ("CanonicalGrids",),
+    "losses": ("DEFAULT_WEIGHTS", "coarse_isometry_loss", "dense_isometry_loss", "depth_loss", "photometric_loss",
+               "reprojected_depth_loss", "rigidity_loss", "sample_depth", "sample_map", "track_loss"),
+    "mlp": ("MotionMLP",),
+    "neighbours": ("Neighbours", "build_coarse_neighbours", "build_dense_neighbours", "build_neighbours",
+                   "coarse_subset", "knn"),
+    "pconv": ("MaskedBatchNorm2d", "PartialConv2d"),
+    "trainer": ("FrameData", "MotionTrainer"),
+    "tracks": ("predicted_tracks", "project", "render_track_features", "world_to_camera"),
+    "unet": ("DeepMotionPrior",),
+}
+_WHERE = {name: mod for mod, names in _EXPORTS.items() for name in names}
+__all__ = sorted(_WHERE) + ["ssim", "ssim_map"]
+
+
+def __getattr__(name):
+    if name in ("ssim", "ssim_map"):
+        return getattr(importlib.import_module("drops_core.ssim"), name)
+    if name in _WHERE:
+        return getattr(importlib.import_module(f"{__name__}.{_WHERE[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -13,7 +13,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from .neighbours import Neighbours
-from .ssim import ssim
+from drops_core.ssim import ssim
 
 # Appendix "Hyperparameters": L = L1 + 0.25 SSIM-term + 1 track + 100 depth + 100 reproj
 #                               + 10 coarse-iso + 1 dense-iso + 10 rigid

@@ -19,7 +19,7 @@ from .grids import CanonicalGrids
 from .losses import (DEFAULT_WEIGHTS, coarse_isometry_loss, dense_isometry_loss, depth_loss,
                      photometric_loss, reprojected_depth_loss, rigidity_loss, track_loss)
 from .neighbours import build_coarse_neighbours, build_dense_neighbours
-from .ssim import ssim
+from drops_core.ssim import ssim
 from .tracks import predicted_tracks, render_track_features
 
 
@@ -51,6 +51,8 @@ class MotionTrainer:
     it (1 = pixels, the paper's formula).  photometric_mask: restrict L1/SSIM to the GT mask.
     opacity: fixed canonical opacity (paper 0.98).  detach_reference: compute the frame-0
     pose for the track rendering without gradient (one network pass less per step).
+    reference_refresh: with a detached reference, recompute that frame-0 pose only every this many steps (1 =
+    every step). It changes slowly, and a checkpoint interval that is a multiple of it keeps resumption exact.
     """
 
     def __init__(self, model: MotionModel, grids: CanonicalGrids, weights: dict | None = None,
@@ -59,7 +61,7 @@ class MotionTrainer:
                  coarse_k_fraction: float = 0.01, coarse_min_k: int = 1,
                  dense_k: int = 200, beta: float = 2000.0, length_scale: float | None = None,
                  track_scale: float = 1.0, photometric_mask: bool = False,
-                 detach_reference: bool = True, alpha_thresh: float = 0.5):
+                 detach_reference: bool = True, alpha_thresh: float = 0.5, reference_refresh: int = 1):
         self.model, self.grids = model, grids
         self.weights = {"l1": 1.0, **DEFAULT_WEIGHTS, **(weights or {})}
         unknown = set(self.weights) - {"l1", *DEFAULT_WEIGHTS}
@@ -68,6 +70,8 @@ class MotionTrainer:
         self.seed = int(seed)
         self.track_scale, self.photometric_mask = float(track_scale), bool(photometric_mask)
         self.detach_reference, self.alpha_thresh = bool(detach_reference), float(alpha_thresh)
+        self.reference_refresh = max(1, int(reference_refresh))
+        self._reference = None  # (step it was computed at, means_0, quats_0) when detached
         dev = model.canon_means.device
         self.generator = torch.Generator().manual_seed(self.seed)  # CPU RNG: dedup + frame sampling
         self.step_count = 0
@@ -129,9 +133,10 @@ class MotionTrainer:
         if (w["track"] or w["reproj"]) and frame.query_xy is not None and frame.K_ref is not None:
             if frame.t == 0 and not self.detach_reference:
                 means_0, quats_0 = means_t, quats_t
+            elif self.detach_reference:
+                means_0, quats_0 = self._reference_pose()
             else:
-                with torch.set_grad_enabled(not self.detach_reference):
-                    means_0, quats_0 = model.deformed(0)
+                means_0, quats_0 = model.deformed(0)
             a = active
             fmap, _ = render_track_features(
                 render_fn, means_0[a], quats_0[a], self.scales[a],
@@ -151,6 +156,15 @@ class MotionTrainer:
         if w["rigid"] and self.coarse is not None:
             out["rigid"] = rigidity_loss(dq, self.coarse)
         return out
+
+    def _reference_pose(self) -> tuple[Tensor, Tensor]:
+        """Frame-0 pose without gradient, recomputed every ``reference_refresh`` steps (and after a resume)."""
+        ref = self._reference
+        if ref is None or (self.step_count % self.reference_refresh == 0 and ref[0] != self.step_count):
+            with torch.no_grad():
+                m0, q0 = self.model.deformed(0)
+            self._reference = ref = (self.step_count, m0, q0)
+        return ref[1], ref[2]
 
     def step(self, frame: FrameData, render_fn: Callable) -> dict[str, float]:
         """One Adam step on frame ``frame.t``; returns the unweighted terms and "total"."""

@@ -16,7 +16,7 @@ import torch
 
 from drops_core.gaussians import SH_C0, GaussianSet
 from drops_core.prescan.densify import PARAM_NAMES, DensifyConfig, DensityController
-from drops_core.motion.ssim import ssim
+from drops_core.ssim import ssim
 from drops_core.prescan.views import PrescanView
 from drops_core.render import rasterize
 
