@@ -16,7 +16,8 @@ profiles:
       prescan_3dgs: {iterations: 30000, init_points: 100000, max_gaussians: 0, densify_from: 500,
                      densify_until: 15000, densify_every: 100, opacity_reset_every: 3000, torch_threads: 0}
       virtual_stereo: {num_views: 8, placement: corners, resolution: 512, provider: foundationstereo, torch_threads: 0}
-      canonical_refine: {iterations: 5000, batch_views: 4, dedup_depth_tau: 0.01, torch_threads: 0}
+      canonical_refine: {iterations: 5000, batch_views: 4, tv_weight: 0.1, dedup_depth_tau: 0.01, dedup_depth_tau_px: null,
+                         torch_threads: 0}
       dmp_fit: {iterations: 50000, checkpoint_every: 1000}
 
 stages:
@@ -77,9 +78,9 @@ stages:
     module: stages.canonical_refine
     description: surface-aligned grid Gaussians refined on the pre-scan views, de-duplication masks (Sec. 3.1)
     needs: [virtual_stereo, prescan_3dgs, cameras]
-    params: {iterations: 300, batch_views: 2, lr_depth: 0.0001, lr_color: 0.005, lr_final_factor: 0.05,
-             ssim_weight: 0.25, tv_weight: 0.1,
-             dedup_transmittance: 0.1, dedup_depth_tau: 0.05, torch_threads: 1}
+    params: {iterations: 150, batch_views: 2, lr_depth: 0.00002, lr_color: 0.002, lr_final_factor: 0.5,
+             ssim_weight: 0.25, tv_weight: 0.01, refine_dedup: true,
+             dedup_transmittance: 0.1, dedup_depth_tau: 0.05, dedup_depth_tau_px: null, torch_threads: 1}
     outs: [views.parquet, metrics.json, canonical.ply, grids.png, dedup_00.exr]
     publish: [canonical.ply]
   dmp_fit:

@@ -8,6 +8,11 @@ held-out views are never optimised on. The geometry figures use the scene's GT d
 scene cameras. Writes the canonical artifact (drops_core.canonical.grids:
 views.parquet, grid_XX.exr, features_XX.exr, dedup_XX.exr), ``metrics.json``, ``canonical.ply`` (dedup set 0
 applied; published to outputs/<scene>/) and ``grids.png``.
+
+De-duplication: the masks are built from the initial (stereo) depth before refinement; with ``refine_dedup``
+(default) each refinement iteration renders only the Gaussians of one randomly drawn set, the way the DMP fit uses
+the grids; the artifact's masks are recomputed from the refined depth. metrics.json ``psnr_masked``:
+``grids_before`` / ``grids_after`` render dedup set 0 (the model as exported), ``*_all`` every grid Gaussian.
 """
 
 from __future__ import annotations
@@ -19,7 +24,7 @@ import numpy as np
 import torch
 
 from drops_core.cameras import backproject_depth
-from drops_core.canonical.dedup import dedup_masks
+from drops_core.canonical.dedup import dedup_masks, view_tau
 from drops_core.canonical.grids import grids_from_depth, read_views, save_canonical, to_gaussian_set
 from drops_core.canonical.metrics import dedup_overlap, geometry_stats, masked_psnr
 from drops_core.canonical.preview import contact_sheet
@@ -99,27 +104,42 @@ def run(ctx):
     metrics["psnr_masked"]["prescan_3dgs"] = psnr_of(
         lambda c: render(gs.means, gs.quats, gs.scales, gs.opacities, gs.colors, c, background=bgt)[0])
 
+    # -- de-duplication masks of the initial (stereo) depth: refinement renders the model as it is used --------
+    tau = float(p["dedup_depth_tau"])
+    tau_px = None if p.get("dedup_depth_tau_px") is None else float(p["dedup_depth_tau_px"])
+
+    def dedup_of(depth):
+        g = grids_from_depth(depth, masks, colors, cams)
+        return dedup_masks(g.positions, g.scales, g.mask, torch.as_tensor(depth), cams,
+                           float(p["dedup_transmittance"]), tau, depth_tau_px=tau_px)
+
+    dd_init = dedup_of(depths)
+
     # -- refinement ------------------------------------------------------------------------------------------------
     model = GridModel(depths, colors, masks, cams)
-    metrics["psnr_masked"]["grids_before"] = psnr_of(lambda c: render_model(model, c, bg))
+    pm = metrics["psnr_masked"]
+    pm["grids_before"] = psnr_of(lambda c: render_model(model, c, bg, dd_init[0]))      # as exported: dedup set 0
+    pm["grids_before_all"] = psnr_of(lambda c: render_model(model, c, bg))
     cfg = RefineConfig(iterations=int(p["iterations"]), batch_views=int(p["batch_views"]),
                        lr_depth=float(p["lr_depth"]), lr_color=float(p["lr_color"]),
                        ssim_weight=float(p["ssim_weight"]), tv_weight=float(p["tv_weight"]),
                        lr_final_factor=float(p.get("lr_final_factor", 0.05)))
     t0 = time.time()
-    hist = refine(model, [pcams[i] for i in train], images[train], bg, cfg, progress=ctx.progress, log=ctx.log)
+    hist = refine(model, [pcams[i] for i in train], images[train], bg, cfg, progress=ctx.progress, log=ctx.log,
+                  dedup=dd_init if p.get("refine_dedup", True) else None)
     metrics["refine_seconds"] = time.time() - t0
     metrics["loss_first_last"] = [hist[0], hist[-1]] if hist else []
-    metrics["psnr_masked"]["grids_after"] = psnr_of(lambda c: render_model(model, c, bg))
 
     with torch.no_grad():
         depth_ref, color_ref = model.depth().numpy(), model.colors().numpy()
     grids = grids_from_depth(depth_ref, model.mask.numpy(), color_ref, cams, feats)
 
-    # -- de-duplication masks --------------------------------------------------------------------------------------
-    dd = dedup_masks(grids.positions, grids.scales, grids.mask, torch.from_numpy(depth_ref), cams,
-                     float(p["dedup_transmittance"]), float(p["dedup_depth_tau"]))
+    # -- de-duplication masks of the refined depth (the artifact's masks match its grids) ---------------------------
+    dd = dedup_of(depth_ref)
     grids.dedup_masks = dd
+    pm["grids_after"] = psnr_of(lambda c: render_model(model, c, bg, dd[0]))            # as exported
+    pm["grids_after_all"] = psnr_of(lambda c: render_model(model, c, bg))
+    metrics["dedup_depth_tau_rel"] = [view_tau(c, tau, tau_px) for c in cams]
 
     # -- geometry / dedup figures ----------------------------------------------------------------------------------
     f = np.array([c.fx for c in cams])
@@ -152,8 +172,7 @@ def run(ctx):
     to_gaussian_set(grids, dd[0]).save_ply(ctx.out / "canonical.ply")
     write_png(ctx.out / "grids.png", contact_sheet(color_ref, grids.mask.numpy(), depth_ref))
     (ctx.out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-    pm = metrics["psnr_masked"]
-    ctx.log.info("canonical_refine: held-out masked PSNR 3DGS %.2f, grids before %.2f, after %.2f dB; "
+    ctx.log.info("canonical_refine: held-out masked PSNR (dedup set 0) 3DGS %.2f, grids before %.2f, after %.2f dB; "
                  "dedup max overlap %.3f", pm["prescan_3dgs"], pm["grids_before"], pm["grids_after"],
                  metrics["dedup"]["max_overlap"])
     ctx.record(provider=ctx.input_info("virtual_stereo").get("provider", "?"), gaussians=int(grids.mask.sum()),

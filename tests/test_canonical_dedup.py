@@ -56,3 +56,35 @@ def test_empty_rule_and_order():
     # covered + same depth → empty; covered at another depth, uncovered, or nothing rendered → kept
     assert empty_pixels(T, rd, d, valid, 0.1, 0.01).tolist() == [[True, False, False, False]]
     assert view_order(2, 4) == [2, 3, 0, 1]
+
+
+def test_view_tau_pixel_footprints():
+    from drops_core.canonical.dedup import view_tau
+    from drops_core.cameras import Camera
+
+    c = Camera(200.0, 200.0, 63.5, 63.5, np.eye(4), 128, 128)
+    assert view_tau(c, 0.01) == 0.01                                   # relative (paper) form
+    assert abs(view_tau(c, 0.01, 4.0) - 4.0 / 200.0) < 1e-12          # τ_px footprints D/f → relative τ_px / f
+
+
+def test_refine_with_dedup_renders_only_kept_gaussians():
+    """A de-duplication set restricts both the rendered Gaussians and the gradients to its kept pixels."""
+    from drops_core.canonical.refine import GridModel, RefineConfig, refine, render_model
+    from drops_core.cameras import Camera, look_at
+
+    cams = [Camera(20.0, 20.0, 5.5, 5.5, look_at([0, 0, 2.0 * s], [0, 0, 0], [0, 1, 0]), 12, 12) for s in (1, -1)]
+    depth = np.full((2, 12, 12), 2.0, np.float32)
+    colors = np.full((2, 12, 12, 3), 0.5, np.float32)
+    mask = np.ones((2, 12, 12), bool)
+    keep = torch.zeros(1, 2, 12, 12, dtype=torch.bool)
+    keep[0, 0] = True                                                    # only view 0's pixels
+    model = GridModel(depth, colors, mask, cams)
+    assert model.gaussians(keep[0])[0].shape[0] == 144 and model.gaussians()[0].shape[0] == 288
+    bg = np.ones(3, np.float32)
+    with torch.no_grad():
+        img = render_model(model, [cams[0]], bg, keep[0])
+    target = (img * 0).numpy()                                          # pull every rendered colour to black
+    refine(model, [cams[0]], target, bg, RefineConfig(iterations=3, batch_views=1, tv_weight=0.0), dedup=keep)
+    with torch.no_grad():
+        c = model.colors()
+    assert (c[0] < 0.5).any() and torch.equal(c[1], torch.full_like(c[1], 0.5))   # view 1 never rendered

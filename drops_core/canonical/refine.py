@@ -55,10 +55,11 @@ class GridModel(torch.nn.Module):
     def colors(self) -> torch.Tensor:                                        # [V, H, W, 3]
         return self.color.clamp(0, 1)
 
-    def gaussians(self):
-        """(means [N,3], quats [N,4], scales [N,3], opacities [N], colors [N,3]) of the mask pixels."""
+    def gaussians(self, keep: torch.Tensor | None = None):
+        """(means [N,3], quats [N,4], scales [N,3], opacities [N], colors [N,3]) of the mask pixels (only those of
+        ``keep`` [V,H,W] bool too, e.g. one de-duplication set, when given)."""
         d = self.depth()
-        m = self.mask
+        m = self.mask if keep is None else self.mask & keep.bool()
         pos = self.origins[:, None, None, :] + self.rays * d[..., None]      # [V, H, W, 3]
         s = d / self.focal[:, None, None] * SCALE_FACTOR
         q, sc = isotropic(s[m])
@@ -69,9 +70,10 @@ class GridModel(torch.nn.Module):
         return masked_tv(logd, self.mask) + masked_tv(self.colors(), self.mask)
 
 
-def render_model(model: GridModel, cams: list[Camera], background) -> torch.Tensor:
-    """Render the grid Gaussians into ``cams`` → [C, H, W, 3] composited on ``background`` [3]."""
-    means, q, s, o, c = model.gaussians()
+def render_model(model: GridModel, cams: list[Camera], background, keep: torch.Tensor | None = None) -> torch.Tensor:
+    """Render the grid Gaussians (only those of ``keep`` [V,H,W] when given) into ``cams`` → [C, H, W, 3]
+    composited on ``background`` [3]."""
+    means, q, s, o, c = model.gaussians(keep)
     K, w2c = camera_tensors(cams)
     bg = torch.as_tensor(background, dtype=torch.float32)
     out = rasterize(means, q, s, o, c, K, w2c, cams[0].width, cams[0].height, background=bg)
@@ -79,9 +81,11 @@ def render_model(model: GridModel, cams: list[Camera], background) -> torch.Tens
 
 
 def refine(model: GridModel, cams: list[Camera], images: np.ndarray, background, cfg: RefineConfig,
-           progress=None, log=None) -> list[float]:
+           progress=None, log=None, dedup: torch.Tensor | None = None) -> list[float]:
     """Optimise ``model`` on pre-scan views (cams, images [R, H, W, 3] in [0, 1] on ``background``); returns the
-    loss history. ``progress``: optional wrapper (e.g. ctx.progress) around the iteration range."""
+    loss history. ``dedup`` [S, V, H, W] bool: de-duplication mask sets; each iteration then renders only the
+    Gaussians kept by one set drawn at random (the way the DMP fit and the exports use the grids). ``progress``:
+    optional wrapper (e.g. ctx.progress) around the iteration range."""
     target = torch.as_tensor(images, dtype=torch.float32)
     opt = torch.optim.Adam([{"params": [model.log_offset], "lr": cfg.lr_depth},
                             {"params": [model.color], "lr": cfg.lr_color}])
@@ -93,7 +97,8 @@ def refine(model: GridModel, cams: list[Camera], images: np.ndarray, background,
     it = range(cfg.iterations)
     for i in (progress(it, total=cfg.iterations) if progress else it):
         idx = torch.randperm(R, generator=g)[:min(cfg.batch_views, R)].tolist()
-        pred = render_model(model, [cams[k] for k in idx], background)       # [B, H, W, 3]
+        keep = None if dedup is None else dedup[int(torch.randint(dedup.shape[0], (1,), generator=g))]
+        pred = render_model(model, [cams[k] for k in idx], background, keep)  # [B, H, W, 3]
         gt = target[idx]
         loss = (pred - gt).abs().mean() + cfg.ssim_weight * (1 - ssim(pred.permute(0, 3, 1, 2),
                                                                       gt.permute(0, 3, 1, 2)))
