@@ -50,13 +50,17 @@ def run(ctx):
     images = [v.load_image_float() for v in video]
     frames = build_frames(images, mask_list, depth, cameras, tracks, background=scene.background, device=device)
 
+    # track errors in pixels divided by track_scale; "image" = max(H, W) of the video, as Shape-of-Motion (whose
+    # track rendering the paper adopts) normalises its 2D track loss
+    H, W = images[0].shape[:2]
+    track_scale = float(max(H, W)) if p["track_scale"] == "image" else float(p["track_scale"])
     model_cfg = dict(p.get("model") or {}).get(p["motion"], {}) or {}
     model = build_motion_model(p["motion"], grids, T, **model_cfg).to(device)
     trainer = MotionTrainer(model, grids, weights=p["weights"], lr=float(p["lr"]), seed=int(p["seed"]),
                             opacity=float(p["opacity"]), coarse_fraction=float(p["coarse_fraction"]),
                             coarse_min_points=int(p["coarse_min_points"]),
                             coarse_k_fraction=float(p["coarse_k_fraction"]), coarse_min_k=int(p["coarse_min_k"]),
-                            dense_k=int(p["dense_k"]), beta=float(p["beta"]), track_scale=float(p["track_scale"]),
+                            dense_k=int(p["dense_k"]), beta=float(p["beta"]), track_scale=track_scale,
                             reference_refresh=int(p["reference_refresh"]))
     if int(p["checkpoint_every"]) % int(p["reference_refresh"]):
         raise DropsError(f"dmp_fit.checkpoint_every ({p['checkpoint_every']}) must be a multiple of "
