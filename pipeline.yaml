@@ -101,7 +101,7 @@ stages:
       coarse_min_points: 64
       coarse_k_fraction: 0.01
       coarse_min_k: 1
-      track_scale: image       # track errors in units of max(H, W) of the video, as in Shape-of-Motion (1.0 = pixels)
+      track_scale: 1.0         # track errors in pixels (the paper's formula); "image" = units of max(H, W), as Shape-of-Motion
       reference_refresh: 10    # steps between recomputing the (detached) frame-0 pose used by the track losses
       opacity: 0.98
       export_dedup_set: 0      # the fixed de-duplication set used for exports and evaluation
