@@ -27,8 +27,9 @@ run: $(STAMP)
 		$(DROPS) prepare demo --out "$${DROPS_SCENES:-scenes}/demo"; fi
 	$(DROPS) run $(SEQ) --profile $(PROFILE) $(ARGS)
 
+# pytest's exit 5 ("no tests collected") is a failure, not a pass.
 test: $(STAMP)
-	$(PY) -m pytest -q $(ARGS)
+	@$(PY) -m pytest -q $(ARGS); rc=$$?; if [ $$rc -eq 5 ]; then echo "no tests collected" >&2; exit 1; fi; exit $$rc
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow $(ARGS)
