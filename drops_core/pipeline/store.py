@@ -57,13 +57,7 @@ class ArtifactStore:
 
     @staticmethod
     def read_manifest(d: Path) -> dict | None:
-        p = Path(d) / MANIFEST
-        if not p.is_file():
-            return None
-        try:
-            return json.loads(p.read_text())
-        except (OSError, json.JSONDecodeError):
-            return None
+        return _read_json(Path(d) / MANIFEST)
 
     def verify(self, scene: str, stage: str, key: str) -> list[str]:
         """Re-hash every file of an artifact; returns the altered/missing ones (empty list = intact)."""
@@ -125,20 +119,10 @@ class ArtifactStore:
 
     def refs(self, scene: str, stage: str) -> dict[str, str]:
         """{profile: key} of the last successful run per profile (what ``drops gc`` keeps)."""
-        p = self.stage_dir(scene, stage) / "refs.json"
-        try:
-            return json.loads(p.read_text()) if p.is_file() else {}
-        except (OSError, json.JSONDecodeError):
-            return {}
+        return _read_json(self.stage_dir(scene, stage) / "refs.json") or {}
 
     def last(self, scene: str, stage: str) -> dict | None:
-        p = self.stage_dir(scene, stage) / "last.json"
-        if not p.is_file():
-            return None
-        try:
-            return json.loads(p.read_text())
-        except (OSError, json.JSONDecodeError):
-            return None
+        return _read_json(self.stage_dir(scene, stage) / "last.json")
 
     def abort(self, tmp: Path):
         shutil.rmtree(tmp, ignore_errors=True)
@@ -165,3 +149,13 @@ class ArtifactStore:
                     if not dry_run:
                         shutil.rmtree(art, ignore_errors=True)
         return removed
+
+
+def _read_json(path: Path) -> dict | None:
+    """A JSON file's content, or None when it is missing or unreadable (an interrupted write)."""
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
