@@ -37,6 +37,9 @@ def tracks_figures(scene, use_depth=True):
     else:
         r = track_points(frames, q, masks=masks)
     out = M.track_metrics(r.xy, r.visible, gt[:, sel], vis[:, sel])
+    # where visibility goes wrong (frames 1…, as the accuracy): predicted visible but GT occluded, and vice versa
+    pv, gv = r.visible[1:].astype(bool), vis[1:, sel].astype(bool)
+    out.update(false_visible=float((pv & ~gv).mean()), false_occluded=float((~pv & gv).mean()))
     out.update(queries=int(sel.sum()), mode="depth" if use_depth else "2d", seconds=round(time.time() - t0, 1))
     return out
 

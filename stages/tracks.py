@@ -1,9 +1,11 @@
 """Stage ``tracks``: K foreground query points on frame 0 tracked through every video frame.
 
-Providers: ``opencv`` (chained DIS flow, forward–backward occlusion; with the depth artifact's metric depth
-(``use_depth``, skipped when the depth provider is ``none``) each point also carries a 3D position that moves
-with the local rigid motion of its tracked neighbours and its visibility is that position's depth test, otherwise
-2D re-finding by long-range flow; CPU), ``cotracker`` /
+Providers: ``opencv`` (chained DIS flow; with the depth artifact's metric depth (``use_depth``, skipped when the
+depth provider is ``none``) each point carries a 3D position that moves with the local rigid motion of the flow
+inside its surface (away from silhouettes and depth edges), occluded points with that of their tracked
+neighbours, and its visibility is that position's depth test — see
+:func:`~drops_core.preprocess.tracks.track_points_depth`; otherwise forward–backward occlusion marking and 2D
+re-finding by long-range flow; CPU), ``cotracker`` /
 ``alltracker`` (learned trackers from ``checkpoint``), ``oracle`` (GT tracks visible at frame 0 projected into the
 video cameras — ablations only, recorded ``oracle=True``). Queries: ``num_queries`` pixels spread over frame 0's mask
 (from the masks artifact) by farthest-point sampling.

@@ -1,7 +1,9 @@
-"""Depth-aware tracking (local rigid 3D motion + depth test) on a synthetic disc with known motion and depth."""
+"""Depth-aware tracking (local rigid 3D motion of dense flow samples + depth test) on synthetic scenes with known
+motion and depth: a textured disc (with a sweeping occluder) and an analytically rendered spinning sphere."""
 
 import numpy as np
 
+from drops_core.preprocess import tracks as TR
 from drops_core.preprocess.tracks import sample_queries, track_points_depth
 from tests.test_preprocess_flow import _moving_disc
 
@@ -40,10 +42,12 @@ def test_depth_tracker_follows_known_motion():
     assert np.median(e[res.visible]) < 0.5
     assert res.visible.mean() > 0.9
     assert res.xy.shape == (len(frames), len(q), 2) and res.confidence.dtype == np.float32
+    assert (res.confidence >= 0).all() and (res.confidence <= 1).all()
 
 
 def test_depth_test_marks_occlusion_and_refinds():
-    """Points behind the nearer occluder fail the depth test, move with their neighbours, and come back."""
+    """Points behind the nearer occluder fail the depth test, move with their neighbours, and come back; flow
+    dragged along by the fast occluder does not drag the points next to it."""
     frames, masks, depths, affs, spans = _scene()
     q = sample_queries(masks[0], 128, erode=3)
     res = track_points_depth(frames, q, depths, [K] * len(frames), masks=masks)
@@ -58,5 +62,127 @@ def test_depth_test_marks_occlusion_and_refinds():
     assert res.visible[far].mean() > 0.85  # points clear of the occluder (including re-found ones) are visible
     refound = covered[2:6].any(0) & far[-1] & res.visible[-1]
     assert refound.sum() > 5
-    err = np.linalg.norm(res.xy[-1] - gt[-1], axis=1)
-    assert np.median(err[refound]) < 1.5  # the occluded points moved with the disc while hidden
+    err = np.linalg.norm(res.xy - gt, axis=2)
+    assert np.median(err[-1][refound]) < 1.5  # the occluded points moved with the disc while hidden
+    assert np.percentile(err[far], 90) < 1.5  # nothing dragged along with the occluder
+
+
+def _spinning_sphere(T=30, size=64, f=80.0, radius=0.5, dist=2.0, amplitude=80.0, ss=3, seed=0):
+    """A sphere with a smooth random colour texture, turning about the camera's vertical axis by
+    amplitude · sin(π t / (T − 1)) degrees (out to ±80° and back), ray-cast with 3×3 supersampled colour and
+    point-sampled depth. Its silhouette stays put while the surface slides through it. Returns frames, depths,
+    masks, intrinsics and ``gt(queries) → (xy [T, K, 2], cos of the viewing angle [T, K]; > 0 = facing)``."""
+    rng = np.random.default_rng(seed)
+    dirs = rng.normal(size=(6, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    freq, phase = rng.uniform(25, 40, 6), rng.uniform(0, 2 * np.pi, (6, 3))
+    Kc = (f, f, (size - 1) / 2, (size - 1) / 2)
+    C = np.array([0.0, 0.0, dist])
+
+    def albedo(P):  # canonical surface points [..., 3] → RGB in [0, 1]
+        s = np.sin(np.einsum("...j,kj->...k", P, dirs)[..., None] * freq[:, None] + phase)
+        return np.clip(0.5 + 0.64 * s.mean(-2), 0, 1)
+
+    def rot(t):
+        a = np.radians(amplitude * np.sin(np.pi * t / (T - 1)))
+        return np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+
+    def cast(px, py, t):
+        d = np.stack([(px - Kc[2]) / Kc[0], (py - Kc[3]) / Kc[1], np.ones_like(px)], -1)
+        d /= np.linalg.norm(d, axis=-1, keepdims=True)
+        b = (d * C).sum(-1)
+        disc = b ** 2 - (C @ C - radius ** 2)
+        X = d * (b - np.sqrt(np.maximum(disc, 0)))[..., None]
+        return disc > 0, X, (X - C) @ rot(t)  # hit, camera point, canonical point R^T (X - C)
+
+    frames, depths, masks = [], [], []
+    yy, xx = np.mgrid[:size, :size].astype(np.float64)
+    sub = (np.arange(ss) + 0.5) / ss - 0.5
+    for t in range(T):
+        col = np.zeros((size, size, 3))
+        for dy in sub:
+            for dx in sub:
+                hit, _, P = cast(xx + dx, yy + dy, t)
+                col += np.where(hit[..., None], albedo(P), 1.0)
+        hit, X, _ = cast(xx, yy, t)
+        frames.append((col / ss ** 2 * 255 + 0.5).astype(np.uint8))
+        depths.append(np.where(hit, X[..., 2], 0.0).astype(np.float32))
+        masks.append(hit)
+
+    def gt(queries):
+        _, _, P = cast(queries[:, 0].astype(np.float64), queries[:, 1].astype(np.float64), 0)
+        xy, cos = [], []
+        for t in range(T):
+            Xt = P @ rot(t).T + C
+            xy.append(np.stack([Kc[0] * Xt[:, 0] / Xt[:, 2] + Kc[2], Kc[1] * Xt[:, 1] / Xt[:, 2] + Kc[3]], 1))
+            cos.append(-((Xt - C) / radius * Xt).sum(1) / np.linalg.norm(Xt, axis=1))
+        return np.stack(xy), np.stack(cos)
+
+    return frames, depths, masks, Kc, gt
+
+
+def test_spinning_sphere_tracks_turn_away_and_return():
+    """Points carried behind the sphere's fixed silhouette are marked occluded (flow there follows the outline),
+    the facing ones stay accurate, and those that turned away are found again when the sphere turns back."""
+    frames, depths, masks, Kc, gt = _spinning_sphere()
+    q = sample_queries(masks[0], 150, erode=2)
+    xy, cos = gt(q)
+    res = track_points_depth(frames, q, depths, Kc, masks=masks)
+    err = np.linalg.norm(res.xy - xy, axis=2)
+    front, back = cos > 0.3, cos < -0.2
+    assert np.median(err[1:][front[1:]]) < 0.5
+    assert res.visible[front].mean() > 0.9
+    assert (~res.visible[back]).mean() > 0.95
+    returned = (cos < -0.1).any(0) & front[-1]  # turned away, facing again at the end
+    assert returned.sum() > 30
+    assert res.visible[-1][returned].mean() > 0.8
+    assert np.median(err[-1][returned]) < 4.0
+
+
+def test_depth_tracker_degenerate_inputs():
+    frames, masks, depths, _, _ = _scene(T=3, occluder=False)
+    res = track_points_depth(frames, np.zeros((0, 2), np.float32), depths, K, masks=masks)
+    assert res.xy.shape == (3, 0, 2) and res.visible.shape == (3, 0)
+    one = track_points_depth(frames[:1], np.array([[40.0, 40.0]], np.float32), depths[:1], K)
+    assert one.visible.all() and np.allclose(one.xy[0], [40, 40])
+
+
+def test_kabsch_recovers_rigid_motion():
+    rng = np.random.default_rng(0)
+    S = rng.normal(size=(2, 20, 3))
+    a = 0.4
+    R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    D = S @ R.T + np.array([0.1, -0.2, 0.3])
+    W = np.ones((2, 20))
+    W[1, 10:] = 0.0  # weights select points
+    D[1, 10:] += 5.0  # outliers with zero weight
+    Rh, cs, cd = TR._kabsch(S, D, W)
+    assert np.allclose(Rh, R[None], atol=1e-8)
+    assert np.allclose(TR._apply(Rh, cs, cd, S[:, 0]), D[:, 0], atol=1e-8)
+
+
+def test_depth_bilinear_and_edges():
+    d = np.zeros((10, 10), np.float32)
+    d[:, :5] = 2.0 + 0.01 * np.arange(5)[None]  # a gentle slope …
+    d[:, 5:] = 3.0  # … next to a far step
+    z = TR._depth_bilinear(d, np.array([[1.5, 4.0], [4.4, 4.0], [7.2, 7.7]], np.float32))
+    assert np.isclose(z[0], 2.015, atol=1e-5)  # interpolated on one surface
+    assert np.isclose(z[1], 2.04)  # across the step: nearest pixel, no blend
+    assert np.isclose(z[2], 3.0)
+    e = TR._edge_distance(d, None, K, edge_fp=4.0)  # footprint 2/80 m: the 1 m step is an edge
+    assert e[5, 4] <= 1.0 and e[5, 5] <= 1.0 and e[5, 2] > 1.5 and e[5, 0] > 3.0
+    m = np.ones((10, 10), bool)
+    m[:, 8:] = False
+    assert TR._edge_distance(d, m, K, 4.0)[5, 8] == 0  # off the mask
+
+
+def test_visible_probability_depth_test():
+    d = np.zeros((20, 20), np.float32)
+    d[:, :10] = 2.0
+    fp = 2.0 / K[0]
+    X = np.array([[0, 0, 2.0], [0, 0, 2.0 + 10 * fp], [0, 0, 2.0], [0, 0, 2.0]])
+    u = np.array([[5.0, 5.0], [5.0, 5.0], [9.5, 5.0], [15.0, 5.0]], np.float32)
+    p = TR._visible_probability(d, X, u, K, tol_fp=3.0, sigma=0.7)
+    assert p[0] > 0.99 and p[1] < 0.01 and 0.3 < p[2] < 0.7 and p[3] < 0.01  # on, behind, on the edge, off
+    u[2, 0] = 9.3  # nearest pixel 9: on the surface
+    assert TR._visible_probability(d, X, u, K, tol_fp=3.0, sigma=0.0).tolist() == [1.0, 0.0, 1.0, 0.0]
