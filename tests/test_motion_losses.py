@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from drops_core.motion import (build_coarse_neighbours, build_dense_neighbours,
-                               build_neighbours, coarse_isometry_loss, dense_isometry_loss,
+                               build_neighbours, coarse_isometry_loss, dense_isometry_loss, neighbour_distances,
                                depth_loss, photometric_loss, predicted_tracks, quat_normalize,
                                quat_rotate, render_track_features, reprojected_depth_loss,
                                rigidity_loss, sample_depth, ssim, track_loss)
@@ -131,6 +131,9 @@ def test_isometry_of_scaled_cloud_known_value():
     d0 = (mu[nb.anchors][:, None] - mu[nb.index]).norm(dim=-1)        # [N, 5]
     expected = (s - 1) * float(d0.sum()) / (mu.shape[0] * L)
     assert float(dense_isometry_loss(mu, s * mu, nb)) == pytest.approx(expected, rel=1e-5)
+    # precomputed canonical distances (what the trainer passes) give the same value
+    assert torch.equal(neighbour_distances(mu, nb), d0)
+    assert float(dense_isometry_loss(mu, s * mu, nb, d0=d0)) == float(dense_isometry_loss(mu, s * mu, nb))
     # exact toy: 3 points on a line, one neighbour each
     p = torch.tensor([[0.0, 0, 0], [1.0, 0, 0], [3.0, 0, 0]])
     nb1 = build_neighbours(p, k=1)

@@ -131,3 +131,23 @@ def test_toy_fit_reduces_loss():
     for _ in range(30):
         last = tr.step(frames[3], soft_splat_render_fn)["total"]
     assert last < 0.5 * first
+
+
+def test_track_loss_skips_queries_the_model_does_not_cover():
+    """A query pixel with no rendered Gaussian at frame 0 has no point to move: it must not enter the track loss
+    (its empty feature would otherwise project to the image origin)."""
+    grids, frames = toy_problem()
+    tr = make_trainer(grids, len(frames))
+    rng = tr.generator.get_state()  # the same de-duplication set for both evaluations
+    base = tr.losses(frames[2], soft_splat_render_fn)["track"]
+    tr.generator.set_state(rng)
+    f = frames[2]
+    extra = FrameData(**{**vars(f), "query_xy": torch.cat([f.query_xy, torch.tensor([[15.0, 0.0]])]),
+                         "track_xy": torch.cat([f.track_xy, torch.tensor([[15.5, 0.0]])]),
+                         "visible": torch.ones(4, dtype=torch.bool), "confidence": torch.ones(4)})
+    # the toy plane projects to pixels ~[0, 16) around the centre; (15, 0) is a masked-out corner region
+    with torch.no_grad():
+        ref = soft_splat_render_fn(grids.flat_positions(), None, None, torch.full((grids.num_gaussians,), 0.98),
+                                   grids.flat_colors(), f.K, f.w2c, 16, 16)
+    assert float(ref.alpha[0, 0, 15, 0]) < 0.5 < float(ref.alpha[0, 5, 4, 0])
+    assert abs(float(tr.losses(extra, soft_splat_render_fn)["track"]) - float(base)) < 1e-6

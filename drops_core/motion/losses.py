@@ -115,33 +115,44 @@ def reprojected_depth_loss(pred_z: Tensor, gt_depth_map: Tensor, tracked_xy: Ten
     return _masked_mean((gt.detach() - pred_z).abs(), w)
 
 
-def _isometry(means_canon: Tensor, means_t: Tensor, nb: Neighbours) -> Tensor:
+def neighbour_distances(means: Tensor, nb: Neighbours) -> Tensor:
+    """||mu_i - mu_j|| for every (anchor i, neighbour j) of ``nb``: means [N, 3] -> [P, k] (metres).
+
+    The canonical distances are constant during a fit: compute them once and pass them as ``d0``."""
+    return (means[nb.anchors[:, None]] - means[nb.index]).norm(dim=-1)
+
+
+def _isometry(means_canon: Tensor, means_t: Tensor, nb: Neighbours, d0: Tensor | None = None) -> Tensor:
     if nb.k == 0 or nb.anchors.numel() == 0:
         return means_t.sum() * 0.0
-    a = nb.anchors[:, None]                                          # [P, 1]
-    d0 = (means_canon[a] - means_canon[nb.index]).norm(dim=-1)       # [P, k]
-    dt = (means_t[a] - means_t[nb.index]).norm(dim=-1)
+    if d0 is None:
+        d0 = neighbour_distances(means_canon, nb)                    # [P, k]
+    dt = neighbour_distances(means_t, nb)
     return (nb.weight * (d0 - dt).abs()).sum() / (nb.anchors.numel() * nb.length_scale)
 
 
-def coarse_isometry_loss(means_canon: Tensor, means_t: Tensor, nb: Neighbours) -> Tensor:
+def coarse_isometry_loss(means_canon: Tensor, means_t: Tensor, nb: Neighbours,
+                         d0: Tensor | None = None) -> Tensor:
     """sum_{i in P, j in NN(i)} w_ij / |P| * | ||mu_i - mu_j|| - ||mu_i^t - mu_j^t|| |.
 
     means [N, 3]; ``nb`` from ``build_coarse_neighbours`` (DINO cosine weights, 1 without
     features).  Distances in units of ``nb.length_scale``; the sum over neighbours is
-    divided by the number of anchors only, as in the paper.
+    divided by the number of anchors only, as in the paper.  ``d0``: the precomputed
+    canonical distances (``neighbour_distances(means_canon, nb)``), else computed here.
     """
-    return _isometry(means_canon, means_t, nb)
+    return _isometry(means_canon, means_t, nb, d0)
 
 
-def dense_isometry_loss(means_canon: Tensor, means_t: Tensor, nb: Neighbours) -> Tensor:
+def dense_isometry_loss(means_canon: Tensor, means_t: Tensor, nb: Neighbours,
+                        d0: Tensor | None = None) -> Tensor:
     """Same sum over every Gaussian and its 200 NN, weights exp(-beta d^2).
 
     beta = 2000 is in the paper's (unnormalised) scene units; here d is measured in units of
     ``nb.length_scale`` (the trainer passes the canonical bbox diagonal), i.e. weight 1/e at
     d = 0.022 diagonals.  Pass ``length_scale=1`` to ``build_dense_neighbours`` for metres.
+    ``d0`` as for :func:`coarse_isometry_loss`.
     """
-    return _isometry(means_canon, means_t, nb)
+    return _isometry(means_canon, means_t, nb, d0)
 
 
 def rigidity_loss(quats_t: Tensor, nb: Neighbours) -> Tensor:

@@ -20,27 +20,37 @@ from torch import Tensor, nn
 class PartialConv2d(nn.Conv2d):
     """nn.Conv2d with the partial-convolution rule; ``forward(x, mask) -> (out, new_mask)``."""
 
-    def forward(self, x: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:  # type: ignore[override]
-        # x [B, C_in, H, W]; mask [B, 1, H, W] or [B, C_in, H, W], values in {0, 1}
+    def forward(self, x: Tensor, mask: Tensor | None = None,  # type: ignore[override]
+                count: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """x [B, C_in, H, W]; mask [B, 1, H, W] or [B, C_in, H, W] in {0, 1}; or instead ``count``
+        [B, 1, H, W], the number of valid input channels per pixel, for an ``x`` that is already zero
+        wherever its per-channel mask is 0 (the result equals passing that per-channel mask, without
+        materialising it: the U-Net's concatenations use this)."""
         if self.groups != 1:
             raise NotImplementedError("PartialConv2d supports groups=1 only")
-        mask = mask.to(x.dtype)
         kh, kw = self.kernel_size
-        if mask.shape[1] == 1:
-            win = float(kh * kw)
-            m1 = mask
-        elif mask.shape[1] == x.shape[1]:
+        if count is not None:
             win = float(x.shape[1] * kh * kw)
-            m1 = mask.sum(dim=1, keepdim=True)                        # [B, 1, H, W]
+            m1 = count.to(x.dtype)
+            xm = x
         else:
-            raise ValueError(f"mask must have 1 or {x.shape[1]} channels, got {mask.shape[1]}")
+            mask = mask.to(x.dtype)
+            if mask.shape[1] == 1:
+                win = float(kh * kw)
+                m1 = mask
+            elif mask.shape[1] == x.shape[1]:
+                win = float(x.shape[1] * kh * kw)
+                m1 = mask.sum(dim=1, keepdim=True)                        # [B, 1, H, W]
+            else:
+                raise ValueError(f"mask must have 1 or {x.shape[1]} channels, got {mask.shape[1]}")
+            xm = x * mask
         with torch.no_grad():
             ones = torch.ones(1, 1, kh, kw, device=x.device, dtype=x.dtype)
             S = F.conv2d(m1, ones, stride=self.stride, padding=self.padding,
                          dilation=self.dilation)                       # [B, 1, H', W']
             new_mask = (S > 0.5).to(x.dtype)                            # S is an integer count
             ratio = win / S.clamp(min=1.0) * new_mask                   # [B, 1, H', W']
-        raw = F.conv2d(x * mask, self.weight, None, self.stride, self.padding,
+        raw = F.conv2d(xm, self.weight, None, self.stride, self.padding,
                        self.dilation)                                   # [B, C_out, H', W']
         out = raw * ratio
         if self.bias is not None:

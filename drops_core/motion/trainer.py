@@ -17,7 +17,8 @@ from .base import MotionModel
 from .deform import deform
 from .grids import CanonicalGrids
 from .losses import (DEFAULT_WEIGHTS, coarse_isometry_loss, dense_isometry_loss, depth_loss,
-                     photometric_loss, reprojected_depth_loss, rigidity_loss, track_loss)
+                     neighbour_distances, photometric_loss, reprojected_depth_loss, rigidity_loss, sample_map,
+                     track_loss)
 from .neighbours import build_coarse_neighbours, build_dense_neighbours
 from drops_core.ssim import ssim
 from .tracks import predicted_tracks, render_track_features
@@ -94,6 +95,9 @@ class MotionTrainer:
         if self.weights["dense_iso"]:
             self.dense = build_dense_neighbours(means, k=dense_k, beta=beta,
                                                 length_scale=self.length_scale).to(dev)
+        # canonical neighbour distances are constant: computed once, not every step
+        self._d0 = {name: neighbour_distances(means, nb) for name, nb in
+                    (("coarse", self.coarse), ("dense", self.dense)) if nb is not None}
 
     # -- sampling ------------------------------------------------------------------------
     def sample_frame(self) -> int:
@@ -138,21 +142,27 @@ class MotionTrainer:
             else:
                 means_0, quats_0 = model.deformed(0)
             a = active
-            fmap, _ = render_track_features(
+            fmap, amap = render_track_features(
                 render_fn, means_0[a], quats_0[a], self.scales[a],
                 self.opacities[a], means_t[a], frame.K_ref, frame.w2c_ref, frame.w2c, W, H)
             xy, z = predicted_tracks(fmap, frame.K, frame.query_xy)
+            # a query the model does not cover at frame 0 (rendered alpha <= alpha_thresh) has no point to move:
+            # it is left out instead of projecting an empty (zero) feature
+            covered = sample_map(amap, frame.query_xy).reshape(-1).detach() > self.alpha_thresh   # [K]
+            usable = covered if frame.visible is None else covered & frame.visible.bool()
             if w["track"] and frame.track_xy is not None:
-                out["track"] = track_loss(xy, frame.track_xy, frame.visible, frame.confidence,
+                out["track"] = track_loss(xy, frame.track_xy, usable, frame.confidence,
                                           scale=self.track_scale)
             if w["reproj"] and frame.depth is not None and frame.track_xy is not None:
-                out["reproj"] = reprojected_depth_loss(z, frame.depth, frame.track_xy, frame.visible,
+                out["reproj"] = reprojected_depth_loss(z, frame.depth, frame.track_xy, usable,
                                                        frame.confidence)
 
         if w["coarse_iso"] and self.coarse is not None:
-            out["coarse_iso"] = coarse_isometry_loss(model.canon_means, means_t, self.coarse)
+            out["coarse_iso"] = coarse_isometry_loss(model.canon_means, means_t, self.coarse,
+                                                      self._d0["coarse"])
         if w["dense_iso"] and self.dense is not None:
-            out["dense_iso"] = dense_isometry_loss(model.canon_means, means_t, self.dense)
+            out["dense_iso"] = dense_isometry_loss(model.canon_means, means_t, self.dense,
+                                                    self._d0["dense"])
         if w["rigid"] and self.coarse is not None:
             out["rigid"] = rigidity_loss(dq, self.coarse)
         return out

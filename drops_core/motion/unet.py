@@ -12,9 +12,10 @@ Architecture (paper Appendix "Architecture"):
 Choices:
   * Downsampling is the stride-2 3x3 partial conv itself (its mask rule gives the coarse
     mask); sizes need not be powers of two (upsampling goes to the skip's exact size).
-  * Concatenated tensors carry a per-channel mask (decoder mask for the decoder channels,
+  * Concatenated tensors carry a per-channel validity (decoder mask for the decoder channels,
     the level's encoder mask for the skip channels), so the partial-conv renormalisation
-    counts exactly the valid inputs.
+    counts exactly the valid inputs; as every block's output is zero outside its mask, it is
+    passed as the per-pixel count of valid channels (``PartialConv2d(..., count=)``).
   * BatchNorm statistics are computed over valid pixels of all V views only
     (:class:`MaskedBatchNorm2d`), in train and eval mode alike (no running stats): the
     batch is always the V views of one timestep, so the network is one deterministic
@@ -62,8 +63,9 @@ class PConvBlock(nn.Module):
             nn.init.zeros_(self.film.weight)
             nn.init.zeros_(self.film.bias)
 
-    def forward(self, x: Tensor, mask: Tensor, cond: Tensor | None = None) -> tuple[Tensor, Tensor]:
-        y, m = self.conv(x, mask)
+    def forward(self, x: Tensor, mask: Tensor | None, cond: Tensor | None = None,
+                count: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        y, m = self.conv(x, mask, count=count)
         y = self.bn(y, m)
         if self.film is not None and cond is not None:
             s, b = self.film(cond).view(1, -1, 1, 1).chunk(2, dim=1)         # [1, C, 1, 1] each
@@ -128,18 +130,19 @@ class DeepMotionPrior(nn.Module):
             masks.append(m)
             skips.append(sk(x, m, cond)[0])
 
+        # decoder: each concatenation [decoder output, skip] is zero outside its own channels' masks, so the
+        # partial convs need only the per-pixel count of valid channels (mc), not a per-channel mask
         L = len(self.encoder)
-        d, md = feats[-1], masks[-1]
+        d, md, mc = feats[-1], masks[-1], None
         for k, blk in enumerate(self.decoder):
             i = L - 1 - k
             if k > 0:  # upsample the previous level's concatenated output to level i
                 size = feats[i].shape[-2:]
-                d, md = _up(d, size), _up(md, size)
-            d, dm = blk(d, md, cond)                                            # [V, enc[i], h, w]
-            cd, cs = d.shape[1], skips[i].shape[1]
-            md = torch.cat([dm.expand(-1, cd, -1, -1), masks[i].expand(-1, cs, -1, -1)], dim=1)
+                d, mc = _up(d, size), _up(mc, size)
+            d, dm = blk(d, md if mc is None else None, cond, count=mc)          # [V, enc[i], h, w]
+            mc = d.shape[1] * dm + skips[i].shape[1] * masks[i]                 # [V, 1, h, w]
             d = torch.cat([d, skips[i]], dim=1)
-        out, _ = self.head(d, md)                                         # [V, 7, H, W]
+        out, _ = self.head(d, count=mc)                                   # [V, 7, H, W]
         ident = out.new_tensor([1.0, 0.0, 0.0, 0.0]).view(1, 4, 1, 1)
         q = out[:, :4] + ident
         quat = q / q.norm(dim=1, keepdim=True).clamp(min=1e-12)
