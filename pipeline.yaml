@@ -78,9 +78,10 @@ stages:
     module: stages.canonical_refine
     description: surface-aligned grid Gaussians refined on the pre-scan views, de-duplication masks (Sec. 3.1)
     needs: [virtual_stereo, prescan_3dgs, cameras]
-    params: {iterations: 150, batch_views: 2, lr_depth: 0.00002, lr_color: 0.002, lr_final_factor: 0.5,
-             ssim_weight: 0.25, tv_weight: 0.01, refine_dedup: true,
-             dedup_transmittance: 0.1, dedup_depth_tau: 0.05, dedup_depth_tau_px: null, torch_threads: 1}
+    params: {iterations: 300, batch_views: 2, lr_depth: 0.00003, lr_color: 0.002, lr_final_factor: 0.5,
+             ssim_weight: 0.25, tv_weight: 0.01, refine_dedup: true, ls_iterations: 0, ls_final_iterations: 8,
+             ls_weights: mask, oracle_iterations: 10, dedup_transmittance: 0.1, dedup_depth_tau: 0.05,
+             dedup_depth_tau_px: null, dedup_depth_test: band, torch_threads: 1}
     outs: [views.parquet, metrics.json, canonical.ply, grids.png, dedup_00.exr]
     publish: [canonical.ply]
   dmp_fit:

@@ -12,7 +12,16 @@ applied; published to outputs/<scene>/) and ``grids.png``.
 De-duplication: the masks are built from the initial (stereo) depth before refinement; with ``refine_dedup``
 (default) each refinement iteration renders only the Gaussians of one randomly drawn set, the way the DMP fit uses
 the grids; the artifact's masks are recomputed from the refined depth. metrics.json ``psnr_masked``:
-``grids_before`` / ``grids_after`` render dedup set 0 (the model as exported), ``*_all`` every grid Gaussian.
+``grids_before`` / ``grids_after`` render dedup set 0 (the model as exported), ``*_all`` every grid Gaussian;
+``psnr_full`` the same over whole images (background included).
+
+Colours (drops_core.canonical.colors): with ``ls_iterations`` > 0 the colours are first set to their least-squares
+optimum on the training views (conjugate gradients, geometry fixed, each view rendered with one dedup set), then the
+photometric refinement runs; with ``ls_final_iterations`` > 0 they are solved again for the final masks (the
+refined depth changes which Gaussians each set keeps). ``ls_weights``: ``mask`` (pre-scan mask pixels only: the
+silhouette overhang of the grid Gaussians is not a colour error) or ``all``. ``psnr_masked.grids_after_oracle``:
+the exported model with colours least-squares fitted on the *held-out* views themselves: no colour refinement can
+beat it with this geometry (a ceiling, not a result).
 """
 
 from __future__ import annotations
@@ -24,6 +33,7 @@ import numpy as np
 import torch
 
 from drops_core.cameras import backproject_depth
+from drops_core.canonical.colors import solve_colors
 from drops_core.canonical.dedup import dedup_masks, view_tau
 from drops_core.canonical.grids import grids_from_depth, read_views, save_canonical, to_gaussian_set
 from drops_core.canonical.metrics import dedup_overlap, geometry_stats, masked_psnr
@@ -90,19 +100,25 @@ def run(ctx):
     cams_up = read_cameras(ctx.input("cameras"))                  # the frame the pre-scan 3DGS was fitted in
     pcams = [cams_up.get((v.split, v.frame, v.view), v.camera) for v in pre]
 
-    def psnr_of(render_fn):
-        out = []
+    metrics = {"held_out_views": held, "num_train_views": len(train), "psnr_masked": {}, "psnr_full": {}}
+
+    def psnr_of(render_fn, name=None):
+        """Held-out masked PSNR (also stored as ``psnr_masked[name]``, with the full-image one in ``psnr_full``)."""
+        pm_, pf_ = [], []
         for i in held:
             with torch.no_grad():
                 pred = render_fn([pcams[i]])[0].numpy()
-            out.append(masked_psnr(pred, images[i], gt_masks[i]))
-        return float(np.mean(out)) if out else float("nan")
+            pm_.append(masked_psnr(pred, images[i], gt_masks[i]))
+            pf_.append(masked_psnr(pred, images[i], np.ones(gt_masks[i].shape, bool)))
+        m_, f_ = (float(np.mean(pm_)), float(np.mean(pf_))) if held else (float("nan"), float("nan"))
+        if name is not None:
+            metrics["psnr_masked"][name], metrics["psnr_full"][name] = m_, f_
+        return m_
 
-    metrics = {"held_out_views": held, "num_train_views": len(train), "psnr_masked": {}}
     gs = GaussianSet.load(ctx.input("prescan_3dgs") / "gaussians.parquet")
     bgt = torch.from_numpy(bg)
-    metrics["psnr_masked"]["prescan_3dgs"] = psnr_of(
-        lambda c: render(gs.means, gs.quats, gs.scales, gs.opacities, gs.colors, c, background=bgt)[0])
+    psnr_of(lambda c: render(gs.means, gs.quats, gs.scales, gs.opacities, gs.colors, c, background=bgt)[0],
+            "prescan_3dgs")
 
     # -- de-duplication masks of the initial (stereo) depth: refinement renders the model as it is used --------
     tau = float(p["dedup_depth_tau"])
@@ -111,23 +127,33 @@ def run(ctx):
     def dedup_of(depth):
         g = grids_from_depth(depth, masks, colors, cams)
         return dedup_masks(g.positions, g.scales, g.mask, torch.as_tensor(depth), cams,
-                           float(p["dedup_transmittance"]), tau, depth_tau_px=tau_px)
+                           float(p["dedup_transmittance"]), tau, depth_tau_px=tau_px,
+                           depth_test=p.get("dedup_depth_test", "band"))
 
     dd_init = dedup_of(depths)
 
     # -- refinement ------------------------------------------------------------------------------------------------
     model = GridModel(depths, colors, masks, cams)
     pm = metrics["psnr_masked"]
-    pm["grids_before"] = psnr_of(lambda c: render_model(model, c, bg, dd_init[0]))      # as exported: dedup set 0
-    pm["grids_before_all"] = psnr_of(lambda c: render_model(model, c, bg))
+    psnr_of(lambda c: render_model(model, c, bg, dd_init[0]), "grids_before")           # as exported: dedup set 0
+    psnr_of(lambda c: render_model(model, c, bg), "grids_before_all")
+    use_dd = p.get("refine_dedup", True)
+    train_cams = [pcams[i] for i in train]
+    ls_w = p.get("ls_weights", "mask")
+    if ls_w not in ("mask", "all"):
+        raise ValueError(f"canonical_refine.ls_weights must be 'mask' or 'all', got {ls_w!r}")
+    ls_weights = gt_masks[train] if ls_w == "mask" else None
+    t0 = time.time()
+    if int(p.get("ls_iterations", 0)) > 0:
+        metrics["ls_init"] = solve_colors(model, train_cams, images[train], bg, dd_init if use_dd else None,
+                                          ls_weights, int(p["ls_iterations"]), log=ctx.log)
+        psnr_of(lambda c: render_model(model, c, bg, dd_init[0]), "grids_ls_init")
     cfg = RefineConfig(iterations=int(p["iterations"]), batch_views=int(p["batch_views"]),
                        lr_depth=float(p["lr_depth"]), lr_color=float(p["lr_color"]),
                        ssim_weight=float(p["ssim_weight"]), tv_weight=float(p["tv_weight"]),
                        lr_final_factor=float(p.get("lr_final_factor", 0.05)))
-    t0 = time.time()
-    hist = refine(model, [pcams[i] for i in train], images[train], bg, cfg, progress=ctx.progress, log=ctx.log,
-                  dedup=dd_init if p.get("refine_dedup", True) else None)
-    metrics["refine_seconds"] = time.time() - t0
+    hist = refine(model, train_cams, images[train], bg, cfg, progress=ctx.progress, log=ctx.log,
+                  dedup=dd_init if use_dd else None)
     metrics["loss_first_last"] = [hist[0], hist[-1]] if hist else []
 
     with torch.no_grad():
@@ -136,9 +162,21 @@ def run(ctx):
 
     # -- de-duplication masks of the refined depth (the artifact's masks match its grids) ---------------------------
     dd = dedup_of(depth_ref)
+    if int(p.get("ls_final_iterations", 0)) > 0:
+        metrics["ls_final"] = solve_colors(model, train_cams, images[train], bg, dd if use_dd else None,
+                                           ls_weights, int(p["ls_final_iterations"]), log=ctx.log)
+        with torch.no_grad():
+            color_ref = model.colors().numpy()
+        grids = grids_from_depth(depth_ref, model.mask.numpy(), color_ref, cams, feats)
+    metrics["refine_seconds"] = time.time() - t0                    # colour solves + photometric refinement
     grids.dedup_masks = dd
-    pm["grids_after"] = psnr_of(lambda c: render_model(model, c, bg, dd[0]))            # as exported
-    pm["grids_after_all"] = psnr_of(lambda c: render_model(model, c, bg))
+    psnr_of(lambda c: render_model(model, c, bg, dd[0]), "grids_after")                 # as exported
+    psnr_of(lambda c: render_model(model, c, bg), "grids_after_all")
+    if held and int(p.get("oracle_iterations", 10)) > 0:     # ceiling: colours fitted on the held-out views
+        oracle = GridModel(depth_ref, color_ref, model.mask.numpy(), cams)
+        solve_colors(oracle, [pcams[i] for i in held], images[held], bg, dd[:1],
+                     gt_masks[held] if ls_w == "mask" else None, int(p.get("oracle_iterations", 10)))
+        psnr_of(lambda c: render_model(oracle, c, bg, dd[0]), "grids_after_oracle")
     metrics["dedup_depth_tau_rel"] = [view_tau(c, tau, tau_px) for c in cams]
 
     # -- geometry / dedup figures ----------------------------------------------------------------------------------

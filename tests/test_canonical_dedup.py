@@ -88,3 +88,60 @@ def test_refine_with_dedup_renders_only_kept_gaussians():
     with torch.no_grad():
         c = model.colors()
     assert (c[0] < 0.5).any() and torch.equal(c[1], torch.full_like(c[1], 0.5))   # view 1 never rendered
+
+
+def _plane_and_patch():
+    """One camera 2 m above a plane (z = 0) that fills the image, with a square patch 0.5 m above the plane."""
+    f = 16.0
+    cam = Camera(f, f, (S - 1) / 2, (S - 1) / 2, look_at([0, 0, 2], [0, 0, 0], up=(0, 1, 0)), S, S)
+    depth = np.full((S, S), 2.0, np.float32)
+    depth[10:22, 10:22] = 1.5
+    return cam, depth
+
+
+def test_band_transmittance_ignores_occluder_tails():
+    """Per-band coverage: the surface behind the splat tails of a nearer part is still covered at its depth, while
+    the blended expected depth there is off by more than τ (why the literal test keeps a ring of duplicates)."""
+    from drops_core.canonical.dedup import band_transmittance
+    from drops_core.canonical.render import isotropic, render
+
+    cam, d = _plane_and_patch()
+    g = grids_from_depth(d[None], np.ones((1, S, S), bool), np.ones((1, S, S, 3), np.float32), [cam])
+    mu, s = g.positions[0].reshape(-1, 3), g.scales[0].reshape(-1)
+    # plane hidden under the patch is not represented (only what the view sees was placed): at the patch pixels
+    # a query at the plane's depth finds only the occluder in front -> not covered (T = 1)
+    plane_depth = torch.full((S, S), 2.0)
+    T_plane = band_transmittance(mu, s, cam, plane_depth, 0.05)
+    T_own = band_transmittance(mu, s, cam, torch.from_numpy(d), 0.05)
+    assert float(T_own[2:-2, 2:-2].max()) < 0.1                          # every pixel covered at its own depth
+    assert float(T_plane[12:20, 12:20].min()) == 1.0                     # only occluders in front
+    assert float(band_transmittance(mu, s, cam, torch.full((S, S), 3.0), 0.05)[2:-2, 2:-2].min()) == 1.0
+    assert float(band_transmittance(mu, s, cam, torch.full((S, S), 1.0), 0.05).min()) == 1.0  # nothing there
+    # the plane pixels next to the patch: covered at their depth, but the expected depth is blended
+    q, sc = isotropic(s)
+    _, rd, alpha = render(mu, q, sc, torch.full_like(s, 0.98), torch.ones(len(s), 1), [cam])
+    ring = (slice(10, 22), 22)
+    assert float(T_own[ring].max()) < 0.1 and float(alpha[0, ..., 0][ring].min()) > 0.9
+    assert float(((rd[0, ..., 0][ring] - 2.0).abs() / 2.0).max()) > 0.05
+
+
+def test_band_test_removes_contour_duplicates():
+    """The same view twice: everything in the second copy is a duplicate. The band test empties all of it; the
+    literal (expected-depth) test keeps a ring around the patch's contour."""
+    cam, d = _plane_and_patch()
+    depth = np.stack([d, d])
+    mask = np.ones(depth.shape, bool)
+    g = grids_from_depth(depth, mask, np.ones(depth.shape + (3,), np.float32), [cam, cam])
+    band = dedup_masks(g.positions, g.scales, g.mask, torch.from_numpy(depth), [cam, cam], 0.1, 0.05,
+                       starts=[0], depth_test="band")[0]
+    literal = dedup_masks(g.positions, g.scales, g.mask, torch.from_numpy(depth), [cam, cam], 0.1, 0.05,
+                          starts=[0], depth_test="expected")[0]
+    inner = torch.zeros(S, S, dtype=torch.bool)
+    inner[2:-2, 2:-2] = True                                             # away from the image border
+    assert not band[1][inner].any()
+    assert literal[1][inner].sum() >= 20                                  # the contour ring (both sides)
+    assert torch.equal(band[0], g.mask[0]) and torch.equal(literal[0], g.mask[0])
+    import pytest
+
+    with pytest.raises(ValueError, match="depth_test"):
+        dedup_masks(g.positions, g.scales, g.mask, torch.from_numpy(depth), [cam, cam], depth_test="median")

@@ -17,7 +17,7 @@ VS = dict(num_views=6, placement="faces", resolution=16, baseline=0.1, provider=
           fg_threshold=0.5, margin=0.05, distance=1.0, alpha_threshold=0.5, bbox_quantile=0.0, sgbm_block=5,
           checkpoint=None, dino_checkpoint=None, dino_hub_dir=None, feature_dim=8)
 CR = dict(iterations=2, batch_views=1, lr_depth=0.002, lr_color=0.01, ssim_weight=0.25, tv_weight=0.1,
-          dedup_transmittance=0.1, dedup_depth_tau=0.01)
+          dedup_transmittance=0.1, dedup_depth_tau=0.01, ls_iterations=2, ls_final_iterations=2, oracle_iterations=2)
 
 
 def _ctx(stage, scene, params, out, inputs):
@@ -62,6 +62,9 @@ def test_stages_smoke(tiny_scene, tmp_path, caplog):
     assert (r - 0.3).abs().median() < 0.05                               # the sphere surface, roughly
     m = json.loads((cr / "metrics.json").read_text())
     assert m["held_out_views"] == [0] and "grids_after" in m["psnr_masked"]
+    for k in ("prescan_3dgs", "grids_before", "grids_ls_init", "grids_after", "grids_after_oracle"):
+        assert np.isfinite(m["psnr_masked"][k]) and np.isfinite(m["psnr_full"][k]), k
+    assert m["ls_init"]["iterations"] <= 2 and m["ls_final"]["iterations"] <= 2
     assert (cr / "canonical.ply").is_file() and (cr / "grids.png").is_file()
     ply = GaussianSet.load_ply(cr / "canonical.ply")
     assert len(ply) == int((grids.dedup_masks[0] & grids.mask).sum())

@@ -17,6 +17,19 @@ The depth threshold is relative (τ·D_j, τ = 0.01): the paper's absolute 0.01 
 relative form works for scenes of any scale. ``depth_tau_px`` (when given) replaces it by a resolution-aware
 threshold in pixel footprints, τ_px · D_j / f_j: the depth quantisation of two grids of the same surface scales with
 the footprint, so coarse grids (few pixels across the object) need a wider relative band than 512-px ones.
+
+Depth test (``depth_test``): ``band`` (default) evaluates (a) and (b) together per depth band: the pixel is empty
+when the placed Gaussians *within* |z − D_j| ≤ τ·D_j alone make its transmittance < 0.1,
+
+    T_band = 1 − w_band / (1 − w_front),
+
+with w_band, w_front the compositing weights of the placed Gaussians in the band and in front of it (front-to-back
+compositing: the band's own coverage is its weight divided by the transmittance left by what is in front). The
+weights come from one render with log-depth slabs (ratio 1 + τ/2) as features. ``expected`` is the literal form:
+T of all placed Gaussians < 0.1 and |expected depth − D_j| ≤ τ·D_j. The two agree away from occlusion contours;
+at a contour the splat tails of a nearer placed part (≈ 1 px past its silhouette) blend into the expected depth of
+the surface behind, (b) fails there, and a ring of duplicates of that surface is kept (demo, cpu profile: 7.6 %
+and 8.6 % of the kept Gaussians for the ±z starting views, almost all in such rings).
 """
 
 from __future__ import annotations
@@ -46,12 +59,64 @@ def view_tau(cam: Camera, depth_tau: float = 0.01, depth_tau_px: float | None = 
     return float(depth_tau) if depth_tau_px is None else float(depth_tau_px) / float(cam.fx)
 
 
+DEPTH_TESTS = ("band", "expected")
+MAX_SLABS = 512
+EARLY_STOP_T = 0.01
+
+
+@torch.no_grad()
+def band_transmittance(means, scales, cam: Camera, depth, depth_tau: float) -> torch.Tensor:
+    """[H, W] transmittance of the Gaussians (means [N,3], isotropic std ``scales`` [N], opacity 0.98) that lie
+    within |z − depth| ≤ ``depth_tau``·depth of each pixel (``depth`` [H, W] camera z), ignoring those in front
+    of or behind that band: 1 − w_band / (1 − w_front) from one render with log-depth slabs as features (the band
+    is widened to whole slabs: at most ±1.5 τ). Pixels without depth, or with nothing but occluders (1 − w_front
+    < 1e-3), get 1. The rasteriser stops a pixel once T·(1 − α) ≤ 1e-4 (gsplat), so with opacity 0.98 up to
+    0.005 of transmittance can be left unassigned behind a dense occluder: a final transmittance below
+    ``EARLY_STOP_T`` counts as that remainder (not a hole) and is left out of the band's share."""
+    depth = torch.as_tensor(depth, dtype=means.dtype)
+    if means.shape[0] == 0:
+        return torch.ones_like(depth)
+    w2c = torch.tensor(cam.w2c, dtype=means.dtype)
+    z = means @ w2c[2, :3] + w2c[2, 3]
+    front = z > 1e-6
+    zv = z[front]
+    if zv.numel() == 0:
+        return torch.ones_like(depth)
+    z0 = float(zv.min())
+    ratio = 1.0 + 0.5 * float(depth_tau)
+    span = float(np.log(max(float(zv.max()), z0 * (1 + 1e-6)) / z0))
+    ratio = max(ratio, float(np.exp(span / (MAX_SLABS - 1))))                  # bounded feature count
+    lr = float(np.log(ratio))
+    K = int(span / lr) + 1
+    k = torch.zeros_like(z, dtype=torch.long)
+    k[front] = (torch.log(zv / z0) / lr).floor().long().clamp(0, K - 1)
+    feats = torch.nn.functional.one_hot(k, K).to(means.dtype) * front[:, None].to(means.dtype)
+    q, sc = isotropic(scales)
+    w, _, alpha = render(means, q, sc, torch.full_like(scales, OPACITY), feats, [cam])
+    w = w[0]                                                                   # [H, W, K]
+    t_final = 1 - alpha[0, ..., 0]
+    rest = torch.where(t_final < EARLY_STOP_T, t_final, torch.zeros_like(t_final))
+    d = depth.clamp(min=1e-12)
+    lo = (torch.log(d * (1 - depth_tau) / z0) / lr).floor()
+    hi = (torch.log(d * (1 + depth_tau) / z0) / lr).floor()
+    cum = torch.cat([torch.zeros_like(w[..., :1]), w.cumsum(-1)], -1)       # cum[..., i] = Σ_{k<i} w_k
+    idx = lambda t: t.clamp(0, K).long()[..., None]                          # noqa: E731
+    w_front = torch.gather(cum, -1, idx(lo)).squeeze(-1)
+    w_upto = torch.gather(cum, -1, idx(hi + 1)).squeeze(-1)
+    t_front = 1 - w_front - rest
+    cover = (w_upto - w_front) / t_front.clamp(min=1e-3)
+    T = torch.where((t_front > 1e-3) & (depth > 0), 1 - cover, torch.ones_like(cover))
+    return T.clamp(0, 1)
+
+
 @torch.no_grad()
 def dedup_set(start: int, positions, scales, mask, depth, cams: list[Camera], transmittance: float = 0.1,
-              depth_tau: float = 0.01, depth_tau_px: float | None = None) -> torch.Tensor:
+              depth_tau: float = 0.01, depth_tau_px: float | None = None, depth_test: str = "band") -> torch.Tensor:
     """Keep masks [V, H, W] bool for starting view ``start``. positions [V,H,W,3], scales [V,H,W] (std),
     mask [V,H,W] bool, depth [V,H,W] (camera z of each grid pixel in its own view). ``depth_tau_px``: see
-    :func:`view_tau`."""
+    :func:`view_tau`; ``depth_test``: ``band`` or ``expected`` (module docstring)."""
+    if depth_test not in DEPTH_TESTS:
+        raise ValueError(f"dedup depth_test must be one of {DEPTH_TESTS}, got {depth_test!r}")
     V = mask.shape[0]
     keep = torch.zeros_like(mask)
     keep[start] = mask[start]
@@ -59,11 +124,14 @@ def dedup_set(start: int, positions, scales, mask, depth, cams: list[Camera], tr
     placed_s = [scales[start][mask[start]]]
     for j in view_order(start, V)[1:]:
         mu, s = torch.cat(placed_mu), torch.cat(placed_s)
-        q, sc = isotropic(s)
-        ones = torch.ones(mu.shape[0], 1, dtype=mu.dtype)
-        _, rd, alpha = render(mu, q, sc, torch.full_like(s, OPACITY), ones, [cams[j]])
-        empty = empty_pixels(1 - alpha[0, ..., 0], rd[0, ..., 0], depth[j], mask[j], transmittance,
-                             view_tau(cams[j], depth_tau, depth_tau_px))
+        tau = view_tau(cams[j], depth_tau, depth_tau_px)
+        if depth_test == "band":
+            empty = mask[j] & (band_transmittance(mu, s, cams[j], depth[j], tau) < transmittance)
+        else:
+            q, sc = isotropic(s)
+            ones = torch.ones(mu.shape[0], 1, dtype=mu.dtype)
+            _, rd, alpha = render(mu, q, sc, torch.full_like(s, OPACITY), ones, [cams[j]])
+            empty = empty_pixels(1 - alpha[0, ..., 0], rd[0, ..., 0], depth[j], mask[j], transmittance, tau)
         keep[j] = mask[j] & ~empty
         placed_mu.append(positions[j][keep[j]])
         placed_s.append(scales[j][keep[j]])
@@ -71,8 +139,9 @@ def dedup_set(start: int, positions, scales, mask, depth, cams: list[Camera], tr
 
 
 def dedup_masks(positions, scales, mask, depth, cams: list[Camera], transmittance: float = 0.1,
-                depth_tau: float = 0.01, starts=None, depth_tau_px: float | None = None) -> torch.Tensor:
+                depth_tau: float = 0.01, starts=None, depth_tau_px: float | None = None,
+                depth_test: str = "band") -> torch.Tensor:
     """[S, V, H, W] bool: one keep-mask set per starting view (all V by default)."""
     starts = range(mask.shape[0]) if starts is None else starts
-    return torch.stack([dedup_set(s, positions, scales, mask, depth, cams, transmittance, depth_tau, depth_tau_px)
-                        for s in starts])
+    return torch.stack([dedup_set(s, positions, scales, mask, depth, cams, transmittance, depth_tau, depth_tau_px,
+                                  depth_test) for s in starts])
