@@ -14,14 +14,13 @@ Depth maps are [H, W] float32 camera z in metres, 0 where there is none.
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import cv2
 import numpy as np
 import torch
 from scipy import ndimage
 
-from drops_core.errors import MissingCheckpointError
+from drops_core.checkpoints import require_checkpoint
 
 PROVIDERS = ("sgbm", "render", "foundationstereo")
 
@@ -120,17 +119,10 @@ def render_depth(means, quats, scales, opacities, cam, z_range, mode: str = "med
 # -- FoundationStereo adapter -------------------------------------------------------------------------------------
 def check_foundationstereo(checkpoint):
     """The local FoundationStereo release folder / model_best_bp2.pth, or MissingCheckpointError naming it."""
-    if not checkpoint or not str(checkpoint).strip():
-        raise MissingCheckpointError(
-            "virtual_stereo.provider=foundationstereo needs a local checkpoint and none is set: download "
-            "FoundationStereo's model_best_bp2.pth with its cfg.yaml (github.com/NVlabs/FoundationStereo) and pass "
-            "--set virtual_stereo.checkpoint=/path/to/model_best_bp2.pth; nothing is downloaded automatically")
-    p = Path(checkpoint).expanduser()
-    if not p.exists():
-        raise MissingCheckpointError(
-            f"FoundationStereo checkpoint not found: {p}. Download model_best_bp2.pth (and cfg.yaml next to it) "
-            f"and pass --set virtual_stereo.checkpoint=<its path>")
-    return p
+    return require_checkpoint(checkpoint, "virtual_stereo.provider=foundationstereo",
+                              "FoundationStereo's model_best_bp2.pth (with its cfg.yaml beside it)",
+                              "https://github.com/NVlabs/FoundationStereo",
+                              "--set virtual_stereo.checkpoint=/path/to/model_best_bp2.pth")
 
 
 def foundationstereo_depth(left, right, fx: float, baseline: float, checkpoint, mask=None, device="cpu"):

@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import tempfile
 from dataclasses import dataclass
-from pathlib import Path
 
 import cv2
 import numpy as np
 
-from drops_core.errors import DropsError, MissingCheckpointError
+from drops_core.checkpoints import require_checkpoint
+from drops_core.errors import DropsError
 
 
 @dataclass
@@ -146,15 +146,9 @@ class Mast3rMatcher:
     name = "mast3r"
 
     def __init__(self, checkpoint, device: str = "cpu", size: int = 512, max_matches: int = 5000):
-        if checkpoint is None or str(checkpoint).strip() == "":
-            raise MissingCheckpointError(
-                "matcher 'mast3r' needs a local MASt3R checkpoint (e.g. "
-                "MASt3R_ViTLarge_BaseDecoder_512_catmlpdpt_metric.pth from https://github.com/naver/mast3r); pass "
-                "--mast3r-checkpoint /path/to/file; nothing is downloaded automatically")
-        p = Path(checkpoint).expanduser()
-        if not p.exists():
-            raise MissingCheckpointError(f"matcher 'mast3r': checkpoint file not found: {p}. Download a MASt3R "
-                                         f"checkpoint from https://github.com/naver/mast3r and pass its local path")
+        p = require_checkpoint(checkpoint, "matcher 'mast3r'",
+                               "a MASt3R checkpoint (e.g. MASt3R_ViTLarge_BaseDecoder_512_catmlpdpt_metric.pth)",
+                               "https://github.com/naver/mast3r", "--mast3r-checkpoint /path/to/file")
         try:
             from mast3r.model import AsymmetricMASt3R
         except ImportError as e:

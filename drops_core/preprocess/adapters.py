@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drops_core import checkpoints
 from drops_core.errors import DropsError, MissingCheckpointError
 
 # name → (what the file is, where it comes from, the --set key that takes its path)
@@ -30,16 +31,8 @@ CHECKPOINTS = {
 def require_checkpoint(name: str, path) -> Path:
     """The checkpoint path for adapter ``name``, or MissingCheckpointError naming the file and how to provide it."""
     what, where, key = CHECKPOINTS[name]
-    if path is None or str(path).strip() == "":
-        raise MissingCheckpointError(
-            f"provider '{name}' needs {what}, and no checkpoint path is set. Download it from {where} and pass "
-            f"--set {key}=/path/to/file (or set {key} in pipeline.yaml); nothing is downloaded automatically")
-    p = Path(path).expanduser()
-    if not p.exists():
-        raise MissingCheckpointError(
-            f"provider '{name}': checkpoint file not found: {p}. Download {what} from {where} and pass "
-            f"--set {key}={p} pointing at the local file")
-    return p
+    return checkpoints.require_checkpoint(path, f"provider '{name}'", what, where,
+                                          f"--set {key}=/path/to/file (or set {key} in pipeline.yaml)")
 
 
 def _import(module: str, name: str):

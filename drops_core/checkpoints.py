@@ -1,0 +1,28 @@
+"""The one check every learned-model adapter makes before loading: is its user-given local checkpoint there?
+
+Nothing is ever downloaded; a missing path fails with :class:`~drops_core.errors.MissingCheckpointError` naming
+the file, where it comes from and how to pass its path.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from drops_core.errors import MissingCheckpointError
+
+
+def require_checkpoint(path, user: str, what: str, where: str, how: str) -> Path:
+    """The existing local checkpoint ``path`` (``~`` expanded), else MissingCheckpointError.
+
+    user: who needs it ("provider 'sam2'"); what: the file ("a SAM2 checkpoint (e.g. sam2.1_hiera_large.pt)");
+    where: its source (a URL); how: how to pass its path ("--set masks.sam2_checkpoint=/path/to/file").
+    """
+    if path is None or str(path).strip() == "":
+        raise MissingCheckpointError(
+            f"{user} needs {what}, and no checkpoint path is set. Download it from {where} and pass {how}; "
+            f"nothing is downloaded automatically")
+    p = Path(str(path)).expanduser()
+    if not p.exists():
+        raise MissingCheckpointError(f"{user}: checkpoint file not found: {p}. Download {what} from {where} and "
+                                     f"pass {how} pointing at the local file")
+    return p
