@@ -45,3 +45,23 @@ def test_bench_suite(tmp_path, monkeypatch):
     t2 = read_table(tmp_path / "b2" / "results.parquet").to_pydict()
     assert t2["stages_ran"][:2] == [0, 0] and t2["psnr"][:2] == t["psnr"][:2]
     assert t2["time_s"][0] == t["time_s"][0]
+
+
+def test_ablation_bench_rewrites_only_its_block(tmp_path):
+    """bench/ablation.py replaces the marked table block of docs/results.md and keeps the hand-written rest."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "bench" / "ablation.py"
+    spec = importlib.util.spec_from_file_location("bench_ablation", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    doc = tmp_path / "results.md"
+    doc.write_text("# Results\n\nintro\n")
+    mod.write_marked_block(doc, "table v1\n")
+    doc.write_text(doc.read_text() + "\n## In-the-wild\nkept\n")
+    mod.write_marked_block(doc, "table v2\n")
+    text = doc.read_text()
+    assert "table v2" in text and "table v1" not in text
+    assert text.startswith("# Results\n\nintro\n") and text.rstrip().endswith("kept")
+    assert text.count(mod.BEGIN) == text.count(mod.END) == 1
