@@ -25,8 +25,8 @@ stages:
     module: stages.cameras
     description: intrinsics and poses of the pre-scan and video images (scene, or pycolmap SfM)
     needs: []
-    params: {provider: auto, upsample: 1, threads: 2, max_features: 4096, scale_from: depth, scale: null,
-             align_to_scene: false}
+    params: {provider: auto, upsample: 1, threads: 2, max_features: 4096, mapper: global, min_inliers: 20,
+             scale_from: depth, scale: null, align_to_scene: false}
     outs: [cameras.parquet]
     publish: []
   masks:

@@ -2,7 +2,7 @@
 (colmap) on scenes/demo_textured.
 
     .venv/bin/python bench/preprocess.py [--scene scenes/demo] [--textured scenes/demo_textured] [--skip-cameras]
-        [--tracks-2d] [--upsample N]
+        [--tracks-2d] [--upsample N] [--mapper global|incremental] [--threads N] [--cameras-only]
 """
 
 from __future__ import annotations
@@ -53,7 +53,9 @@ def masks_figures(scene):
     return out
 
 
-def cameras_figures(scene, upsample=1):
+def cameras_figures(scene, upsample=1, mapper="global", threads=1):
+    """pycolmap SfM (the cameras stage's ``colmap`` provider) on the pre-scan and video images, the video's object
+    masked out, against the GT cameras after one similarity alignment of all images (and per split)."""
     from drops_core.preprocess.sfm import run_sfm
 
     views = scene.split("prescan") + scene.split("video")
@@ -62,7 +64,7 @@ def cameras_figures(scene, upsample=1):
     res = run_sfm({name(v): v.load_image() for v in views},
                   {name(v): (v.camera.fx, v.camera.fy, v.camera.cx, v.camera.cy) for v in views},
                   {name(v): v.load_mask() for v in views if v.split == "video" and v.mask is not None},
-                  upsample=upsample)
+                  upsample=upsample, mapper=mapper, num_threads=threads)
     gt = {name(v): v.camera.w2c for v in views}
     out = {"all": M.camera_metrics(res.w2c, gt)}
     for split in ("prescan", "video"):
@@ -77,9 +79,17 @@ def main(argv=None):
     ap.add_argument("--scene", default="scenes/demo")
     ap.add_argument("--textured", default="scenes/demo_textured")
     ap.add_argument("--upsample", type=int, default=1, help="SfM image upsampling factor")
+    ap.add_argument("--mapper", default="global", choices=["global", "incremental"], help="SfM mapper")
+    ap.add_argument("--threads", type=int, default=1, help="SfM threads")
     ap.add_argument("--skip-cameras", action="store_true")
+    ap.add_argument("--cameras-only", action="store_true", help="only the cameras figures (textured scene)")
     ap.add_argument("--tracks-2d", action="store_true", help="also run the 2D-only tracker (depth provider none)")
     a = ap.parse_args(argv)
+    if a.cameras_only:
+        res = {"cameras": cameras_figures(load_scene(a.textured, validate=False), a.upsample, a.mapper, a.threads)}
+        print("cameras:", json.dumps(res["cameras"]))
+        _print_cameras(res["cameras"])
+        return res
     sc = load_scene(a.scene, validate=False)
     res = {"scene": a.scene, "tracks": tracks_figures(sc), "masks": masks_figures(sc)}
     print("tracks:", json.dumps(res["tracks"]))
@@ -88,17 +98,22 @@ def main(argv=None):
         print("tracks (2d only):", json.dumps(res["tracks_2d"]))
     print("masks:", json.dumps(res["masks"]))
     if not a.skip_cameras:
-        res["cameras"] = cameras_figures(load_scene(a.textured, validate=False), a.upsample)
+        res["cameras"] = cameras_figures(load_scene(a.textured, validate=False), a.upsample, a.mapper, a.threads)
         print("cameras:", json.dumps(res["cameras"]))
     t, m = res["tracks"], res["masks"]
     print(f"\nSUMMARY tracks median {t['median_px']:.2f} px (≤1.5), within 3 px {100 * t['within_3px']:.1f}% (≥85), "
           f"visibility acc {100 * t['visibility_accuracy']:.1f}% (≥85); masks mean IoU {m['mean_iou']:.3f} (≥0.9)")
     if "cameras" in res:
-        c = res["cameras"]["all"]
-        print(f"cameras: {c['registered']}/{c['images']} registered, rot err median {c.get('rot_err_median_deg', 'nan')}"
-              f" deg, centre err median {c.get('centre_err_median_rel', 'nan')} of extent, within (1 deg, 2%): "
-              f"{100 * c['fraction_ok']:.1f}% of images (≥90)")
+        _print_cameras(res["cameras"])
     return res
+
+
+def _print_cameras(cams):
+    c = cams["all"]
+    print(f"cameras: {c['registered']}/{c['images']} registered, rot err median {c.get('rot_err_median_deg', 'nan')}"
+          f" deg, centre err median {c.get('centre_err_median_rel', 'nan')} of extent, within (1 deg, 2%): "
+          f"{100 * c['fraction_ok']:.1f}% of images (≥90); pre-scan {100 * cams['prescan']['fraction_ok']:.1f}%, "
+          f"video {100 * cams['video']['fraction_ok']:.1f}% (each split aligned on its own)")
 
 
 if __name__ == "__main__":

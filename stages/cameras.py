@@ -1,7 +1,8 @@
 """Stage ``cameras``: intrinsics and world-to-camera poses of the pre-scan and video images.
 
 Providers: ``scene`` (the scene's cameras), ``colmap`` (pycolmap SfM on the pre-scan images plus the video frames,
-the moving object masked out with the scene's masks where present; intrinsics are the scene's, held fixed),
+the moving object masked out with the scene's masks where present; intrinsics are the scene's, held fixed;
+``mapper``: global (GLOMAP, default) or incremental),
 ``auto`` (= scene). The SfM world is defined up to a similarity: its scale is fixed from the scene's depth maps
 (``scale_from: depth``) or a user factor (``scale``: metres per SfM unit, e.g. from a known length); otherwise it is
 recorded ``similarity: unknown``. ``align_to_scene`` additionally moves the SfM result into the scene's frame
@@ -59,7 +60,8 @@ def run(ctx):
     intr = {_name(v): (v.camera.fx, v.camera.fy, v.camera.cx, v.camera.cy) for v in views}
     ctx.log.info("cameras: pycolmap SfM on %d images (this takes a minute)", len(imgs))
     res = run_sfm(imgs, intr, ignore, upsample=int(ctx.params["upsample"]), num_threads=int(ctx.params["threads"]),
-                  max_features=int(ctx.params["max_features"]))
+                  max_features=int(ctx.params["max_features"]), mapper=str(ctx.params.get("mapper", "global")),
+                  min_inliers=int(ctx.params.get("min_inliers", 20)))
     scale, how = None, "unknown"
     if ctx.params.get("scale") is not None:
         scale, how = float(ctx.params["scale"]), "user scale"
@@ -86,6 +88,7 @@ def run(ctx):
         ctx.log.warning("cameras: %d video frame(s) not registered by SfM: %s", sum(n.startswith("video") for n in
                         missing), ", ".join(n for n in missing if n.startswith("video")))
     _write(ctx, rows)
-    ctx.record(provider="colmap", similarity="fixed" if how != "unknown" else "unknown", scale_source=how,
+    ctx.record(provider="colmap", mapper=str(ctx.params.get("mapper", "global")),
+               similarity="fixed" if how != "unknown" else "unknown", scale_source=how,
                scale=scale, registered=len(rows), images=len(views), unregistered=missing[:50],
                points3d=res.num_points3d)

@@ -1,4 +1,5 @@
-"""Structure from motion with pycolmap (SIFT, exhaustive matching, incremental mapping) for known intrinsics.
+"""Structure from motion with pycolmap (SIFT, exhaustive matching, global or incremental mapping) for known
+intrinsics.
 
 Images are [H, W, 3] uint8 RGB; an optional ignore-mask per image ([H, W] bool, True = do not use, e.g. the moving
 object in video frames). Cameras come back as OpenCV w2c 4×4 (pixel centres at integer coordinates; COLMAP puts
@@ -30,12 +31,20 @@ class SfMResult:
 
 
 def run_sfm(images: dict, intrinsics, ignore_masks: dict | None = None, workdir=None, upsample: int = 1,
-            num_threads: int = 2, max_features: int = 4096, seed: int = 0) -> SfMResult:
+            num_threads: int = 2, max_features: int = 4096, seed: int = 0, min_inliers: int = 20,
+            mapper: str = "global") -> SfMResult:
     """Reconstruct ``images`` ({name: RGB}) taken by pinholes with ``intrinsics`` ({name: (fx, fy, cx, cy)} in
     pixels of the given images, or one shared tuple). ``upsample`` enlarges images (and intrinsics) before
-    extraction, which helps SIFT on tiny images. Returns the largest reconstruction."""
+    extraction, which helps SIFT on tiny images (keypoints are mapped back to the given pixels). ``min_inliers``:
+    the fewest 2D–3D inliers that register an image (twice that many 2D–2D inliers start a model). Returns the
+    largest reconstruction. ``mapper``: "global" (GLOMAP: rotation averaging, then global
+    positioning and bundle adjustment; falls back to incremental when it reconstructs nothing) or "incremental"
+    (COLMAP); intrinsics are held fixed in both. On small images the incremental mapper can register a few views
+    consistently wrong (a bent branch of the model) that global averaging does not."""
     import pycolmap
 
+    if mapper not in ("global", "incremental"):
+        raise DropsError(f"unknown SfM mapper '{mapper}' (known: global, incremental)")
     tmp = tempfile.TemporaryDirectory() if workdir is None else None
     root = Path(workdir or tmp.name)
     img_dir, mask_dir = root / "images", root / "masks"
@@ -83,16 +92,16 @@ def run_sfm(images: dict, intrinsics, ignore_masks: dict | None = None, workdir=
     mo.num_threads = num_threads
     mo.use_gpu = False
     pycolmap.match_exhaustive(db, matching_options=mo, device=pycolmap.Device.cpu)
-    po = pycolmap.IncrementalPipelineOptions()
-    po.num_threads = num_threads
-    po.ba_refine_focal_length = False
-    po.ba_refine_principal_point = False
-    po.ba_refine_extra_params = False
-    po.random_seed = seed
-    po.min_model_size = 3
     out = root / "sparse"
     out.mkdir(exist_ok=True)
-    recs = pycolmap.incremental_mapping(db, img_dir, out, options=po)
+    recs = {}
+    if mapper == "global":
+        recs = pycolmap.global_mapping(db, img_dir, out, options=_global_options(num_threads, seed))
+        if not recs:
+            log.warning("sfm: global mapping reconstructed nothing; trying incremental mapping")
+    if not recs:
+        recs = pycolmap.incremental_mapping(db, img_dir, out, options=_incremental_options(num_threads, seed,
+                                                                                            min_inliers))
     if tmp is not None:
         tmp.cleanup()
     if not recs:
@@ -114,6 +123,49 @@ def run_sfm(images: dict, intrinsics, ignore_masks: dict | None = None, workdir=
                 xyz.append(rec.points3D[p2.point3D_id].xyz)
         res.points[n] = (np.asarray(uv).reshape(-1, 2), np.asarray(xyz).reshape(-1, 3))
     return res
+
+
+def _incremental_options(num_threads: int, seed: int, min_inliers: int):
+    import pycolmap
+
+    po = pycolmap.IncrementalPipelineOptions()
+    po.num_threads = num_threads
+    # known intrinsics: fixed in bundle adjustment and in every image registration (PnP)
+    po.ba_refine_focal_length = False
+    po.ba_refine_principal_point = False
+    po.ba_refine_extra_params = False
+    po.mapper.abs_pose_refine_focal_length = False
+    po.mapper.abs_pose_refine_extra_params = False
+    po.mapper.num_threads = num_threads
+    # small images give tens, not hundreds, of inlier matches per pair: COLMAP's defaults (100 to start a model,
+    # 30 to register an image) are tuned for megapixel photos
+    po.mapper.init_min_num_inliers = min_inliers * 2
+    po.mapper.abs_pose_min_num_inliers = min_inliers
+    po.random_seed = seed
+    po.mapper.random_seed = seed
+    po.min_model_size = 3
+    return po
+
+
+def _global_options(num_threads: int, seed: int):
+    import pycolmap
+
+    go = pycolmap.GlobalPipelineOptions()
+    go.num_threads = num_threads
+    go.random_seed = seed
+    m = go.mapper
+    m.num_threads = num_threads
+    m.random_seed = seed
+    m.rotation_averaging.random_seed = seed
+    m.global_positioning.random_seed = seed
+    m.global_positioning.use_gpu = False
+    m.bundle_adjustment.refine_focal_length = False  # known intrinsics
+    m.bundle_adjustment.refine_principal_point = False
+    m.bundle_adjustment.refine_extra_params = False
+    m.bundle_adjustment.ceres.use_gpu = False
+    m.bundle_adjustment.ceres.solver_options.num_threads = num_threads
+    m.retriangulation.random_seed = seed
+    return go
 
 
 def scale_from_depth(res: SfMResult, depths: dict) -> float | None:

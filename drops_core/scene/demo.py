@@ -129,21 +129,32 @@ def demo_part_meshes() -> list[trimesh.Trimesh]:
 
 
 def _dead_leaves(rng: np.random.Generator, size: int) -> np.ndarray:
-    """Feature-rich but muted texture [size, size, 3] uint8: overlapping random discs and rectangles in soft,
-    low-saturation tones, so the creature stays the most saturated thing in the image."""
-    base = rng.uniform(110, 170, 3)
+    """Feature-rich but muted texture [size, size, 3] uint8: a dead-leaves image of overlapping random discs and
+    rectangles in low-saturation tones, so the creature stays the most saturated thing in the image.
+
+    Shape radii follow a power law from ~3 texels to an eighth of the texture and are drawn largest first, so fine,
+    high-contrast detail (what structure from motion needs on small images) covers every part of the texture and
+    the coarse shapes still give structure at a distance. Greys span nearly the full range; the tint is
+    kept small so colour still separates the creature from the background (GrabCut from a box)."""
+    base = rng.uniform(90, 170, 3)
     img = np.empty((size, size, 3), np.uint8)
     img[:] = base.astype(np.uint8)
-    for _ in range(size * 2):
-        grey = rng.uniform(60, 220)
-        col = np.clip(grey + rng.normal(0.0, 18.0, 3), 0, 255)
-        col = tuple(int(c) for c in col)
+    n = size * 6  # about two layers of shapes: fine detail everywhere, some coarse shapes show through
+    r_min, r_max = max(2.0, size * 0.006), size * 0.12
+    # density ∝ r^-3 (scale-invariant dead leaves), sampled by inverting the CDF on [r_min, r_max]
+    u = rng.random(n)
+    radii = 1.0 / np.sqrt(1.0 / r_min**2 - u * (1.0 / r_min**2 - 1.0 / r_max**2))
+    for r in np.sort(radii)[::-1]:
+        grey = rng.uniform(15, 240)
+        col = tuple(int(c) for c in np.clip(grey + rng.normal(0.0, 8.0, 3), 0, 255))  # near-grey: GrabCut-able
         x, y = (int(v) for v in rng.integers(0, size, 2))
-        r = int(size * 0.006 + size * 0.07 * rng.random() ** 3)
+        r = int(round(r))
         if rng.random() < 0.5:
-            cv2.circle(img, (x, y), r, col, -1)
+            cv2.circle(img, (x, y), r, col, -1, lineType=cv2.LINE_AA)
         else:
-            cv2.rectangle(img, (x - r, y - r // 2), (x + r, y + r // 2), col, -1)
+            a = rng.uniform(0.5, 2.0)
+            box = ((float(x), float(y)), (2.0 * r * a, 2.0 * r / a), float(rng.uniform(0, 180)))
+            cv2.fillConvexPoly(img, np.round(cv2.boxPoints(box)).astype(np.int32), col, lineType=cv2.LINE_AA)
     return img
 
 
