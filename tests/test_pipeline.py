@@ -225,3 +225,22 @@ def test_cli_status_json_and_run(toy, monkeypatch):
     assert "stale" in res.output and "param m: 3 -> 2" in res.output
     res = runner.invoke(cli, ["status", "no_such_scene", "--pipeline", pipe])
     assert res.exit_code == 2 and "no scene 'no_such_scene'" in res.output
+
+
+def test_a_stage_thread_setting_does_not_leak_into_the_next_stage(toy):
+    """canonical_refine sets torch to 1 thread for itself; dmp_fit, run next in the same process, must not inherit it."""
+    import torch
+
+    (toy.pkg / "a.py").write_text(textwrap.dedent(STAGE_A).replace(
+        "def run(ctx):\n", "def run(ctx):\n    import torch\n    torch.set_num_threads(1)\n"))
+    (toy.pkg / "b.py").write_text(textwrap.dedent(STAGE_B).replace(
+        "def run(ctx):\n", "def run(ctx):\n    import torch\n    ctx.record(threads=torch.get_num_threads())\n"))
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        r = toy()
+        r.run()
+        info = r.store.read_manifest(r.artifact("b"))["info"]
+        assert info["threads"] == 2 and torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)

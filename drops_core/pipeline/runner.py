@@ -7,6 +7,7 @@ params, the keys of the stages it needs and the digest of the scene's files.
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import logging
 import os
@@ -219,7 +220,8 @@ class Runner:
         log.info("[%s] start (key %s)", name, key)
         t0 = time.time()
         try:
-            module.run(ctx)
+            with _torch_threads_restored():
+                module.run(ctx)
             missing = [o for o in spec.outs if not (tmp / o).exists()]
             if missing:
                 raise DropsError(f"stage '{name}' did not write its declared outs: {', '.join(missing)}")
@@ -263,3 +265,16 @@ def _diff(old, new, prefix=""):
         elif a != b:
             out.append((f"{prefix}{k}", f"{a!r} -> {b!r}"))
     return out
+
+
+@contextlib.contextmanager
+def _torch_threads_restored():
+    """Stages may set torch's intra-op thread count for themselves (``torch_threads`` params); the next stage run in
+    the same process starts again from the count the process had (e.g. ``dmp_fit`` after ``canonical_refine``'s 1)."""
+    import torch
+
+    n = torch.get_num_threads()
+    try:
+        yield
+    finally:
+        torch.set_num_threads(n)
