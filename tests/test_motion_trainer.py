@@ -139,7 +139,8 @@ def test_track_loss_skips_queries_the_model_does_not_cover():
     grids, frames = toy_problem()
     tr = make_trainer(grids, len(frames))
     rng = tr.generator.get_state()  # the same de-duplication set for both evaluations
-    base = tr.losses(frames[2], soft_splat_render_fn)["track"]
+    with torch.no_grad():
+        base = tr.losses(frames[2], soft_splat_render_fn)["track"]
     tr.generator.set_state(rng)
     f = frames[2]
     extra = FrameData(**{**vars(f), "query_xy": torch.cat([f.query_xy, torch.tensor([[15.0, 0.0]])]),
@@ -150,4 +151,5 @@ def test_track_loss_skips_queries_the_model_does_not_cover():
         ref = soft_splat_render_fn(grids.flat_positions(), None, None, torch.full((grids.num_gaussians,), 0.98),
                                    grids.flat_colors(), f.K, f.w2c, 16, 16)
     assert float(ref.alpha[0, 0, 15, 0]) < 0.5 < float(ref.alpha[0, 5, 4, 0])
-    assert abs(float(tr.losses(extra, soft_splat_render_fn)["track"]) - float(base)) < 1e-6
+    with torch.no_grad():
+        assert abs(float(tr.losses(extra, soft_splat_render_fn)["track"]) - float(base)) < 1e-6
