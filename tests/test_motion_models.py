@@ -90,6 +90,21 @@ def test_partial_conv_ignores_masked_values():
     torch.testing.assert_close(conv(x, m)[0], conv(x2, m)[0])
 
 
+def test_partial_conv_count_equals_per_channel_mask():
+    """The U-Net's fast path (valid-channel count for an already-masked concatenation) equals the per-channel mask."""
+    g = torch.Generator().manual_seed(3)
+    ma = (torch.rand(2, 1, 9, 11, generator=g) > 0.4).float()
+    mb = (torch.rand(2, 1, 9, 11, generator=g) > 0.6).float()
+    x = torch.cat([torch.randn(2, 3, 9, 11, generator=g) * ma, torch.randn(2, 2, 9, 11, generator=g) * mb], 1)
+    per_channel = torch.cat([ma.expand(-1, 3, -1, -1), mb.expand(-1, 2, -1, -1)], 1)
+    conv = PartialConv2d(5, 4, 3, stride=2, padding=1)
+    out_m, new_m = conv(x, per_channel)
+    out_c, new_c = conv(x, count=3 * ma + 2 * mb)
+    assert torch.allclose(out_m, out_c, atol=1e-6) and torch.equal(new_m, new_c)
+    with pytest.raises(ValueError, match="exactly one"):
+        conv(x)
+
+
 def test_masked_batchnorm_stats_over_valid_pixels():
     torch.manual_seed(2)
     bn = MaskedBatchNorm2d(3)

@@ -18,7 +18,7 @@ from torch import Tensor, nn
 
 
 class PartialConv2d(nn.Conv2d):
-    """nn.Conv2d with the partial-convolution rule; ``forward(x, mask) -> (out, new_mask)``."""
+    """nn.Conv2d with the partial-convolution rule; ``forward(x, mask | count=) -> (out, new_mask)``."""
 
     def forward(self, x: Tensor, mask: Tensor | None = None,  # type: ignore[override]
                 count: Tensor | None = None) -> tuple[Tensor, Tensor]:
@@ -28,6 +28,8 @@ class PartialConv2d(nn.Conv2d):
         materialising it: the U-Net's concatenations use this)."""
         if self.groups != 1:
             raise NotImplementedError("PartialConv2d supports groups=1 only")
+        if (mask is None) == (count is None):
+            raise ValueError("PartialConv2d.forward needs exactly one of mask and count")
         kh, kw = self.kernel_size
         if count is not None:
             win = float(x.shape[1] * kh * kw)
