@@ -67,6 +67,25 @@ def test_depth_test_marks_occlusion_and_refinds():
     assert np.percentile(err[far], 90) < 1.5  # nothing dragged along with the occluder
 
 
+def test_own_flow_must_land_at_the_expected_depth():
+    """With every visible point forced onto its own flow vector (no local-sample fits), flow dragged along by the
+    fast occluder (1 m nearer) would carry the points next to it away; the depth-agreement check (``agree_fp``)
+    refuses a flow vector that lands that far off the point's expected depth."""
+    frames, masks, depths, affs, spans = _scene()
+    q = sample_queries(masks[0], 128, erode=3)
+    gt = _gt(q, affs)
+    far = np.zeros((len(frames), len(q)), bool)
+    for t, (a, b) in enumerate(spans):
+        far[t] = (gt[t, :, 0] < a - 4) | (gt[t, :, 0] > b + 4)
+    errs = {}
+    for agree_fp in (TR.TrackerOptions().agree_fp, np.inf):
+        res = track_points_depth(frames, q, depths, K, masks=masks,
+                                 options=TR.TrackerOptions(min_samples=10**6, agree_fp=agree_fp))
+        errs[agree_fp] = np.linalg.norm(res.xy - gt, axis=2)[far]
+    assert errs[np.inf].max() > 8  # without the check some points ride off on the occluder
+    assert errs[TR.TrackerOptions().agree_fp].max() < 6
+
+
 def _spinning_sphere(T=30, size=64, f=80.0, radius=0.5, dist=2.0, amplitude=80.0, ss=3, seed=0):
     """A sphere with a smooth random colour texture, turning about the camera's vertical axis by
     amplitude · sin(π t / (T − 1)) degrees (out to ±80° and back), ray-cast with 3×3 supersampled colour and

@@ -72,8 +72,9 @@ class TrackerOptions:
     points tracked both now and when they were last visible. ``depth_tol``: the visibility test's tolerance;
     ``position_sigma``: the assumed position uncertainty that test averages over; ``snap_px``: visible points at
     least this far from edges take the depth map's depth (removes depth drift); ``own_flow``: a visible point
-    without enough samples may follow its own flow vector (consistent forward–backward and photometrically, and
-    within ``agree_px`` of its neighbours' motion)."""
+    without enough samples may follow its own flow vector (consistent forward–backward and photometrically, within
+    ``agree_px`` of its neighbours' motion, and landing on depth within ``agree_fp`` footprints of the depth that
+    motion predicts)."""
 
     method: str = "dis"
     fb_abs: float = 1.0
@@ -95,6 +96,7 @@ class TrackerOptions:
     snap_px: float = 2.0
     own_flow: bool = True
     agree_px: float = 2.0
+    agree_fp: float = 6.0
 
 
 _PATCH = np.stack(np.meshgrid(np.arange(-2, 3), np.arange(-2, 3)), -1).reshape(-1, 2).astype(np.float32)  # [25, 2]
@@ -362,7 +364,9 @@ def track_points_depth(frames, queries, depths, intrinsics, masks=None, options:
       the surface inside instead;
     * a point with ≥ ``min_samples`` samples on its surface within ``window`` px moves by their rigid fit (Kabsch);
       this includes points hidden just behind their own surface, which thus move with it;
-    * a visible point without enough samples follows its own flow vector when that is consistent;
+    * a visible point without enough samples follows its own flow vector when that is consistent (forward–backward,
+      photometrically, with its neighbours' motion in the image and in depth: a flow vector that lands on a surface
+      much nearer or farther than the point is expected at was dragged by an occluder or slid off an outline);
     * every other (occluded) point takes the rigid motion, from the frame a where it was last visible to t+1,
       of its ``long_neighbours`` nearest points (3D distance at frame 0, so neighbourhoods follow the surface)
       that were visible at a and are tracked at t+1;
@@ -446,7 +450,11 @@ def track_points_depth(frames, queries, depths, intrinsics, masks=None, options:
             g[g] &= _photo_ok(grays[t], cur[own[g]], grays[t + 1], moved[g], o.photo_tol)
             own_X = _lift(moved, zm + np.where(zs > 0, X[own, 2] - zs, 0.0), Kt1)
             nbr_X, has = _neighbour_motion(own, placed & was, Xn, hist, vis, last, order, o.long_neighbours)
-            agree = g & (~has | (np.linalg.norm(_proj(own_X, Kt1) - _proj(nbr_X, Kt1), axis=1) <= o.agree_px))
+            # ... and lands on a surface at the depth it is expected at (its neighbours' motion, else its own
+            # last depth): a flow vector dragged onto an occluder would otherwise glue the point to the occluder
+            ref_z = np.where(has, nbr_X[:, 2], X[own, 2])
+            agree = (g & (~has | (np.linalg.norm(_proj(own_X, Kt1) - _proj(nbr_X, Kt1), axis=1) <= o.agree_px))
+                     & (np.abs(own_X[:, 2] - ref_z) <= o.agree_fp * np.maximum(ref_z, 1e-6) / Kt1[0]))
             Xn[own[agree]] = own_X[agree]
             placed[own[agree]] = True
         # the rest (occluded, or unmeasured): rigid motion of their neighbours since they were last visible
