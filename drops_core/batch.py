@@ -23,7 +23,8 @@ from pathlib import Path
 import pyarrow as pa
 import yaml
 
-from drops_core.bench import EXTRA_METRICS, METRICS, RESULT_SCHEMA, Suite, _num, load_suite, results_markdown
+from drops_core.bench import (EXTRA_METRICS, METRICS, RESULT_SCHEMA, Suite, _num, load_suite, results_markdown,
+                               write_results)
 from drops_core.errors import InputError
 
 log = logging.getLogger("drops")
@@ -226,18 +227,12 @@ def batch_markdown(rows: list[dict], suite_name: str) -> str:
 
 
 def write_batch_results(rows: list[dict], out_dir, suite_name: str) -> tuple[Path, Path]:
-    """results.parquet (bench columns + state, job_id, seconds, log) and results.md in ``out_dir``."""
-    from drops_core.io import write_table
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    cols = {f.name: [r.get(f.name) for r in rows] for f in BATCH_SCHEMA}
-    pq = write_table(out / "results.parquet", cols, BATCH_SCHEMA)
-    md = out / "results.md"
-    md.write_text(batch_markdown(rows, suite_name))
+    """results.parquet (bench columns + state, job_id, seconds, log), results.md and, when a job failed,
+    failures.log (its traceback) in ``out_dir``."""
+    pq, md = write_results(rows, out_dir, suite_name, schema=BATCH_SCHEMA, markdown=batch_markdown)
     tb = [f"== {r['scene']} / {r['variant']}\n{r['traceback']}" for r in rows if r.get("traceback")]
     if tb:
-        (out / "failures.log").write_text("\n".join(tb))
+        (Path(out_dir) / "failures.log").write_text("\n".join(tb))
     return pq, md
 
 

@@ -190,15 +190,18 @@ def results_markdown(rows: list[dict], suite_name: str) -> str:
     return "\n".join(lines)
 
 
-def write_results(rows: list[dict], out_dir, suite_name: str) -> tuple[Path, Path]:
+def write_results(rows: list[dict], out_dir, suite_name: str, schema: pa.Schema = RESULT_SCHEMA,
+                  markdown=results_markdown) -> tuple[Path, Path]:
+    """``results.parquet`` (the ``schema`` columns of ``rows``; missing values null) and ``results.md``
+    (``markdown(rows, suite_name)``) in ``out_dir``."""
     from drops_core.io import write_table
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    cols = {f.name: [r.get(f.name) for r in rows] for f in RESULT_SCHEMA}
-    pq = write_table(out / "results.parquet", cols, RESULT_SCHEMA)
+    cols = {f.name: [r.get(f.name) for r in rows] for f in schema}
+    pq = write_table(out / "results.parquet", cols, schema)
     md = out / "results.md"
-    md.write_text(results_markdown(rows, suite_name))
+    md.write_text(markdown(rows, suite_name))
     return pq, md
 
 

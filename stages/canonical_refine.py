@@ -35,7 +35,7 @@ import torch
 from drops_core.cameras import backproject_depth
 from drops_core.canonical.colors import solve_colors
 from drops_core.canonical.dedup import dedup_masks, view_tau
-from drops_core.canonical.grids import grids_from_depth, read_views, save_canonical, to_gaussian_set
+from drops_core.canonical.grids import grids_from_depth, load_virtual_views, save_canonical, to_gaussian_set
 from drops_core.canonical.metrics import dedup_overlap, geometry_stats, masked_psnr
 from drops_core.canonical.preview import contact_sheet
 from drops_core.canonical.refine import GridModel, RefineConfig, refine, render_model
@@ -43,7 +43,6 @@ from drops_core.canonical.render import render
 from drops_core.gaussians import GaussianSet
 from drops_core.io import write_png
 from drops_core.upstream import read_cameras
-from drops_core.io.exr import read_exr_channels
 
 
 def read_holdout(folder, num_prescan: int) -> list[int]:
@@ -56,21 +55,6 @@ def read_holdout(folder, num_prescan: int) -> list[int]:
     if isinstance(h, dict):
         h = next(v for k, v in h.items() if isinstance(v, list) and k in ("holdout", "indices", "views", "heldout"))
     return sorted(int(i) for i in h)
-
-
-def load_virtual_views(folder):
-    cams, baseline = read_views(folder / "views.parquet")
-    col, mask, depth, feats = [], [], [], []
-    for j in range(len(cams)):
-        a, names = read_exr_channels(folder / f"view_{j:02d}.exr")
-        ch = {n: a[..., i] for i, n in enumerate(names)}
-        col.append(np.stack([ch["R"], ch["G"], ch["B"]], -1))
-        mask.append(ch["A"] > 0.5)
-        depth.append(ch["Z"])
-        fp = folder / f"features_{j:02d}.exr"
-        if fp.is_file():
-            feats.append(read_exr_channels(fp)[0])
-    return cams, baseline, np.stack(col), np.stack(mask), np.stack(depth), (np.stack(feats) if feats else None)
 
 
 def run(ctx):

@@ -35,6 +35,18 @@ def make_tiny_scene(root, size=16, frames=3, prescan=2, name="tiny"):
     return root
 
 
+@pytest.fixture(scope="module")
+def one_torch_thread():
+    """One torch thread for a test module of tiny tensors (intra-op threading only adds overhead there and
+    oversubscribes shared CPUs); the previous count is restored afterwards."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 @pytest.fixture
 def tiny_scene(tmp_path):
     return make_tiny_scene(tmp_path / "tiny")

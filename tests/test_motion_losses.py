@@ -11,13 +11,7 @@ from drops_core.motion import (build_coarse_neighbours, build_dense_neighbours,
                                rigidity_loss, sample_depth, ssim, track_loss)
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Tiny tensors: intra-op threading only adds overhead (and oversubscribes shared CPUs)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tiny tensors (tests/conftest.py)
 
 
 # -- SSIM / photometric --------------------------------------------------------------------
@@ -198,17 +192,22 @@ def nearest_splat_render_fn(means, quats, scales, opacities, features, K, w2c, w
     return FakeRasterOutput(feats[None], alpha[None])
 
 
+def _pixel_plane(W, H, z=4.0):
+    """Gaussians (means [H·W, 3], identity quats [H·W, 4]) on the pixel centres of the camera K (f = 20,
+    centre 7.5) at identity pose, on the plane at depth ``z``."""
+    ys, xs = torch.meshgrid(torch.arange(H).float(), torch.arange(W).float(), indexing="ij")
+    means = torch.stack([(xs - 7.5) / 20 * z, (ys - 7.5) / 20 * z, torch.full_like(xs, z)], -1).reshape(-1, 3)
+    quats = torch.zeros(len(means), 4)
+    quats[:, 0] = 1
+    return means, quats, z
+
+
 def test_render_track_features_and_predicted_tracks():
     W = H = 16
     K = torch.tensor([[20.0, 0, 7.5], [0, 20.0, 7.5], [0, 0, 1]])
     w2c_ref = torch.eye(4)
-    # Gaussians on pixel centres of the reference camera, on the plane z = 4
-    ys, xs = torch.meshgrid(torch.arange(H).float(), torch.arange(W).float(), indexing="ij")
-    z = 4.0
-    means_ref = torch.stack([(xs - 7.5) / 20 * z, (ys - 7.5) / 20 * z, torch.full_like(xs, z)], -1).reshape(-1, 3)
+    means_ref, quats, z = _pixel_plane(W, H)
     N = means_ref.shape[0]
-    quats = torch.zeros(N, 4)
-    quats[:, 0] = 1
     motion = torch.tensor([0.2, -0.4, 1.0])                 # world translation at t
     means_t = means_ref + motion
     w2c_t = torch.eye(4)
@@ -231,12 +230,8 @@ def test_track_rendering_with_real_rasterizer_gradients():
     rasterize = pytest.importorskip("drops_core.render.rasterize").rasterize
     W = H = 16
     K = torch.tensor([[20.0, 0, 7.5], [0, 20.0, 7.5], [0, 0, 1]])
-    ys, xs = torch.meshgrid(torch.arange(H).float(), torch.arange(W).float(), indexing="ij")
-    z = 4.0
-    means_ref = torch.stack([(xs - 7.5) / 20 * z, (ys - 7.5) / 20 * z, torch.full_like(xs, z)], -1).reshape(-1, 3)
+    means_ref, quats, z = _pixel_plane(W, H)
     N = means_ref.shape[0]
-    quats = torch.zeros(N, 4)
-    quats[:, 0] = 1
     shift = torch.zeros(3, requires_grad=True)
 
     def render_fn(*a, **k):

@@ -12,13 +12,7 @@ from drops_core.motion.deform import deform
 from drops_core.motion.factory import MOTION_KINDS
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Tiny tensors: intra-op threading only adds overhead (and oversubscribes shared CPUs)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tiny tensors (tests/conftest.py)
 
 
 ID = torch.tensor([1.0, 0.0, 0.0, 0.0])

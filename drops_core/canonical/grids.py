@@ -100,6 +100,29 @@ def read_views(path) -> tuple[list[Camera], float]:
 
 
 # -- canonical artifact -------------------------------------------------------------------------------------------
+def read_view_channels(folder, prefix: str, num_views: int) -> tuple[list[dict[str, np.ndarray]], np.ndarray | None]:
+    """Per view j the channels of ``{prefix}_{j:02d}.exr`` by name ([H, W] each), and the ``features_{j:02d}.exr``
+    stack [V, H, W, F] (None unless every view has one)."""
+    folder = Path(folder)
+    chans, feats = [], []
+    for j in range(num_views):
+        a, names = read_exr_channels(folder / f"{prefix}_{j:02d}.exr")
+        chans.append({n: a[..., i] for i, n in enumerate(names)})
+        fp = folder / f"features_{j:02d}.exr"
+        if fp.is_file():
+            feats.append(read_exr_channels(fp)[0])
+    return chans, (np.stack(feats) if feats and len(feats) == num_views else None)
+
+
+def load_virtual_views(folder):
+    """The ``virtual_stereo`` artifact → (left cameras, baseline m, colours [V, H, W, 3], masks [V, H, W] bool,
+    depths [V, H, W] camera z metres (0 = none), features [V, H, W, F] or None)."""
+    cams, baseline = read_views(Path(folder) / "views.parquet")
+    chans, feats = read_view_channels(folder, "view", len(cams))
+    return (cams, baseline, np.stack([np.stack([ch["R"], ch["G"], ch["B"]], -1) for ch in chans]),
+            np.stack([ch["A"] > 0.5 for ch in chans]), np.stack([ch["Z"] for ch in chans]), feats)
+
+
 def save_canonical(folder, grids: CanonicalGrids, cams: list[Camera], baseline: float = 0.0) -> Path:
     """Write views.parquet, grid_XX.exr, features_XX.exr (if any) and dedup_XX.exr (if any) into ``folder``."""
     folder = Path(folder)
@@ -129,24 +152,17 @@ def load_canonical(folder) -> tuple[CanonicalGrids, list[Camera]]:
         raise InputError(f"{folder} is not a canonical artifact (no views.parquet); run `drops run <scene> "
                          f"--until canonical_refine`")
     cams, _ = read_views(folder / "views.parquet")
-    pos, col, mask, scale, feats = [], [], [], [], []
-    for j in range(len(cams)):
-        a, names = read_exr_channels(folder / f"grid_{j:02d}.exr")
-        ch = {n: a[..., i] for i, n in enumerate(names)}
-        pos.append(np.stack([ch["X"], ch["Y"], ch["Z"]], -1))
-        col.append(np.stack([ch["R"], ch["G"], ch["B"]], -1))
-        mask.append(ch["mask"] > 0.5)
-        scale.append(ch["scale"])
-        fp = folder / f"features_{j:02d}.exr"
-        if fp.is_file():
-            feats.append(read_exr_channels(fp)[0])
+    chans, feats = read_view_channels(folder, "grid", len(cams))
+    pos = [np.stack([ch["X"], ch["Y"], ch["Z"]], -1) for ch in chans]
+    col = [np.stack([ch["R"], ch["G"], ch["B"]], -1) for ch in chans]
+    mask = [ch["mask"] > 0.5 for ch in chans]
+    scale = [ch["scale"] for ch in chans]
     dedup = []
     s = 0
     while (folder / f"dedup_{s:02d}.exr").is_file():
         a, names = read_exr_channels(folder / f"dedup_{s:02d}.exr")
         dedup.append(np.moveaxis(a, -1, 0)[[names.index(f"v{j:02d}") for j in range(len(cams))]] > 0.5)
         s += 1
-    grids = CanonicalGrids.from_tensors(np.stack(pos), np.stack(mask), np.stack(col), np.stack(scale),
-                                        np.stack(feats) if len(feats) == len(cams) and feats else None,
+    grids = CanonicalGrids.from_tensors(np.stack(pos), np.stack(mask), np.stack(col), np.stack(scale), feats,
                                         np.stack(dedup) if dedup else None)
     return grids, cams

@@ -10,16 +10,22 @@ import numpy as np
 from drops_core.errors import InputError
 
 
-def read_image(path) -> np.ndarray:
-    """Read an 8-bit RGB image as ``[H, W, 3]`` uint8 (grey images are expanded, alpha dropped)."""
+def _read_8bit(path, kind: str, expected: str) -> np.ndarray:
+    """Decode an 8-bit image file as stored (cv2 channel order); errors name the file and what was expected."""
     path = Path(path)
     if not path.is_file():
-        raise InputError(f"image not found: {path}")
+        raise InputError(f"{kind} not found: {path}")
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
-        raise InputError(f"cannot decode image {path} (expected an 8-bit RGB PNG or JPEG)")
+        raise InputError(f"cannot decode {kind} {path} (expected {expected})")
     if img.dtype != np.uint8:
-        raise InputError(f"image {path} is {img.dtype}, expected 8-bit")
+        raise InputError(f"{kind} {path} is {img.dtype}, expected 8-bit")
+    return img
+
+
+def read_image(path) -> np.ndarray:
+    """Read an 8-bit RGB image as ``[H, W, 3]`` uint8 (grey images are expanded, alpha dropped)."""
+    img = _read_8bit(path, "image", "an 8-bit RGB PNG or JPEG")
     if img.ndim == 2:
         img = np.repeat(img[:, :, None], 3, axis=2)
     elif img.shape[2] == 4:
@@ -29,14 +35,7 @@ def read_image(path) -> np.ndarray:
 
 def read_mask(path) -> np.ndarray:
     """Read an 8-bit mask PNG as ``[H, W]`` bool (value > 127 = object)."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"mask not found: {path}")
-    m = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if m is None:
-        raise InputError(f"cannot decode mask {path} (expected an 8-bit PNG, >127 = object)")
-    if m.dtype != np.uint8:
-        raise InputError(f"mask {path} is {m.dtype}, expected 8-bit")
+    m = _read_8bit(path, "mask", "an 8-bit PNG, >127 = object")
     if m.ndim == 3:
         m = m[:, :, 0]
     return m > 127

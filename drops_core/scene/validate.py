@@ -127,16 +127,23 @@ _EXPECTED = {**{c: ("int", "an integer (int32)") for c in _INT_COLUMNS},
              "w2c": ("matrix", "a list of 16 float64")}
 
 
+def _read_or_report(path: Path, where: str, problems: list[str]):
+    """The Parquet table at ``path``, or None with the reason appended to ``problems``."""
+    try:
+        return read_table(path)
+    except InputError as e:
+        problems.append(f"{where}: cannot be read ({e})")
+        return None
+
+
 def _check_cameras(root: Path, num_frames: int | None, check_files: bool, problems: list[str]) -> None:
     where = "cameras.parquet"
     path = root / where
     if not path.is_file():
         problems.append(f"{where}: missing (expected one row per image, see docs/scene-format.md)")
         return
-    try:
-        table = read_table(path)
-    except InputError as e:
-        problems.append(f"{where}: cannot be read ({e})")
+    table = _read_or_report(path, where, problems)
+    if table is None:
         return
     names = set(table.column_names)
     for col in _REQUIRED_CAMERA_COLUMNS:
@@ -418,10 +425,8 @@ def _check_gt_tracks(root: Path, num_frames: int | None, problems: list[str]) ->
     path = root / where
     if not path.exists():
         return
-    try:
-        table = read_table(path)
-    except InputError as e:
-        problems.append(f"{where}: cannot be read ({e})")
+    table = _read_or_report(path, where, problems)
+    if table is None:
         return
     expected = {"track": "int", "frame": "int", "x": "float", "y": "float", "z": "float"}
     names = set(table.column_names)
