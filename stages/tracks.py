@@ -8,7 +8,9 @@ neighbours, and its visibility is that position's depth test — see
 re-finding by long-range flow; CPU), ``cotracker`` /
 ``alltracker`` (learned trackers from ``checkpoint``), ``oracle`` (GT tracks visible at frame 0 projected into the
 video cameras — ablations only, recorded ``oracle=True``). Queries: ``num_queries`` pixels spread over frame 0's mask
-(from the masks artifact) by farthest-point sampling.
+(from the masks artifact) by farthest-point sampling. ``depth_tracker``: options of the depth-aware tracker
+(fields of :class:`~drops_core.preprocess.tracks.TrackerOptions`: ``window``, ``depth_tol``, ``position_sigma``,
+``agree_fp``, ``long_neighbours``).
 Artifact: tracks.parquet (query, frame, x, y, visible, confidence) and queries.parquet (query, x, y) — pixels,
 OpenCV pixel centres.
 """
@@ -79,8 +81,13 @@ def run(ctx):
         if p == "opencv":
             from drops_core.preprocess.tracks import track_points_depth
 
+            extra = dict(ctx.params.get("depth_tracker") or {})
+            fields = set(TrackerOptions.__dataclass_fields__)
+            if set(extra) - fields:
+                raise InputError(f"tracks.depth_tracker: unknown option(s) {sorted(set(extra) - fields)} "
+                                 f"(TrackerOptions fields: {', '.join(sorted(fields))})")
             o = TrackerOptions(method=ctx.params["flow_method"], fb_abs=ctx.params["fb_abs"],
-                               fb_rel=ctx.params["fb_rel"], refind=ctx.params["refind"])
+                               fb_rel=ctx.params["fb_rel"], refind=ctx.params["refind"], **extra)
             depth = read_depth(ctx.input("depth")) if ctx.params.get("use_depth", True) else {}
             ms = mlist if ctx.params["use_masks"] else None
             if depth and all(t in depth for t in range(T)):

@@ -81,3 +81,13 @@ def test_adapter_stage_without_checkpoint(tiny, tmp_path, monkeypatch):
     r = _runner(tiny, tmp_path, ["tracks.provider=cotracker", f"tracks.checkpoint={tmp_path}/cotracker.pth"])
     with pytest.raises(MissingCheckpointError, match="cotracker.pth"):
         r.run(until="tracks")
+
+
+def test_depth_tracker_options_reach_the_tracker(tiny, tmp_path, monkeypatch):
+    """``tracks.depth_tracker`` params are the depth-aware tracker's options: a zero depth tolerance fails every
+    depth test, so no point is visible after frame 0."""
+    monkeypatch.setenv("DROPS_OUTPUTS", str(tmp_path / "out"))
+    r = _runner(tiny, tmp_path, ["masks.provider=scene", "tracks.num_queries=32", "tracks.depth_tracker.depth_tol=0.0"])
+    r.run(until="tracks")
+    tr = read_tracks(r.artifact("tracks"), tiny.num_frames)
+    assert tr.visible[0].all() and not tr.visible[1:].any()

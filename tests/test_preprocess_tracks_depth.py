@@ -86,6 +86,31 @@ def test_own_flow_must_land_at_the_expected_depth():
     assert errs[TR.TrackerOptions().agree_fp].max() < 6
 
 
+def test_reacquired_points_are_trusted_as_much_as_they_still_look_alike():
+    """Points picked up again after the occluder has passed keep a high confidence when they look as they did
+    when last seen, and get a low one when the surface they come back on looks different (here: its texture
+    inverted wherever the occluder has passed)."""
+    frames, masks, depths, affs, spans = _scene()
+    q = sample_queries(masks[0], 128, erode=3)
+    gt = _gt(q, affs)
+    changed = [f.copy() for f in frames]
+    for t, (a, b) in enumerate(spans):
+        m = masks[t].copy()
+        m[:, a:] = False  # object pixels the occluder has already passed over
+        changed[t][m] = 255 - changed[t][m]
+    conf = {}
+    for name, fr in (("same", frames), ("changed", changed)):
+        res = track_points_depth(fr, q, depths, K, masks=masks)
+        covered = np.zeros_like(res.visible)
+        for t, (a, b) in enumerate(spans):
+            covered[t] = (gt[t, :, 0] >= a - 0.5) & (gt[t, :, 0] <= b - 0.5) & (gt[t, :, 1] >= 20) & (gt[t, :, 1] < 75)
+        back = covered[1:-2].any(0) & res.visible[-1]  # hidden at some point, visible at the end
+        assert back.sum() > 5
+        conf[name] = float(np.median(res.confidence[-1][back]))
+    assert conf["same"] > 0.6
+    assert conf["changed"] < 0.2
+
+
 def _spinning_sphere(T=30, size=64, f=80.0, radius=0.5, dist=2.0, amplitude=80.0, ss=3, seed=0):
     """A sphere with a smooth random colour texture, turning about the camera's vertical axis by
     amplitude · sin(π t / (T − 1)) degrees (out to ±80° and back), ray-cast with 3×3 supersampled colour and

@@ -74,7 +74,8 @@ class TrackerOptions:
     least this far from edges take the depth map's depth (removes depth drift); ``own_flow``: a visible point
     without enough samples may follow its own flow vector (consistent forward–backward and photometrically, within
     ``agree_px`` of its neighbours' motion, and landing on depth within ``agree_fp`` footprints of the depth that
-    motion predicts)."""
+    motion predicts); ``reacquire_trust``: scale the confidence of points picked up again after an occlusion by
+    how much they still look alike (see :func:`track_points_depth`)."""
 
     method: str = "dis"
     fb_abs: float = 1.0
@@ -97,6 +98,7 @@ class TrackerOptions:
     own_flow: bool = True
     agree_px: float = 2.0
     agree_fp: float = 6.0
+    reacquire_trust: bool = True
 
 
 _PATCH = np.stack(np.meshgrid(np.arange(-2, 3), np.arange(-2, 3)), -1).reshape(-1, 2).astype(np.float32)  # [25, 2]
@@ -113,6 +115,15 @@ def _photo_ok(g0, p0, g1, p1, tol):
     if len(p0) == 0:
         return np.zeros(0, bool)
     return np.abs(_patches(g0, p0) - _patches(g1, p1)).mean(axis=1) <= tol
+
+
+def _ncc(g0, p0, g1, p1):
+    """[N] normalised cross-correlation of the 5×5 patches around p0 in g0 and p1 in g1 (−1…1; 0 for flat)."""
+    a, b = _patches(g0, p0), _patches(g1, p1)
+    a = a - a.mean(1, keepdims=True)
+    b = b - b.mean(1, keepdims=True)
+    den = np.sqrt((a * a).sum(1) * (b * b).sum(1))
+    return np.where(den > 1e-6, (a * b).sum(1) / np.maximum(den, 1e-6), 0.0)
 
 
 def _inside(pts, w, h):
@@ -375,7 +386,11 @@ def track_points_depth(frames, queries, depths, intrinsics, masks=None, options:
       ≥ 0.5 over ``position_sigma`` px of position uncertainty); visible points away from edges then take the
       depth map's depth, so depth errors do not accumulate.
 
-    Confidence: the depth test's probability, halved for points placed by their neighbours' motion."""
+    Confidence: the depth test's probability, halved for points placed by their neighbours' motion, and — once a
+    point has been picked up again after an occlusion (``reacquire_trust``) — times the normalised
+    cross-correlation (clipped to [0, 1]) of its 5×5 patch then with the one where it was last seen: its position
+    drifted while hidden, and a point that comes back a few pixels off stays off, so downstream losses weighted by
+    confidence should not trust it as much."""
     o = options or TrackerOptions()
     flow = F.FlowEstimator(o.method, iterations=o.flow_iterations)
     T, Kq = len(frames), len(queries)
@@ -397,6 +412,7 @@ def track_points_depth(frames, queries, depths, intrinsics, masks=None, options:
     hist[0] = X
     order = np.argsort(np.linalg.norm(X[:, None] - X[None], axis=2), axis=1)[:, 1:]  # frame-0 3D neighbours
     last = np.zeros(Kq, np.int64)  # frame where each point was last visible
+    trust = np.ones(Kq)  # confidence factor set when a point is picked up again after an occlusion
     r = int(o.window)
     off = np.stack(np.meshgrid(np.arange(-r, r + 1), np.arange(-r, r + 1)), -1).reshape(-1, 2)  # [n, 2]
     offn = np.linalg.norm(off, axis=1)
@@ -474,6 +490,15 @@ def track_points_depth(frames, queries, depths, intrinsics, masks=None, options:
         u = np.where(np.isfinite(u), u, cur)
         prob = _visible_probability(d1, Xn, u, Kt1, o.depth_tol, o.position_sigma)
         ok = _inside(u, w, h) & (Xn[:, 2] > 0) & (prob >= 0.5) & _mask_ok(mdist, u, o.mask_margin)
+        # a point coming back from an occlusion drifted while hidden, and one that passes the depth test a few
+        # pixels off stays off for the rest of the video: its confidence from now on is how much its 5×5 patch
+        # still looks like the one where it was last seen (normalised cross-correlation, clipped to [0, 1])
+        back = np.nonzero(ok & ~was)[0]
+        if len(back) and o.reacquire_trust:
+            ncc = np.concatenate([_ncc(grays[a], xy[a, back[last[back] == a]], grays[t + 1], u[back[last[back] == a]])
+                                  for a in np.unique(last[back])])
+            order_b = np.concatenate([back[last[back] == a] for a in np.unique(last[back])])
+            trust[order_b] = np.clip(ncc, 0.0, 1.0)
         # visible points away from edges take the observed depth (along their viewing ray)
         snap = np.nonzero(ok & (F.sample(edges[t + 1], u) >= o.snap_px))[0]
         if len(snap):
@@ -483,5 +508,5 @@ def track_points_depth(frames, queries, depths, intrinsics, masks=None, options:
         hist[t + 1] = X
         last = np.where(ok, t + 1, last)
         xy[t + 1], vis[t + 1] = u, ok
-        conf[t + 1] = np.where(ok, prob * np.where(placed, 1.0, 0.5), 0.0)
+        conf[t + 1] = np.where(ok, prob * np.where(placed, 1.0, 0.5) * trust, 0.0)
     return TrackResult(xy, vis, conf.astype(np.float32))
