@@ -50,7 +50,8 @@ stages:
     needs: [masks, depth]
     params: {provider: opencv, num_queries: 1024, seed: 0, flow_method: dis, fb_abs: 1.0, fb_rel: 0.05,
              refind: true, use_masks: true, use_depth: true, checkpoint: null,
-             depth_tracker: {window: 5, depth_tol: 3.0, position_sigma: 0.7, agree_fp: 6.0, long_neighbours: 16}}
+             depth_tracker: {window: 5, depth_tol: 3.0, position_sigma: 0.7, agree_fp: 6.0, long_neighbours: 16,
+                            reacquire_trust: true}}
     outs: [tracks.parquet, queries.parquet]
     publish: []
   prescan_3dgs:

@@ -10,7 +10,7 @@ re-finding by long-range flow; CPU), ``cotracker`` /
 video cameras — ablations only, recorded ``oracle=True``). Queries: ``num_queries`` pixels spread over frame 0's mask
 (from the masks artifact) by farthest-point sampling. ``depth_tracker``: options of the depth-aware tracker
 (fields of :class:`~drops_core.preprocess.tracks.TrackerOptions`: ``window``, ``depth_tol``, ``position_sigma``,
-``agree_fp``, ``long_neighbours``).
+``agree_fp``, ``long_neighbours``, ``reacquire_trust``).
 Artifact: tracks.parquet (query, frame, x, y, visible, confidence) and queries.parquet (query, x, y) — pixels,
 OpenCV pixel centres.
 """

@@ -244,3 +244,42 @@ def test_a_stage_thread_setting_does_not_leak_into_the_next_stage(toy):
         assert info["threads"] == 2 and torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(before)
+
+
+def test_cpu_stages_run_with_deterministic_torch_and_restore_it(toy):
+    """On the CPU a stage runs with torch's deterministic algorithms (an indexed gather's backward then accumulates
+    in a fixed order, so re-running a stage on the same inputs gives the same artifact); the process's own setting
+    is back afterwards."""
+    import torch
+
+    (toy.pkg / "b.py").write_text(textwrap.dedent(STAGE_B).replace(
+        "def run(ctx):\n", "def run(ctx):\n    import torch\n"
+        "    ctx.record(deterministic=torch.are_deterministic_algorithms_enabled())\n"))
+    assert not torch.are_deterministic_algorithms_enabled()
+    r = toy()
+    r.run()
+    assert r.store.read_manifest(r.artifact("b"))["info"]["deterministic"] is True
+    assert not torch.are_deterministic_algorithms_enabled()
+
+
+def test_a_cpu_stage_re_run_on_the_same_inputs_gives_the_same_gradients(toy):
+    """A stage whose result depends on an indexed gather's backward (repeated indices, 2 threads), re-run through
+    the runner, records the same gradient every time (without deterministic algorithms it accumulates in thread
+    order and differs from run to run)."""
+    import torch
+
+    (toy.pkg / "b.py").write_text(textwrap.dedent(STAGE_B).replace(
+        "def run(ctx):\n", "def run(ctx):\n    import torch\n"
+        "    torch.set_num_threads(2)\n"
+        "    g = torch.Generator().manual_seed(0)\n"
+        "    idx = torch.randint(0, 5000, (200_000,), generator=g)\n"
+        "    w = torch.randn(200_000, 3, generator=g)\n"
+        "    x = torch.zeros(5000, 3, requires_grad=True)\n"
+        "    (x[idx] * w).sum().backward()\n"
+        "    ctx.record(grad=x.grad.double().mul(torch.arange(15000.0).view(5000, 3) + 1).sum().item())\n"))
+    grads = []
+    for _ in range(4):
+        r = toy()
+        r.run(force=["b"])
+        grads.append(r.store.read_manifest(r.artifact("b"))["info"]["grad"])
+    assert len(set(grads)) == 1

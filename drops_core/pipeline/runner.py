@@ -220,7 +220,7 @@ class Runner:
         log.info("[%s] start (key %s)", name, key)
         t0 = time.time()
         try:
-            with _torch_threads_restored():
+            with _torch_state_for_stage(deterministic=ctx.device == "cpu"):
                 module.run(ctx)
             missing = [o for o in spec.outs if not (tmp / o).exists()]
             if missing:
@@ -268,13 +268,25 @@ def _diff(old, new, prefix=""):
 
 
 @contextlib.contextmanager
-def _torch_threads_restored():
-    """Stages may set torch's intra-op thread count for themselves (``torch_threads`` params); the next stage run in
-    the same process starts again from the count the process had (e.g. ``dmp_fit`` after ``canonical_refine``'s 1)."""
+def _torch_state_for_stage(deterministic: bool):
+    """Torch's process-wide state around one stage.
+
+    * Threads: stages may set the intra-op thread count for themselves (``torch_threads`` params); the next stage
+      run in the same process starts again from the count the process had (e.g. ``dmp_fit`` after
+      ``canonical_refine``'s 1).
+    * Determinism (``deterministic``, the CPU): torch's deterministic algorithms are on, so a stage re-run on the
+      same inputs and thread count gives the same artifact. Without them the backward of an indexed gather
+      (``x[idx]`` with repeated indices, e.g. the isometry losses' neighbour lookups) accumulates in thread order,
+      and a 500-step motion fit drifted by ≈ 0.7 dB between two identical runs. On CUDA the flag stays as it is
+      (gsplat's atomics are not deterministic anyway, and the deterministic kernels are slower there)."""
     import torch
 
     n = torch.get_num_threads()
+    det, warn = torch.are_deterministic_algorithms_enabled(), torch.is_deterministic_algorithms_warn_only_enabled()
+    if deterministic:
+        torch.use_deterministic_algorithms(True, warn_only=True)
     try:
         yield
     finally:
         torch.set_num_threads(n)
+        torch.use_deterministic_algorithms(det, warn_only=warn)

@@ -495,10 +495,9 @@ def track_points_depth(frames, queries, depths, intrinsics, masks=None, options:
         # still looks like the one where it was last seen (normalised cross-correlation, clipped to [0, 1])
         back = np.nonzero(ok & ~was)[0]
         if len(back) and o.reacquire_trust:
-            ncc = np.concatenate([_ncc(grays[a], xy[a, back[last[back] == a]], grays[t + 1], u[back[last[back] == a]])
-                                  for a in np.unique(last[back])])
-            order_b = np.concatenate([back[last[back] == a] for a in np.unique(last[back])])
-            trust[order_b] = np.clip(ncc, 0.0, 1.0)
+            for a in np.unique(last[back]):  # a: the frame where these points were last seen
+                i = back[last[back] == a]
+                trust[i] = np.clip(_ncc(grays[a], xy[a, i], grays[t + 1], u[i]), 0.0, 1.0)
         # visible points away from edges take the observed depth (along their viewing ray)
         snap = np.nonzero(ok & (F.sample(edges[t + 1], u) >= o.snap_px))[0]
         if len(snap):
