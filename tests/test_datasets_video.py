@@ -102,11 +102,9 @@ def test_video_file_split_frame_and_errors(capture, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(raises=InputError, strict=False,
-                   reason="at 96 px (upsample 2, 32 walk-around views) COLMAP registered video frames 0-4 of 8 "
-                          "only; the adapter then fails naming frames 5-7 (measured, 54 s)")
 def test_video_with_colmap(capture, tmp_path):
-    """Real SfM on the fabricated capture (slow; 96-px images are at the edge of what SIFT can register)."""
+    """Real SfM on the fabricated capture (slow; 96-px images are at the edge of what SIFT can register — with the
+    incremental mapper only video frames 0-4 of 8 registered; the global mapper with fixed intrinsics gets all)."""
     from drops_core.preprocess.metrics import camera_metrics
 
     demo = capture["demo"]

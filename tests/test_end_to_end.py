@@ -51,6 +51,6 @@ def test_demo_cpu_profile_end_to_end(tmp_path, monkeypatch):
     scene = generate_demo(tmp_path / "demo", progress=False)
     Runner(load_pipeline(), scene, store=ArtifactStore(tmp_path / "store"), show_progress=False).run()
     metrics = json.loads((tmp_path / "outputs" / "demo" / "metrics.json").read_text())
-    # measured at commit time: masked PSNR 11.97 dB, EPE 0.079 m (docs/results.md); these bounds catch regressions
+    # `make run SEQ=demo` at 6142e44: masked PSNR 13.32 dB, EPE 0.0553 m (docs/results.md); the bounds catch regressions
     assert metrics["psnr"] > 10.5
     assert metrics["epe"] < 0.1
