@@ -94,7 +94,16 @@ stages:
       motion: dmp              # dmp | mlp | direct (the paper's ablations)
       iterations: 500
       lr: 0.002
+      lr_final_factor: 0.1     # the learning rate decays to lr * this over the fit (cosine); 1 = constant
+      anneal: {track: 0.1, reproj: 0.1}  # loss term -> factor its weight decays to over the fit (cosine); {} = fixed
       seed: 0
+      warm_start: tracks       # first fit the model to the rigid motion of the lifted 2D tracks: tracks | false
+      warm_iterations: 300     # regression steps of that warm start (no rendering)
+      warm_lr: 0.005
+      warm_k: 32               # lifted tracks per Gaussian in the warm-start Procrustes
+      warm_robust: 0.01        # its robust residual scale, in canonical box diagonals
+      warm_rotation_prior: 1.0 # its pull of noisy local rotations towards the identity (method notes)
+      depth_edge_footprints: 6 # drop video depth at discontinuities over this many pixel footprints (null: keep)
       checkpoint_every: 50     # a multiple of reference_refresh
       weights: {l1: 1.0, ssim: 0.25, track: 1.0, depth: 100.0, reproj: 100.0, coarse_iso: 10.0, dense_iso: 1.0,
                 rigid: 10.0}  # Appendix values; 0 disables a term
@@ -118,7 +127,7 @@ stages:
     description: novel-view PSNR/SSIM (GT-masked + full), LPIPS/CLIP from local checkpoints, 3D tracking EPE/δ
     needs: [dmp_fit]
     params: {split: test, lpips_checkpoint: null, clip_checkpoint: null, track_fg_threshold: 0.5, num_previews: 6,
-             backend: auto}
+             backend: auto, ceilings: true}
     outs: [metrics.json, per_view.parquet, per_frame_tracking.parquet]
     publish: [metrics.json, per_view.parquet, per_frame_tracking.parquet]
   export:
@@ -129,4 +138,4 @@ stages:
              track_tail: null, num_previews: 6, backend: auto}
     outs: [canonical.ply, trajectories.parquet, orbit.mp4, tracks.png, tracks.mp4, metrics.json, report.html]
     publish: [canonical.ply, trajectories.parquet, frames, orbit.mp4, tracks.png, tracks.mp4, metrics.json,
-              report.html]
+              report.html, per_frame.png]

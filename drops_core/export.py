@@ -1,9 +1,11 @@
 """Exports of a fitted model: ``canonical.ply`` (3DGS PLY), ``trajectories.parquet``, optional per-frame PLYs
 (``frames/frame_<t:04d>.ply``), ``orbit.mp4`` (360° around the object while time advances), ``tracks.png`` /
-``tracks.mp4`` (coloured 3D trajectories over a novel view), ``metrics.json`` and ``report.html``.
+``tracks.mp4`` (coloured 3D trajectories over a novel view), ``metrics.json``, ``report.html`` and, with an
+evaluate artifact, ``per_frame.png`` (per-frame PSNR / EPE, :mod:`drops_core.viz.per_frame`; also in the report).
 
-Shared by the ``export`` stage and ``drops export``. ``eval_dir`` (an evaluate artifact) provides metrics.json and
-the test-view previews; ``dmp_dir`` (a dmp_fit artifact) the loss curves (``loss_curves.png`` or ``losses.parquet``).
+Shared by the ``export`` stage and ``drops export``. ``eval_dir`` (an evaluate artifact) provides metrics.json, the
+test-view previews and the per-frame tables; ``dmp_dir`` (a dmp_fit artifact) the loss curves (``loss_curves.png``
+or ``losses.parquet``).
 """
 
 from __future__ import annotations
@@ -63,6 +65,41 @@ def _loss_curve(dmp_dir: Path | None):
     return None
 
 
+def _per_frame_figure(eval_dir: Path | None, out: Path, title: str, references: dict | None = None) -> Path | None:
+    """``per_frame.png`` from the evaluate artifact's ``per_view.parquet`` (and ``per_frame_tracking.parquet`` if
+    there); None without an evaluate artifact."""
+    from drops_core.io import read_table
+    from drops_core.viz.per_frame import plot_per_frame
+
+    if eval_dir is None or not (eval_dir / "per_view.parquet").is_file():
+        return None
+    tr = eval_dir / "per_frame_tracking.parquet"
+    tracking = read_table(tr).to_pydict() if tr.is_file() else None
+    per_view = read_table(eval_dir / "per_view.parquet").to_pydict()
+    if references is None:
+        references = _reference_series(per_view, tracking)
+    return plot_per_frame(per_view, tracking, out / "per_frame.png", title, references)
+
+
+def _reference_series(per_view: dict, tracking: dict | None) -> dict:
+    """Per-frame PSNR / EPE of the evaluate stage's reference models (``psnr_<name>``, ``epe_all_<name>``)."""
+    import numpy as np
+
+    from drops_core.viz.per_frame import frame_means
+
+    refs = {}
+    for name in ("motion_oracle", "static"):
+        if f"psnr_{name}" not in per_view:
+            continue
+        values = np.asarray([np.nan if v is None else v for v in per_view[f"psnr_{name}"]], float)
+        frames, means = frame_means(np.asarray(per_view["frame"]), values)
+        ref = {"psnr_frame": frames, "psnr": means}
+        if tracking and f"epe_all_{name}" in tracking:
+            ref.update(epe_frame=np.asarray(tracking["frame"]), epe=np.asarray(tracking[f"epe_all_{name}"], float))
+        refs[name.replace("_", " ")] = ref
+    return refs
+
+
 def track_camera(model, scene):
     """The novel view of the track visualisation: the first test camera, else an orbit camera at 45°."""
     from drops_core.viz.orbit import object_centre, orbit_cameras, reference_cameras
@@ -112,8 +149,12 @@ def export_all(model: DynamicModel, scene, out_dir, params: dict | None = None, 
     written.append(out / "metrics.json")
     if log and metrics is None:
         log.warning("export: no evaluate artifact; metrics.json says evaluated=false")
+    per_frame = _per_frame_figure(eval_dir, out, f"{scene.name}: per-frame quality")
+    if per_frame is not None:
+        written.append(per_frame)
     info = {"scene": scene.name, "gaussians": len(model.canonical), "frames": model.num_frames}
     written.append(write_report(out / "report.html", f"drops: {scene.name}", metrics, previews,
                                 _loss_curve(dmp_dir), still,
-                                {"orbit (360°, time advancing)": "orbit.mp4", "3D tracks": "tracks.mp4"}, info))
+                                {"orbit (360°, time advancing)": "orbit.mp4", "3D tracks": "tracks.mp4"}, info,
+                                per_frame=per_frame))
     return written

@@ -10,28 +10,38 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import torch
 
-from drops_core.canonical.grids import load_canonical
+from drops_core.canonical.grids import SCALE_FACTOR, load_canonical
 from drops_core.errors import DropsError
 from drops_core.io import write_table
 from drops_core.motion.factory import build_motion_model
-from drops_core.motion.fit import build_frames, export_dynamic, fit
+from drops_core.motion.fit import CHECKPOINT, build_frames, export_dynamic, fit
 from drops_core.motion.trainer import MotionTrainer
+from drops_core.motion.warm_start import distill, warm_start_motion
 from drops_core.render import rasterize
 from drops_core.upstream import read_cameras, read_depth, read_masks, read_tracks
 from drops_core.viz.curves import plot_loss_curves
 
 
-def run(ctx):
-    p = ctx.params
+@dataclass
+class FitSetup:
+    """What the fit loop needs, built from the stage's inputs (also used by bench/motion_convergence.py)."""
+
+    trainer: MotionTrainer
+    frames: list
+    grids: object
+    render_fn: Callable
+    info: dict            # depth / tracks providers, for fit.json
+
+
+def load_frames(ctx, device) -> tuple[list, dict]:
+    """The supervision of every video frame (FrameData list) and the upstream providers."""
     scene = ctx.scene
-    device = ctx.torch_device()
-    torch.manual_seed(int(p["seed"]))
-    grids, _ = load_canonical(ctx.input("canonical_refine"))
-    grids = grids.to(device)
     T = scene.num_frames
     cams = read_cameras(ctx.input("cameras"))
     video = [scene.video_frame(t) for t in range(T)]
@@ -48,52 +58,127 @@ def run(ctx):
     if tracks_info.get("oracle"):
         ctx.log.warning("dmp_fit: using ORACLE 2D tracks (projected ground truth) - for ablations only")
     images = [v.load_image_float() for v in video]
-    frames = build_frames(images, mask_list, depth, cameras, tracks, background=scene.background, device=device)
+    edges = ctx.params["depth_edge_footprints"]
+    frames = build_frames(images, mask_list, depth, cameras, tracks, background=scene.background, device=device,
+                          depth_edge_footprints=None if edges is None else float(edges))
+    info = {"depth_provider": depth_provider, "tracks_provider": tracks_info.get("provider"),
+            "oracle_tracks": bool(tracks_info.get("oracle"))}
+    return frames, info
 
+
+def build_trainer(p: dict, grids, num_frames: int, image_size: tuple[int, int], device) -> MotionTrainer:
+    """The motion model of ``p["motion"]`` and its trainer, from the stage params."""
     # track errors in pixels divided by track_scale; "image" = max(H, W) of the video, as Shape-of-Motion (whose
     # track rendering the paper adopts) normalises its 2D track loss
-    H, W = images[0].shape[:2]
-    track_scale = float(max(H, W)) if p["track_scale"] == "image" else float(p["track_scale"])
+    track_scale = float(max(image_size)) if p["track_scale"] == "image" else float(p["track_scale"])
     model_cfg = dict(p.get("model") or {}).get(p["motion"], {}) or {}
-    model = build_motion_model(p["motion"], grids, T, **model_cfg).to(device)
-    trainer = MotionTrainer(model, grids, weights=p["weights"], lr=float(p["lr"]), seed=int(p["seed"]),
-                            opacity=float(p["opacity"]), coarse_fraction=float(p["coarse_fraction"]),
-                            coarse_min_points=int(p["coarse_min_points"]),
-                            coarse_k_fraction=float(p["coarse_k_fraction"]), coarse_min_k=int(p["coarse_min_k"]),
-                            dense_k=int(p["dense_k"]), beta=float(p["beta"]), track_scale=track_scale,
-                            reference_refresh=int(p["reference_refresh"]))
+    model = build_motion_model(p["motion"], grids, num_frames, **model_cfg).to(device)
     if int(p["checkpoint_every"]) % int(p["reference_refresh"]):
         raise DropsError(f"dmp_fit.checkpoint_every ({p['checkpoint_every']}) must be a multiple of "
                          f"dmp_fit.reference_refresh ({p['reference_refresh']}) so a resumed fit is exact")
+    return MotionTrainer(model, grids, weights=p["weights"], lr=float(p["lr"]), seed=int(p["seed"]),
+                         opacity=float(p["opacity"]), coarse_fraction=float(p["coarse_fraction"]),
+                         coarse_min_points=int(p["coarse_min_points"]),
+                         coarse_k_fraction=float(p["coarse_k_fraction"]), coarse_min_k=int(p["coarse_min_k"]),
+                         dense_k=int(p["dense_k"]), beta=float(p["beta"]), track_scale=track_scale,
+                         reference_refresh=int(p["reference_refresh"]), total_steps=int(p["iterations"]),
+                         lr_final_factor=float(p["lr_final_factor"]), anneal=dict(p["anneal"] or {}))
+
+
+def setup_fit(ctx) -> FitSetup:
+    """Inputs, model and trainer of the fit, warm-started unless it resumes from a checkpoint."""
+    p = ctx.params
+    device = ctx.torch_device()
+    torch.manual_seed(int(p["seed"]))
+    grids, _ = load_canonical(ctx.input("canonical_refine"))
+    grids = grids.to(device)
+    frames, info = load_frames(ctx, device)
+    trainer = build_trainer(p, grids, ctx.scene.num_frames, tuple(frames[0].image.shape[:2]), device)
+    info["warm_start"] = p["warm_start"] or False
+    if p["warm_start"] and not (ctx.scratch is not None and (ctx.scratch / CHECKPOINT).is_file()):
+        info.update(_warm_start(ctx, trainer, frames))   # a resumed fit has it in its checkpoint
     backend = p["backend"]
 
     def render_fn(means, quats, scales, opacities, colors, K, w2c, W, H, background=None):
         return rasterize(means, quats, scales, opacities, colors, K, w2c, W, H, background=background,
                          backend=backend)
 
+    return FitSetup(trainer, frames, grids, render_fn, info)
+
+
+def run(ctx):
+    p = ctx.params
+    setup = setup_fit(ctx)
+    trainer, grids = setup.trainer, setup.grids
     ctx.log.info("dmp_fit: %s motion over %d Gaussians (%d views %dx%d), %d frames, %d iterations",
-                 p["motion"], grids.num_gaussians, grids.num_views, grids.height, grids.width, T, p["iterations"])
+                 p["motion"], grids.num_gaussians, grids.num_views, grids.height, grids.width, len(setup.frames),
+                 p["iterations"])
     t0 = time.time()
-    history = fit(trainer, frames, int(p["iterations"]), render_fn, checkpoint_dir=ctx.scratch,
+    history = fit(trainer, setup.frames, int(p["iterations"]), setup.render_fn, checkpoint_dir=ctx.scratch,
                   checkpoint_every=int(p["checkpoint_every"]), progress=ctx.progress)
     seconds = time.time() - t0
-
     dyn = export_dynamic(trainer, grids, dedup_set=p["export_dedup_set"])
     dyn.save(ctx.out)
     torch.save(trainer.model.state_dict(), ctx.out / "motion_model.pt")
+    cols = _write_losses(ctx, history)
+    n_iter_here = max(1, len(history))
+    keys = [k for k in cols if k not in ("iteration", "frame")]
+    summary = {"motion": p["motion"], "iterations": int(p["iterations"]), "num_gaussians": grids.num_gaussians,
+               "exported_gaussians": len(dyn.canonical), "frames": len(setup.frames), "fit_seconds": seconds,
+               "seconds_per_iteration": seconds / n_iter_here, **setup.info,
+               "final_losses": {k: float(np.nanmean(cols[k][-50:])) for k in keys},
+               **_health(ctx, dyn, cols)}
+    (ctx.out / "fit.json").write_text(json.dumps(summary, indent=2))
+    ctx.record(provider=p["motion"], oracle=setup.info["oracle_tracks"], seconds=seconds, gaussians=len(dyn.canonical))
+
+
+def _health(ctx, dyn, cols: dict) -> dict:
+    """Signs of a fit gone wrong, for fit.json (and a warning): the frame-0 pose should stay on the canonical model
+    it was built from (median displacement vs the median grid footprint, the Gaussians' spacing), and the total loss
+    should end below where it started (means over the first and last 10 % of the steps)."""
+    shift = float((dyn.means[0] - dyn.canonical.means).norm(dim=-1).median()) if len(dyn.canonical) else 0.0
+    footprint = float(dyn.canonical.scales.mean(-1).median()) / SCALE_FACTOR \
+        if len(dyn.canonical) else 0.0
+    total = cols.get("total", np.zeros(0))
+    n = max(1, len(total) // 10)
+    first, last = (float(np.nanmean(total[:n])), float(np.nanmean(total[-n:]))) if len(total) else (0.0, 0.0)
+    health = {"frame0_shift_median": shift, "grid_footprint_median": footprint, "loss_first": first,
+              "loss_last": last, "diverged": bool(shift > footprint or last > first)}
+    if health["diverged"]:
+        ctx.log.warning("dmp_fit: the fit looks DIVERGED: frame-0 pose %.3f m off the canonical model (one grid "
+                        "footprint: %.3f m), total loss %.4g -> %.4g", shift, footprint, first, last)
+    return health
+
+
+def _write_losses(ctx, history: list[dict]) -> dict:
+    """losses.parquet and loss_curves.png from the loss log; returns the columns."""
     keys = sorted({k for h in history for k in h} - {"iteration", "frame"})
     cols = {"iteration": np.array([h["iteration"] for h in history], np.int32),
             "frame": np.array([h["frame"] for h in history], np.int32)}
     for k in keys:
         cols[k] = np.array([h.get(k, np.nan) for h in history], np.float32)
     write_table(ctx.out / "losses.parquet", cols)
-    plot_loss_curves(cols, ctx.out / "loss_curves.png", title=f"{scene.name}: {p['motion']} motion fit")
-    n_iter_here = max(1, len(history))
-    summary = {"motion": p["motion"], "iterations": int(p["iterations"]), "num_gaussians": grids.num_gaussians,
-               "exported_gaussians": len(dyn.canonical), "frames": T, "fit_seconds": seconds,
-               "seconds_per_iteration": seconds / n_iter_here, "depth_provider": depth_provider,
-               "tracks_provider": tracks_info.get("provider"), "oracle_tracks": bool(tracks_info.get("oracle")),
-               "final_losses": {k: float(np.nanmean(cols[k][-50:])) for k in keys}}
-    (ctx.out / "fit.json").write_text(json.dumps(summary, indent=2))
-    ctx.record(provider=p["motion"], oracle=bool(tracks_info.get("oracle")), seconds=seconds,
-               gaussians=len(dyn.canonical))
+    plot_loss_curves(cols, ctx.out / "loss_curves.png",
+                     title=f"{ctx.scene.name}: {ctx.params['motion']} motion fit")
+    return cols
+
+
+def _warm_start(ctx, trainer, frames) -> dict:
+    """Fit the motion model to the rigid motion of the lifted 2D tracks before the photometric fit (see
+    drops_core.motion.warm_start); returns what fit.json records about it."""
+    p = ctx.params
+    t0 = time.time()
+    if p["warm_start"] != "tracks":
+        raise DropsError(f"dmp_fit.warm_start must be 'tracks' or false, not {p['warm_start']!r}")
+    motion = warm_start_motion(trainer.model, frames, trainer.length_scale, k=int(p["warm_k"]),
+                               robust_fraction=float(p["warm_robust"]), rotation_prior=float(p["warm_rotation_prior"]))
+    if motion is None:
+        ctx.log.warning("dmp_fit: warm start skipped: it needs 2D tracks and video depth for every frame")
+        return {"warm_start": False, "warm_start_skipped": "no tracks or no depth"}
+    history = distill(trainer.model, motion, int(p["warm_iterations"]), float(p["warm_lr"]),
+                      trainer.length_scale, seed=int(p["seed"]), progress=ctx.progress)
+    seconds = time.time() - t0
+    ctx.log.info("dmp_fit: warm start from lifted tracks in %.1f s (%d regression steps%s)", seconds, len(history),
+                 f", loss {history[0]:.4f} -> {history[-1]:.4f}" if history else ", set exactly")
+    return {"warm_start": p["warm_start"], "warm_start_seconds": seconds, "warm_start_steps": len(history),
+            "warm_start_loss": [history[0], history[-1]] if history else None}

@@ -18,7 +18,7 @@ from drops_core.gaussians import GaussianSet
 from toy_dynamic import make_toy_project, toy_model
 
 FILES = ["canonical.ply", "trajectories.parquet", "orbit.mp4", "tracks.png", "tracks.mp4", "metrics.json",
-         "report.html"]
+         "report.html", "per_frame.png"]
 
 
 class _Refs(HTMLParser):
@@ -76,6 +76,7 @@ def _check_exports(out: Path, frames: int, orbit_frames: int, per_frame: bool):
         assert r.startswith("data:") or (out / r).is_file(), r
     html = (out / "report.html").read_text()
     assert "Loss curves" in html and "3D tracks" in html and "render | ground truth" in html
+    assert "Per-frame quality" in html and "alt='per-frame quality'" in html
 
 
 def test_drops_run_publishes_exports(ran):
@@ -105,6 +106,59 @@ def test_report_without_metrics_and_missing_videos(tmp_path):
                      videos={"orbit": "orbit.mp4"})
     assert "Not evaluated" in p.read_text()
     assert all(r.startswith("data:") for r in report_refs(p))  # the absent orbit.mp4 is not referenced
+
+
+def _per_view(psnr, frames=(0, 0, 1, 1, 2, 2), views=(0, 1, 0, 1, 0, 1)):
+    n = len(frames)
+    return {"split": ["test"] * n, "view": list(views), "frame": list(frames), "psnr": list(psnr),
+            "psnr_full": [20.0 + 0.5 * i for i in range(n)]}
+
+
+def _png_size(path):
+    from drops_core.io import read_image
+
+    return read_image(path).shape[:2]
+
+
+def test_plot_per_frame_two_panels_and_references(tmp_path):
+    from drops_core.viz.per_frame import frame_means, plot_per_frame
+
+    tracking = {"frame": [0, 1, 2], "epe_all": [0.01, 0.02, None], "epe_vis": [0.005, 0.01, 0.02], "n_all": [5] * 3}
+    refs = {"static": {"psnr": 18.0, "epe": 0.05}, "motion oracle": {"psnr": [30.0, 28.0], "psnr_frame": [0, 2]}}
+    p = plot_per_frame(_per_view([25.0, 26.0, None, 27.0, 28.0, 28.5]), tracking, tmp_path / "a" / "pf.png", "t",
+                       references=refs)
+    one = plot_per_frame(_per_view([25.0, 26.0, None, 27.0, 28.0, 28.5]), {"frame": []}, tmp_path / "one.png")
+    assert p.is_file() and _png_size(p) == (520, 700)  # PSNR over EPE
+    assert _png_size(one) == (280, 700)  # an empty tracking table (no GT tracks): the PSNR panel only
+    f, m = frame_means(np.array([0, 0, 1, 1]), np.array([25.0, 26.0, np.nan, 27.0]))
+    np.testing.assert_array_equal(f, [0, 1])
+    np.testing.assert_allclose(m, [25.5, 27.0])
+
+
+def test_plot_per_frame_without_masks_tracks_or_views(tmp_path):
+    from drops_core.viz.per_frame import _psnr_key, plot_per_frame
+
+    no_masks = _per_view([None] * 6)
+    assert _psnr_key(no_masks) == "psnr_full"  # no masked PSNR anywhere: the full-image PSNR is plotted
+    assert _png_size(plot_per_frame(no_masks, None, tmp_path / "a.png")) == (280, 700)
+    empty = {"split": [], "view": [], "frame": [], "psnr": [], "psnr_full": []}
+    assert _psnr_key(empty) is None
+    assert plot_per_frame(empty, None, tmp_path / "b.png", references={"static": {"epe": 0.1}}).is_file()
+
+
+def test_per_frame_figure_from_eval_tables_and_in_report(tmp_path):
+    from drops_core.export import _per_frame_figure
+    from drops_core.io import write_table
+    from drops_core.viz.report import write_report
+
+    ev = tmp_path / "evaluate"
+    write_table(ev / "per_view.parquet", _per_view([25.0, None, 26.0, 27.0, None, 28.0]))
+    write_table(ev / "per_frame_tracking.parquet", {"frame": np.zeros(0, np.int32)})  # the scene has no GT tracks
+    assert _per_frame_figure(None, tmp_path, "t") is None
+    p = _per_frame_figure(ev, tmp_path / "out", "t")
+    assert p == tmp_path / "out" / "per_frame.png" and _png_size(p) == (280, 700)
+    r = write_report(tmp_path / "out" / "report.html", "t", {"psnr": 26.5}, per_frame=p)
+    assert "Per-frame quality" in r.read_text() and all(x.startswith("data:image/png") for x in report_refs(r))
 
 
 def test_mp4_odd_size_is_padded(tmp_path):

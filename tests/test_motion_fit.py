@@ -91,3 +91,26 @@ def test_composited_targets_hide_background():
     (fd,) = build_frames([img], [m], {}, cams, None, background=(1.0, 0.0, 0.0))
     assert torch.allclose(fd.image[0, 0], torch.tensor([1.0, 0.0, 0.0]))
     assert torch.allclose(fd.image[3, 3], torch.tensor([0.3, 0.3, 0.3]))
+
+
+def test_depth_edges_mark_only_discontinuities():
+    from drops_core.motion.fit import depth_edges
+
+    depth = np.full((10, 10), 2.0, np.float32)
+    depth[:, :3] = 0.0                                    # off the object: invalid, no edge
+    depth[:, 6:] = 1.5                                    # a step of 0.5 m = 25 footprints at f = 100
+    depth[5, 3:6] = np.linspace(2.0, 2.02, 3)             # a gentle slope (1 footprint per pixel) is no edge
+    edges = depth_edges(depth, fx=100.0, footprints=6.0)
+    assert not edges[:, :5].any() and edges[:, 5].all() and edges[:, 6].all() and not edges[:, 7:].any()
+    assert not depth_edges(depth, 100.0, 1e3).any()       # a huge tolerance marks nothing
+
+
+def test_build_frames_marks_depth_edges_for_the_depth_loss():
+    grids, _ = _problem()
+    cams = [Camera(100, 100, 4.5, 4.5, np.eye(4), 10, 10)]
+    depth = np.full((10, 10), 2.0, np.float32)
+    depth[:, 6:] = 1.5
+    (plain,) = build_frames([np.zeros((10, 10, 3), np.float32)], [None], {0: depth}, cams)
+    (marked,) = build_frames([np.zeros((10, 10, 3), np.float32)], [None], {0: depth}, cams, depth_edge_footprints=6)
+    assert plain.depth_edges is None and torch.equal(marked.depth, plain.depth)   # the depth itself is kept
+    assert marked.depth_edges[:, 5:7].all() and int(marked.depth_edges.sum()) == 20

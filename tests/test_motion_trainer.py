@@ -2,6 +2,8 @@
 
 import io
 
+import numpy as np
+
 import pytest
 import torch
 
@@ -147,3 +149,20 @@ def test_track_loss_skips_queries_the_model_does_not_cover():
     assert float(ref.alpha[0, 0, 15, 0]) < 0.5 < float(ref.alpha[0, 5, 4, 0])
     with torch.no_grad():
         assert abs(float(tr.losses(extra, soft_splat_render_fn)["track"]) - float(base)) < 1e-6
+
+
+def test_schedules_anneal_weights_and_decay_the_learning_rate_by_step():
+    grids, frames = toy_problem()
+    tr = make_trainer(grids, len(frames), lr=1e-2, total_steps=5, lr_final_factor=0.1,
+                      anneal={"track": 0.2, "reproj": 0.0})
+    seen = []
+    for _ in range(5):
+        seen.append((tr.current_lr(), tr.current_weights()["track"], tr.current_weights()["reproj"]))
+        rep = tr.step(frames[1], soft_splat_render_fn)
+        assert tr.optimizer.param_groups[0]["lr"] == seen[-1][0]
+    assert seen[0] == (1e-2, 1.0, 100.0)                       # the configured values at the first step ...
+    assert abs(seen[-1][0] - 1e-3) < 1e-12 and abs(seen[-1][1] - 0.2) < 1e-12 and seen[-1][2] == 0.0  # ... the last
+    assert all(a[0] > b[0] and a[1] > b[1] for a, b in zip(seen, seen[1:]))  # monotone in between
+    assert tr.current_weights()["l1"] == 1.0 and np.isfinite(rep["total"])
+    with pytest.raises(ValueError, match="unknown loss terms to anneal"):
+        make_trainer(grids, len(frames), anneal={"trak": 0.1})

@@ -17,13 +17,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from drops_core.dynamic import DynamicModel
+from drops_core.metrics.ceilings import motion_oracle_model, static_model
 from drops_core.metrics.image import masked_psnr, masked_ssim, psnr, ssim_map
 from drops_core.metrics.learned import UNAVAILABLE, load_learned
 from drops_core.metrics.tracking import tracking_metrics
 from drops_core.novel_view import render_model
 
 DEFAULTS = {"split": "test", "lpips_checkpoint": None, "clip_checkpoint": None, "track_fg_threshold": 0.5,
-            "num_previews": 6, "backend": "auto"}
+            "num_previews": 6, "backend": "auto", "ceilings": True}
 
 DEFINITIONS = {
     "psnr": "masked PSNR (dB): 10 log10(1/MSE), MSE over GT-mask pixels x channels, images in [0,1]; mean over views",
@@ -38,6 +39,8 @@ DEFINITIONS = {
     "delta_0.05": "fraction of (track, frame) cells with error < 0.05 m, all frames",
     "delta_0.1": "fraction of (track, frame) cells with error < 0.1 m, all frames",
     "*_vis": "the same over the frames the GT marks visible",
+    "ceilings": "the same metrics for reference models with this canonical model: static = no motion; "
+                "motion_oracle = each Gaussian follows the rigid motion of its nearest GT tracks (needs GT tracks)",
 }
 
 VIEW_COLUMNS = ("split", "view", "frame", "psnr", "ssim", "psnr_full", "ssim_full", "lpips", "clip", "mask_fraction")
@@ -69,23 +72,15 @@ def json_ready(d):
     return d
 
 
-def evaluate_model(model: DynamicModel, scene, params: dict | None = None, device="cpu", progress=None,
-                   log=None) -> Evaluation:
-    p = dict(DEFAULTS, **(params or {}))
-    lp, clip = load_learned(p["lpips_checkpoint"], p["clip_checkpoint"], device)
-    views = [v for v in scene.split(p["split"]) if v.frame < model.num_frames]
-    skipped = len(scene.split(p["split"])) - len(views)
-    if skipped and log:
-        log.warning("evaluate: %d %s view(s) lie beyond the model's %d frames; skipped", skipped, p["split"],
-                    model.num_frames)
-    bg = scene.background if scene.background is not None else (0.0, 0.0, 0.0)
+def _view_rows(model: DynamicModel, views, bg, backend: str, learned=(None, None), progress=None, desc="evaluate",
+               keep_previews=frozenset()):
+    """Render every view at its frame; per-view metric columns (VIEW_COLUMNS) and the previews of ``keep_previews``."""
+    lp, clip = learned
     cols = {c: [] for c in VIEW_COLUMNS}
-    n_prev = int(p["num_previews"])
-    pick = set(np.linspace(0, len(views) - 1, min(n_prev, len(views))).round().astype(int).tolist()) if views else set()
     previews = []
-    it = views if progress is None else progress(views, total=len(views), desc="evaluate")
+    it = views if progress is None else progress(views, total=len(views), desc=desc)
     for i, v in enumerate(it):
-        r = render_model(model, v.camera, v.frame, background=bg, backend=p["backend"])
+        r = render_model(model, v.camera, v.frame, background=bg, backend=backend)
         gt = v.load_image_float()
         mask = v.load_mask()
         smap = ssim_map(r.rgb, gt)
@@ -100,32 +95,76 @@ def evaluate_model(model: DynamicModel, scene, params: dict | None = None, devic
         row["clip"] = (clip.score(r.rgb, gt) if clip is not None else None)
         for c in VIEW_COLUMNS:
             cols[c].append(row[c])
-        if i in pick:
+        if i in keep_previews:
             previews.append((f"{v.split}_{v.view:03d}_{v.frame:04d}", r.rgb, gt))
+    return cols, previews
+
+
+TRACK_KEYS = ("epe", "delta_0.05", "delta_0.1")
+
+
+def _tracking(model: DynamicModel, gt_tracks, fg_threshold: float):
+    """(summary metrics, per-frame columns or None) of ``model`` against the GT tracks (None = unavailable)."""
+    m = {}
+    if gt_tracks is None:
+        for k in TRACK_KEYS:
+            m[k] = m[k + "_vis"] = UNAVAILABLE
+        m["num_tracks"] = 0
+        return m, None
+    xyz, vis, _ids = gt_tracks
+    cand = model.canonical.fg.detach().cpu().numpy() >= fg_threshold
+    res = tracking_metrics(xyz, vis, model.means.detach().cpu().numpy(), candidates=cand)
+    for k in TRACK_KEYS:
+        m[k] = res.summary[f"{k}_all"]
+        m[k + "_vis"] = res.summary.get(f"{k}_vis", UNAVAILABLE)
+    m["num_tracks"] = res.summary["num_tracks"]
+    m["num_track_cells"] = res.summary["num_cells_all"]
+    return m, res.per_frame
+
+
+def _ceilings(model: DynamicModel, views, bg, gt_tracks, p, cols, per_frame, progress=None) -> dict:
+    """Metrics of the reference models (:mod:`drops_core.metrics.ceilings`); their per-view PSNR is added to
+    ``cols`` as ``psnr_<name>`` and their per-frame EPE to ``per_frame`` as ``epe_all_<name>`` (in place)."""
+    refs = {"static": static_model(model)}
+    if gt_tracks is not None:
+        refs["motion_oracle"] = motion_oracle_model(model, gt_tracks[0])
+    out = {}
+    for name, ref in refs.items():
+        ref_cols, _ = _view_rows(ref, views, bg, p["backend"], progress=progress, desc=f"evaluate ({name})")
+        out[name] = {k: _mean(ref_cols[k]) for k in ("psnr", "ssim", "psnr_full", "ssim_full")}
+        track_m, track_pf = _tracking(ref, gt_tracks, float(p["track_fg_threshold"]))
+        out[name].update({k: track_m[k] for k in TRACK_KEYS})
+        cols[f"psnr_{name}"] = ref_cols["psnr"]
+        if per_frame is not None and track_pf is not None:
+            per_frame[f"epe_all_{name}"] = track_pf["epe_all"]
+    return out
+
+
+def evaluate_model(model: DynamicModel, scene, params: dict | None = None, device="cpu", progress=None,
+                   log=None) -> Evaluation:
+    """Every metric of the module docstring for ``model`` on ``scene``'s ``split`` views (and GT tracks); with
+    ``ceilings`` the same for the static and motion-oracle references (``metrics["ceilings"]``)."""
+    p = dict(DEFAULTS, **(params or {}))
+    learned = load_learned(p["lpips_checkpoint"], p["clip_checkpoint"], device)
+    views = [v for v in scene.split(p["split"]) if v.frame < model.num_frames]
+    skipped = len(scene.split(p["split"])) - len(views)
+    if skipped and log:
+        log.warning("evaluate: %d %s view(s) lie beyond the model's %d frames; skipped", skipped, p["split"],
+                    model.num_frames)
+    bg = scene.background if scene.background is not None else (0.0, 0.0, 0.0)
+    n_prev = int(p["num_previews"])
+    pick = set(np.linspace(0, len(views) - 1, min(n_prev, len(views))).round().astype(int).tolist()) if views else set()
+    cols, previews = _view_rows(model, views, bg, p["backend"], learned, progress, keep_previews=frozenset(pick))
 
     m = {"scene": scene.name, "split": p["split"], "num_views": len(views)}
     for k in ("psnr", "ssim", "psnr_full", "ssim_full"):
         m[k] = _mean(cols[k])
-    m["lpips"] = _mean(cols["lpips"]) if lp is not None else UNAVAILABLE
-    m["clip"] = _mean(cols["clip"]) if clip is not None else UNAVAILABLE
-
-    per_frame = None
-    tr_keys = ("epe", "delta_0.05", "delta_0.1")
+    m["lpips"] = _mean(cols["lpips"]) if learned[0] is not None else UNAVAILABLE
+    m["clip"] = _mean(cols["clip"]) if learned[1] is not None else UNAVAILABLE
     gt_tracks = scene.load_gt_tracks()
-    if gt_tracks is None:
-        for k in tr_keys:
-            m[k] = m[k + "_vis"] = UNAVAILABLE
-        m["num_tracks"] = 0
-    else:
-        xyz, vis, _ids = gt_tracks
-        fg = model.canonical.fg.detach().cpu().numpy()
-        cand = fg >= float(p["track_fg_threshold"])
-        res = tracking_metrics(xyz, vis, model.means.detach().cpu().numpy(), candidates=cand)
-        for k in tr_keys:
-            m[k] = res.summary[f"{k}_all"]
-            m[k + "_vis"] = res.summary.get(f"{k}_vis", UNAVAILABLE)
-        m["num_tracks"] = res.summary["num_tracks"]
-        m["num_track_cells"] = res.summary["num_cells_all"]
-        per_frame = res.per_frame
+    track_m, per_frame = _tracking(model, gt_tracks, float(p["track_fg_threshold"]))
+    m.update(track_m)
+    if p["ceilings"]:
+        m["ceilings"] = _ceilings(model, views, bg, gt_tracks, p, cols, per_frame, progress)
     m["definitions"] = DEFINITIONS
     return Evaluation(json_ready(m), cols, per_frame, previews)

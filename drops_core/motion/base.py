@@ -50,6 +50,11 @@ class MotionModel(nn.Module):
         """(dq [N,4] unit (w,x,y,z), dt [N,3] metres) for frame ``t_index``."""
         raise NotImplementedError
 
+    def load_motion(self, dq: Tensor, dt: Tensor) -> bool:
+        """Set the motion of every frame to dq [T, N, 4], dt [T, N, 3] exactly, if this model can hold any motion
+        (True); networks cannot and return False (they are fitted to it by regression instead)."""
+        return False
+
     def forward(self, t_index: int) -> tuple[Tensor, Tensor]:
         return self.forward_frame(t_index)
 

@@ -42,6 +42,29 @@ def quat_to_matrix(q: Tensor) -> Tensor:
     ], dim=-1).reshape(q.shape[:-1] + (3, 3))
 
 
+def quat_from_matrix(rot: Tensor) -> Tensor:
+    """Rotation matrices [..., 3, 3] -> unit quaternions [..., 4] (w, x, y, z) with w >= 0.
+
+    Shepperd's method: of the four candidate formulas the one with the largest pivot (4w^2, 4x^2, 4y^2 or 4z^2)
+    is used, so the result is accurate for every rotation, 180-degree turns included.
+    """
+    m = rot
+    m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
+    pivots = torch.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1)
+    d21, d02, d10 = m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]
+    s21, s02, s10 = m[..., 2, 1] + m[..., 1, 2], m[..., 0, 2] + m[..., 2, 0], m[..., 1, 0] + m[..., 0, 1]
+    candidates = torch.stack([
+        torch.stack([pivots[..., 0], d21, d02, d10], -1),
+        torch.stack([d21, pivots[..., 1], s10, s02], -1),
+        torch.stack([d02, s10, pivots[..., 2], s21], -1),
+        torch.stack([d10, s02, s21, pivots[..., 3]], -1),
+    ], -2)                                                               # [..., 4 candidates, 4]
+    best = pivots.argmax(-1)
+    q = torch.gather(candidates, -2, best[..., None, None].expand(*best.shape, 1, 4))[..., 0, :]
+    q = quat_normalize(q)
+    return torch.where(q[..., :1] < 0, -q, q)
+
+
 def quat_rotate(q: Tensor, v: Tensor) -> Tensor:
     """Rotate points v [..., 3] by unit quaternions q [..., 4] -> [..., 3].
 

@@ -32,3 +32,10 @@ class DirectMotion(MotionModel):
         q = self.quats[t_index]
         quat = q / q.norm(dim=-1, keepdim=True).clamp(min=1e-12)          # [N, 4]
         return quat, self.trans[t_index] * self.scale                     # [N, 3]
+
+    @torch.no_grad()
+    def load_motion(self, dq: Tensor, dt: Tensor) -> bool:
+        for t in range(self.num_frames):
+            self.quats[t].copy_(dq[t])
+            self.trans[t].copy_(dt[t] / self.scale)
+        return True

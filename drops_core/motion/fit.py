@@ -24,13 +24,34 @@ log = logging.getLogger("drops")
 CHECKPOINT = "checkpoint.pt"
 
 
-def build_frames(images, masks, depths, cameras, tracks=None, background=None, device="cpu") -> list[FrameData]:
+def depth_edges(depth: np.ndarray, fx: float, footprints: float) -> np.ndarray:
+    """[H, W] bool: the valid pixels of ``depth`` ([H, W], 0 = invalid) at a depth discontinuity.
+
+    A pixel is at a discontinuity when a valid 8-neighbour differs from it by more than ``footprints`` pixel
+    footprints (footprint = depth / fx, the pixel's size on the surface). There a point-sampled depth and an
+    alpha-blended render of the same surfaces disagree by the gap between them, whatever the motion.
+    """
+    d = np.asarray(depth, np.float64)
+    pad = np.pad(d, 1)
+    jump = np.zeros_like(d)
+    H, W = d.shape
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            nb = pad[1 + dy:1 + dy + H, 1 + dx:1 + dx + W]
+            jump = np.maximum(jump, np.where(nb > 0, np.abs(nb - d), 0.0))
+    return (d > 0) & (jump > footprints * d / fx)
+
+
+def build_frames(images, masks, depths, cameras, tracks=None, background=None, device="cpu",
+                 depth_edge_footprints: float | None = None) -> list[FrameData]:
     """Supervision for every video frame.
 
     images: list of [H, W, 3] float in [0, 1]; masks: list of [H, W] (float/bool) or None; depths: {t: [H, W]}
     (metres, 0 = invalid; empty = no depth); cameras: list of Camera (frame t); tracks: Tracks2D or None;
     background: [3] or None. Where a mask is given the target image is composited over the background so the
-    photometric loss sees only the object (the background is not modelled).
+    photometric loss sees only the object (the background is not modelled). ``depth_edge_footprints``: mark the
+    depth discontinuities (:func:`depth_edges`, ``FrameData.depth_edges``), which the depth loss leaves out;
+    None marks none.
     """
     bg = torch.tensor(background if background is not None else (0.0, 0.0, 0.0), dtype=torch.float32)
     K0 = torch.tensor(cameras[0].K, dtype=torch.float32)
@@ -46,6 +67,8 @@ def build_frames(images, masks, depths, cameras, tracks=None, background=None, d
         fd = FrameData(t=t, image=image, K=torch.tensor(cam.K, dtype=torch.float32),
                        w2c=torch.tensor(cam.w2c, dtype=torch.float32), mask=mask,
                        depth=None if d is None else torch.as_tensor(d, dtype=torch.float32), background=bg)
+        if d is not None and depth_edge_footprints is not None:
+            fd.depth_edges = torch.as_tensor(depth_edges(d, float(cam.K[0, 0]), float(depth_edge_footprints)))
         if tracks is not None:
             fd.K_ref, fd.w2c_ref = K0, w2c0
             fd.query_xy = torch.as_tensor(tracks.queries, dtype=torch.float32)
@@ -71,11 +94,12 @@ def _save_atomic(obj, path: Path):
 
 def fit(trainer: MotionTrainer, frames: list[FrameData], iterations: int, render_fn: Callable,
         checkpoint_dir: Path | None = None, checkpoint_every: int = 100, progress: Callable | None = None,
-        stop_after: int | None = None) -> list[dict]:
+        stop_after: int | None = None, on_step: Callable[[MotionTrainer], None] | None = None) -> list[dict]:
     """Run ``iterations`` steps (resuming from ``checkpoint_dir`` if a checkpoint is there).
 
     Returns the loss log: one dict per iteration with ``iteration``, ``frame`` and every unweighted term.
-    ``stop_after`` ends the call early after that many iterations of this call (to test resumption).
+    ``stop_after`` ends the call early after that many iterations of this call (to test resumption);
+    ``on_step(trainer)`` is called after every step (e.g. to evaluate snapshots in a benchmark).
     """
     history: list[dict] = []
     ckpt = None if checkpoint_dir is None else Path(checkpoint_dir) / CHECKPOINT
@@ -93,6 +117,8 @@ def fit(trainer: MotionTrainer, frames: list[FrameData], iterations: int, render
         rep = trainer.step(frames[t], render_fn)
         history.append({"iteration": trainer.step_count, "frame": t, **rep})
         done_here += 1
+        if on_step is not None:
+            on_step(trainer)
         if bar is not None:
             bar.update(1)
             bar.set_postfix({k: f"{v:.3g}" for k, v in rep.items() if k in ("total", "l1", "track", "depth")})

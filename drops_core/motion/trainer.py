@@ -7,6 +7,7 @@ the trainer owns the model, Adam, the loss weights, the neighbour structures and
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable
 
@@ -34,6 +35,7 @@ class FrameData:
     w2c: Tensor                         # [4, 4] camera t
     mask: Tensor | None = None          # [H, W] bool GT foreground
     depth: Tensor | None = None         # [H, W] metres, 0 = invalid
+    depth_edges: Tensor | None = None   # [H, W] bool: depth discontinuities, left out of the depth loss
     K_ref: Tensor | None = None         # [3, 3] reference camera (frame 0); None -> skip tracks
     w2c_ref: Tensor | None = None       # [4, 4]
     query_xy: Tensor | None = None      # [K, 2] query pixels at the reference frame
@@ -54,6 +56,9 @@ class MotionTrainer:
     pose for the track rendering without gradient (one network pass less per step).
     reference_refresh: with a detached reference, recompute that frame-0 pose only every this many steps (1 =
     every step). It changes slowly, and a checkpoint interval that is a multiple of it keeps resumption exact.
+    total_steps, lr_final_factor, anneal: schedules over ``total_steps`` steps, functions of the step count (so a
+    resumed fit is exact): the learning rate decays from ``lr`` to lr * lr_final_factor (cosine), and the weight
+    of each term named in ``anneal`` from its value to value * anneal[term] (cosine). Defaults: constant.
     """
 
     def __init__(self, model: MotionModel, grids: CanonicalGrids, weights: dict | None = None,
@@ -62,7 +67,8 @@ class MotionTrainer:
                  coarse_k_fraction: float = 0.01, coarse_min_k: int = 1,
                  dense_k: int = 200, beta: float = 2000.0, length_scale: float | None = None,
                  track_scale: float = 1.0, photometric_mask: bool = False,
-                 detach_reference: bool = True, alpha_thresh: float = 0.5, reference_refresh: int = 1):
+                 detach_reference: bool = True, alpha_thresh: float = 0.5, reference_refresh: int = 1,
+                 total_steps: int | None = None, lr_final_factor: float = 1.0, anneal: dict | None = None):
         self.model, self.grids = model, grids
         self.weights = {"l1": 1.0, **DEFAULT_WEIGHTS, **(weights or {})}
         unknown = set(self.weights) - {"l1", *DEFAULT_WEIGHTS}
@@ -77,6 +83,12 @@ class MotionTrainer:
         self.generator = torch.Generator().manual_seed(self.seed)  # CPU RNG: dedup + frame sampling
         self.step_count = 0
         self.optimizer = torch.optim.Adam(model.parameters(), lr=lr)
+        self.lr, self.total_steps = float(lr), total_steps
+        self.lr_final_factor = float(lr_final_factor)
+        self.anneal = {k: float(v) for k, v in (anneal or {}).items()}
+        unknown = set(self.anneal) - set(self.weights)
+        if unknown:
+            raise ValueError(f"unknown loss terms to anneal {sorted(unknown)}; known: {sorted(self.weights)}")
 
         means = model.canon_means                                     # [N, 3]
         N = means.shape[0]
@@ -131,8 +143,8 @@ class MotionTrainer:
                 if w["ssim"]:
                     out["ssim"] = 1.0 - ssim(pred, frame.image, mask=pmask)
             if w["depth"] and frame.depth is not None and frame.mask is not None:
-                out["depth"] = depth_loss(r.depth[0], frame.depth, r.alpha[0], frame.mask,
-                                          self.alpha_thresh)
+                region = frame.mask if frame.depth_edges is None else frame.mask & ~frame.depth_edges
+                out["depth"] = depth_loss(r.depth[0], frame.depth, r.alpha[0], region, self.alpha_thresh)
 
         if (w["track"] or w["reproj"]) and frame.query_xy is not None and frame.K_ref is not None:
             if frame.t == 0 and not self.detach_reference:
@@ -176,12 +188,32 @@ class MotionTrainer:
             self._reference = ref = (self.step_count, m0, q0)
         return ref[1], ref[2]
 
+    def _progress(self) -> float:
+        """Cosine ramp from 1 (first step) to 0 (last step of ``total_steps``); 1 without a schedule."""
+        if not self.total_steps:
+            return 1.0
+        return 0.5 * (1.0 + math.cos(math.pi * min(self.step_count / max(self.total_steps - 1, 1), 1.0)))
+
+    def current_weights(self) -> dict[str, float]:
+        """The loss weights at the current step (``anneal`` applied)."""
+        c = self._progress()
+        return {k: w * (f + (1.0 - f) * c) if (f := self.anneal.get(k)) is not None else w
+                for k, w in self.weights.items()}
+
+    def current_lr(self) -> float:
+        f = self.lr_final_factor
+        return self.lr * (f + (1.0 - f) * self._progress())
+
     def step(self, frame: FrameData, render_fn: Callable) -> dict[str, float]:
-        """One Adam step on frame ``frame.t``; returns the unweighted terms and "total"."""
+        """One Adam step on frame ``frame.t``; returns the unweighted terms and "total" (weighted, this step's
+        weights)."""
         self.model.train()
         self.optimizer.zero_grad(set_to_none=True)
+        for group in self.optimizer.param_groups:
+            group["lr"] = self.current_lr()
         terms = self.losses(frame, render_fn)
-        total = sum(self.weights[k] * v for k, v in terms.items())
+        weights = self.current_weights()
+        total = sum(weights[k] * v for k, v in terms.items())
         if isinstance(total, Tensor) and total.requires_grad:
             total.backward()
             self.optimizer.step()

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from drops_core.errors import MissingArtifactError
+from drops_core.pipeline.progress import LogProgress, progress_label
 from drops_core.scene import Scene
 
 
@@ -52,11 +53,14 @@ class StageContext:
         self.info.update(info)
 
     def progress(self, iterable=None, total=None, desc=None, **kw):
-        """A tqdm progress bar (disabled when not interactive and in tests)."""
+        """A tqdm progress bar when ``show_progress`` (an interactive terminal); otherwise (logs, batch jobs, tests)
+        a :class:`~drops_core.pipeline.progress.LogProgress` with the same interface that logs one INFO line per
+        ~5 % of ``total`` (with the postfix values, s/it and ETA) to ``ctx.log``."""
+        if not self.show_progress:
+            return LogProgress(iterable, total=total, desc=progress_label(self.stage, desc), log=self.log, **kw)
         from tqdm.auto import tqdm
 
-        return tqdm(iterable, total=total, desc=desc or self.stage, disable=not self.show_progress, leave=False,
-                    dynamic_ncols=True, **kw)
+        return tqdm(iterable, total=total, desc=desc or self.stage, leave=False, dynamic_ncols=True, **kw)
 
     def torch_device(self):
         import torch

@@ -76,13 +76,21 @@ th{background:#f3f3f3}.grid{display:flex;flex-wrap:wrap;gap:12px}.grid figure{ma
 img{image-rendering:pixelated;max-width:100%}figcaption{font-size:12px;color:#555}video{max-width:100%}"""
 
 
+def _per_frame_section(per_frame) -> str:
+    src = per_frame if str(per_frame).startswith("data:") else file_data_uri(per_frame)
+    return (f"<h2>Per-frame quality</h2><img src='{src}' alt='per-frame quality'>"
+            "<p><small>masked PSNR of the test views per frame (mean solid, each view faint) and 3D tracking EPE per "
+            "frame (cm), when the scene has GT tracks</small></p>")
+
+
 def write_report(path, title: str, metrics: dict | None, previews=(), loss_curve: str | None = None,
-                 tracks_png=None, videos: dict | None = None, extra: dict | None = None) -> Path:
+                 tracks_png=None, videos: dict | None = None, extra: dict | None = None, per_frame=None) -> Path:
     """Write the report.
 
     metrics: metrics.json content or None ("not evaluated"); previews: [(caption, render, gt)] images;
     loss_curve: a data URI or None; tracks_png: an image array or a PNG path; videos: {caption: file name beside
-    the report} (missing files are skipped); extra: {key: value} shown under "Run"."""
+    the report} (missing files are skipped); extra: {key: value} shown under "Run"; per_frame: the per-frame quality
+    figure (a PNG path or a data URI; :func:`drops_core.viz.per_frame.plot_per_frame`) or None."""
     path = Path(path)
     out = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
            f"<style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>"]
@@ -103,6 +111,8 @@ def write_report(path, title: str, metrics: dict | None, previews=(), loss_curve
         out.append("<h2>Run</h2><table>" + "".join(
             f"<tr><td>{html.escape(str(k))}</td><td>{html.escape(json.dumps(v) if not isinstance(v, str) else v)}"
             f"</td></tr>" for k, v in extra.items()) + "</table>")
+    if per_frame is not None:
+        out.append(_per_frame_section(per_frame))
     if loss_curve:
         out.append(f"<h2>Loss curves</h2><img src='{loss_curve}' alt='loss curves'>")
     if previews:
