@@ -106,7 +106,7 @@ stages:
       depth_edge_footprints: 6 # drop video depth at discontinuities over this many pixel footprints (null: keep)
       checkpoint_every: 50     # a multiple of reference_refresh
       weights: {l1: 1.0, ssim: 0.25, track: 1.0, depth: 100.0, reproj: 100.0, coarse_iso: 10.0, dense_iso: 1.0,
-                rigid: 10.0}  # Appendix values; 0 disables a term
+                rigid: 10.0, anchor: 100.0}  # Appendix values (anchor: drops' frame-0 tie); 0 disables a term
       beta: 2000.0             # dense-isometry falloff, distances in units of the canonical bbox diagonal
       dense_k: 200
       coarse_fraction: 0.01

@@ -85,6 +85,11 @@ def test_drops_run_publishes_exports(ran):
     m = json.loads((out / "metrics.json").read_text())
     assert m["psnr"] > 40 and m["lpips"] == "unavailable" and m["epe"] == pytest.approx(0.0, abs=1e-6)
     assert "PSNR (masked)" in (out / "report.html").read_text()
+    # the references: the toy's fit is its GT motion, so the motion oracle matches it and the static model does not
+    assert set(m["ceilings"]) == {"static", "motion_oracle"}
+    assert m["ceilings"]["motion_oracle"]["psnr"] > 30 > m["ceilings"]["static"]["psnr"]
+    assert m["ceilings"]["static"]["epe"] > 10 * m["ceilings"]["motion_oracle"]["epe"]
+    assert "Against the references" in (out / "report.html").read_text()
 
 
 def test_drops_export_cli(ran, tmp_path):

@@ -166,3 +166,26 @@ def test_schedules_anneal_weights_and_decay_the_learning_rate_by_step():
     assert tr.current_weights()["l1"] == 1.0 and np.isfinite(rep["total"])
     with pytest.raises(ValueError, match="unknown loss terms to anneal"):
         make_trainer(grids, len(frames), anneal={"trak": 0.1})
+
+
+def test_anchor_pulls_the_frame0_pose_back_and_keeps_resume_exact():
+    grids, frames = toy_problem()
+    only_anchor = {k: 0.0 for k in ("ssim", "track", "depth", "reproj", "coarse_iso", "dense_iso", "rigid")}
+    tr = make_trainer(grids, len(frames), kind="direct", lr=1e-2, reference_refresh=2,
+                      weights={**only_anchor, "l1": 0.0, "anchor": 1.0})
+    with torch.no_grad():
+        tr.model.trans[0] += 0.05                                  # frame 0 pushed off the canonical model
+    shift = lambda: float((tr.model.deformed(0)[0].detach() - tr.model.canon_means).norm(dim=-1).median())  # noqa: E731
+    before = shift()
+    reps = [tr.step(frames[1], soft_splat_render_fn) for _ in range(6)]
+    assert ["anchor" in r for r in reps] == [True, False] * 3      # only on the steps that refresh the reference
+    assert shift() < 0.8 * before
+    a = make_trainer(grids, len(frames), reference_refresh=2, weights={"anchor": 100.0})
+    run(a, frames, 6)
+    b = make_trainer(grids, len(frames), reference_refresh=2, weights={"anchor": 100.0})
+    run(b, frames, 4)
+    c = make_trainer(grids, len(frames), reference_refresh=2, weights={"anchor": 100.0})
+    c.load_state_dict(b.state_dict())
+    run(c, frames, 2)
+    for (n1, p1), (n2, p2) in zip(a.model.state_dict().items(), c.model.state_dict().items()):
+        assert torch.equal(p1, p2), n1

@@ -29,10 +29,12 @@ def _lines(caplog):
 
 
 def test_updates_log_about_every_5_percent(tmp_path, caplog):
+    clock = FakeClock()
     with caplog.at_level(logging.INFO, logger="drops"):
-        bar = _ctx(tmp_path).progress(total=100, desc="fit")
+        bar = _ctx(tmp_path).progress(total=100, desc="fit", clock=clock)
         assert isinstance(bar, LogProgress)
         for i in range(100):
+            clock.t += 10.0
             bar.update(1)
             bar.set_postfix({"total": f"{0.5 / (i + 1):.3g}", "l1": 0.25})
         bar.close()
@@ -46,11 +48,22 @@ def test_updates_log_about_every_5_percent(tmp_path, caplog):
 
 def test_iteration_yields_every_item_and_logs_at_the_end(tmp_path, caplog):
     with caplog.at_level(logging.INFO, logger="drops"):
-        items = list(_ctx(tmp_path).progress([f"v{i}" for i in range(7)], desc="masks prescan"))
+        items = list(_ctx(tmp_path).progress([f"v{i}" for i in range(7)], desc="masks prescan", min_interval_s=0))
     assert items == [f"v{i}" for i in range(7)]
     lines = _lines(caplog)
     assert len(lines) == 7  # fewer items than 5 % steps: one line per item
     assert lines[-1].startswith("[fit/masks prescan] 7/7 (100%)")
+
+
+def test_a_short_loop_writes_only_its_last_line(caplog):
+    clock = FakeClock()
+    with caplog.at_level(logging.INFO, logger="drops"):
+        with LogProgress(total=120, desc="evaluate", clock=clock) as bar:
+            for _ in range(120):
+                clock.t += 0.02                                     # 2.4 s in all: under min_interval_s
+                bar.update(1)
+    lines = _lines(caplog)
+    assert len(lines) == 1 and lines[0].startswith("[evaluate] 120/120 (100%)") and "took 2s" in lines[0]
 
 
 def test_eta_and_rate_from_the_clock(caplog):
@@ -67,7 +80,7 @@ def test_eta_and_rate_from_the_clock(caplog):
 def test_resumed_loop_counts_from_initial(caplog):
     clock = FakeClock()
     with caplog.at_level(logging.INFO, logger="drops"):
-        with LogProgress(total=100, initial=50, desc="dmp_fit", clock=clock) as bar:
+        with LogProgress(total=100, initial=50, desc="dmp_fit", clock=clock, min_interval_s=1.0) as bar:
             for _ in range(50):
                 clock.t += 1.0
                 bar.update(1)
@@ -78,7 +91,7 @@ def test_resumed_loop_counts_from_initial(caplog):
 
 def test_early_stop_logs_where_it_stopped(caplog):
     with caplog.at_level(logging.INFO, logger="drops"):
-        with LogProgress(total=100, desc="x") as bar:
+        with LogProgress(total=100, desc="x", min_interval_s=0) as bar:
             for _ in range(42):
                 bar.update()
     lines = _lines(caplog)

@@ -19,6 +19,8 @@ from drops_core.ssim import ssim
 #                               + 10 coarse-iso + 1 dense-iso + 10 rigid
 DEFAULT_WEIGHTS = {"ssim": 0.25, "track": 1.0, "depth": 100.0, "reproj": 100.0,
                    "coarse_iso": 10.0, "dense_iso": 1.0, "rigid": 10.0}
+# drops' additions (not in the paper; 0 = off unless configured): "anchor" ties the frame-0 pose to the canonical model
+EXTRA_WEIGHTS = {"anchor": 0.0}
 
 
 def _masked_mean(x: Tensor, w: Tensor) -> Tensor:
@@ -166,3 +168,9 @@ def rigidity_loss(quats_t: Tensor, nb: Neighbours) -> Tensor:
     qj = quats_t[nb.index]                                           # [P, k, 4]
     d = torch.minimum((qi - qj).abs().sum(-1), (qi + qj).abs().sum(-1))
     return (nb.weight * d).sum() / nb.anchors.numel()
+
+
+def anchor_loss(means_0: Tensor, means_canon: Tensor, length_scale: float) -> Tensor:
+    """Mean over Gaussians of ||mu_i^0 - mu_i||_1 / length_scale: the frame-0 pose against the canonical model it was
+    built from (the pre-scan shows the object in the pose of the video's first frame). means [N, 3]."""
+    return (means_0 - means_canon).abs().sum(-1).mean() / length_scale

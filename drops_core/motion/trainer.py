@@ -17,7 +17,7 @@ from torch import Tensor
 from .base import MotionModel
 from .deform import deform
 from .grids import CanonicalGrids
-from .losses import (DEFAULT_WEIGHTS, coarse_isometry_loss, dense_isometry_loss, depth_loss,
+from .losses import (DEFAULT_WEIGHTS, EXTRA_WEIGHTS, anchor_loss, coarse_isometry_loss, dense_isometry_loss, depth_loss,
                      neighbour_distances, photometric_loss, reprojected_depth_loss, rigidity_loss, sample_map,
                      track_loss)
 from .neighbours import build_coarse_neighbours, build_dense_neighbours
@@ -48,8 +48,9 @@ class FrameData:
 class MotionTrainer:
     """Adam(lr) over ``model``; ``step(frame, render_fn) -> {loss name: float}``.
 
-    weights: DEFAULT_WEIGHTS overridden by ``weights`` (0 disables a term; "l1" = 1 is the
-    photometric L1 weight).  length_scale: the unit of the isometry distances and of the
+    weights: DEFAULT_WEIGHTS and EXTRA_WEIGHTS overridden by ``weights`` (0 disables a term; "l1" = 1 is the
+    photometric L1 weight; "anchor", on the steps that refresh the reference, ties the frame-0 pose to the
+    canonical model with a frame-0 pass that has gradient).  length_scale: the unit of the isometry distances and of the
     dense beta (default: canonical bbox diagonal).  track_scale: track errors are divided by
     it (1 = pixels, the paper's formula).  photometric_mask: restrict L1/SSIM to the GT mask.
     opacity: fixed canonical opacity (paper 0.98).  detach_reference: compute the frame-0
@@ -70,8 +71,8 @@ class MotionTrainer:
                  detach_reference: bool = True, alpha_thresh: float = 0.5, reference_refresh: int = 1,
                  total_steps: int | None = None, lr_final_factor: float = 1.0, anneal: dict | None = None):
         self.model, self.grids = model, grids
-        self.weights = {"l1": 1.0, **DEFAULT_WEIGHTS, **(weights or {})}
-        unknown = set(self.weights) - {"l1", *DEFAULT_WEIGHTS}
+        self.weights = {"l1": 1.0, **DEFAULT_WEIGHTS, **EXTRA_WEIGHTS, **(weights or {})}
+        unknown = set(self.weights) - {"l1", *DEFAULT_WEIGHTS, *EXTRA_WEIGHTS}
         if unknown:
             raise ValueError(f"unknown loss weights {sorted(unknown)}")
         self.seed = int(seed)
@@ -146,6 +147,9 @@ class MotionTrainer:
                 region = frame.mask if frame.depth_edges is None else frame.mask & ~frame.depth_edges
                 out["depth"] = depth_loss(r.depth[0], frame.depth, r.alpha[0], region, self.alpha_thresh)
 
+        if w["anchor"] and self.step_count % self.reference_refresh == 0:
+            out["anchor"] = self._anchor()
+
         if (w["track"] or w["reproj"]) and frame.query_xy is not None and frame.K_ref is not None:
             if frame.t == 0 and not self.detach_reference:
                 means_0, quats_0 = means_t, quats_t
@@ -178,6 +182,13 @@ class MotionTrainer:
         if w["rigid"] and self.coarse is not None:
             out["rigid"] = rigidity_loss(dq, self.coarse)
         return out
+
+    def _anchor(self) -> Tensor:
+        """The anchor term, from a frame-0 pass with gradient; it also serves as this step's detached reference."""
+        means_0, quats_0 = self.model.deformed(0)
+        if self.detach_reference:
+            self._reference = (self.step_count, means_0.detach(), quats_0.detach())
+        return anchor_loss(means_0, self.model.canon_means, self.length_scale)
 
     def _reference_pose(self) -> tuple[Tensor, Tensor]:
         """Frame-0 pose without gradient, recomputed every ``reference_refresh`` steps (and after a resume)."""

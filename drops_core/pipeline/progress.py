@@ -8,7 +8,8 @@ tqdm's ``initial=`` (a resumed loop). Each time another ~5 % of ``total`` is don
 
     [dmp_fit] 250/5000 (5%) total=0.0123, l1=0.01 | 0.213 s/it, ETA 16m52s
 
-The last line of a finished loop says ``took 17m45s`` instead of the ETA. With no known total (``total=None`` and
+The last line of a finished loop says ``took 17m45s`` instead of the ETA. A 5 % line comes at most every
+``min_interval_s`` seconds (default 10), so a loop of a few seconds writes its last line only. With no known total (``total=None`` and
 an iterable without ``len``) it writes a line every ``every_s`` seconds (default 60) instead, with the elapsed time
 and no percentage or ETA, and a last one at ``close()``. Other tqdm keywords are ignored.
 """
@@ -44,7 +45,8 @@ class LogProgress:
     """A tqdm stand-in that logs (see the module docstring). ``clock``: seconds, monotonic (tests pass a fake)."""
 
     def __init__(self, iterable=None, total=None, desc: str | None = None, log: logging.Logger | None = None,
-                 initial: int = 0, steps: int = 20, every_s: float = 60.0, clock=time.monotonic, **_tqdm_kw):
+                 initial: int = 0, steps: int = 20, every_s: float = 60.0, min_interval_s: float = 10.0,
+                 clock=time.monotonic, **_tqdm_kw):
         if total is None and iterable is not None and hasattr(iterable, "__len__"):
             total = len(iterable)
         self.iterable, self.total, self.desc = iterable, total, desc or "progress"
@@ -52,6 +54,7 @@ class LogProgress:
         self.n = self._n0 = self._n_logged = initial
         self.postfix: dict = {}
         self._steps, self._every_s, self._clock = max(int(steps), 1), float(every_s), clock
+        self._min_interval_s = float(min_interval_s)
         self._t0 = self._t_logged = clock()
         self._closed = False
 
@@ -85,9 +88,10 @@ class LogProgress:
         self._closed = True
 
     def _due(self) -> bool:
+        since = self._clock() - self._t_logged
         if self.total:
-            return self._step_of(self.n) > self._step_of(self._n_logged)
-        return self._clock() - self._t_logged >= self._every_s
+            return self._step_of(self.n) > self._step_of(self._n_logged) and since >= self._min_interval_s
+        return since >= self._every_s
 
     def _step_of(self, n) -> int:
         return int(n * self._steps // self.total)

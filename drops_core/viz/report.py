@@ -80,7 +80,25 @@ def _per_frame_section(per_frame) -> str:
     src = per_frame if str(per_frame).startswith("data:") else file_data_uri(per_frame)
     return (f"<h2>Per-frame quality</h2><img src='{src}' alt='per-frame quality'>"
             "<p><small>masked PSNR of the test views per frame (mean solid, each view faint) and 3D tracking EPE per "
-            "frame (cm), when the scene has GT tracks</small></p>")
+            "frame (cm), when the scene has GT tracks; the static and motion-oracle references where evaluated"
+            "</small></p>")
+
+
+def _ceilings_table(metrics: dict) -> str:
+    """The fit beside the evaluate stage's reference models (metrics["ceilings"]); empty without them."""
+    refs = metrics.get("ceilings") or {}
+    if not refs:
+        return ""
+    cols = [("psnr", "masked PSNR (dB)"), ("ssim", "masked SSIM"), ("epe", "EPE (m)"), ("delta_0.05", "δ0.05")]
+    rows = [("this fit", metrics)] + [(name.replace("_", " "), refs[name]) for name in ("motion_oracle", "static")
+                                      if name in refs]
+    head = "".join(f"<th>{html.escape(label)}</th>" for _, label in cols)
+    body = "".join(f"<tr><td>{html.escape(name)}</td>" + "".join(f"<td>{_fmt(m.get(k))}</td>" for k, _ in cols)
+                   + "</tr>" for name, m in rows)
+    return ("<h3>Against the references</h3><p><small>motion oracle: this canonical model moved by the ground-truth "
+            "motion (each Gaussian follows its nearest GT tracks), the best any motion fit can reach with it; "
+            "static: no motion</small></p>"
+            f"<table><tr><th></th>{head}</tr>{body}</table>")
 
 
 def write_report(path, title: str, metrics: dict | None, previews=(), loss_curve: str | None = None,
@@ -103,6 +121,7 @@ def write_report(path, title: str, metrics: dict | None, previews=(), loss_curve
             if k in metrics:
                 out.append(f"<tr><td>{html.escape(label)}</td><td>{_fmt(metrics[k], unit)}</td></tr>")
         out.append("</table>")
+        out.append(_ceilings_table(metrics))
         defs = metrics.get("definitions")
         if defs:
             out.append("<details><summary>definitions</summary><ul>" + "".join(
