@@ -18,7 +18,10 @@ profiles:
       virtual_stereo: {num_views: 8, placement: corners, resolution: 512, provider: foundationstereo, torch_threads: 0}
       canonical_refine: {iterations: 5000, batch_views: 4, tv_weight: 0.1, dedup_depth_tau: 0.01, dedup_depth_tau_px: null,
                          torch_threads: 0}
-      dmp_fit: {iterations: 50000, checkpoint_every: 1000}
+      # the Appendix schedule: constant lr and loss weights, no anchor, every depth pixel; the warm start stays on
+      # (an initialisation; the paper-literal fit is one --set away: --set dmp_fit.warm_start=false)
+      dmp_fit: {iterations: 50000, checkpoint_every: 1000, lr_final_factor: 1.0, anneal: {track: 1.0, reproj: 1.0},
+                depth_edge_footprints: null, weights: {anchor: 0.0}}
 
 stages:
   cameras:

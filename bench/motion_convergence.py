@@ -5,8 +5,9 @@ For each variant one fit runs to the largest ``--at`` iteration count with the s
 stage's metrics) at every ``--at`` count, 0 = right after the warm start. Fit time excludes evaluation time. The
 fit's schedules (``lr_final_factor``, ``anneal``) span the largest count, so with a schedule an intermediate row is a
 snapshot of the long fit, not a shorter fit of its own. The
-static and motion-oracle references of the canonical model are printed once. ``--profile-steps N`` also prints where
-one iteration's time goes (torch profiler over N steps).
+static and motion-oracle references of the canonical model are printed once. ``--profile-steps N`` prints instead
+where one iteration's time goes (torch profiler over N steps). ``--plot-from JSON...`` redraws the figure from
+earlier ``--json`` files.
 
 Usage: .venv/bin/python bench/motion_convergence.py [--scene demo] [--variants dmp mlp direct]
        [--at 0 250 500 1000] [--set dmp_fit.param=value]... [--threads 2] [--json FILE] [--plot FILE]
@@ -142,7 +143,12 @@ def main(argv=None):
                     help="gt: a diagnostic start from the GT motion (does the fit stay there?)")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--plot", type=Path)
+    ap.add_argument("--plot-from", nargs="+", type=Path, help="draw --plot from these --json files; no fitting")
     a = ap.parse_args(argv)
+    if a.plot_from:
+        runs = [json.loads(p.read_text()) for p in a.plot_from]
+        plot([r for run in runs for r in run["rows"]], runs[0]["references"], a.plot)
+        return
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s", datefmt="%H:%M:%S")
     log = logging.getLogger("drops")
     torch.set_num_threads(a.threads)
@@ -151,8 +157,9 @@ def main(argv=None):
     runner.run(until="canonical_refine")
     runner.run(until="tracks")
     eval_params = dict(runner.config.stages["evaluate"].params)
-    if a.profile_steps:
+    if a.profile_steps:  # the profile alone (add --set dmp_fit.warm_iterations=0 to skip the warm start's regression)
         profile_step(runner, a.profile_steps)
+        return
     rows, refs = [], {}
     for variant in a.variants:
         r, refs = run_variant(runner, variant, sorted(set(a.at)), eval_params, log, a.start)
