@@ -1,9 +1,11 @@
 """Stage dmp_fit: fit the motion model (Deep Motion Prior, or the mlp / direct ablations) to the video.
 
-Reads the canonical grids (canonical_refine), the video cameras, masks, depth and 2D tracks; writes the model
-weights, the fitted DynamicModel (``canonical_gaussians.parquet`` + ``trajectories.parquet``, exported with the
-fixed de-duplication set ``export_dedup_set``), the loss log (``losses.parquet``) and ``loss_curves.png``.
-Checkpoints go to the run's scratch folder, so an interrupted fit resumes where it stopped.
+Reads the canonical grids (canonical_refine), the video cameras, masks, depth and 2D tracks. Unless it resumes, the
+model is first warm-started from the lifted 2D tracks (``warm_start``, drops_core.motion.warm_start), then fitted.
+Writes the model weights, the fitted DynamicModel (``canonical_gaussians.parquet`` + ``trajectories.parquet``,
+exported with the fixed de-duplication set ``export_dedup_set``), the loss log (``losses.parquet``),
+``loss_curves.png`` and ``fit.json`` (timings, providers, warm start, final losses and the health figures of
+``_health``). Checkpoints go to the run's scratch folder, so an interrupted fit resumes where it stopped.
 """
 
 from __future__ import annotations

@@ -13,7 +13,6 @@ It assumes what the rest of the fit assumes: at frame 0 the object is in the pos
 
 from __future__ import annotations
 
-import logging
 import math
 from dataclasses import dataclass
 
@@ -24,9 +23,6 @@ from .base import MotionModel
 from .deform import deform
 from .losses import sample_depth, sample_map
 from .rigid import TrackMotion, motion_from_tracks
-
-log = logging.getLogger("drops")
-
 
 @dataclass
 class Tracks3D:
