@@ -66,6 +66,8 @@ def test_demo_cpu_profile_end_to_end(tmp_path, monkeypatch):
     scene = generate_demo(tmp_path / "demo", progress=False)
     Runner(load_pipeline(), scene, store=ArtifactStore(tmp_path / "store"), show_progress=False).run()
     metrics = json.loads((tmp_path / "outputs" / "demo" / "metrics.json").read_text())
-    # `make run SEQ=demo` at 6142e44: masked PSNR 13.32 dB, EPE 0.0553 m (docs/results.md); the bounds catch regressions
-    assert metrics["psnr"] > 10.5
-    assert metrics["epe"] < 0.1
+    # `make run SEQ=demo` at 4085598: masked PSNR 14.87 dB, EPE 0.0480 m (docs/results.md; 4150d9a, before the warm
+    # start: 12.68 dB, 0.0580 m); the bounds catch regressions
+    assert metrics["psnr"] > 13.5
+    assert metrics["epe"] < 0.06
+    assert metrics["ceilings"]["motion_oracle"]["psnr"] > metrics["psnr"] > metrics["ceilings"]["static"]["psnr"]
