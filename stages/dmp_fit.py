@@ -129,19 +129,24 @@ def run(ctx):
                "exported_gaussians": len(dyn.canonical), "frames": len(setup.frames), "fit_seconds": seconds,
                "seconds_per_iteration": seconds / n_iter_here, **setup.info,
                "final_losses": {k: float(np.nanmean(cols[k][-50:])) for k in keys},
-               **_health(ctx, dyn, cols)}
+               **_health(ctx, dyn, cols, trainer.weights)}
     (ctx.out / "fit.json").write_text(json.dumps(summary, indent=2))
     ctx.record(provider=p["motion"], oracle=setup.info["oracle_tracks"], seconds=seconds, gaussians=len(dyn.canonical))
 
 
-def _health(ctx, dyn, cols: dict) -> dict:
+def _health(ctx, dyn, cols: dict, weights: dict) -> dict:
     """Signs of a fit gone wrong, for fit.json (and a warning): the frame-0 pose should stay on the canonical model
     it was built from (median displacement vs the median grid footprint, the Gaussians' spacing), and the total loss
-    should end below where it started (means over the first and last 10 % of the steps)."""
+    should end below where it started (means over the first and last 10 % of the steps). The total is taken at the
+    configured weights, not the annealed ones, so a schedule that lowers a weight does not make it fall."""
     shift = float((dyn.means[0] - dyn.canonical.means).norm(dim=-1).median()) if len(dyn.canonical) else 0.0
     footprint = float(dyn.canonical.scales.mean(-1).median()) / SCALE_FACTOR \
         if len(dyn.canonical) else 0.0
-    total = cols.get("total", np.zeros(0))
+    n_steps = len(cols.get("iteration", ()))
+    total = np.zeros(n_steps)
+    for term, weight in weights.items():   # a term logged only on some steps (the anchor) counts 0 elsewhere
+        if term in cols:
+            total += weight * np.nan_to_num(np.asarray(cols[term], np.float64))
     n = max(1, len(total) // 10)
     first, last = (float(np.nanmean(total[:n])), float(np.nanmean(total[-n:]))) if len(total) else (0.0, 0.0)
     health = {"frame0_shift_median": shift, "grid_footprint_median": footprint, "loss_first": first,

@@ -2,8 +2,8 @@
 when checkpoints are configured (else "unavailable"), 3D tracking vs gt_tracks.parquet when the scene has it.
 
 Outputs: ``metrics.json``, ``per_view.parquet`` (one row per test view), ``per_frame_tracking.parquet`` (one row per
-frame; only with GT tracks; empty table otherwise), ``previews/<split>_<view:03d>_<frame:04d>_{render,gt}.png``. With ``ceilings`` (default) the static and
-motion-oracle references are evaluated too (``metrics.json`` "ceilings"; ``psnr_<name>`` columns per view and
+frame; only with GT tracks; empty table otherwise), ``previews/<split>_<view:03d>_<frame:04d>_{render,gt}.png``.
+With ``ceilings`` (default) the static and motion-oracle references are evaluated too (``metrics.json`` "ceilings"; ``psnr_<name>`` columns per view and
 ``epe_all_<name>`` per frame)."""
 
 from __future__ import annotations

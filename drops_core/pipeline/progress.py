@@ -9,7 +9,8 @@ tqdm's ``initial=`` (a resumed loop). Each time another ~5 % of ``total`` is don
     [dmp_fit] 250/5000 (5%) total=0.0123, l1=0.01 | 0.213 s/it, ETA 16m52s
 
 The last line of a finished loop says ``took 17m45s`` instead of the ETA. A 5 % line comes at most every
-``min_interval_s`` seconds (default 10), so a loop of a few seconds writes its last line only. With no known total (``total=None`` and
+``min_interval_s`` seconds (default 10), so a loop of a few seconds writes its last line only.
+With no known total (``total=None`` and
 an iterable without ``len``) it writes a line every ``every_s`` seconds (default 60) instead, with the elapsed time
 and no percentage or ETA, and a last one at ``close()``. Other tqdm keywords are ignored.
 """
