@@ -36,9 +36,9 @@ from drops_core.cameras import backproject_depth
 from drops_core.canonical.colors import solve_colors
 from drops_core.canonical.dedup import dedup_masks, view_tau
 from drops_core.canonical.grids import grids_from_depth, load_virtual_views, save_canonical, to_gaussian_set
-from drops_core.canonical.metrics import dedup_overlap, geometry_stats, masked_psnr
+from drops_core.canonical.metrics import dedup_overlap, geometry_stats, masked_psnr, overhang
 from drops_core.canonical.preview import contact_sheet
-from drops_core.canonical.refine import GridModel, RefineConfig, refine, render_model
+from drops_core.canonical.refine import GridModel, RefineConfig, refine, render_alpha, render_model
 from drops_core.canonical.render import render
 from drops_core.gaussians import GaussianSet
 from drops_core.io import write_png
@@ -108,8 +108,8 @@ def run(ctx):
     tau = float(p["dedup_depth_tau"])
     tau_px = None if p.get("dedup_depth_tau_px") is None else float(p["dedup_depth_tau_px"])
 
-    def dedup_of(depth):
-        g = grids_from_depth(depth, masks, colors, cams)
+    def dedup_of(depth, scales=None):
+        g = grids_from_depth(depth, masks, colors, cams, scales=scales)
         return dedup_masks(g.positions, g.scales, g.mask, torch.as_tensor(depth), cams,
                            float(p["dedup_transmittance"]), tau, depth_tau_px=tau_px,
                            depth_test=p.get("dedup_depth_test", "band"))
@@ -117,7 +117,9 @@ def run(ctx):
     dd_init = dedup_of(depths)
 
     # -- refinement ------------------------------------------------------------------------------------------------
-    model = GridModel(depths, colors, masks, cams)
+    lr_scale, lr_opacity = float(p.get("lr_scale", 0.0)), float(p.get("lr_opacity", 0.0))
+    model = GridModel(depths, colors, masks, cams, learn_scale=lr_scale > 0, learn_opacity=lr_opacity > 0,
+                      scale_range=tuple(p.get("scale_range", (0.5, 1.5))), opacity_border=p.get("opacity_border"))
     pm = metrics["psnr_masked"]
     psnr_of(lambda c: render_model(model, c, bg, dd_init[0]), "grids_before")           # as exported: dedup set 0
     psnr_of(lambda c: render_model(model, c, bg), "grids_before_all")
@@ -135,29 +137,50 @@ def run(ctx):
     cfg = RefineConfig(iterations=int(p["iterations"]), batch_views=int(p["batch_views"]),
                        lr_depth=float(p["lr_depth"]), lr_color=float(p["lr_color"]),
                        ssim_weight=float(p["ssim_weight"]), tv_weight=float(p["tv_weight"]),
-                       lr_final_factor=float(p.get("lr_final_factor", 0.05)))
+                       lr_final_factor=float(p.get("lr_final_factor", 0.05)), lr_scale=lr_scale,
+                       lr_opacity=lr_opacity)
     hist = refine(model, train_cams, images[train], bg, cfg, progress=ctx.progress, log=ctx.log,
                   dedup=dd_init if use_dd else None)
     metrics["loss_first_last"] = [hist[0], hist[-1]] if hist else []
 
     with torch.no_grad():
         depth_ref, color_ref = model.depth().numpy(), model.colors().numpy()
-    grids = grids_from_depth(depth_ref, model.mask.numpy(), color_ref, cams, feats)
+        refined = {"scales": model.scales() if model.learn_scale else None,
+                   "opacities": model.opacities() if model.learn_opacity else None}
+    grids = grids_from_depth(depth_ref, model.mask.numpy(), color_ref, cams, feats, **refined)
 
     # -- de-duplication masks of the refined depth (the artifact's masks match its grids) ---------------------------
-    dd = dedup_of(depth_ref)
+    dd = dedup_of(depth_ref, refined["scales"])          # the splat sizes the model renders with
     if int(p.get("ls_final_iterations", 0)) > 0:
         metrics["ls_final"] = solve_colors(model, train_cams, images[train], bg, dd if use_dd else None,
                                            ls_weights, int(p["ls_final_iterations"]), log=ctx.log)
         with torch.no_grad():
             color_ref = model.colors().numpy()
-        grids = grids_from_depth(depth_ref, model.mask.numpy(), color_ref, cams, feats)
+        grids = grids_from_depth(depth_ref, model.mask.numpy(), color_ref, cams, feats, **refined)
     metrics["refine_seconds"] = time.time() - t0                    # colour solves + photometric refinement
     grids.dedup_masks = dd
     psnr_of(lambda c: render_model(model, c, bg, dd[0]), "grids_after")                 # as exported
     psnr_of(lambda c: render_model(model, c, bg), "grids_after_all")
+    with torch.no_grad():
+        metrics["overhang"] = {
+            "prescan_3dgs": float(np.mean([overhang(render(gs.means, gs.quats, gs.scales, gs.opacities, gs.colors,
+                                                           [pcams[i]])[2][0, ..., 0].numpy(), gt_masks[i])
+                                           for i in held])) if held else float("nan"),
+            "grids_after": float(np.mean([overhang(render_alpha(model, [pcams[i]], dd[0])[0].numpy(), gt_masks[i])
+                                          for i in held])) if held else float("nan")}
+        metrics["mask_alpha"] = float(np.mean([render_alpha(model, [pcams[i]], dd[0])[0].numpy()[gt_masks[i]].mean()
+                                               for i in held])) if held else float("nan")
+        if model.learn_scale or model.learn_opacity:
+            keep = model.mask
+            metrics["refined_scale_factor"] = {
+                "median": float((model.scales()[keep] / (model.depth()[keep] / model.focal[:, None, None]
+                                 .expand_as(keep)[keep])).median()),
+                "opacity_median": float(model.opacities()[keep].median()),
+                "opacity_below_0.5": float((model.opacities()[keep] < 0.5).float().mean())}
     if held and int(p.get("oracle_iterations", 10)) > 0:     # ceiling: colours fitted on the held-out views
-        oracle = GridModel(depth_ref, color_ref, model.mask.numpy(), cams)
+        oracle = GridModel(depth_ref, color_ref, model.mask.numpy(), cams, model.learn_scale, model.learn_opacity,
+                           tuple(p.get("scale_range", (0.5, 1.5))), model.log_scale.detach(),
+                           model.opacities().detach())
         solve_colors(oracle, [pcams[i] for i in held], images[held], bg, dd[:1],
                      gt_masks[held] if ls_w == "mask" else None, int(p.get("oracle_iterations", 10)))
         psnr_of(lambda c: render_model(oracle, c, bg, dd[0]), "grids_after_oracle")

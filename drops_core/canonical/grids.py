@@ -2,12 +2,14 @@
 
 Back-projection (paper Sec. 3.1): pixel (x, y) of view j with depth D becomes an isotropic Gaussian at
 μ = c2w_j · (ray_j(x, y) · D) with ray at unit depth (z = 1, camera space), std s = D / f_j · 0.95
-(f_j = fx of view j), identity rotation and opacity 0.98.
+(f_j = fx of view j), identity rotation and opacity 0.98 (``canonical_refine`` may refine scale and opacity per
+Gaussian: the grids then carry them).
 
 On disk (the ``canonical_refine`` artifact): ``views.parquet`` (one row per virtual left camera, columns
 ``VIEW_SCHEMA``), ``grid_{j:02d}.exr`` with channels X,Y,Z (world metres), R,G,B, mask, scale (std, metres),
-depth (camera z, metres), optional ``features_{j:02d}.exr`` (channels f000..), and ``dedup_{s:02d}.exr`` per
-starting view s with one channel per view ``v00``, ``v01``, … (1 = keep).
+depth (camera z, metres) and, when opacity was refined per Gaussian, opacity (absent: every Gaussian has
+``OPACITY``), optional ``features_{j:02d}.exr`` (channels f000..), and ``dedup_{s:02d}.exr`` per starting view s
+with one channel per view ``v00``, ``v01``, … (1 = keep).
 """
 
 from __future__ import annotations
@@ -54,12 +56,17 @@ def backproject_grids(depth: torch.Tensor, cams: list[Camera]) -> tuple[torch.Te
     return pos, depth / f[:, None, None] * SCALE_FACTOR
 
 
-def grids_from_depth(depth, mask, colors, cams: list[Camera], features=None, dedup_masks=None) -> CanonicalGrids:
-    """CanonicalGrids from depth [V,H,W], mask [V,H,W], colors [V,H,W,3] (numpy or torch)."""
+def grids_from_depth(depth, mask, colors, cams: list[Camera], features=None, dedup_masks=None, scales=None,
+                     opacities=None) -> CanonicalGrids:
+    """CanonicalGrids from depth [V,H,W], mask [V,H,W], colors [V,H,W,3] (numpy or torch); ``scales`` /
+    ``opacities`` [V,H,W] refined per Gaussian (default: s = D / f · 0.95 and no per-Gaussian opacity)."""
     d = torch.as_tensor(np.asarray(depth) if not torch.is_tensor(depth) else depth).float()
     m = torch.as_tensor(np.asarray(mask) if not torch.is_tensor(mask) else mask).bool() & (d > 0)
     pos, s = backproject_grids(d, cams)
-    return CanonicalGrids.from_tensors(pos * m[..., None], m, colors, s * m, features, dedup_masks)
+    if scales is not None:
+        s = torch.as_tensor(scales).float()
+    o = None if opacities is None else torch.as_tensor(opacities).float() * m
+    return CanonicalGrids.from_tensors(pos * m[..., None], m, colors, s * m, features, dedup_masks, o)
 
 
 def depth_of(grids: CanonicalGrids, cams: list[Camera]) -> torch.Tensor:
@@ -78,8 +85,8 @@ def to_gaussian_set(grids: CanonicalGrids, keep: torch.Tensor | None = None):
     q = torch.zeros(n, 4)
     q[:, 0] = 1.0
     s = grids.scales[m][:, None].expand(-1, 3).contiguous()
-    return GaussianSet(grids.positions[m].contiguous(), q, s, torch.full((n,), OPACITY), grids.colors[m].contiguous(),
-                       torch.ones(n))
+    o = torch.full((n,), OPACITY) if grids.opacities is None else grids.opacities[m].contiguous()
+    return GaussianSet(grids.positions[m].contiguous(), q, s, o, grids.colors[m].contiguous(), torch.ones(n))
 
 
 # -- views table --------------------------------------------------------------------------------------------------
@@ -133,7 +140,10 @@ def save_canonical(folder, grids: CanonicalGrids, cams: list[Camera], baseline: 
         m = grids.mask[j].float()
         arr = torch.cat([grids.positions[j], grids.colors[j], m[..., None], grids.scales[j][..., None],
                          depth[j][..., None]], -1)
-        write_exr(folder / f"grid_{j:02d}.exr", arr.detach().numpy(), GRID_CHANNELS)
+        names = GRID_CHANNELS
+        if grids.opacities is not None:
+            arr, names = torch.cat([arr, grids.opacities[j][..., None]], -1), GRID_CHANNELS + ("opacity",)
+        write_exr(folder / f"grid_{j:02d}.exr", arr.detach().numpy(), names)
         if grids.features is not None:
             F = grids.features.shape[-1]
             write_exr(folder / f"features_{j:02d}.exr", grids.features[j].detach().numpy(),
@@ -157,6 +167,7 @@ def load_canonical(folder) -> tuple[CanonicalGrids, list[Camera]]:
     col = [np.stack([ch["R"], ch["G"], ch["B"]], -1) for ch in chans]
     mask = [ch["mask"] > 0.5 for ch in chans]
     scale = [ch["scale"] for ch in chans]
+    opacity = np.stack([ch["opacity"] for ch in chans]) if all("opacity" in ch for ch in chans) else None
     dedup = []
     s = 0
     while (folder / f"dedup_{s:02d}.exr").is_file():
@@ -164,5 +175,5 @@ def load_canonical(folder) -> tuple[CanonicalGrids, list[Camera]]:
         dedup.append(np.moveaxis(a, -1, 0)[[names.index(f"v{j:02d}") for j in range(len(cams))]] > 0.5)
         s += 1
     grids = CanonicalGrids.from_tensors(np.stack(pos), np.stack(mask), np.stack(col), np.stack(scale), feats,
-                                        np.stack(dedup) if dedup else None)
+                                        np.stack(dedup) if dedup else None, opacity)
     return grids, cams

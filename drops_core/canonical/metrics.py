@@ -18,6 +18,13 @@ def masked_psnr(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray) -> float:
     return float(10 * np.log10(1.0 / max(mse, 1e-12)))
 
 
+def overhang(alpha: np.ndarray, mask: np.ndarray, threshold: float = 0.5) -> float:
+    """Pixels outside ``mask`` [H, W] where the render's ``alpha`` [H, W] exceeds ``threshold``, as a fraction of the
+    mask's area: how far the model spills past the object's silhouette (0 = not at all)."""
+    m = np.asarray(mask, bool)
+    return float(((np.asarray(alpha) > threshold) & ~m).sum() / max(int(m.sum()), 1))
+
+
 def geometry_stats(points: np.ndarray, gt_surface: np.ndarray, diagonal: float,
                    coverage_radius: float = 0.02) -> dict:
     """points [N, 3] (Gaussian centres) vs gt_surface [M, 3] samples: median / p90 centre→surface distance and the

@@ -3,9 +3,12 @@
     L = mean_r [ L1(Î_r, I_r) + λ_ssim (1 − SSIM(Î_r, I_r)) ] + λ_tv Σ_j [ TV(log D_j) + TV(C_j) ]
 
 Parametrisation: D_j = D0_j · exp(δ_j) (log-depth offset, so steps are scale-relative), colours C_j clamped to
-[0, 1]; only mask pixels are Gaussians (μ = o_j + ray · D, s = D / f · 0.95, opacity 0.98, identity rotation).
+[0, 1]; only mask pixels are Gaussians (μ = o_j + ray · D, s = D / f · 0.95, opacity 0.98, identity rotation —
+the paper's values). Optionally (``lr_scale`` / ``lr_opacity`` > 0) the per-Gaussian scale and opacity are free too:
+s = D / f · 0.95 · exp(σ_j) with σ_j clamped to log(``scale_range``) (the range keeps neighbouring pixels'
+splats overlapping: no holes), and opacity = sigmoid(ω_j), ω_j starting at logit(0.98).
 Each iteration renders a random batch of ``batch_views`` pre-scan views (scene cameras, images composited on the
-scene background) with Adam; both learning rates decay exponentially to ``lr_final_factor`` of their start.
+scene background) with Adam; all learning rates decay exponentially to ``lr_final_factor`` of their start.
 """
 
 from __future__ import annotations
@@ -31,14 +34,27 @@ class RefineConfig:
     lr_color: float = 5e-3
     ssim_weight: float = 0.25
     tv_weight: float = 0.1
-    lr_final_factor: float = 0.05   # both learning rates decay exponentially to this fraction at the end
+    lr_final_factor: float = 0.05   # every learning rate decays exponentially to this fraction at the end
+    lr_scale: float = 0.0        # Adam step on the log-scale offset σ_j (0: scale fixed at D / f · 0.95)
+    lr_opacity: float = 0.0      # Adam step on the opacity logit ω_j (0: opacity fixed at 0.98)
     seed: int = 0
+
+
+def mask_border(mask: torch.Tensor, width: int) -> torch.Tensor:
+    """[V, H, W] bool: the pixels of ``mask`` within ``width`` pixels (chessboard distance) of a pixel outside it
+    (image edges count as outside)."""
+    outside = (~mask).float()[:, None]
+    near = torch.nn.functional.max_pool2d(torch.nn.functional.pad(outside, [width] * 4, value=1.0), 2 * width + 1,
+                                          stride=1)[:, 0] > 0
+    return mask & near
 
 
 class GridModel(torch.nn.Module):
     """Differentiable canonical grids: depth0 [V,H,W] (metres), colors0 [V,H,W,3], mask [V,H,W] bool."""
 
-    def __init__(self, depth0, colors0, mask, cams: list[Camera]):
+    def __init__(self, depth0, colors0, mask, cams: list[Camera], learn_scale: bool = False,
+                 learn_opacity: bool = False, scale_range: tuple[float, float] = (0.5, 1.5), log_scale0=None,
+                 opacity0=None, opacity_border: int | None = None):
         super().__init__()
         self.register_buffer("depth0", torch.as_tensor(depth0, dtype=torch.float32))
         self.register_buffer("mask", torch.as_tensor(mask).bool() & (self.depth0 > 0))
@@ -48,6 +64,15 @@ class GridModel(torch.nn.Module):
         self.register_buffer("focal", torch.tensor([c.fx for c in cams], dtype=torch.float32))
         self.log_offset = torch.nn.Parameter(torch.zeros_like(self.depth0))  # [V, H, W]
         self.color = torch.nn.Parameter(torch.as_tensor(colors0, dtype=torch.float32).clone())  # [V, H, W, 3]
+        self.learn_scale, self.learn_opacity = bool(learn_scale), bool(learn_opacity)
+        self.scale_log_range = (float(np.log(scale_range[0])), float(np.log(scale_range[1])))
+        init_log_scale = torch.zeros_like(self.depth0) if log_scale0 is None else torch.as_tensor(log_scale0).float()
+        init_opacity = torch.full_like(self.depth0, OPACITY) if opacity0 is None else torch.as_tensor(opacity0).float()
+        self.log_scale = torch.nn.Parameter(init_log_scale.clone(), requires_grad=self.learn_scale)   # σ [V, H, W]
+        self.opacity_logit = torch.nn.Parameter(torch.logit(init_opacity.clamp(1e-4, 1 - 1e-4)),
+                                                requires_grad=self.learn_opacity)                     # ω [V, H, W]
+        free = self.mask if opacity_border is None else mask_border(self.mask, int(opacity_border))
+        self.register_buffer("opacity_free", free)                          # where ω is used, else OPACITY
 
     def depth(self) -> torch.Tensor:                                         # [V, H, W]
         return self.depth0 * torch.exp(self.log_offset) * self.mask
@@ -55,15 +80,22 @@ class GridModel(torch.nn.Module):
     def colors(self) -> torch.Tensor:                                        # [V, H, W, 3]
         return self.color.clamp(0, 1)
 
+    def scales(self) -> torch.Tensor:                                        # [V, H, W] std-dev, metres
+        s = self.depth() / self.focal[:, None, None] * SCALE_FACTOR
+        return s * torch.exp(self.log_scale.clamp(*self.scale_log_range)) if self.learn_scale else s
+
+    def opacities(self) -> torch.Tensor:                                     # [V, H, W]
+        fixed = torch.full_like(self.depth0, OPACITY)
+        return torch.where(self.opacity_free, torch.sigmoid(self.opacity_logit), fixed) if self.learn_opacity else fixed
+
     def gaussians(self, keep: torch.Tensor | None = None):
         """(means [N,3], quats [N,4], scales [N,3], opacities [N], colors [N,3]) of the mask pixels (only those of
         ``keep`` [V,H,W] bool too, e.g. one de-duplication set, when given)."""
         d = self.depth()
         m = self.mask if keep is None else self.mask & keep.bool()
         pos = self.origins[:, None, None, :] + self.rays * d[..., None]      # [V, H, W, 3]
-        s = d / self.focal[:, None, None] * SCALE_FACTOR
-        q, sc = isotropic(s[m])
-        return pos[m], q, sc, torch.full_like(s[m], OPACITY), self.colors()[m]
+        q, sc = isotropic(self.scales()[m])
+        return pos[m], q, sc, self.opacities()[m], self.colors()[m]
 
     def tv(self) -> torch.Tensor:
         logd = torch.log(self.depth0.clamp(min=1e-6)) + self.log_offset
@@ -80,6 +112,14 @@ def render_model(model: GridModel, cams: list[Camera], background, keep: torch.T
     return out.features
 
 
+def render_alpha(model: GridModel, cams: list[Camera], keep: torch.Tensor | None = None) -> torch.Tensor:
+    """[C, H, W] accumulated opacity of the grid Gaussians (only those of ``keep`` when given) in ``cams``."""
+    means, q, s, o, c = model.gaussians(keep)
+    K, w2c = camera_tensors(cams)
+    out = rasterize(means, q, s, o, c[:, :1], K, w2c, cams[0].width, cams[0].height)
+    return out.alpha[..., 0]
+
+
 def refine(model: GridModel, cams: list[Camera], images: np.ndarray, background, cfg: RefineConfig,
            progress=None, log=None, dedup: torch.Tensor | None = None) -> list[float]:
     """Optimise ``model`` on pre-scan views (cams, images [R, H, W, 3] in [0, 1] on ``background``); returns the
@@ -87,8 +127,12 @@ def refine(model: GridModel, cams: list[Camera], images: np.ndarray, background,
     Gaussians kept by one set drawn at random (the way the DMP fit and the exports use the grids). ``progress``:
     optional wrapper (e.g. ctx.progress) around the iteration range."""
     target = torch.as_tensor(images, dtype=torch.float32)
-    opt = torch.optim.Adam([{"params": [model.log_offset], "lr": cfg.lr_depth},
-                            {"params": [model.color], "lr": cfg.lr_color}])
+    groups = [{"params": [model.log_offset], "lr": cfg.lr_depth}, {"params": [model.color], "lr": cfg.lr_color}]
+    if model.learn_scale and cfg.lr_scale > 0:
+        groups.append({"params": [model.log_scale], "lr": cfg.lr_scale})
+    if model.learn_opacity and cfg.lr_opacity > 0:
+        groups.append({"params": [model.opacity_logit], "lr": cfg.lr_opacity})
+    opt = torch.optim.Adam(groups)
     gamma = cfg.lr_final_factor ** (1.0 / max(cfg.iterations, 1))
     sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma)
     g = torch.Generator().manual_seed(cfg.seed)

@@ -21,6 +21,7 @@ class CanonicalGrids:
     scales: Tensor | None = None        # [V, H, W] isotropic std-dev, metres
     features: Tensor | None = None      # [V, H, W, F] (DINO) or None
     dedup_masks: Tensor | None = None   # [S, V, H, W] bool, True = keep (not a duplicate)
+    opacities: Tensor | None = None     # [V, H, W] in (0, 1) when refined per Gaussian; None = one fixed opacity
 
     def __post_init__(self):
         V, H, W, three = self.positions.shape
@@ -29,7 +30,7 @@ class CanonicalGrids:
         if tuple(self.mask.shape) != (V, H, W):
             raise ValueError(f"mask must be [{V},{H},{W}], got {tuple(self.mask.shape)}")
         self.mask = self.mask.bool()
-        for name, shape in (("colors", (V, H, W, 3)), ("scales", (V, H, W))):
+        for name, shape in (("colors", (V, H, W, 3)), ("scales", (V, H, W)), ("opacities", (V, H, W))):
             t = getattr(self, name)
             if t is not None and tuple(t.shape) != shape:
                 raise ValueError(f"{name} must be {shape}, got {tuple(t.shape)}")
@@ -42,14 +43,15 @@ class CanonicalGrids:
 
     @classmethod
     def from_tensors(cls, positions, mask, colors=None, scales=None, features=None,
-                     dedup_masks=None) -> "CanonicalGrids":
+                     dedup_masks=None, opacities=None) -> "CanonicalGrids":
         """Build from array-likes (numpy or torch); positions/colors/scales/features -> float32."""
         def f32(x):
             return None if x is None else torch.as_tensor(x).float()
 
         def b(x):
             return None if x is None else torch.as_tensor(x).bool()
-        return cls(f32(positions), b(mask), f32(colors), f32(scales), f32(features), b(dedup_masks))
+        return cls(f32(positions), b(mask), f32(colors), f32(scales), f32(features), b(dedup_masks),
+                   f32(opacities))
 
     # -- shapes -------------------------------------------------------------------------
     @property
@@ -103,6 +105,9 @@ class CanonicalGrids:
 
     def flat_scales(self) -> Tensor | None:
         return None if self.scales is None else self.flatten(self.scales)  # [N]
+
+    def flat_opacities(self) -> Tensor | None:
+        return None if self.opacities is None else self.flatten(self.opacities)  # [N]
 
     def flat_colors(self) -> Tensor | None:
         return None if self.colors is None else self.flatten(self.colors)  # [N, 3]

@@ -53,7 +53,7 @@ class MotionTrainer:
     canonical model with a frame-0 pass that has gradient).  length_scale: the unit of the isometry distances and of the
     dense beta (default: canonical bbox diagonal).  track_scale: track errors are divided by
     it (1 = pixels, the paper's formula).  photometric_mask: restrict L1/SSIM to the GT mask.
-    opacity: fixed canonical opacity (paper 0.98).  detach_reference: compute the frame-0
+    opacity: fixed canonical opacity (paper 0.98) where the grids carry none of their own.  detach_reference: compute the frame-0
     pose for the track rendering without gradient (one network pass less per step).
     reference_refresh: with a detached reference, recompute that frame-0 pose only every this many steps (1 =
     every step). It changes slowly, and a checkpoint interval that is a multiple of it keeps resumption exact.
@@ -97,7 +97,8 @@ class MotionTrainer:
         self.colors = (grids.flat_colors() if grids.colors is not None else torch.full((N, 3), 0.5)).to(dev)
         s = grids.flat_scales() if grids.scales is not None else torch.full((N,), 0.01 * self.length_scale)
         self.scales = s.to(dev)[:, None].expand(-1, 3).contiguous()   # [N, 3]
-        self.opacities = torch.full((N,), float(opacity), device=dev)
+        o = grids.flat_opacities()                                    # refined per Gaussian, or one value
+        self.opacities = o.to(dev).contiguous() if o is not None else torch.full((N,), float(opacity), device=dev)
         self.coarse = self.dense = None
         if self.weights["coarse_iso"] or self.weights["rigid"]:
             feats = grids.flat_features()
