@@ -70,11 +70,14 @@ def _pipeline_options(f):
     return f
 
 
-def _runner(seq, profile, overrides, pipeline_path):
+def _runner(seq, profile, overrides, pipeline_path, rehash_scene=False):
     from drops_core.pipeline import Runner, load_pipeline
 
     cfg = load_pipeline(pipeline_path, profile=profile, overrides=overrides)
-    return Runner(cfg, seq)
+    return Runner(cfg, seq, rehash_scene=rehash_scene)
+
+
+_WAIT_HELP = "When another run holds this scene's store lock, wait for it instead of refusing."
 
 
 @cli.command()
@@ -82,7 +85,8 @@ def _runner(seq, profile, overrides, pipeline_path):
 @_pipeline_options
 @click.option("--until", default=None, metavar="STAGE", help="Stop after this stage (runs what it needs).")
 @click.option("--force", multiple=True, metavar="STAGE", help="Re-run this stage even if cached (repeatable).")
-def run(seq, profile, overrides, pipeline_path, until, force):
+@click.option("--wait", is_flag=True, help=_WAIT_HELP)
+def run(seq, profile, overrides, pipeline_path, until, force, wait):
     """Run the pipeline on SEQ; cached stages are skipped."""
     from drops_core.pipeline.runner import outputs_root
 
@@ -90,7 +94,7 @@ def run(seq, profile, overrides, pipeline_path, until, force):
     out_dir = outputs_root() / r.scene.name
     _setup_logging(False, out_dir / "run.log")
     t0 = time.time()
-    summary = r.run(until=until, force=tuple(force))
+    summary = r.run(until=until, force=tuple(force), wait=wait)
     ran = {k: v for k, v in summary.items() if not v["cached"]}
     click.echo(f"{len(ran)} stage(s) ran, {len(summary) - len(ran)} cached, {time.time() - t0:.1f} s; "
                f"results in {out_dir}/")
@@ -104,13 +108,14 @@ def run(seq, profile, overrides, pipeline_path, until, force):
 @click.argument("seq")
 @_pipeline_options
 @click.option("--with-deps", is_flag=True, help="Also run the upstream stages it needs (when not cached).")
-def stage(name, seq, profile, overrides, pipeline_path, with_deps):
+@click.option("--wait", is_flag=True, help=_WAIT_HELP)
+def stage(name, seq, profile, overrides, pipeline_path, with_deps, wait):
     """Run one stage NAME on SEQ (re-runs it even if cached)."""
     r = _runner(seq, profile, overrides, pipeline_path)
     if with_deps:
-        r.run(until=name, force=(name,))
+        r.run(until=name, force=(name,), wait=wait)
     else:
-        r.run(only=name, force=(name,))
+        r.run(only=name, force=(name,), wait=wait)
     click.echo(f"{name}: {r.artifact(name)}")
 
 
@@ -118,10 +123,11 @@ def stage(name, seq, profile, overrides, pipeline_path, with_deps):
 @click.argument("seq")
 @_pipeline_options
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
-@click.option("--verify", is_flag=True, help="Re-hash cached artifacts; altered ones are rebuilt by the next run.")
+@click.option("--verify", is_flag=True, help="Re-hash cached artifacts and the scene's files; altered artifacts are "
+              "rebuilt by the next run.")
 def status(seq, profile, overrides, pipeline_path, as_json, verify):
     """Per stage: cached / stale / missing, why, and its artifact folder."""
-    r = _runner(seq, profile, overrides, pipeline_path)
+    r = _runner(seq, profile, overrides, pipeline_path, rehash_scene=verify)
     st = r.status(verify=verify)
     if as_json:
         click.echo(json.dumps({"scene": r.scene.name, "profile": profile, "stages": [s.as_dict() for s in st]},
@@ -156,13 +162,16 @@ def validate(scene):
 @cli.command()
 @click.option("--dry-run", is_flag=True, help="Only list what would be removed.")
 def gc(dry_run):
-    """Remove artifacts that no profile's last run refers to, and leftovers of interrupted runs."""
+    """Remove artifacts that the last run of no profile used (built or cached), and leftovers of interrupted runs;
+    scenes a live run holds are skipped."""
     from drops_core.pipeline import ArtifactStore
 
-    removed = ArtifactStore().gc(dry_run=dry_run)
-    for p in removed:
+    report = ArtifactStore().gc(dry_run=dry_run)
+    for p in report.removed:
         click.echo(("would remove " if dry_run else "removed ") + str(p))
-    click.echo(f"{len(removed)} folder(s) {'to remove' if dry_run else 'removed'}")
+    for held in report.skipped:
+        click.echo(f"skipped: {held}")
+    click.echo(f"{len(report.removed)} folder(s) {'to remove' if dry_run else 'removed'}")
 
 
 @cli.group()

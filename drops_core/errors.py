@@ -25,3 +25,7 @@ class MissingArtifactError(DropsError):
 
 class MissingCheckpointError(DropsError):
     """A learned-model adapter was selected but its local checkpoint is absent."""
+
+
+class DiskWriteError(DropsError):
+    """A file could not be written completely (disk full, quota, I/O error); the message names it and the free space."""

@@ -112,7 +112,7 @@ def test_profile_overrides_params(toy):
 def test_code_change_invalidates_stage_and_downstream(toy):
     toy().run()
     src = (toy.pkg / "b.py").read_text()
-    (toy.pkg / "b.py").write_text(src + "\n# changed\n")
+    (toy.pkg / "b.py").write_text(src + "\nVERSION = 2\n")
     st = {s.stage: s for s in toy().status()}
     assert st["a"].state == "cached"
     assert st["b"].state == "stale" and any("code changed" in w and "b.py" in w for w in st["b"].reasons)
@@ -168,7 +168,7 @@ def test_kill_9_mid_stage_leaves_nothing_complete(toy):
     r = toy(overrides=["b.die=kill"])
     assert {s.stage: s.state for s in r.status()}["b"] != "cached"  # ...but nothing looks complete
     assert _ran(toy().run()) == ["b", "c"]
-    removed = toy.store.gc()
+    removed = toy.store.gc().removed
     assert any(p.name.startswith(".tmp-") for p in removed)
 
 

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from drops_core.errors import InputError
+from drops_core.io.checked import checked_write, require
 
 
 def _oiio():
@@ -22,7 +23,8 @@ def _oiio():
 
 
 def write_exr(path, array, channels=None, half=False) -> Path:
-    """Write ``array`` ([H, W] or [H, W, C]) to an EXR file, lossless (ZIP). Returns the path."""
+    """Write ``array`` ([H, W] or [H, W, C]) to an EXR file, lossless (ZIP), with no timestamp (identical arrays
+    give identical bytes). A failed or short write raises DiskWriteError (partial file removed). Returns the path."""
     oiio = _oiio()
     path = Path(path)
     arr = np.asarray(array)
@@ -42,14 +44,15 @@ def write_exr(path, array, channels=None, half=False) -> Path:
         # EXR stores channels sorted by name; remember the intended order so reading restores it.
         spec.attribute("drops:channels", ",".join(channels))
     spec.attribute("compression", "zip")
+    spec.attribute("DateTime", "")  # OpenImageIO stamps the time otherwise: same content must give the same bytes
     path.parent.mkdir(parents=True, exist_ok=True)
     out = oiio.ImageOutput.create(str(path))
     if out is None or not out.open(str(path), spec):
         raise InputError(f"cannot write EXR {path}: {oiio.geterror()}")
-    ok = out.write_image(arr)
-    out.close()
-    if not ok:
-        raise InputError(f"cannot write EXR {path}: {oiio.geterror()}")
+    with checked_write(path):
+        ok = out.write_image(arr)
+        closed = out.close()  # the bytes reach the disk here: a full disk shows up as a failed close
+        require(ok and closed, path, f"writing the EXR ({oiio.geterror() or 'no detail'})")
     return path
 
 

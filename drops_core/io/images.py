@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 
 from drops_core.errors import InputError
+from drops_core.io.checked import checked_write, require
 
 
 def _read_8bit(path, kind: str, expected: str) -> np.ndarray:
@@ -42,7 +43,8 @@ def read_mask(path) -> np.ndarray:
 
 
 def write_png(path, image) -> Path:
-    """Write ``[H, W]`` / ``[H, W, 3]`` / ``[H, W, 4]`` (RGB[A]) uint8, bool or float in [0, 1] as PNG."""
+    """Write ``[H, W]`` / ``[H, W, 3]`` / ``[H, W, 4]`` (RGB[A]) uint8, bool or float in [0, 1] as PNG (a failed
+    write raises DiskWriteError and leaves no partial file)."""
     path = Path(path)
     arr = np.asarray(image)
     if arr.dtype == bool:
@@ -54,6 +56,6 @@ def write_png(path, image) -> Path:
     elif arr.ndim == 3 and arr.shape[2] == 4:
         arr = arr[:, :, [2, 1, 0, 3]]
     path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), np.ascontiguousarray(arr)):
-        raise InputError(f"cannot write PNG {path}")
+    with checked_write(path):
+        require(cv2.imwrite(str(path), np.ascontiguousarray(arr)), path, "writing the PNG")
     return path

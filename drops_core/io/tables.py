@@ -8,17 +8,20 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from drops_core.errors import InputError
+from drops_core.io.checked import checked_write
 
 
 def write_table(path, table: pa.Table | dict, schema: pa.Schema | None = None) -> Path:
-    """Write a pyarrow Table (or a dict of columns, cast to ``schema``) to Parquet."""
+    """Write a pyarrow Table (or a dict of columns, cast to ``schema``) to Parquet (a failed write raises
+    DiskWriteError and leaves no partial file)."""
     path = Path(path)
     if isinstance(table, dict):
         table = pa.table(table, schema=schema) if schema is not None else pa.table(table)
     elif schema is not None:
         table = table.cast(schema)
     path.parent.mkdir(parents=True, exist_ok=True)
-    pq.write_table(table, str(path))
+    with checked_write(path):
+        pq.write_table(table, str(path))
     return path
 
 

@@ -1,11 +1,18 @@
-"""Content digests: files (with a size/mtime-keyed cache so large scenes are hashed once), code, params."""
+"""Content digests: files (with a stat-keyed cache so large scenes are hashed once), code, params.
+
+Code is digested by meaning, not bytes: a Python source's digest is sha256 of its AST with docstrings removed (so
+comment- and docstring-only edits keep every key), other sources (the C++ kernel, globs) by their bytes. Files are
+named relative to their package root (``drops_core/preprocess/tracks.py``), wherever the pipeline file lives.
+"""
 
 from __future__ import annotations
 
+import ast
 import hashlib
 import importlib.util
 import json
 import os
+import time
 from pathlib import Path
 
 _CHUNK = 1 << 20
@@ -26,11 +33,20 @@ def sha256_json(obj) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str).encode()).hexdigest()
 
 
-class FileDigestCache:
-    """sha256 of files keyed by (absolute path, size, mtime_ns), persisted as JSON next to the store."""
+RACY_WINDOW_NS = 2_000_000_000  # a file changed this close to its hashing may change again within the same stamp
 
-    def __init__(self, path: Path | None):
+
+class FileDigestCache:
+    """sha256 of files keyed by (absolute path, size, mtime_ns, ctime_ns, inode), persisted as JSON next to the store.
+
+    An entry is only trusted when the file's stamps are the ones recorded *and* the file was last changed well before
+    it was hashed (a write within :data:`RACY_WINDOW_NS` of the hashing could leave the same size and mtime, so such
+    entries are re-hashed). ctime cannot be set back by ``touch -r`` or a copy that keeps mtime, so an in-place edit
+    that restores size and mtime still misses. ``rehash=True`` ignores the cache (``drops status --verify``)."""
+
+    def __init__(self, path: Path | None, rehash: bool = False):
         self.path = path
+        self.rehash = rehash
         self._data: dict[str, list] = {}
         self._dirty = False
         if path is not None and path.is_file():
@@ -43,11 +59,13 @@ class FileDigestCache:
         file = Path(file).resolve()
         st = file.stat()
         key = str(file)
+        stamp = [st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino]
         hit = self._data.get(key)
-        if hit and hit[0] == st.st_size and hit[1] == st.st_mtime_ns:
-            return hit[2]
+        if not self.rehash and hit and len(hit) == 6 and hit[:4] == stamp \
+                and max(st.st_mtime_ns, st.st_ctime_ns) + RACY_WINDOW_NS < hit[4]:
+            return hit[5]
         d = sha256_file(file)
-        self._data[key] = [st.st_size, st.st_mtime_ns, d]
+        self._data[key] = stamp + [time.time_ns(), d]
         self._dirty = True
         return d
 
@@ -55,10 +73,43 @@ class FileDigestCache:
         if self.path is None or not self._dirty:
             return
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.path.with_suffix(f".tmp{os.getpid()}")
-        tmp.write_text(json.dumps(self._data))
-        os.replace(tmp, self.path)
+        tmp = self.path.parent / f".{self.path.name}.{os.getpid()}-{time.time_ns()}.part"
+        try:
+            tmp.write_text(json.dumps(self._data))
+            os.replace(tmp, self.path)
+        except OSError:  # only a cache: a full disk costs a re-hash next time, not the run
+            tmp.unlink(missing_ok=True)
         self._dirty = False
+
+
+_SOURCE_MEMO: dict[tuple, str] = {}
+
+
+def source_digest(path: Path) -> str:
+    """sha256 of a Python source's AST without docstrings (comments and layout do not count); other files (and
+    Python that does not parse) by their bytes. Memoised per process on the file's stat stamps."""
+    path = Path(path)
+    st = path.stat()
+    memo = (str(path.resolve()), st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino)
+    if memo not in _SOURCE_MEMO:
+        _SOURCE_MEMO[memo] = _source_digest(path)
+    return _SOURCE_MEMO[memo]
+
+
+def _source_digest(path: Path) -> str:
+    if path.suffix != ".py":
+        return sha256_file(path)
+    try:
+        tree = ast.parse(path.read_bytes(), filename=str(path))
+    except (SyntaxError, ValueError):
+        return sha256_file(path)
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)):
+            body = node.body
+            if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant) \
+                    and isinstance(body[0].value.value, str):
+                node.body = body[1:] or [ast.Pass()]
+    return hashlib.sha256(ast.dump(tree, include_attributes=False).encode()).hexdigest()
 
 
 def module_file(module: str) -> Path:
@@ -72,10 +123,20 @@ PROJECT_PACKAGES = ("drops_core", "stages")
 NATIVE_SOURCES = (".cpp", ".h", ".cu")
 
 
-def _imported_project_modules(path: Path, package: str, roots: tuple[str, ...]) -> set[str]:
-    """Dotted names of project modules imported by the source file ``path`` (static, via the AST)."""
-    import ast
+_IMPORTS_MEMO: dict[tuple, set[str]] = {}
 
+
+def _imported_project_modules(path: Path, package: str, roots: tuple[str, ...]) -> set[str]:
+    """Dotted names of project modules imported by the source file ``path`` (static, via the AST; memoised per
+    process on the file's stat stamps)."""
+    st = path.stat()
+    memo = (str(path), package, roots, st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino)
+    if memo not in _IMPORTS_MEMO:
+        _IMPORTS_MEMO[memo] = _parse_imports(path, package, roots)
+    return _IMPORTS_MEMO[memo]
+
+
+def _parse_imports(path: Path, package: str, roots: tuple[str, ...]) -> set[str]:
     try:
         tree = ast.parse(path.read_text(), filename=str(path))
     except (OSError, SyntaxError):
@@ -96,9 +157,9 @@ def _imported_project_modules(path: Path, package: str, roots: tuple[str, ...]) 
     return {n for n in names if n.split(".")[0] in roots}
 
 
-def module_closure(module: str) -> set[Path]:
-    """Source files of ``module`` and every project module it imports, transitively (project = drops_core, stages
-    and the stage module's own top-level package)."""
+def module_closure(module: str) -> dict[str, Path]:
+    """{dotted name: source file} of ``module`` and every project module it imports, transitively (project =
+    drops_core, stages and the stage module's own top-level package)."""
     roots = PROJECT_PACKAGES + (module.split(".")[0],)
     seen: dict[str, Path] = {}
     todo = [module]
@@ -118,27 +179,36 @@ def module_closure(module: str) -> set[Path]:
         parents = [".".join(name.split(".")[:i]) for i in range(1, name.count(".") + 1)]
         todo.extend(parents)  # package __init__ files run on import too
         todo.extend(_imported_project_modules(path, package, roots))
-    return set(seen.values())
+    return seen
+
+
+def package_root(name: str, path: Path) -> Path:
+    """The folder holding the top-level package of module ``name`` (whose source is ``path``)."""
+    depth = name.count(".") + (1 if path.name == "__init__.py" else 0)
+    return path.resolve().parents[depth]
+
+
+# Modules whose code shapes every stage's result (how a stage is run and how a scene is read): in every stage's key.
+CORE_MODULES = ("drops_core.pipeline.runner", "drops_core.pipeline.context", "drops_core.scene.format")
 
 
 def code_digest(module: str, extra_globs: list[str], root: Path) -> dict[str, str]:
-    """{file: sha256} for the stage module, every project module it imports (transitively, found statically),
-    native sources (.cpp/.h/.cu) beside those modules, and every file matching the stage's ``code`` globs
-    (repo-relative; for anything else the stage reads at run time)."""
+    """{file: digest} for the stage module, the runner and scene format (:data:`CORE_MODULES`), every project module
+    they import (transitively, found statically), native sources (.cpp/.h/.cu) beside those modules, and every file
+    matching the stage's ``code`` globs (relative to the pipeline file's folder ``root``; for anything else the stage
+    reads at run time). Module files are named relative to their package root, glob matches relative to ``root``;
+    Python sources are digested by :func:`source_digest`."""
     module_file(module)  # a clear error for a missing stage module
-    closure = module_closure(module)
-    files = {str(p) for p in closure}
-    for d in {p.parent for p in closure}:  # compiled-on-demand sources beside the modules (the C++ rasteriser)
-        files.update(str(p) for ext in NATIVE_SOURCES for p in d.glob(f"*{ext}"))
+    named: dict[str, Path] = {}
+    for m in (module,) + CORE_MODULES:
+        for name, path in module_closure(m).items():
+            base = package_root(name, path)
+            named[path.resolve().relative_to(base).as_posix()] = path
+            for ext in NATIVE_SOURCES:  # compiled-on-demand sources beside the modules (the C++ rasteriser)
+                for p in path.parent.glob(f"*{ext}"):
+                    named[p.resolve().relative_to(base).as_posix()] = p
     for g in extra_globs:
-        matches = sorted(root.glob(g))
-        files.update(str(p) for p in matches if p.is_file())
-    out = {}
-    for f in sorted(files):
-        p = Path(f)
-        try:
-            rel = str(p.resolve().relative_to(root.resolve()))
-        except ValueError:
-            rel = p.name
-        out[rel] = sha256_file(p)
-    return out
+        for p in sorted(root.glob(g)):
+            if p.is_file():
+                named[p.relative_to(root).as_posix()] = p
+    return {rel: source_digest(p) for rel, p in sorted(named.items())}

@@ -1,8 +1,13 @@
 """The DAG runner: computes each stage's content key, tells what is cached / stale / missing and why, and runs
 what is not cached, in dependency order.
 
-A stage's key is sha256 over: its name, its code version (sha256 of its module and its ``code`` globs), its resolved
-params, the keys of the stages it needs and the digest of the scene's files.
+A stage's key is sha256 over: its name, its code version (:func:`~drops_core.pipeline.hashing.code_digest`: its module,
+the runner and scene format, everything they import, the native kernel sources and its ``code`` globs), its resolved
+params, the keys of the stages it needs, the digest of the scene's files and the environment that changes numbers
+(torch and numpy versions, device kind, and the thread count on the CPU, where runs are deterministic).
+
+A run holds its scene's store lock for its whole length (a second run on the scene is refused, or waits with
+``wait=True``) and records every stage it used, cached or built, in the stage's ``refs.json`` for ``drops gc``.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from drops_core.errors import DropsError, MissingArtifactError
+from drops_core.io.checked import disk_write_error, is_disk_full
 from drops_core.pipeline.config import PipelineConfig
 from drops_core.pipeline.context import StageContext
 from drops_core.pipeline.hashing import FileDigestCache, code_digest, sha256_json
@@ -60,12 +66,13 @@ class Runner:
     """Runs the stages of ``config`` on one scene, caching in ``store``."""
 
     def __init__(self, config: PipelineConfig, scene: str | Path | Scene, store: ArtifactStore | None = None,
-                 show_progress: bool = True):
+                 show_progress: bool = True, rehash_scene: bool = False):
         self.config = config
         self.scene = scene if isinstance(scene, Scene) else load_scene(scene)
         self.store = store or ArtifactStore()
         self.show_progress = show_progress
-        self._digests = FileDigestCache(self.store.root / ".filehash.json")
+        self._digests = FileDigestCache(self.store.root / ".filehash.json", rehash=rehash_scene)
+        self._env = numeric_environment(resolve_device(config.device))
         self._keys: dict[str, str] = {}
         self._ingredients: dict[str, dict] = {}
         self._scene_digest = self._digest_scene()
@@ -93,6 +100,7 @@ class Runner:
             "params": spec.params,
             "inputs": {d: self._keys[d] for d in spec.needs},
             "scene": self._scene_digest,
+            "env": self._env,
         }
         self._ingredients[name] = ingredients
         self._keys[name] = sha256_json(ingredients)[:20]
@@ -107,7 +115,13 @@ class Runner:
     # -- status --------------------------------------------------------------------------------------------------
     def status(self, verify: bool = False) -> list[StageStatus]:
         """Per stage: cached / stale / missing and why. With ``verify`` re-hash cached artifacts; altered ones are
-        moved aside (the next run rebuilds them) and reported stale."""
+        moved aside (the next run rebuilds them) and reported stale; that needs the scene's lock (no run in progress)."""
+        if verify:
+            with self.store.lock(self.scene.name, what="status --verify").acquire():
+                return self._status(verify=True)
+        return self._status(verify=False)
+
+    def _status(self, verify: bool) -> list[StageStatus]:
         out = []
         states: dict[str, str] = {}
         for name in self.config.stages:
@@ -154,6 +168,8 @@ class Runner:
                 reasons.append(f"input '{d}' changed")
         if last.get("scene") != cur["scene"]:
             reasons.append("scene files changed")
+        for k, v in _diff(last.get("env", {}), cur["env"]):
+            reasons.append(f"environment {k}: {v}")
         if not reasons:
             reasons.append("artifact missing or incomplete (interrupted run, removed or altered)")
         return reasons
@@ -173,12 +189,19 @@ class Runner:
             raise DropsError(f"unknown stage '{name}' (stages in {self.config.path.name}: "
                              f"{', '.join(self.config.stages)})")
 
-    def run(self, until: str | None = None, force: tuple[str, ...] = (), only: str | None = None) -> dict[str, dict]:
+    def run(self, until: str | None = None, force: tuple[str, ...] = (), only: str | None = None,
+            wait: bool = False) -> dict[str, dict]:
         """Run every stage not cached (``force`` re-runs the named ones). ``only`` runs one stage and requires its
-        upstream artifacts to exist. Returns {stage: {"cached": bool, "seconds": float, "folder": str}}."""
+        upstream artifacts to exist. Holds the scene's store lock throughout: when another run holds it, raise
+        StoreBusyError naming it, or with ``wait`` queue behind it.
+        Returns {stage: {"cached": bool, "seconds": float, "folder": str}}."""
         for f in force:
             self._check_stage(f)
         todo = self.plan(until=until, only=only)
+        with self.store.lock(self.scene.name).acquire(wait=wait):
+            return self._run_locked(todo, force, only)
+
+    def _run_locked(self, todo: list[str], force: tuple[str, ...], only: str | None) -> dict[str, dict]:
         if only is not None:
             for d in self.config.stages[only].needs:
                 if not self.store.is_complete(self.scene.name, d, self._keys[d]):
@@ -192,6 +215,7 @@ class Runner:
             cached = self.store.is_complete(self.scene.name, name, key) and name not in force
             if cached:
                 log.info("[%s] cached (%s)", name, key)
+                self.store.mark_used(self.scene.name, name, key, self.config.profile)
                 summary[name] = {"cached": True, "seconds": 0.0, "folder": str(self.artifact(name))}
             else:
                 summary[name] = self._execute(name, out_dir)
@@ -225,14 +249,16 @@ class Runner:
             missing = [o for o in spec.outs if not (tmp / o).exists()]
             if missing:
                 raise DropsError(f"stage '{name}' did not write its declared outs: {', '.join(missing)}")
-        except BaseException:
+            seconds = time.time() - t0
+            record = dict(self._ingredients[name])
+            record.update({"key": key, "info": ctx.info, "seconds": seconds, "profile": self.config.profile})
+            final = self.store.commit(tmp, self.scene.name, name, key, record)
+        except BaseException as e:
             self.store.abort(tmp)
             log.error("[%s] failed after %.1f s; nothing was cached", name, time.time() - t0)
+            if is_disk_full(e):
+                raise disk_write_error(getattr(e, "filename", None) or tmp, e.strerror) from e
             raise
-        seconds = time.time() - t0
-        record = dict(self._ingredients[name])
-        record.update({"key": key, "info": ctx.info, "seconds": seconds, "profile": self.config.profile})
-        final = self.store.commit(tmp, self.scene.name, name, key, record)
         shutil.rmtree(scratch, ignore_errors=True)
         log.info("[%s] done in %.1f s -> %s", name, seconds, final)
         return {"cached": False, "seconds": seconds, "folder": str(final)}
@@ -253,6 +279,20 @@ class Runner:
 
     def referenced(self) -> set[tuple[str, str, str]]:
         return {(self.scene.name, n, k) for n, k in self._keys.items()}
+
+
+def numeric_environment(device: str) -> dict:
+    """What besides code, params and data changes a stage's numbers: library versions, the device kind and, on the
+    CPU (where runs are bit-for-bit deterministic), the intra-op thread count."""
+    import numpy
+    import torch
+
+    env = {"torch": torch.__version__, "numpy": numpy.__version__, "device": device.split(":")[0]}
+    if env["device"] == "cpu":
+        env["threads"] = torch.get_num_threads()
+    elif env["device"] == "cuda" and torch.cuda.is_available():
+        env["gpu"] = torch.cuda.get_device_name(torch.device(device))
+    return env
 
 
 def _diff(old, new, prefix=""):

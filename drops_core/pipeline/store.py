@@ -5,7 +5,13 @@ sha256, the key's ingredients and what the stage recorded). A folder is complete
 into ``<stage>/.tmp-<key>-<pid>/`` and the finished folder is renamed into place, so an interrupted run (Ctrl-C or
 ``kill -9``) leaves only a ``.tmp-*`` folder, which the next run ignores and ``drops gc`` removes.
 ``<stage>/last.json`` remembers the ingredients of the last successful run so ``drops status`` can say why a stage
-is stale.
+is stale; ``<stage>/refs.json`` maps each profile to the key its last run *used* (built or found cached), which
+``drops gc`` keeps.
+
+Concurrency: a run holds its scene's lock (:class:`~drops_core.pipeline.lock.SceneLock`, ``<store>/<scene>/.lock``);
+``gc`` takes the same lock per scene and skips a scene a live run holds. Every commit (rename into place, last.json,
+refs.json) happens under a short per-stage lock, and every atomically replaced file is written to a temp name unique
+to the process and moment first, so even unlocked concurrent commits never interleave.
 """
 
 from __future__ import annotations
@@ -16,7 +22,9 @@ import shutil
 import time
 from pathlib import Path
 
+from drops_core.errors import DropsError
 from drops_core.pipeline.hashing import sha256_file
+from drops_core.pipeline.lock import SceneLock, StoreBusyError, short_lock
 
 MANIFEST = "manifest.json"
 
@@ -91,7 +99,8 @@ class ArtifactStore:
         return tmp
 
     def commit(self, tmp: Path, scene: str, stage: str, key: str, record: dict) -> Path:
-        """Write the manifest (sha256 of every file) and atomically rename ``tmp`` into place."""
+        """Write the manifest (sha256 of every file) and atomically rename ``tmp`` into place (an existing artifact of
+        the same key, e.g. under ``--force``, is replaced); then record the key in last.json and refs.json."""
         files = {}
         for p in sorted(tmp.rglob("*")):
             if p.is_file():
@@ -100,22 +109,34 @@ class ArtifactStore:
         manifest = dict(record)
         manifest["files"] = files
         manifest["created"] = time.strftime("%Y-%m-%dT%H:%M:%S")
-        mtmp = tmp / (MANIFEST + ".part")
-        mtmp.write_text(json.dumps(manifest, indent=2, default=str))
-        os.replace(mtmp, tmp / MANIFEST)
+        write_json_atomic(tmp / MANIFEST, manifest)
         final = self.artifact_dir(scene, stage, key)
-        if final.exists():  # --force over an existing artifact: move the old one aside first
-            old = final.parent / f".old-{key}-{time.time_ns()}"
-            os.replace(final, old)
-            shutil.rmtree(old, ignore_errors=True)
-        os.replace(tmp, final)
-        (final.parent / "last.json.part").write_text(json.dumps({"key": key, **record}, indent=2, default=str))
-        os.replace(final.parent / "last.json.part", final.parent / "last.json")
-        refs = self.refs(scene, stage)
-        refs[str(record.get("profile", "default"))] = key
-        (final.parent / "refs.json.part").write_text(json.dumps(refs, indent=2))
-        os.replace(final.parent / "refs.json.part", final.parent / "refs.json")
+        with short_lock(final.parent):
+            if final.exists():  # move the old one aside first (a rename cannot replace a non-empty folder)
+                old = final.parent / f".old-{key}-{os.getpid()}-{time.time_ns()}"
+                os.replace(final, old)
+                shutil.rmtree(old, ignore_errors=True)
+            os.replace(tmp, final)
+            write_json_atomic(final.parent / "last.json", {"key": key, **record})
+            self._set_ref(scene, stage, str(record.get("profile", "default")), key)
         return final
+
+    def mark_used(self, scene: str, stage: str, key: str, profile: str):
+        """Record that the last run of ``profile`` used the (cached) artifact ``key``, so ``gc`` keeps it."""
+        if self.refs(scene, stage).get(profile) == key:
+            return
+        with short_lock(self.stage_dir(scene, stage)):
+            self._set_ref(scene, stage, profile, key)
+
+    def _set_ref(self, scene: str, stage: str, profile: str, key: str):
+        """refs.json[profile] = key (call under the stage's short lock: read-modify-write)."""
+        refs = self.refs(scene, stage)
+        refs[profile] = key
+        write_json_atomic(self.stage_dir(scene, stage) / "refs.json", refs)
+
+    def lock(self, scene: str, what: str = "run") -> SceneLock:
+        """The (not yet acquired) lock of ``scene``'s folder in this store."""
+        return SceneLock(self.root / scene, what=what)
 
     def refs(self, scene: str, stage: str) -> dict[str, str]:
         """{profile: key} of the last successful run per profile (what ``drops gc`` keeps)."""
@@ -128,27 +149,52 @@ class ArtifactStore:
         shutil.rmtree(tmp, ignore_errors=True)
 
     # -- garbage collection --------------------------------------------------------------------------------------
-    def gc(self, keep: set[tuple[str, str, str]] = frozenset(), dry_run: bool = False) -> list[Path]:
-        """Remove artifact folders that no profile's last run refers to (``refs.json``) and are not in ``keep``
-        ((scene, stage, key) triples), plus leftover temporary and quarantined folders."""
-        removed = []
-        keep = set(keep)
-        if self.root.is_dir():
-            for scene_dir in (p for p in self.root.iterdir() if p.is_dir()):
-                for stage_dir in (p for p in scene_dir.iterdir() if p.is_dir()):
-                    for k in self.refs(scene_dir.name, stage_dir.name).values():
-                        keep.add((scene_dir.name, stage_dir.name, k))
+    def gc(self, keep: set[tuple[str, str, str]] = frozenset(), dry_run: bool = False) -> "GcReport":
+        """Remove, per scene, the artifact folders no profile's last run used (``refs.json``) and not in ``keep``
+        ((scene, stage, key) triples), plus leftover temporary, scratch and quarantined folders. A scene whose lock a
+        live run holds is skipped whole (its temp and scratch folders are in use); the others are locked while
+        they are cleaned, so a run cannot start on them meanwhile. ``dry_run`` lists exactly what would go."""
+        report = GcReport()
         if not self.root.is_dir():
-            return removed
-        for scene_dir in sorted(p for p in self.root.iterdir() if p.is_dir()):
-            for stage_dir in sorted(p for p in scene_dir.iterdir() if p.is_dir()):
-                for art in sorted(p for p in stage_dir.iterdir() if p.is_dir()):
-                    if (scene_dir.name, stage_dir.name, art.name) in keep:
-                        continue
-                    removed.append(art)
-                    if not dry_run:
-                        shutil.rmtree(art, ignore_errors=True)
-        return removed
+            return report
+        for scene_dir in sorted(p for p in self.root.iterdir() if p.is_dir() and not p.name.startswith(".")):
+            lock = SceneLock(scene_dir, what="gc")
+            try:
+                lock.acquire(wait=False)
+            except StoreBusyError:
+                report.skipped.append(lock.held_by())
+                continue
+            try:
+                for stage_dir in sorted(p for p in scene_dir.iterdir() if p.is_dir()):
+                    kept = set(self.refs(scene_dir.name, stage_dir.name).values())
+                    kept |= {k for (sc, st, k) in keep if (sc, st) == (scene_dir.name, stage_dir.name)}
+                    for art in sorted(p for p in stage_dir.iterdir() if p.is_dir() and p.name not in kept):
+                        report.removed.append(art)
+                        if not dry_run:
+                            shutil.rmtree(art, ignore_errors=True)
+            finally:
+                lock.release()
+        return report
+
+
+class GcReport:
+    """What ``gc`` removed (or would remove) and the scenes it skipped because a live run holds them."""
+
+    def __init__(self):
+        self.removed: list[Path] = []
+        self.skipped: list[str] = []
+
+
+def write_json_atomic(path: Path, obj):
+    """Write ``obj`` as JSON to ``path`` through a temp file unique to this process and moment, then rename."""
+    path = Path(path)
+    tmp = path.parent / f".{path.name}.{os.getpid()}-{time.time_ns()}.part"
+    try:
+        tmp.write_text(json.dumps(obj, indent=2, default=str))
+        os.replace(tmp, path)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise DropsError(f"cannot write {path}: {e}") from e
 
 
 def _read_json(path: Path) -> dict | None:

@@ -1,0 +1,66 @@
+"""Checked writes: a file drops writes is either complete or an error naming it and the free space left.
+
+Writers whose libraries report failure only by a return value (OpenImageIO's ``close()``, ``cv2.imwrite``) or raise a
+bare ``OSError`` (pyarrow, ``write_text``) go through :func:`checked_write`, which turns any failure into a
+:class:`~drops_core.errors.DiskWriteError` and removes the partial file, so a truncated file is never cached.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import shutil
+from pathlib import Path
+
+from drops_core.errors import DiskWriteError
+
+
+def free_space(path) -> str:
+    """Free space on the file system holding ``path`` (or its nearest existing parent), e.g. ``'12.3 MB free'``."""
+    p = Path(path).absolute()
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    try:
+        free = shutil.disk_usage(p).free
+    except OSError:
+        return "free space unknown"
+    for unit in ("B", "kB", "MB", "GB", "TB"):
+        if free < 1000 or unit == "TB":
+            return f"{free:.0f} {unit} free" if unit == "B" else f"{free:.1f} {unit} free"
+        free /= 1000.0
+    return ""  # pragma: no cover
+
+
+def disk_write_error(path, detail: str) -> DiskWriteError:
+    return DiskWriteError(f"cannot write {path}: {detail} ({free_space(path)} on its file system); nothing was "
+                          "cached — free some space and re-run")
+
+
+def is_disk_full(e: BaseException) -> bool:
+    return isinstance(e, OSError) and e.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
+
+
+@contextlib.contextmanager
+def checked_write(path):
+    """Around the code writing ``path``: an ``OSError`` (or a :class:`DiskWriteError`) inside removes the partial
+    file and raises a :class:`DiskWriteError` naming the file and the free space."""
+    path = Path(path)
+    try:
+        yield path
+    except DiskWriteError:
+        _remove(path)
+        raise
+    except OSError as e:
+        _remove(path)
+        raise disk_write_error(path, e.strerror or str(e)) from e
+
+
+def _remove(path: Path):
+    with contextlib.suppress(OSError):
+        path.unlink()
+
+
+def require(ok: bool, path, what: str):
+    """Raise a :class:`DiskWriteError` for ``path`` when a writer returned failure (``ok`` false)."""
+    if not ok:
+        raise disk_write_error(path, f"{what} failed (a short write: the disk may be full)")
