@@ -26,3 +26,23 @@ def require_checkpoint(path, user: str, what: str, where: str, how: str) -> Path
         raise MissingCheckpointError(f"{user}: checkpoint file not found: {p}. Download {what} from {where} and "
                                      f"pass {how} pointing at the local file")
     return p
+
+
+def safe_torch_load(path, map_location="cpu", what: str = "checkpoint"):
+    """``torch.load(path, weights_only=True)``: tensors, numbers, strings and plain containers only, so a file with a
+    planted pickle (any other object, e.g. one whose ``__reduce__`` calls ``os.system``) is refused before anything
+    in it runs. A refused or unreadable file raises MissingCheckpointError naming it."""
+    import pickle
+
+    import torch
+
+    try:
+        return torch.load(str(path), map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise MissingCheckpointError(
+            f"refusing to load {what} {path}: it holds objects other than tensors and plain containers, which "
+            f"torch.load(weights_only=True) will not unpickle (they could run code): {first}. Use a state_dict "
+            f"saved with torch.save(model.state_dict(), ...) or delete the file") from e
+    except Exception as e:  # corrupt / truncated / not a torch file
+        raise MissingCheckpointError(f"cannot load {what} {path} with torch.load: {e}") from e

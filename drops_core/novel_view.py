@@ -3,12 +3,16 @@
 
 A camera table needs the columns ``frame``, ``fx``, ``fy``, ``cx``, ``cy``, ``w2c`` (16 floats, row-major), ``width``,
 ``height``; ``split`` and ``view`` are optional (default ``"render"`` and the row index); other columns are ignored.
+Rows are checked before anything is rendered: ``split`` must be a safe slug (it names output files), intrinsics and
+``w2c`` finite, sizes within the scene format's bounds.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+
+import math
 
 import numpy as np
 import torch
@@ -75,17 +79,35 @@ def read_camera_table(path) -> list[CameraRow]:
     missing = [c for c in CAMERA_COLUMNS if c not in rows[0]]
     if missing:
         raise InputError(f"camera table {path} lacks column(s) {', '.join(missing)} (needs {', '.join(CAMERA_COLUMNS)})")
-    out = []
-    for i, r in enumerate(rows):
+    return [_camera_row(r, i, f"camera table {path} row {i}") for i, r in enumerate(rows)]
+
+
+def _camera_row(r: dict, i: int, where: str) -> CameraRow:
+    """One checked table row → CameraRow; InputError naming the row and the bad value otherwise."""
+    from drops_core.scene.format import MAX_IMAGE_SIDE, SAFE_NAME_RULE, is_safe_name
+
+    split = r.get("split") or "render"
+    if not is_safe_name(split):
+        raise InputError(f"{where}: split {ascii(split)} is not allowed in an output file name; use {SAFE_NAME_RULE}")
+    try:
         w2c = np.asarray(r["w2c"], dtype=np.float64)
-        if w2c.size != 16:
-            raise InputError(f"camera table {path} row {i}: w2c has {w2c.size} values, expected 16 (row-major 4×4)")
-        cam = Camera(float(r["fx"]), float(r["fy"]), float(r["cx"]), float(r["cy"]), w2c.reshape(4, 4),
-                     int(r["width"]), int(r["height"]))
-        split = r.get("split") or "render"
-        view = r.get("view")
-        out.append(CameraRow(str(split), i if view is None else int(view), int(r["frame"]), cam))
-    return out
+        fx, fy, cx, cy = (float(r[k]) for k in ("fx", "fy", "cx", "cy"))
+        width, height, frame = int(r["width"]), int(r["height"]), int(r["frame"])
+        view = i if r.get("view") is None else int(r["view"])
+    except (TypeError, ValueError) as e:
+        raise InputError(f"{where}: a null or non-numeric camera value ({e})") from e
+    if w2c.size != 16:
+        raise InputError(f"{where}: w2c has {w2c.size} values, expected 16 (row-major 4×4)")
+    if not (all(math.isfinite(v) for v in (fx, fy, cx, cy)) and np.isfinite(w2c).all()):
+        raise InputError(f"{where}: non-finite camera values (fx={fx}, fy={fy}, cx={cx}, cy={cy}, w2c finite: "
+                         f"{bool(np.isfinite(w2c).all())}); every intrinsic and w2c entry must be a finite number")
+    if fx <= 0 or fy <= 0:
+        raise InputError(f"{where}: focal lengths fx={fx}, fy={fy} must be > 0 (pixels)")
+    if not (0 < width <= MAX_IMAGE_SIDE and 0 < height <= MAX_IMAGE_SIDE) or frame < 0 or view < 0:
+        raise InputError(f"{where}: width={width}, height={height} must be in 1..{MAX_IMAGE_SIDE} and frame={frame}, "
+                         f"view={view} >= 0")
+    cam = Camera(fx, fy, cx, cy, w2c.reshape(4, 4), width, height)
+    return CameraRow(str(split), view, frame, cam)
 
 
 def straight_rgba(r: Render) -> np.ndarray:

@@ -98,7 +98,7 @@ def test_resume_equivalence():
     torch.save(b.state_dict(), buf)
     buf.seek(0)
     c = make_trainer(grids, len(frames))
-    c.load_state_dict(torch.load(buf, weights_only=False))
+    c.load_state_dict(torch.load(buf, weights_only=True))
     run(c, frames, 5)
     assert c.step_count == a.step_count == 10
     for (n1, p1), (n2, p2) in zip(a.model.state_dict().items(), c.model.state_dict().items()):

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from drops_core.checkpoints import safe_torch_load
 from drops_core.errors import MissingCheckpointError
 
 NO_FEATURES_MESSAGE = "no DINO checkpoint: feature weights w_ij = 1"
@@ -32,7 +33,7 @@ def load_dino(checkpoint, hub_dir=None, model: str = "dinov2_vits14", device="cp
         raise MissingCheckpointError(f"DINOv2 code not found: {hub}/hubconf.py (clone facebookresearch/dinov2 and "
                                      f"set virtual_stereo.dino_hub_dir)")
     net = torch.hub.load(str(hub), model, source="local", pretrained=False)
-    net.load_state_dict(torch.load(str(ckpt), map_location="cpu"))
+    net.load_state_dict(safe_torch_load(ckpt, what="DINOv2 checkpoint"))
     return net.to(device).eval()
 
 

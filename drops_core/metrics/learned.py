@@ -23,6 +23,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from drops_core.checkpoints import safe_torch_load
 from drops_core.errors import MissingCheckpointError
 
 UNAVAILABLE = "unavailable"
@@ -49,7 +50,7 @@ def _load_state(path: Path) -> dict:
         from safetensors.torch import load_file
 
         return load_file(str(path))
-    sd = torch.load(str(path), map_location="cpu", weights_only=True)
+    sd = safe_torch_load(path, what="LPIPS checkpoint")
     return sd.get("state_dict", sd) if isinstance(sd, dict) else sd
 
 

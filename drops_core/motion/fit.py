@@ -9,12 +9,14 @@ from __future__ import annotations
 
 import logging
 import os
+import time
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 import torch
 
+from drops_core.checkpoints import safe_torch_load
 from drops_core.dynamic import DynamicModel
 from drops_core.gaussians import GaussianSet
 from drops_core.motion.grids import CanonicalGrids
@@ -87,7 +89,7 @@ def _to(fd: FrameData, device) -> FrameData:
 
 
 def _save_atomic(obj, path: Path):
-    tmp = path.with_suffix(f".part{os.getpid()}")
+    tmp = path.with_suffix(f".part{os.getpid()}-{time.time_ns()}")
     torch.save(obj, tmp)
     os.replace(tmp, path)
 
@@ -106,7 +108,7 @@ def fit(trainer: MotionTrainer, frames: list[FrameData], iterations: int, render
     if ckpt is not None:
         ckpt.parent.mkdir(parents=True, exist_ok=True)
     if ckpt is not None and ckpt.is_file():
-        state = torch.load(ckpt, map_location=trainer.model.canon_means.device, weights_only=False)
+        state = safe_torch_load(ckpt, map_location=trainer.model.canon_means.device, what="motion-fit checkpoint")
         trainer.load_state_dict(state["trainer"])
         history = state["history"]
         log.info("resuming the motion fit from iteration %d (%s)", trainer.step_count, ckpt)

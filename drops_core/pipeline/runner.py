@@ -27,7 +27,7 @@ from drops_core.io.checked import disk_write_error, is_disk_full
 from drops_core.pipeline.config import PipelineConfig
 from drops_core.pipeline.context import StageContext
 from drops_core.pipeline.hashing import FileDigestCache, code_digest, sha256_json
-from drops_core.pipeline.store import ArtifactStore
+from drops_core.pipeline.store import ArtifactStore, claim_for_scene
 from drops_core.scene import Scene, load_scene
 
 log = logging.getLogger("drops")
@@ -199,6 +199,10 @@ class Runner:
             self._check_stage(f)
         todo = self.plan(until=until, only=only)
         with self.store.lock(self.scene.name).acquire(wait=wait):
+            claim_for_scene(self.store.root / self.scene.name, self.scene.name, self.scene.root, "DROPS_ARTIFACTS")
+            out_dir = outputs_root() / self.scene.name
+            out_dir.mkdir(parents=True, exist_ok=True)
+            claim_for_scene(out_dir, self.scene.name, self.scene.root, "DROPS_OUTPUTS")
             return self._run_locked(todo, force, only)
 
     def _run_locked(self, todo: list[str], force: tuple[str, ...], only: str | None) -> dict[str, dict]:

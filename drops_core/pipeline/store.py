@@ -23,8 +23,10 @@ import time
 from pathlib import Path
 
 from drops_core.errors import DropsError
+from drops_core.io.checked import disk_write_error
 from drops_core.pipeline.hashing import sha256_file
 from drops_core.pipeline.lock import SceneLock, StoreBusyError, short_lock
+from drops_core.scene.format import check_safe_name
 
 MANIFEST = "manifest.json"
 
@@ -39,7 +41,7 @@ class ArtifactStore:
 
     # -- paths ---------------------------------------------------------------------------------------------------
     def stage_dir(self, scene: str, stage: str) -> Path:
-        return self.root / scene / stage
+        return self.root / check_safe_name(scene) / check_safe_name(stage, "stage name")
 
     def artifact_dir(self, scene: str, stage: str, key: str) -> Path:
         return self.stage_dir(scene, stage) / key
@@ -136,7 +138,27 @@ class ArtifactStore:
 
     def lock(self, scene: str, what: str = "run") -> SceneLock:
         """The (not yet acquired) lock of ``scene``'s folder in this store."""
-        return SceneLock(self.root / scene, what=what)
+        return SceneLock(self.root / check_safe_name(scene), what=what)
+
+
+def claim_for_scene(folder: Path, name: str, scene_root: Path, env: str):
+    """Mark ``folder`` (a scene's store or outputs folder, keyed by the scene's name) as belonging to the scene folder
+    ``scene_root``; a second scene folder of the same name is refused while the first still exists (two scenes would
+    share refs.json and outputs), a moved scene takes the claim over."""
+    claim = Path(folder) / ".scene.json"
+    mine = str(Path(scene_root).resolve())
+    other = (_read_json(claim) or {}).get("root")
+    if other and other != mine and (Path(other) / "scene.json").is_file():
+        try:
+            other_name = json.loads((Path(other) / "scene.json").read_text()).get("name")
+        except (OSError, ValueError):
+            other_name = None
+        if other_name == name:
+            raise DropsError(f"scene name '{name}' is already used in {folder.parent} by the scene {other} (this one is "
+                             f"{mine}): give one of them another \"name\" in scene.json, or set {env} to another "
+                             "folder")
+    if other != mine:
+        write_json_atomic(claim, {"root": mine, "name": name})
 
     def refs(self, scene: str, stage: str) -> dict[str, str]:
         """{profile: key} of the last successful run per profile (what ``drops gc`` keeps)."""
@@ -194,7 +216,7 @@ def write_json_atomic(path: Path, obj):
         os.replace(tmp, path)
     except OSError as e:
         tmp.unlink(missing_ok=True)
-        raise DropsError(f"cannot write {path}: {e}") from e
+        raise disk_write_error(path, e.strerror or str(e)) from e
 
 
 def _read_json(path: Path) -> dict | None:

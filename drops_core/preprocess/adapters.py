@@ -47,12 +47,7 @@ def _import(module: str, name: str):
 
 
 def _torch_load(p: Path):
-    import torch
-
-    try:
-        return torch.load(str(p), map_location="cpu", weights_only=False)
-    except Exception as e:
-        raise MissingCheckpointError(f"cannot load checkpoint {p} with torch.load: {e}") from e
+    return checkpoints.safe_torch_load(p, what="checkpoint")
 
 
 # --- masks --------------------------------------------------------------------------------------------------------

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,6 +23,26 @@ from drops_core.io import read_exr, read_image, read_mask, read_table, write_tab
 FORMAT_NAME = "drops-scene"
 FORMAT_VERSION = 1
 SPLITS = ("prescan", "video", "test")
+
+# Scene names (and split names of render camera tables) name folders in the artifact store and outputs: a safe slug.
+_SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,127}")
+SAFE_NAME_RULE = "1-128 characters of letters, digits, '.', '_' or '-', starting with a letter or digit"
+# Sanity bounds: a value beyond them is a corrupt or hostile file, not a scene (checked before anything is decoded).
+MAX_NUM_FRAMES = 100_000
+MAX_IMAGE_SIDE = 16_384
+MAX_CAMERA_ROWS = 1_000_000
+
+
+def is_safe_name(name) -> bool:
+    """True when ``name`` is a slug (:data:`SAFE_NAME_RULE`) that is safe as a single folder name."""
+    return isinstance(name, str) and _SAFE_NAME.fullmatch(name) is not None
+
+
+def check_safe_name(name, what: str = "scene name") -> str:
+    """``name`` if it is a safe slug, else InputError naming it (printable even when it is not valid text)."""
+    if not is_safe_name(name):
+        raise InputError(f"{what} {ascii(name)} is not allowed: use {SAFE_NAME_RULE} (it names a folder)")
+    return name
 
 CAMERA_SCHEMA = pa.schema([
     ("split", pa.string()),

@@ -18,7 +18,16 @@ import pyarrow as pa
 
 from drops_core.errors import InputError, SceneValidationError
 from drops_core.io import read_table
-from drops_core.scene.format import FORMAT_NAME, FORMAT_VERSION, SPLITS
+from drops_core.scene.format import (
+    FORMAT_NAME,
+    FORMAT_VERSION,
+    MAX_CAMERA_ROWS,
+    MAX_IMAGE_SIDE,
+    MAX_NUM_FRAMES,
+    SAFE_NAME_RULE,
+    SPLITS,
+    is_safe_name,
+)
 
 ROTATION_TOLERANCE = 1e-4
 
@@ -84,6 +93,9 @@ def _check_scene_json(root: Path, problems: list[str]) -> dict:
         problems.append(f"{where}: 'version' is {meta['version']!r}, expected the integer {FORMAT_VERSION}")
     if "name" in meta and not isinstance(meta["name"], str):
         problems.append(f"{where}: 'name' is {meta['name']!r}, expected a string")
+    elif "name" in meta and not is_safe_name(meta["name"]):
+        problems.append(f"{where}: 'name' is {ascii(meta['name'])}, expected {SAFE_NAME_RULE} (it names the scene's "
+                        "folders in the artifact store and outputs)")
     if "units" in meta and meta["units"] != "meters":
         problems.append(f"{where}: 'units' is {meta['units']!r}, expected 'meters'")
     if "fps" in meta:
@@ -92,8 +104,8 @@ def _check_scene_json(root: Path, problems: list[str]) -> dict:
             problems.append(f"{where}: 'fps' is {fps!r}, expected a number > 0")
     if "num_frames" in meta:
         n = meta["num_frames"]
-        if not (_is_int(n) and n > 0):
-            problems.append(f"{where}: 'num_frames' is {n!r}, expected an integer > 0")
+        if not (_is_int(n) and 0 < n <= MAX_NUM_FRAMES):
+            problems.append(f"{where}: 'num_frames' is {n!r}, expected an integer > 0 (at most {MAX_NUM_FRAMES})")
     if "background" in meta:
         bg = meta["background"]
         ok = bg is None or (isinstance(bg, list) and len(bg) == 3
@@ -157,11 +169,15 @@ def _check_cameras(root: Path, num_frames: int | None, check_files: bool, proble
                 usable.add(col)
             else:
                 problems.append(f"{where}: column '{col}' has type {typ}, expected {desc}")
-    cols = {c: table.column(c).to_pylist() for c in usable}
     n = table.num_rows
     if n == 0:
         problems.append(f"{where}: has no rows (expected at least one prescan and one video row)")
         return
+    if n > MAX_CAMERA_ROWS:
+        problems.append(f"{where}: has {n} rows, more than the {MAX_CAMERA_ROWS} a scene may have")
+        return
+    cols = {c: table.column(c).to_pylist() for c in usable}
+    known_before_rows = len(problems)
 
     def row_label(i: int) -> str:
         parts = [f"{k}={cols[k][i]}" for k in ("split", "frame", "view") if k in cols]
@@ -195,8 +211,8 @@ def _check_cameras(root: Path, num_frames: int | None, check_files: bool, proble
                 problems.append(f"{row_label(i)}: view {v} is negative")
     for col in ("width", "height"):
         for i, v in enumerate(cols.get(col, [])):
-            if v is not None and v <= 0:
-                problems.append(f"{row_label(i)}: {col} {v} must be > 0")
+            if v is not None and not 0 < v <= MAX_IMAGE_SIDE:
+                problems.append(f"{row_label(i)}: {col} {v} must be > 0 (and at most {MAX_IMAGE_SIDE})")
     for col in _FLOAT_COLUMNS:
         for i, v in enumerate(cols.get(col, [])):
             if v is None:
@@ -226,6 +242,8 @@ def _check_cameras(root: Path, num_frames: int | None, check_files: bool, proble
         for need in ("prescan", "video"):
             if need not in present:
                 problems.append(f"{where}: no '{need}' rows (a scene needs at least one prescan and one video row)")
+        if "video" in present and "frame" in cols and num_frames is not None and len(problems) == known_before_rows:
+            problems.extend(_frame_coverage(cols, num_frames, where))  # (a bad row would be reported twice)
 
     # Files.
     root_real = root.resolve()
@@ -246,11 +264,24 @@ def _check_cameras(root: Path, num_frames: int | None, check_files: bool, proble
                 continue
             w = cols.get("width", [None] * n)[i]
             h = cols.get("height", [None] * n)[i]
+            if not (isinstance(w, int) and isinstance(h, int) and 0 < w <= MAX_IMAGE_SIDE and 0 < h <= MAX_IMAGE_SIDE):
+                continue  # the row's size is already reported; its file is not opened
             if col == "depth":
                 msgs = _depth_problems(file, w, h)
             else:
                 msgs = _image_problems(file, w, h, mask=(col == "mask"))
             problems.extend(f"{label}: {m}" for m in msgs)
+
+
+def _frame_coverage(cols: dict, num_frames: int, where: str) -> list[str]:
+    """Every frame 0..num_frames-1 needs a video row (the stages read one image per frame)."""
+    have = {f for s, f in zip(cols["split"], cols["frame"]) if s == "video" and isinstance(f, int)}
+    missing = [t for t in range(num_frames) if t not in have]
+    if not missing:
+        return []
+    shown = ", ".join(map(str, missing[:10])) + (f", … ({len(missing)} in all)" if len(missing) > 10 else "")
+    return [f"{where}: no video row for frame(s) {shown} of num_frames={num_frames} (scene.json); every frame "
+            f"0..{num_frames - 1} needs at least one video row"]
 
 
 def _matrix_problems(m) -> list[str]:
@@ -393,6 +424,8 @@ def _depth_problems(path: Path, width, height) -> list[str]:
         spec = inp.spec()
         fmt = str(spec.format)
         file_format = inp.format_name()
+        if (spec.width, spec.height) != (width, height):  # checked before decoding: a header may claim any size
+            return [f"is {spec.width}×{spec.height} pixels but the row says width={width}, height={height}"]
         data = inp.read_image(0, 0, 0, 1, "float")
     finally:
         inp.close()
@@ -403,8 +436,6 @@ def _depth_problems(path: Path, width, height) -> list[str]:
         out.append(f"has pixel type {fmt}, expected float32")
     if spec.nchannels != 1:
         out.append(f"has {spec.nchannels} channels, expected 1 (metric z)")
-    if width is not None and height is not None and (spec.width, spec.height) != (width, height):
-        out.append(f"is {spec.width}×{spec.height} pixels but the row says width={width}, height={height}")
     if data is None:
         out.append("pixel data cannot be decoded")
         return out
