@@ -141,25 +141,6 @@ class ArtifactStore:
         return SceneLock(self.root / check_safe_name(scene), what=what)
 
 
-def claim_for_scene(folder: Path, name: str, scene_root: Path, env: str):
-    """Mark ``folder`` (a scene's store or outputs folder, keyed by the scene's name) as belonging to the scene folder
-    ``scene_root``; a second scene folder of the same name is refused while the first still exists (two scenes would
-    share refs.json and outputs), a moved scene takes the claim over."""
-    claim = Path(folder) / ".scene.json"
-    mine = str(Path(scene_root).resolve())
-    other = (_read_json(claim) or {}).get("root")
-    if other and other != mine and (Path(other) / "scene.json").is_file():
-        try:
-            other_name = json.loads((Path(other) / "scene.json").read_text()).get("name")
-        except (OSError, ValueError):
-            other_name = None
-        if other_name == name:
-            raise DropsError(f"scene name '{name}' is already used in {folder.parent} by the scene {other} (this one is "
-                             f"{mine}): give one of them another \"name\" in scene.json, or set {env} to another "
-                             "folder")
-    if other != mine:
-        write_json_atomic(claim, {"root": mine, "name": name})
-
     def refs(self, scene: str, stage: str) -> dict[str, str]:
         """{profile: key} of the last successful run per profile (what ``drops gc`` keeps)."""
         return _read_json(self.stage_dir(scene, stage) / "refs.json") or {}
@@ -227,3 +208,23 @@ def _read_json(path: Path) -> dict | None:
         return json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return None
+
+
+def claim_for_scene(folder: Path, name: str, scene_root: Path, env: str):
+    """Mark ``folder`` (a scene's store or outputs folder, keyed by the scene's name) as belonging to the scene folder
+    ``scene_root``; a second scene folder of the same name is refused while the first still exists (two scenes would
+    share refs.json and outputs), a moved scene takes the claim over."""
+    claim = Path(folder) / ".scene.json"
+    mine = str(Path(scene_root).resolve())
+    other = (_read_json(claim) or {}).get("root")
+    if other and other != mine and (Path(other) / "scene.json").is_file():
+        try:
+            other_name = json.loads((Path(other) / "scene.json").read_text()).get("name")
+        except (OSError, ValueError):
+            other_name = None
+        if other_name == name:
+            raise DropsError(f"scene name '{name}' is already used in {folder.parent} by the scene {other} (this one is "
+                             f"{mine}): give one of them another \"name\" in scene.json, or set {env} to another "
+                             "folder")
+    if other != mine:
+        write_json_atomic(claim, {"root": mine, "name": name})
