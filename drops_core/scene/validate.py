@@ -49,7 +49,8 @@ def validate_scene(root, raise_on_error: bool = False, check_files: bool = True)
         problems.append(f"{root}: scene folder does not exist (expected a folder with scene.json and cameras.parquet)")
     else:
         meta = _check_scene_json(root, problems)
-        num_frames = meta.get("num_frames") if isinstance(meta.get("num_frames"), int) else None
+        n = meta.get("num_frames")
+        num_frames = n if _is_int(n) and 0 < n <= MAX_NUM_FRAMES else None  # (out of bounds: already reported)
         _check_cameras(root, num_frames, check_files, problems)
         _check_gt_tracks(root, num_frames, problems)
     if raise_on_error and problems:
@@ -274,7 +275,8 @@ def _check_cameras(root: Path, num_frames: int | None, check_files: bool, proble
 
 
 def _frame_coverage(cols: dict, num_frames: int, where: str) -> list[str]:
-    """Every frame 0..num_frames-1 needs a video row (the stages read one image per frame)."""
+    """Every frame 0..num_frames-1 needs a video row (the stages read one image per frame); ``num_frames`` is
+    within :data:`MAX_NUM_FRAMES`."""
     have = {f for s, f in zip(cols["split"], cols["frame"]) if s == "video" and isinstance(f, int)}
     missing = [t for t in range(num_frames) if t not in have]
     if not missing:
