@@ -112,7 +112,7 @@ def run_job(spec: dict, only_if_cached: bool = False) -> dict:
         if only_if_cached and not cached:
             row["state"] = "todo"
             return row
-        summary = r.run(until=spec["until"])
+        summary = r.run(until=spec["until"], wait=True)  # variants of one scene queue on its store lock
         row["stages_ran"] = sum(1 for v in summary.values() if not v["cached"])
         row["state"] = "ok" if row["stages_ran"] else "cached"
         row["time_s"] = sum(float((r.store.read_manifest(r.artifact(n)) or {}).get("seconds", 0.0)) for n in summary)
