@@ -87,7 +87,7 @@ class ArtifactStore:
     def quarantine(self, scene: str, stage: str, key: str) -> Path:
         """Move an altered artifact aside (``.corrupt-<key>-<time>``) so the next run rebuilds it."""
         d = self.artifact_dir(scene, stage, key)
-        dst = d.parent / f".corrupt-{key}-{int(time.time())}"
+        dst = d.parent / f".corrupt-{key}-{time.time_ns()}"
         os.replace(d, dst)
         return dst
 
