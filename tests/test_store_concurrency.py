@@ -1,8 +1,8 @@
 """The artifact store under concurrency: two processes committing one stage, two `drops run` on one scene, `gc`
 during a run, and `gc` keeping what the last run of every profile used (cache hits included).
 
-The default suite runs 400 commits per process (the issue asks for 200; on the shared 2-core machine 200 commits of
-the old store overlapped too little to fail reliably, 400 failed on every try); ``-m slow`` runs 2,000."""
+The default suite runs 200 commits per process (the store before the lock failed 4 and 147 of them, different and
+same key; ``bench/store_stress.py`` compares checkouts); ``-m slow`` runs 2,000."""
 
 from __future__ import annotations
 
@@ -66,7 +66,7 @@ def _leftovers(stage_dir: Path):
 
 
 @pytest.mark.parametrize("same", [False, True], ids=["different-keys", "same-key"])
-def test_two_processes_commit_one_stage(tmp_path, same, n=400):
+def test_two_processes_commit_one_stage(tmp_path, same, n=200):
     _two_committers(tmp_path / "store", n, same)
     store = ArtifactStore(tmp_path / "store")
     sd = store.stage_dir("sc", "st")
