@@ -187,3 +187,16 @@ def test_status_verify_rehashes_scene_files_whose_stamps_lie(plain, monkeypatch)
     assert plain().status()[0].state == "stale"  # the trusted, wrong digest gives another key
     st = plain(rehash_scene=True).status(verify=True)[0]
     assert st.state == "cached", st.reasons  # re-hashed: the artifact is the scene's
+
+
+def test_status_names_the_old_key_scheme_once(plain):
+    plain().run()
+    r = plain()
+    last_file = r.store.stage_dir("tiny", "s") / "last.json"
+    last = json.loads(last_file.read_text())
+    del last["env"]  # as last.json files written before this key scheme
+    last["code"] = {k: "0" * 64 for k in last["code"]}
+    last_file.write_text(json.dumps(last))
+    shutil.rmtree(r.artifact("s"))
+    reasons = plain().status()[0].reasons
+    assert len(reasons) == 1 and "previous cache-key scheme" in reasons[0], reasons

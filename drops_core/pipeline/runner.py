@@ -31,6 +31,7 @@ from drops_core.pipeline.store import ArtifactStore, claim_for_scene
 from drops_core.scene import Scene, load_scene
 
 log = logging.getLogger("drops")
+MAX_LISTED_FILES = 8  # `drops status` names at most this many changed code files per stage
 
 
 def outputs_root() -> Path:
@@ -159,10 +160,14 @@ class Runner:
         reasons = []
         for k, v in _diff(last.get("params", {}), cur["params"]):
             reasons.append(f"param {k}: {v}")
+        if "env" not in last:  # made before keys held the environment and AST digests: every code digest differs
+            reasons.append("made under the previous cache-key scheme (code by bytes, no environment); rebuilt once")
+            return reasons
         old_code, new_code = last.get("code", {}), cur["code"]
-        for f in sorted(set(old_code) | set(new_code)):
-            if old_code.get(f) != new_code.get(f):
-                reasons.append(f"code changed: {f}")
+        changed = [f for f in sorted(set(old_code) | set(new_code)) if old_code.get(f) != new_code.get(f)]
+        reasons += [f"code changed: {f}" for f in changed[:MAX_LISTED_FILES]]
+        if len(changed) > MAX_LISTED_FILES:
+            reasons.append(f"code changed: … and {len(changed) - MAX_LISTED_FILES} more file(s)")
         for d, k in cur["inputs"].items():
             if last.get("inputs", {}).get(d) != k:
                 reasons.append(f"input '{d}' changed")
