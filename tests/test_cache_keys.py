@@ -54,7 +54,8 @@ EDITS = {
     "cameras": ["drops_core/cameras.py", "from __future__ import annotations",
                 "from __future__ import annotations\n_EDITED = 1"],
     "kernel": ["drops_core/render/_cpu_kernel.cpp", "#include", "// edited\n#include"],
-    "docstring_and_comment": ["drops_core/pipeline/runner.py", "The DAG runner:", "# a comment\nThe DAG runner (doc edit):"],
+    "docstring": ["drops_core/pipeline/runner.py", "The DAG runner:", "The DAG runner (a doc edit):"],
+    "comment": ["drops_core/scene/format.py", "FORMAT_VERSION = 1", "# a comment\nFORMAT_VERSION = 1  # and another"],
 }
 
 
@@ -109,7 +110,8 @@ def test_the_native_kernel_source_is_in_the_key_of_stages_that_render(keys_after
 
 
 def test_docstring_and_comment_edits_keep_every_key(keys_after_edits):
-    assert keys_after_edits["docstring_and_comment"][0] == keys_after_edits["base"][0]
+    assert keys_after_edits["docstring"][0] == keys_after_edits["base"][0]
+    assert keys_after_edits["comment"][0] == keys_after_edits["base"][0]
 
 
 def test_source_digest_ignores_docstrings_and_comments_but_not_code(tmp_path):

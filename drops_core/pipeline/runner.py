@@ -116,7 +116,8 @@ class Runner:
     # -- status --------------------------------------------------------------------------------------------------
     def status(self, verify: bool = False) -> list[StageStatus]:
         """Per stage: cached / stale / missing and why. With ``verify`` re-hash cached artifacts; altered ones are
-        moved aside (the next run rebuilds them) and reported stale; that needs the scene's lock (no run in progress)."""
+        moved aside (the next run rebuilds them) and reported stale; that takes the scene's lock (no run may be in
+        progress)."""
         if verify:
             with self.store.lock(self.scene.name, what="status --verify").acquire():
                 return self._status(verify=True)

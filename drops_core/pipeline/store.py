@@ -223,8 +223,8 @@ def claim_for_scene(folder: Path, name: str, scene_root: Path, env: str):
         except (OSError, ValueError):
             other_name = None
         if other_name == name:
-            raise DropsError(f"scene name '{name}' is already used in {folder.parent} by the scene {other} (this one is "
-                             f"{mine}): give one of them another \"name\" in scene.json, or set {env} to another "
+            raise DropsError(f"scene name '{name}' is already used in {folder.parent} by the scene {other} (this one "
+                             f"is {mine}): give one of them another \"name\" in scene.json, or set {env} to another "
                              "folder")
     if other != mine:
         write_json_atomic(claim, {"root": mine, "name": name})
