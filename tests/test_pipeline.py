@@ -161,7 +161,10 @@ def test_kill_9_mid_stage_leaves_nothing_complete(toy):
         cfg = load_pipeline({str(toy.root / "toyproj" / "pipeline.yaml")!r}, overrides=["b.die=kill"])
         Runner(cfg, {str(toy.scene)!r}, store=ArtifactStore({str(toy.store.root)!r}), show_progress=False).run()
     ''')
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    import torch
+
+    same_threads = dict(os.environ, OMP_NUM_THREADS=str(torch.get_num_threads()))  # the thread count is in the keys
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=same_threads)
     assert p.returncode == -9, p.stderr
     leftovers = list((toy.store.root / "tiny" / "b").glob(".tmp-*"))
     assert leftovers and (leftovers[0] / "partial.txt").is_file()  # the half-written folder is there...

@@ -44,7 +44,9 @@ COMMITTER = textwrap.dedent('''
 
 
 def _env(*extra_paths):
-    env = dict(os.environ)
+    import torch
+
+    env = dict(os.environ, OMP_NUM_THREADS=str(torch.get_num_threads()))  # keys hold the thread count: match ours
     env["PYTHONPATH"] = os.pathsep.join([str(p) for p in extra_paths] + [str(ROOT), env.get("PYTHONPATH", "")])
     return env
 
