@@ -112,7 +112,7 @@ def test_profile_overrides_params(toy):
 def test_code_change_invalidates_stage_and_downstream(toy):
     toy().run()
     src = (toy.pkg / "b.py").read_text()
-    (toy.pkg / "b.py").write_text(src + "\n# changed\n")
+    (toy.pkg / "b.py").write_text(src + "\nVERSION = 2\n")
     st = {s.stage: s for s in toy().status()}
     assert st["a"].state == "cached"
     assert st["b"].state == "stale" and any("code changed" in w and "b.py" in w for w in st["b"].reasons)
@@ -161,14 +161,17 @@ def test_kill_9_mid_stage_leaves_nothing_complete(toy):
         cfg = load_pipeline({str(toy.root / "toyproj" / "pipeline.yaml")!r}, overrides=["b.die=kill"])
         Runner(cfg, {str(toy.scene)!r}, store=ArtifactStore({str(toy.store.root)!r}), show_progress=False).run()
     ''')
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    import torch
+
+    same_threads = dict(os.environ, OMP_NUM_THREADS=str(torch.get_num_threads()))  # the thread count is in the keys
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=same_threads)
     assert p.returncode == -9, p.stderr
     leftovers = list((toy.store.root / "tiny" / "b").glob(".tmp-*"))
     assert leftovers and (leftovers[0] / "partial.txt").is_file()  # the half-written folder is there...
     r = toy(overrides=["b.die=kill"])
     assert {s.stage: s.state for s in r.status()}["b"] != "cached"  # ...but nothing looks complete
     assert _ran(toy().run()) == ["b", "c"]
-    removed = toy.store.gc()
+    removed = toy.store.gc().removed
     assert any(p.name.startswith(".tmp-") for p in removed)
 
 
