@@ -374,32 +374,52 @@ def prepare_video_cmd(video, prescan, split_frame, focal, mask, box, every, fps,
 @cli.command("batch")
 @click.argument("suite_path", metavar="SUITE.yaml", type=click.Path(dir_okay=False))
 @click.option("--executor", type=click.Choice(["local", "slurm", "inline"]), default="local", show_default=True,
-              help="local: one subprocess per job (submitit); slurm: job arrays; inline: in this process.")
+              help="local: one subprocess per job (submitit); slurm: Slurm jobs; inline: in this process.")
 @click.option("--partition", default=None, help="Slurm partition.")
 @click.option("--gpus-per-job", default=0, show_default=True)
-@click.option("--cpus-per-job", type=int, default=None)
-@click.option("--timeout", "timeout_min", default=60, show_default=True, help="Per-job time limit in minutes.")
-@click.option("--parallel", default=1, show_default=True, help="Jobs at once (local) / array parallelism (slurm).")
+@click.option("--cpus-per-job", type=int, default=None,
+              help="CPUs (threads) per job [default: a node's CPUs / --parallel (slurm), cores / --parallel (local)].")
+@click.option("--mem", default=None, help="Slurm memory per job, e.g. 8G [default: a node's memory / --parallel].")
+@click.option("--account", default=None, help="Slurm account.")
+@click.option("--qos", default=None, help="Slurm quality of service.")
+@click.option("--constraint", default=None, help="Slurm node features (sbatch --constraint).")
+@click.option("--slurm-arg", "slurm_args", multiple=True, metavar="KEY=VALUE",
+              help="Any other sbatch option (repeatable), e.g. --slurm-arg mail-type=END.")
+@click.option("--timeout", "timeout_min", type=float, default=60, show_default=True,
+              help="Per-job time limit in minutes (a job is requeued from its checkpoint when it runs out).")
+@click.option("--max-requeue", default=3, show_default=True,
+              help="Requeues per job after the time-limit / preemption signal.")
+@click.option("--max-wait", "max_wait_min", type=float, default=None,
+              help="Stop waiting after this many minutes: cancel what is left and report it unfinished.")
+@click.option("--parallel", default=1, show_default=True, help="Jobs at once (local) / per node and array (slurm).")
 @click.option("--no-skip-cached", is_flag=True, help="Submit every job, even when all its stages are cached.")
 @click.option("--out", "out_dir", default=None, type=click.Path(file_okay=False),
               help="Output folder (default outputs/batch/<suite name>/).")
-def batch_cmd(suite_path, executor, partition, gpus_per_job, cpus_per_job, timeout_min, parallel, no_skip_cached,
-              out_dir):
-    """One job per scene x variant of SUITE.yaml (resumable: cached runs are not resubmitted); writes
-    results.parquet + results.md with a failure report. Exit 1 if any job failed."""
-    from drops_core.batch import BatchOptions, load_batch_suite, run_batch, write_batch_results
+def batch_cmd(suite_path, executor, partition, gpus_per_job, cpus_per_job, mem, account, qos, constraint,
+              slurm_args, timeout_min, max_requeue, max_wait_min, parallel, no_skip_cached, out_dir):
+    """One job per scene x variant of SUITE.yaml (resumable: cached runs are not resubmitted; per scene, the stages
+    no variant changes run once, before the variants); results.parquet + results.md, rewritten as jobs finish,
+    with a failure report. Exit 1 if any job failed or was cut off by --max-wait."""
+    from drops_core.batch import BatchOptions, load_batch_suite, parse_slurm_args, run_batch
     from drops_core.pipeline.runner import outputs_root
 
     suite = load_batch_suite(suite_path)
     out = Path(out_dir) if out_dir else outputs_root() / "batch" / suite.name
-    opts = BatchOptions(executor=executor, partition=partition, gpus_per_job=gpus_per_job,
-                        cpus_per_job=cpus_per_job, timeout_min=timeout_min, parallel=parallel)
+    opts = BatchOptions(executor=executor, partition=partition, gpus_per_job=gpus_per_job, cpus_per_job=cpus_per_job,
+                        mem=mem, account=account, qos=qos, constraint=constraint,
+                        slurm_args=parse_slurm_args(slurm_args), timeout_min=timeout_min, max_requeue=max_requeue,
+                        max_wait_min=max_wait_min, parallel=parallel)
     rows = run_batch(suite, opts, out, skip_cached=not no_skip_cached)
-    pq, md = write_batch_results(rows, out, suite.name)
+    pq, md = out / "results.parquet", out / "results.md"
     click.echo(md.read_text())
     failed = [r for r in rows if r.get("state") == "failed"]
+    left = [r for r in rows if r.get("state") == "unfinished"]
+    if left:
+        click.echo(f"drops batch: --max-wait {max_wait_min:g} min ran out with {len(left)} job(s) unfinished "
+                   f"({', '.join(str(r.get('job_id') or '-') + ' ' + str(r.get('job_state')) for r in left)}): "
+                   "cancelled; run the same command again to resume them", err=True)
     click.echo(f"{len(rows)} job(s), {len(failed)} failed; wrote {pq} and {md}")
-    if failed:
+    if failed or left:
         sys.exit(1)
 
 

@@ -1,0 +1,81 @@
+"""Batch runs: one job per (scene, variant) of a suite, through submitit (Slurm jobs on a cluster, its local
+executor on one machine, or inline in this process), resumable, with a results table rewritten as jobs finish.
+
+The suite file is the bench suite (``drops_core.bench``: ``scenes``, ``variants``, ``profile``, ``pipeline``,
+``until``). Each job runs the Runner up to ``until`` (default: ``evaluate`` if the pipeline declares it, else its
+last stage) and returns a structured row; a job never raises, so one broken scene does not stop the others.
+Before submitting, (scene, variant) pairs whose stages are all cached are collected in-process (a re-run only
+runs what is missing); per scene, the stages every variant shares run once in a job the variants wait for
+(:mod:`.plan`). Modules: :mod:`.jobs` (what a job runs; requeue on the timeout signal), :mod:`.executors`
+(options → submitit / Slurm parameters), :mod:`.monitor` (submit and wait), :mod:`.states` (states from Slurm),
+:mod:`.threads` (threads per job), :mod:`.results` (the tables).
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import yaml
+
+from drops_core.batch.executors import BatchOptions, check_options, make_executor, parse_slurm_args
+from drops_core.batch.jobs import BatchJob, job_specs, new_row, run_job
+from drops_core.batch.monitor import Monitor
+from drops_core.batch.plan import plan_tasks
+from drops_core.batch.results import BATCH_SCHEMA, batch_markdown, write_batch_results
+from drops_core.bench import Suite, load_suite
+
+__all__ = ["BATCH_SCHEMA", "BatchJob", "BatchOptions", "batch_markdown", "job_specs", "load_batch_suite",
+           "parse_slurm_args", "resolve_until", "run_batch", "run_job", "write_batch_results"]
+
+log = logging.getLogger("drops")
+
+
+def resolve_until(suite_path, suite: Suite) -> str:
+    """The suite's ``until`` if it gives one, else ``evaluate`` when the pipeline declares it, else its last stage."""
+    from drops_core.pipeline import load_pipeline
+
+    raw = yaml.safe_load(Path(suite_path).read_text()) or {}
+    if raw.get("until"):
+        return str(raw["until"])
+    stages = list(load_pipeline(suite.pipeline, profile=suite.profile).stages)
+    return "evaluate" if "evaluate" in stages else stages[-1]
+
+
+def load_batch_suite(path) -> Suite:
+    """The bench suite with ``until`` resolved against the pipeline's stages."""
+    suite = load_suite(path)
+    suite.until = resolve_until(path, suite)
+    return suite
+
+
+def run_batch(suite: Suite, opts: BatchOptions, out_dir, skip_cached: bool = True, monitor_kw=None) -> list[dict]:
+    """Run every (scene, variant) of ``suite`` as one job; returns the rows in suite order. results.parquet /
+    results.md in ``out_dir`` are rewritten after every job that finishes. Rows of jobs cut off by
+    ``opts.max_wait_min`` have state "unfinished"."""
+    check_options(opts)
+    specs = job_specs(suite, opts.max_requeue)
+    rows: list[dict | None] = [None] * len(specs)
+    todo = []
+    for i, spec in enumerate(specs):
+        row = run_job(spec, only_if_cached=True) if skip_cached else None
+        if row is not None and row["state"] == "cached":
+            log.info("batch: %s / %s cached, not submitted", spec["scene"], spec["variant"])
+            rows[i] = row
+        else:
+            rows[i] = {**new_row(spec), "state": "queued"}
+            todo.append(i)
+
+    def write():
+        write_batch_results(rows, out_dir, suite.name)
+
+    if opts.executor == "inline":
+        for i in todo:
+            rows[i] = run_job(specs[i])
+            write()
+    elif todo:
+        folder = Path(opts.folder) if opts.folder else Path(out_dir) / "jobs"
+        folder.mkdir(parents=True, exist_ok=True)
+        Monitor(plan_tasks(specs, todo), rows, opts, make_executor(opts, folder), write, **(monitor_kw or {})).run()
+    write()
+    return rows

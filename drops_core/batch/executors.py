@@ -1,0 +1,148 @@
+"""How ``drops batch`` options become submitit executors and Slurm job parameters.
+
+Defaults let ``--parallel N`` jobs share a node: without ``--cpus-per-job`` / ``--mem`` a Slurm job asks for
+1/N of the CPUs and of the memory of the partition's smallest node (``sinfo``), instead of Slurm's default
+(on a cluster without ``DefMemPerCPU``, the whole node's memory, so jobs ran one at a time). The time-limit
+signal comes ``signal_delay_s(timeout)`` before the limit (submitit's fixed 90 s ended short jobs early).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+import subprocess
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from drops_core.batch.threads import local_threads, setup_lines
+from drops_core.errors import InputError
+
+log = logging.getLogger("drops")
+
+MEM_RE = re.compile(r"^\d+[KMGT]?$")
+SLURM_ONLY = ("mem", "account", "qos", "constraint", "partition", "slurm_args")
+
+
+@dataclass
+class BatchOptions:
+    """How jobs are run. ``executor``: "local" (submitit's local executor: one subprocess per job), "slurm"
+    (submitit, Slurm jobs) or "inline" (in this process, for debugging). Times in minutes."""
+
+    executor: str = "local"
+    folder: Path | None = None          # submitit logs and pickles (default <out>/jobs)
+    partition: str | None = None
+    gpus_per_job: int = 0
+    cpus_per_job: int | None = None
+    mem: str | None = None              # Slurm syntax: 8G, 16000M
+    account: str | None = None
+    qos: str | None = None
+    constraint: str | None = None
+    slurm_args: dict = field(default_factory=dict)   # more sbatch flags: {"mail-type": "END"}
+    timeout_min: float = 60
+    parallel: int = 1                   # jobs at once (local) / per node and array (slurm)
+    max_requeue: int = 3                # requeues after the timeout / preemption signal
+    max_wait_min: float | None = None   # stop waiting (and cancel what is left) after this long
+    poll_s: float | None = None         # between state checks (default: 1 s local, 5 s slurm)
+    extra: dict = field(default_factory=dict)   # more submitit executor parameters (native names)
+
+
+def parse_slurm_args(items) -> dict:
+    """``["KEY=VALUE", ...]`` (``--slurm-arg``) → {KEY: VALUE}, KEY an sbatch long option without dashes."""
+    out = {}
+    for it in items or ():
+        key, sep, value = str(it).partition("=")
+        key = key.strip().lstrip("-")
+        if not sep or not re.fullmatch(r"[a-z][a-z0-9-]*", key):
+            raise InputError(f"--slurm-arg expects KEY=VALUE with KEY an sbatch option (e.g. mail-type=END), "
+                             f"got {it!r}")
+        out[key] = value
+    return out
+
+
+def check_options(opts: BatchOptions) -> None:
+    """One clear line for a bad option value."""
+    if opts.executor not in ("local", "slurm", "inline"):
+        raise InputError(f"--executor must be local, slurm or inline, got {opts.executor!r}")
+    if opts.mem is not None and not MEM_RE.match(str(opts.mem)):
+        raise InputError(f"--mem expects Slurm's syntax (a number with an optional K/M/G/T suffix, e.g. 8G), "
+                         f"got {opts.mem!r}")
+    if opts.parallel < 1 or (opts.cpus_per_job is not None and opts.cpus_per_job < 1):
+        raise InputError("--parallel and --cpus-per-job must be at least 1")
+    if opts.timeout_min <= 0 or opts.max_requeue < 0:
+        raise InputError("--timeout must be > 0 minutes and --max-requeue >= 0")
+
+
+def signal_delay_s(timeout_min: float) -> int:
+    """Seconds before the time limit that the checkpoint signal comes: a quarter of the limit, 10 to 90 s."""
+    return int(min(90, max(10, timeout_min * 60 / 4)))
+
+
+def node_resources(partition: str | None, run=subprocess.run) -> tuple[int, int] | None:
+    """(CPUs, memory MB) of the partition's smallest node from ``sinfo``; None if sinfo does not say."""
+    cmd = ["sinfo", "-h", "-o", "%c|%m"] + (["-p", partition] if partition else [])
+    try:
+        p = run(cmd, capture_output=True, text=True, timeout=30)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    sizes = []
+    for line in (p.stdout or "").splitlines() if p.returncode == 0 else []:
+        c, _, m = line.strip().partition("|")
+        if c.rstrip("+").isdigit() and m.rstrip("+").isdigit():
+            sizes.append((int(c.rstrip("+")), int(m.rstrip("+"))))
+    return (min(s[0] for s in sizes), min(s[1] for s in sizes)) if sizes else None
+
+
+def slurm_parameters(opts: BatchOptions, node: tuple[int, int] | None) -> dict:
+    """submitit SlurmExecutor parameters (its native names) for ``opts`` on nodes of ``node`` = (CPUs, MB)."""
+    n = max(1, int(opts.parallel))
+    cpus = opts.cpus_per_job or (max(1, node[0] // n) if node else 1)
+    params = {"job_name": "drops", "time": max(1, math.ceil(opts.timeout_min)), "cpus_per_task": int(cpus),
+              "signal_delay_s": signal_delay_s(opts.timeout_min), "array_parallelism": n,
+              "setup": setup_lines(None)}
+    if opts.mem:
+        params["mem"] = str(opts.mem)
+    elif node:
+        params["mem"] = f"{max(1, node[1] // n)}M"
+    for k in ("partition", "account", "qos", "constraint"):
+        if getattr(opts, k):
+            params[k] = str(getattr(opts, k))
+    if opts.gpus_per_job:
+        params["gpus_per_node"] = int(opts.gpus_per_job)
+    if opts.slurm_args:
+        params["additional_parameters"] = dict(opts.slurm_args)
+    params.update(opts.extra)
+    return params
+
+
+def local_parameters(opts: BatchOptions) -> dict:
+    """submitit LocalExecutor parameters: the time limit, its signal and the job's thread count."""
+    ignored = [k for k in SLURM_ONLY if getattr(opts, k)]
+    if ignored:
+        log.warning("batch: %s ignored by the local executor", ", ".join("--" + k.replace("_", "-") for k in ignored))
+    params = {"timeout_min": float(opts.timeout_min), "signal_delay_s": signal_delay_s(opts.timeout_min),
+              "setup": setup_lines(local_threads(opts.parallel, opts.cpus_per_job))}
+    if opts.gpus_per_job:
+        params["gpus_per_node"] = int(opts.gpus_per_job)
+    params.update(opts.extra)
+    return params
+
+
+def make_executor(opts: BatchOptions, folder: Path):
+    """The submitit executor of ``opts.executor`` ("local" or "slurm"), parameters set."""
+    import submitit
+
+    if opts.executor == "slurm":
+        try:
+            ex = submitit.SlurmExecutor(folder=str(folder), max_num_timeout=int(opts.max_requeue))
+        except RuntimeError as e:
+            raise InputError(f"--executor slurm: {e} (no Slurm client commands on this machine)") from e
+        node = node_resources(opts.partition)
+        if node is None and not (opts.cpus_per_job and opts.mem):
+            log.warning("batch: sinfo gave no node size; jobs ask for %s CPU(s) and Slurm's default memory "
+                        "(pass --cpus-per-job and --mem)", opts.cpus_per_job or 1)
+        ex.update_parameters(**slurm_parameters(opts, node))
+        return ex
+    ex = submitit.LocalExecutor(folder=str(folder), max_num_timeout=int(opts.max_requeue))
+    ex.update_parameters(**local_parameters(opts))
+    return ex
