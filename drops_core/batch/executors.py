@@ -3,7 +3,7 @@
 Defaults let ``--parallel N`` jobs share a node: without ``--cpus-per-job`` / ``--mem`` a Slurm job asks for
 1/N of the CPUs and of the memory of the partition's smallest node (``sinfo``), instead of Slurm's default
 (on a cluster without ``DefMemPerCPU``, the whole node's memory, so jobs ran one at a time). The time-limit
-signal comes ``signal_delay_s(timeout)`` before the limit (submitit's fixed 90 s ended short jobs early).
+signal comes :func:`signal_delay_s` before the limit (submitit's fixed 90 s ended short jobs early).
 """
 
 from __future__ import annotations
@@ -74,8 +74,8 @@ def check_options(opts: BatchOptions) -> None:
 
 
 def signal_delay_s(timeout_min: float) -> int:
-    """Seconds before the time limit that the checkpoint signal comes: a quarter of the limit, 10 to 90 s."""
-    return int(min(90, max(10, timeout_min * 60 / 4)))
+    """Seconds before the time limit that the checkpoint signal comes: a quarter of the limit, 1 to 90 s."""
+    return int(min(90, max(1, timeout_min * 60 / 4)))
 
 
 def node_resources(partition: str | None, run=subprocess.run) -> tuple[int, int] | None:

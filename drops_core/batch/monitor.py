@@ -10,7 +10,6 @@ never be satisfied. ``--max-wait`` bounds the whole wait: what is left then is c
 from __future__ import annotations
 
 import logging
-import subprocess
 import time
 
 from drops_core.batch.jobs import BatchJob, new_row
@@ -125,7 +124,8 @@ class Monitor:
         if self.slurm:
             states = self.states.query([t.job_id for t in live])
             for t in live:
-                self._check_slurm(t, states.get(t.job_id))
+                if not t.done:   # a dependent may have been settled by its shared job just before
+                    self._check_slurm(t, states.get(t.job_id))
         else:
             for t in live:
                 st = t.job.state
@@ -137,7 +137,7 @@ class Monitor:
         now = self.clock()
         has_result = t.job.paths.result_pickle.exists()
         if st is None:  # Slurm does not know the job (any more)
-            t.first_unknown = t.first_unknown or now
+            t.first_unknown = now if t.first_unknown is None else t.first_unknown
             if has_result or now - t.first_unknown > self.vanish_s:
                 t.state = t.state if has_result else "VANISHED"
                 self._finish(t)
@@ -149,7 +149,7 @@ class Monitor:
             self.cancel([t])
             self._not_run(t, f"its dependency can never be satisfied (Slurm: {NEVER_RUNS})")
         elif has_result:  # finished, Slurm still winding it down: give it a minute to say so
-            t.pickle_seen = t.pickle_seen or now
+            t.pickle_seen = now if t.pickle_seen is None else t.pickle_seen
             if now - t.pickle_seen > 60.0:
                 self._finish(t)
 
@@ -223,7 +223,7 @@ class Monitor:
         if not ids:
             return
         if self.slurm:
-            subprocess.run(["scancel", *ids], capture_output=True, timeout=60)
+            self.states.run(["scancel", *ids])
         else:
             for t in tasks:
                 t.job.cancel(check=False)

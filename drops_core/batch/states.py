@@ -90,7 +90,7 @@ class SlurmStates:
     """Asks Slurm for the states of job ids; ``runner`` (for tests) runs a command and returns a CompletedProcess."""
 
     def __init__(self, runner=_run):
-        self._run = runner
+        self.run = runner   # also used to scancel
         self.sacct_error: str | None = None   # why sacct did not answer, when it did not
 
     def query(self, job_ids: list[str]) -> dict[str, JobState]:
@@ -107,14 +107,14 @@ class SlurmStates:
                 states[jid].reason = st.reason
         for jid in job_ids:
             if jid not in states:
-                p = self._run(["scontrol", "-o", "show", "job", jid])
+                p = self.run(["scontrol", "-o", "show", "job", jid])
                 st = parse_scontrol(p.stdout) if p is not None and p.returncode == 0 else None
                 if st is not None:
                     states[jid] = st
         return {j: states[j] for j in job_ids if j in states}
 
     def _sacct(self, bases: list[str]) -> dict[str, JobState]:
-        p = self._run(["sacct", "-X", "-P", "-n", "-o", "JobID,State", "-j", ",".join(bases)])
+        p = self.run(["sacct", "-X", "-P", "-n", "-o", "JobID,State", "-j", ",".join(bases)])
         if p is None or p.returncode != 0:
             self.sacct_error = (p.stderr.strip() if p is not None else "") or "sacct not found"
             return {}
@@ -122,5 +122,5 @@ class SlurmStates:
         return parse_sacct(p.stdout)
 
     def _squeue(self, bases: list[str]) -> dict[str, JobState]:
-        p = self._run(["squeue", "-h", "-r", "--states=all", "-o", "%i|%T|%r", "-j", ",".join(bases)])
+        p = self.run(["squeue", "-h", "-r", "--states=all", "-o", "%i|%T|%r", "-j", ",".join(bases)])
         return parse_squeue(p.stdout) if p is not None else {}
