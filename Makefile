@@ -10,7 +10,7 @@ SEQ    ?= demo
 PROFILE ?= cpu
 ARGS   ?=
 
-.PHONY: setup run test test-slow bench demo status clean-artifacts
+.PHONY: setup run test test-slow test-slurm bench demo status clean-artifacts
 
 $(STAMP): requirements.txt pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -33,6 +33,10 @@ test: $(STAMP)
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow $(ARGS)
+
+# drops batch against a real single-node Slurm (tools/slurm-local.sh; needs root; skipped with the reason otherwise)
+test-slurm: $(STAMP)
+	$(PY) -m pytest -q -m slurm $(ARGS)
 
 status: $(STAMP)
 	$(DROPS) status $(SEQ)

@@ -80,3 +80,36 @@ def test_batch_inline_and_until_default(suite, tmp_path):
     assert [r["state"] for r in rows] == ["ok", "failed"]
     rows = run_batch(s, BatchOptions(executor="inline"), tmp_path / "r")
     assert [r["state"] for r in rows] == ["cached", "failed"]
+
+
+SLOW = '''
+import json, os, time
+def run(ctx):
+    ck = ctx.scratch / "step.json"
+    start = json.loads(ck.read_text())["step"] if ck.is_file() else 0
+    for i in range(start, int(ctx.params["steps"])):
+        time.sleep(1.0)
+        (ctx.scratch / "step.part").write_text(json.dumps({"step": i + 1}))
+        os.replace(ctx.scratch / "step.part", ck)
+    (ctx.out / "metrics.json").write_text(json.dumps({"psnr": float(start)}))
+'''
+
+
+@pytest.mark.slow
+def test_local_job_past_its_time_limit_is_requeued_and_resumes(suite, tmp_path):
+    """A 24 s stage with checkpoints under a 30 s limit (signal 7 s before it): requeued, resumed, finished."""
+    proj = suite.parent
+    (proj / "batchtoy" / "slow.py").write_text(textwrap.dedent(SLOW))
+    (proj / "pipeline.yaml").write_text(textwrap.dedent('''
+        version: 1
+        profiles: {cpu: {device: cpu, params: {}}}
+        stages:
+          slow: {module: batchtoy.slow, needs: [], params: {steps: 24}, outs: [metrics.json]}
+    '''))
+    s = load_batch_suite(suite)
+    s.scenes = s.scenes[:1]
+    rows = run_batch(s, BatchOptions(executor="local", timeout_min=0.5, max_requeue=3), tmp_path / "r")
+    (row,) = rows
+    assert row["state"] == "ok" and row["job_state"] == "COMPLETED" and row["requeues"] >= 1
+    assert row["psnr"] > 0                                      # the last run resumed from a checkpointed step
+    assert "requeued (1 of at most 3)" in open(row["log"]).read()

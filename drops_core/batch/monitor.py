@@ -37,6 +37,15 @@ def _slurm_note(path) -> str:
     return notes[-1] if notes else ""
 
 
+def _log_tail(paths) -> str:
+    """The last line submitit logged for a job (e.g. that it was requeued, or gave up on a time limit)."""
+    try:
+        last = _last_line(paths.stdout.read_text(errors="replace"))
+    except (OSError, AttributeError):
+        return ""
+    return f"last log line: {last}" if last else ""
+
+
 def read_outcome(job, wait_s: float = 10.0, sleep=time.sleep) -> tuple[str, object] | None:
     """submitit's ("success", row) / ("error", traceback) of a finished job, None if it wrote no result."""
     from submitit.core.utils import pickle_load
@@ -175,7 +184,9 @@ class Monitor:
                                 f"of it for {self.vanish_s:.0f} s and it wrote no result"
                                 + (f" (sacct: {self.states.sacct_error})" if self.states.sacct_error else ""))
             else:
-                note = _slurm_note(t.job.paths.stderr)
+                if not self.slurm and t.state == "COMPLETED":   # the local job's process ended, its task gave none
+                    t.state = "FAILED"
+                note = _slurm_note(t.job.paths.stderr) or _log_tail(t.job.paths)
                 row["error"] = f"{where}: job {t.job_id} ended {t.state} without a result" + (f": {note}" if note else "")
         row.update(job_id=t.job_id, log=str(t.job.paths.stderr), shared_job=t.after.job_id if t.after else None)
         row["job_state"] = row.get("job_state") or t.state
