@@ -24,8 +24,8 @@ from drops_core.bench import EXTRA_METRICS, METRICS, Suite, _num
 
 log = logging.getLogger("drops")
 
-ENV_VARS = ("DROPS_ARTIFACTS", "DROPS_OUTPUTS", "DROPS_SCENES", "PYTHONPATH", "CUDA_VISIBLE_DEVICES",
-            "OMP_NUM_THREADS", "SLURM_CONF")
+# what a job takes from the submitting shell (thread counts are not among them: they follow the job's allocation)
+ENV_VARS = ("DROPS_ARTIFACTS", "DROPS_OUTPUTS", "DROPS_SCENES", "PYTHONPATH", "CUDA_VISIBLE_DEVICES", "SLURM_CONF")
 
 
 class SharedStagesFailed(RuntimeError):

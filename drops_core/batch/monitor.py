@@ -167,27 +167,12 @@ class Monitor:
         """Record a finished job's row (its own, or one made from the scheduler's state) and its dependents'."""
         outcome = read_outcome(t.job, wait_s=10.0 if t.state not in ("VANISHED", "CANCELLED") else 1.0,
                                sleep=self.sleep)
-        where = f"scene '{t.spec['scene']}' (variant {t.spec['variant']})"
         if outcome is not None and outcome[0] == "success":
             row, t.ok = dict(outcome[1]), True
             if t.state in (None, "PENDING", "RUNNING", "COMPLETING", "UNKNOWN"):
                 t.state = "COMPLETED"
         else:
-            row = new_row(t.spec)
-            row["state"] = "failed"
-            if outcome is not None:
-                row["error"] = f"{where}: job {t.job_id} failed: {_last_line(outcome[1])}"
-                row["traceback"] = str(outcome[1])
-                t.state = "FAILED" if t.state in (None, "COMPLETED", "RUNNING", "COMPLETING") else t.state
-            elif t.state == "VANISHED":
-                row["error"] = (f"{where}: job {t.job_id} vanished: Slurm (sacct, squeue, scontrol) has no record "
-                                f"of it for {self.vanish_s:.0f} s and it wrote no result"
-                                + (f" (sacct: {self.states.sacct_error})" if self.states.sacct_error else ""))
-            else:
-                if not self.slurm and t.state == "COMPLETED":   # the local job's process ended, its task gave none
-                    t.state = "FAILED"
-                note = _slurm_note(t.job.paths.stderr) or _log_tail(t.job.paths)
-                row["error"] = f"{where}: job {t.job_id} ended {t.state} without a result" + (f": {note}" if note else "")
+            row = self._failed_row(t, outcome)
         row.update(job_id=t.job_id, log=str(t.job.paths.stderr), shared_job=t.after.job_id if t.after else None)
         row["job_state"] = row.get("job_state") or t.state
         t.result = row
@@ -202,6 +187,27 @@ class Monitor:
                 self._not_run(d, f"its shared-stages job {t.job_id} ended {row['job_state']}: {row.get('error')}")
         self.on_change()
 
+    def _failed_row(self, t: Task, outcome) -> dict:
+        """The row of a job that returned none: it raised (``outcome`` is its traceback), vanished, or ended in a
+        scheduler state (CANCELLED, TIMEOUT, OUT_OF_MEMORY, ...) without a result."""
+        where = f"scene '{t.spec['scene']}' (variant {t.spec['variant']})"
+        row = new_row(t.spec)
+        row["state"] = "failed"
+        if outcome is not None:
+            row["error"] = f"{where}: job {t.job_id} failed: {_last_line(outcome[1])}"
+            row["traceback"] = str(outcome[1])
+            t.state = "FAILED" if t.state in (None, "COMPLETED", "RUNNING", "COMPLETING") else t.state
+        elif t.state == "VANISHED":
+            row["error"] = (f"{where}: job {t.job_id} vanished: Slurm (sacct, squeue, scontrol) has no record "
+                            f"of it for {self.vanish_s:.0f} s and it wrote no result"
+                            + (f" (sacct: {self.states.sacct_error})" if self.states.sacct_error else ""))
+        else:
+            if not self.slurm and t.state == "COMPLETED":   # the local job's process ended, its task gave none
+                t.state = "FAILED"
+            note = _slurm_note(t.job.paths.stderr) or _log_tail(t.job.paths)
+            row["error"] = f"{where}: job {t.job_id} ended {t.state} without a result" + (f": {note}" if note else "")
+        return row
+
     def _not_run(self, t: Task, why: str) -> None:
         if t.done:
             return
@@ -210,7 +216,8 @@ class Monitor:
         row = self.rows[t.row] if t.row is not None else new_row(t.spec)
         row.update(state="failed", job_state="NOT_RUN", shared_job=t.after.job_id if t.after else None,
                    error=f"scene '{t.spec['scene']}' (variant {t.spec['variant']}): not run: {why}")
-        row["log"] = str(t.after.job.paths.stderr) if t.after is not None and t.after.job is not None else row.get("log")
+        if t.after is not None and t.after.job is not None:   # the shared job's log holds the traceback
+            row["log"] = str(t.after.job.paths.stderr)
         t.result, t.state = row, "NOT_RUN"
         log.error("batch: %s: %s", t.name, row["error"])
 
