@@ -138,6 +138,17 @@ def _job_logging() -> None:
         logger.setLevel(logging.INFO)
 
 
+def _ignore_late_signal() -> None:
+    """The work is done: a time-limit signal now (Slurm may send it up to a minute early) must neither requeue the
+    job nor kill it while submitit writes its result (the job would end FAILED although it finished)."""
+    import signal
+
+    if os.environ.get("SUBMITIT_EXECUTOR"):
+        from submitit.core.job_environment import JobEnvironment
+
+        signal.signal(JobEnvironment._usr_sig(), signal.SIG_IGN)
+
+
 class BatchJob:
     """The callable submitit runs for each job. Checkpointable: on the timeout / preemption signal submitit calls
     :meth:`checkpoint` and requeues the job with the spec it returns."""
@@ -150,6 +161,7 @@ class BatchJob:
         log.info("batch job: %s / %s, %s thread(s), requeued %d time(s)", spec["scene"], spec["variant"],
                  n or "default", spec.get("requeues", 0))
         row = run_job(spec)
+        _ignore_late_signal()
         if row.get("traceback"):
             print(row["traceback"], file=sys.stderr, flush=True)
         if spec.get("targets") and row["state"] == "failed":
