@@ -33,7 +33,7 @@ def _slurm_note(path) -> str:
         text = path.read_text(errors="replace")
     except OSError:
         return ""
-    notes = [ln.strip() for ln in text.splitlines() if "***" in ln]
+    notes = [ln.strip() for ln in text.splitlines() if "***" in ln and "DUE TO JOB REQUEUE" not in ln]
     return notes[-1] if notes else ""
 
 
@@ -193,6 +193,10 @@ class Monitor:
         where = f"scene '{t.spec['scene']}' (variant {t.spec['variant']})"
         row = new_row(t.spec)
         row["state"] = "failed"
+        try:  # the requeues so far are in the spec submitit re-wrote at the last requeue
+            row["requeues"] = int(t.job.submission().args[0].get("requeues", 0))
+        except Exception:  # noqa: BLE001 - no submission file (fake or vanished job): the count is unknown
+            pass
         if outcome is not None:
             row["error"] = f"{where}: job {t.job_id} failed: {_last_line(outcome[1])}"
             row["traceback"] = str(outcome[1])
