@@ -230,6 +230,33 @@ def test_monitor_max_wait_cancels_and_reports_unfinished(tmp_path):
     assert "0 ok, 0 failed, 1 unfinished" in md
 
 
+@pytest.mark.parametrize("base_ok", [True, False])
+def test_local_executor_runs_variants_after_their_shared_job_in_processes(tmp_path, base_ok):
+    tasks, rows = _scene_tasks(), []
+    rows = [{**_row(t.spec), "state": "queued"} for t in tasks[1:]]
+    ex = FakeExecutor(tmp_path)
+    mon = Monitor(tasks, rows, BatchOptions(executor="local", parallel=2), ex, lambda: None, sleep=lambda s: None)
+    mon._launch_local()
+    assert [v for _, v, _ in ex.submissions] == [[SHARED]]      # the variants wait for the shared job
+    base_job = ex.submissions[0][2][0]
+    base_job.state = "RUNNING"
+    mon._poll()
+    mon._launch_local()
+    assert len(ex.submissions) == 1
+    if base_ok:
+        base_job.finish("success", _row(tasks[0].spec))
+    else:
+        base_job.finish("error", "Traceback ...\nSharedStagesFailed: scene 'sc': depth failed")
+    base_job.state = "FINISHED"
+    mon._poll()
+    mon._launch_local()
+    if base_ok:
+        assert [v for _, v, _ in ex.submissions[1:]] == [["a"], ["b"]]   # then both, --parallel 2
+    else:
+        assert len(ex.submissions) == 1 and [r["job_state"] for r in rows] == ["NOT_RUN", "NOT_RUN"]
+        assert all("depth failed" in r["error"] for r in rows)
+
+
 # -- shared-stage planning -----------------------------------------------------------------------------------------
 TOY = '''
 import json
