@@ -113,3 +113,25 @@ def test_local_job_past_its_time_limit_is_requeued_and_resumes(suite, tmp_path):
     assert row["state"] == "ok" and row["job_state"] == "COMPLETED" and row["requeues"] >= 1
     assert row["psnr"] > 0                                      # the last run resumed from a checkpointed step
     assert "requeued (1 of at most 3)" in open(row["log"]).read()
+
+
+@pytest.mark.slow
+def test_max_wait_cancels_and_says_so(suite, tmp_path):
+    """--max-wait: the job still running is cancelled, its row is unfinished, the command says so (exit 1)."""
+    from drops_core.cli import cli
+
+    proj = suite.parent
+    (proj / "batchtoy" / "slow.py").write_text(textwrap.dedent(SLOW))
+    (proj / "pipeline.yaml").write_text(textwrap.dedent('''
+        version: 1
+        profiles: {cpu: {device: cpu, params: {}}}
+        stages:
+          slow: {module: batchtoy.slow, needs: [], params: {steps: 600}, outs: [metrics.json]}
+    '''))
+    out = tmp_path / "r"
+    res = CliRunner().invoke(cli, ["batch", str(suite), "--executor", "local", "--max-wait", "0.1", "--out", str(out)])
+    assert res.exit_code == 1
+    assert "--max-wait 0.1 min ran out with 2 job(s) unfinished" in res.output and "cancelled" in res.output
+    rows = read_table(out / "results.parquet").to_pylist()
+    assert [r["state"] for r in rows] == ["unfinished", "unfinished"]
+    assert rows[0]["job_state"] == "RUNNING" and rows[1]["job_state"] == "NOT_SUBMITTED"   # --parallel 1

@@ -49,7 +49,7 @@ def load_batch_suite(path) -> Suite:
     return suite
 
 
-def run_batch(suite: Suite, opts: BatchOptions, out_dir, skip_cached: bool = True, monitor_kw=None) -> list[dict]:
+def run_batch(suite: Suite, opts: BatchOptions, out_dir, skip_cached: bool = True) -> list[dict]:
     """Run every (scene, variant) of ``suite`` as one job; returns the rows in suite order. results.parquet /
     results.md in ``out_dir`` are rewritten after every job that finishes. Rows of jobs cut off by
     ``opts.max_wait_min`` have state "unfinished"."""
@@ -76,6 +76,6 @@ def run_batch(suite: Suite, opts: BatchOptions, out_dir, skip_cached: bool = Tru
     elif todo:
         folder = Path(opts.folder) if opts.folder else Path(out_dir) / "jobs"
         folder.mkdir(parents=True, exist_ok=True)
-        Monitor(plan_tasks(specs, todo), rows, opts, make_executor(opts, folder), write, **(monitor_kw or {})).run()
+        Monitor(plan_tasks(specs, todo), rows, opts, make_executor(opts, folder), write).run()
     write()
     return rows

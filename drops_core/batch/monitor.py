@@ -138,8 +138,8 @@ class Monitor:
         else:
             for t in live:
                 st = t.job.state
+                t.state = LOCAL_STATES.get(st, st)
                 if st != "RUNNING":
-                    t.state = LOCAL_STATES.get(st, st)
                     self._finish(t)
 
     def _check_slurm(self, t: Task, st) -> None:
