@@ -80,3 +80,58 @@ def test_batch_inline_and_until_default(suite, tmp_path):
     assert [r["state"] for r in rows] == ["ok", "failed"]
     rows = run_batch(s, BatchOptions(executor="inline"), tmp_path / "r")
     assert [r["state"] for r in rows] == ["cached", "failed"]
+
+
+SLOW = '''
+import json, os, time
+def run(ctx):
+    ck = ctx.scratch / "step.json"
+    start = json.loads(ck.read_text())["step"] if ck.is_file() else 0
+    for i in range(start, int(ctx.params["steps"])):
+        time.sleep(1.0)
+        (ctx.scratch / "step.part").write_text(json.dumps({"step": i + 1}))
+        os.replace(ctx.scratch / "step.part", ck)
+    (ctx.out / "metrics.json").write_text(json.dumps({"psnr": float(start)}))
+'''
+
+
+@pytest.mark.slow
+def test_local_job_past_its_time_limit_is_requeued_and_resumes(suite, tmp_path):
+    """A 24 s stage with checkpoints under a 30 s limit (signal 7 s before it): requeued, resumed, finished."""
+    proj = suite.parent
+    (proj / "batchtoy" / "slow.py").write_text(textwrap.dedent(SLOW))
+    (proj / "pipeline.yaml").write_text(textwrap.dedent('''
+        version: 1
+        profiles: {cpu: {device: cpu, params: {}}}
+        stages:
+          slow: {module: batchtoy.slow, needs: [], params: {steps: 24}, outs: [metrics.json]}
+    '''))
+    s = load_batch_suite(suite)
+    s.scenes = s.scenes[:1]
+    rows = run_batch(s, BatchOptions(executor="local", timeout_min=0.5, max_requeue=3), tmp_path / "r")
+    (row,) = rows
+    assert row["state"] == "ok" and row["job_state"] == "COMPLETED" and row["requeues"] >= 1
+    assert row["psnr"] > 0                                      # the last run resumed from a checkpointed step
+    assert "requeued (1 of at most 3)" in open(row["log"]).read()
+
+
+@pytest.mark.slow
+def test_max_wait_cancels_and_says_so(suite, tmp_path):
+    """--max-wait: the job still running is cancelled, its row is unfinished, the command says so (exit 1)."""
+    from drops_core.cli import cli
+
+    proj = suite.parent
+    (proj / "batchtoy" / "slow.py").write_text(textwrap.dedent(SLOW))
+    (proj / "pipeline.yaml").write_text(textwrap.dedent('''
+        version: 1
+        profiles: {cpu: {device: cpu, params: {}}}
+        stages:
+          slow: {module: batchtoy.slow, needs: [], params: {steps: 600}, outs: [metrics.json]}
+    '''))
+    out = tmp_path / "r"
+    res = CliRunner().invoke(cli, ["batch", str(suite), "--executor", "local", "--max-wait", "0.1", "--out", str(out)])
+    assert res.exit_code == 1
+    assert "--max-wait 0.1 min ran out with 2 job(s) unfinished" in res.output and "cancelled" in res.output
+    rows = read_table(out / "results.parquet").to_pylist()
+    assert [r["state"] for r in rows] == ["unfinished", "unfinished"]
+    assert rows[0]["job_state"] == "RUNNING" and rows[1]["job_state"] == "NOT_SUBMITTED"   # --parallel 1
