@@ -35,6 +35,18 @@ def make_tiny_scene(root, size=16, frames=3, prescan=2, name="tiny"):
     return root
 
 
+def pytest_collection_modifyitems(config, items):
+    """``cuda``-marked tests are skipped on a machine without CUDA (the marker's promise in pyproject.toml)."""
+    import torch
+
+    if torch.cuda.is_available():
+        return
+    skip = pytest.mark.skip(reason="no CUDA device")
+    for item in items:
+        if item.get_closest_marker("cuda") is not None:
+            item.add_marker(skip)
+
+
 @pytest.fixture(scope="module")
 def one_torch_thread():
     """One torch thread for a test module of tiny tensors (intra-op threading only adds overhead there and

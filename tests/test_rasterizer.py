@@ -17,7 +17,11 @@ CPU_BACKENDS = [
     pytest.param("cpp", marks=pytest.mark.skipif(not _cpu_ext.available(), reason=f"C++ kernel: {_cpu_ext.error()}")),
     "torch",
 ]
-needs_cuda_gsplat = pytest.mark.skipif(not gsplat_backend.available(), reason="needs CUDA + gsplat")
+
+
+def needs_cuda_gsplat(fn):
+    """``cuda``-marked (selected by ``pytest -m cuda``) and skipped without CUDA + gsplat."""
+    return pytest.mark.cuda(pytest.mark.skipif(not gsplat_backend.available(), reason="needs CUDA + gsplat")(fn))
 
 
 def _cast(scene, dtype):
@@ -238,14 +242,14 @@ def test_gsplat_unavailable_raises_clearly(scene):
 
 @needs_cuda_gsplat
 def test_gsplat_matches_cpu(scene):
+    """Same Gaussians, same loss: gsplat within compare.TOLERANCES of the CPU kernel (outputs and gradients)."""
+    from drops_core.render.compare import compare_renders, failures, render_with_grads, renderer
+
     s32 = _cast(scene, torch.float32)
-    cpu_out, cpu_grads = _run(rasterize, s32, background=torch.tensor([0.2, 0.5, 0.9]), backend="auto")
-    cuda = {k: (v.cuda() if torch.is_tensor(v) else v) for k, v in s32.items()}
-    gs_out, gs_grads = _run(rasterize, cuda, background=torch.tensor([0.2, 0.5, 0.9]).cuda(), backend="gsplat")
-    for a, b in zip(cpu_out, gs_out):
-        assert (a - b.cpu()).abs().max() <= 1e-3
-    for a, b in zip(cpu_grads, gs_grads):
-        assert ((a - b.cpu()).norm() / a.norm()) <= 1e-2
+    bg = torch.tensor([0.2, 0.5, 0.9])
+    ref = render_with_grads(renderer("cpp" if _cpu_ext.available() else "torch"), s32, bg)
+    got = render_with_grads(renderer("gsplat"), s32, bg, device="cuda")
+    assert failures(compare_renders(got, ref)) == []
 
 
 @needs_cuda_gsplat

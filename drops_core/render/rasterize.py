@@ -20,6 +20,13 @@ Known differences from gsplat (CPU backends):
   * Not implemented: antialiased mode / compensation, opacity-tightened radii, packed mode,
     absgrad, camera models other than pinhole, far-plane other than 1e10.
   * Depth is 0 where alpha == 0 (gsplat: 0/clamp(alpha, 1e-10) = 0 as well).
+  * gsplat >= 1.5 tightens radii by opacity and culls Gaussians with opacity < 1/255: same
+    image, but meta["radii"] and the visible set (densification statistics) differ.
+  * gsplat runs in float32 with fast-math exp; a Gaussian exactly on the near plane is kept
+    by gsplat (z < near culls) and culled here (z <= near).
+  Tolerances used against gsplat (drops_core/render/compare.TOLERANCES): colour / alpha / depth
+  within 1e-3 on all but 0.1 % of the values (float32 flips pixels across the 1/255 alpha
+  threshold), gradients within 1e-2 relative L2.
 """
 
 from __future__ import annotations
