@@ -42,3 +42,10 @@ demo: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) bench/rasterizer.py
+
+# The CUDA check (issue 19, bench/gpu_check.sh): installs the pinned CUDA torch + gsplat into $(PYTHON) (a CUDA
+# machine brings its own python; no .venv), runs the cuda tests, gsplat against the CPU kernel, the rasteriser
+# timings and the paper-profile demo; report in outputs/gpu_check/gpu_check.{json,md}. Without a GPU: a dry run.
+.PHONY: gpu-check
+gpu-check:
+	PYTHON=$(PYTHON) bash bench/gpu_check.sh --out outputs/gpu_check $(ARGS)

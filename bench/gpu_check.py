@@ -33,7 +33,7 @@ sys.path.insert(0, str(ROOT / "bench"))
 from gpu_report import write_report  # noqa: E402
 
 PARTS = ("env", "cuda_tests", "compare", "timings", "demo")
-PART_TIMEOUT = {"env": 60, "cuda_tests": 120, "compare": 120, "timings": 150, "demo": 300}
+PART_TIMEOUT = {"env": 60, "cuda_tests": 90, "compare": 90, "timings": 90, "demo": 300}
 TIMING_SIZES = "20000:128,100000:256,1000000:512"
 # The paper profile at a budget that fits the device check (the Appendix's 30k / 5k / 50k iterations do not);
 # virtual_stereo's FoundationStereo needs a checkpoint drops cannot download: the render provider stands in.
@@ -53,6 +53,16 @@ def cuda_ready() -> bool:
     import torch
 
     return torch.cuda.is_available()
+
+
+def gsplat_broken(args) -> str | None:
+    """Why gsplat cannot run here (dry run, or gpu_check.sh's build record says it failed), else None: a part that
+    called it anyway would start the minutes-long JIT build again and run into its timeout."""
+    if args.dry_run:
+        return NO_CUDA
+    build = Path(args.out) / "gsplat_build.json"
+    rec = json.loads(build.read_text()) if build.is_file() else {"ok": True}
+    return None if rec.get("ok") else f"gsplat CUDA build failed: {rec.get('message')}"
 
 
 class Recorder:
@@ -89,23 +99,29 @@ def part_env(args, rec: Recorder) -> None:
         say(f"{NO_CUDA}: the gsplat parts are skipped, the CPU-side parts run")
     gs = gsplat_backend._load()
     rec.set("gsplat", getattr(gs, "__version__", None) if gs else f"not importable ({gsplat_backend._import_error})")
-    rec.set("nvcc", _first_line(["nvcc", "--version"], last=True))
+    rec.set("nvcc", _output_line(["nvcc", "--version"], "release"))
     build = Path(args.out) / "gsplat_build.json"
     rec.set("gsplat_build", json.loads(build.read_text()) if build.is_file() else "not run (dry run or no CUDA)")
 
 
-def _first_line(cmd, last=False):
+def _output_line(cmd, word: str):
+    """The first line of ``cmd``'s output containing ``word`` (None if it fails or has none)."""
     try:
-        out = subprocess.run(cmd, capture_output=True, text=True, timeout=20).stdout.strip().splitlines()
-        return (out[-1] if last else out[0]) if out else None
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=20).stdout.splitlines()
     except (OSError, subprocess.SubprocessError):
         return None
+    return next((line.strip() for line in out if word in line), None)
 
 
 def part_cuda_tests(args, rec: Recorder) -> None:
+    broken = gsplat_broken(args)
+    if broken and broken != NO_CUDA:
+        rec.set("skipped", broken)
+        return
     runs = {"pytest -m cuda": ["-m", "cuda"], "tests/test_gsplat_backend.py": ["tests/test_gsplat_backend.py"]}
     for name, extra in runs.items():
-        cmd = [sys.executable, "-m", "pytest", "-q", "-rs", "-p", "no:cacheprovider", *extra]
+        cmd = [sys.executable, "-m", "pytest", "-q", "-rs", "-p", "no:cacheprovider", "--continue-on-collection-errors",
+               *extra]
         say(f"cuda_tests: {' '.join(cmd[2:])}")
         proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
         lines = proc.stdout.strip().splitlines()
@@ -114,8 +130,8 @@ def part_cuda_tests(args, rec: Recorder) -> None:
                        "tail": lines[-15:]})
 
 
-def _compare_pairs(dry: bool):
-    if not dry:
+def _compare_pairs(broken: str | None):
+    if not broken:
         return [("gsplat", "cuda", "cpp", "cpu")]
     return [("cpp", "cpu", "reference", "cpu"), ("torch", "cpu", "cpp", "cpu")]
 
@@ -128,7 +144,11 @@ def part_compare(args, rec: Recorder) -> None:
     cases = [(c, 3) for c in compare.CASE_KINDS] + [("all", 70)]  # D=70: gsplat's channel chunks and padding
     bg = {3: torch.tensor([0.2, 0.5, 0.9])}
     rows = []
-    for cand, cdev, base, bdev in _compare_pairs(args.dry_run):
+    broken = gsplat_broken(args)
+    if broken:
+        rec.set("note", f"{broken}: the harness runs the CPU backends against the dense float64 reference instead")
+        say(rec.data["note"])
+    for cand, cdev, base, bdev in _compare_pairs(broken):
         for case, d in cases:
             s = compare.case_scene(case, d=d, n=800 if d == 3 else 240)
             b = bg.get(d, torch.linspace(0.1, 0.9, d))
@@ -146,12 +166,14 @@ def part_compare(args, rec: Recorder) -> None:
 
 
 def part_timings(args, rec: Recorder) -> None:
-    backends = ["cpp"] if args.dry_run else ["gsplat", "cpp"]
+    broken = gsplat_broken(args)
+    if broken:
+        rec.set("note", f"{broken}: cpp only")
+    sizes = [tuple(int(x) for x in item.split(":")) for item in args.timing_sizes.split(",")]
     rows = []
-    for item in args.timing_sizes.split(","):
-        n, size = (int(x) for x in item.split(":"))
-        for backend in backends:
-            reps = args.reps if backend == "gsplat" or n * size * size <= 2e9 else 1
+    for backend in ["cpp"] if broken else ["gsplat", "cpp"]:  # gsplat first: it is quick
+        for n, size in sizes:
+            reps = args.reps if backend == "gsplat" or n * size * size <= 1e11 else 1  # cpp at 1M @ 512²: 1
             cmd = [sys.executable, str(ROOT / "bench" / "rasterizer.py"), "--one", str(n), str(size), backend, "1",
                    "--reps", str(reps)]
             say(f"timings: {backend} N={n} {size}x{size} (reps {reps})")
@@ -166,6 +188,10 @@ def part_timings(args, rec: Recorder) -> None:
 
 
 def part_demo(args, rec: Recorder) -> None:
+    broken = gsplat_broken(args)
+    if broken and broken != NO_CUDA:
+        rec.set("skipped", f"{broken}: the paper profile renders with gsplat on CUDA")
+        return
     overrides = args.demo_set or (DEMO_SET_DRY if args.dry_run else DEMO_SET)
     work = Path(args.work).resolve()
     env = dict(os.environ, DROPS_ARTIFACTS=str(work / "artifacts"), DROPS_OUTPUTS=str(work / "outputs"),

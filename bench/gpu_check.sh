@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # The CUDA check of drops (issue 19), one script for a fresh CUDA machine holding only this repository:
 #
-#   bash bench/gpu_check.sh [--out DIR] [--wheels DIR] [--budget SECONDS] [--dry-run] [-- DRIVER ARGS...]
+#   bash bench/gpu_check.sh [--out DIR] [--work DIR] [--wheels DIR] [--budget SECONDS] [--dry-run] [-- DRIVER ARGS]
 #
+# OUT (default outputs/gpu_check) gets gpu_check.json, gpu_check.md, gpu_check.log and gsplat_build.json; WORK
+# (default OUT/work) the demo's artifact store and the parts' partial records.
 # 1. preflight: nvidia-smi, python; without a GPU it says "no CUDA device" and dry-runs (no install).
 # 2. install (pinned): torch $TORCH_PIN from the package registry (its Linux wheel is the CUDA 13.0 build) unless the
 #    python already has a torch that sees the GPU (kept: reinstalling costs minutes; GPU_CHECK_TORCH=pin forces the
@@ -20,6 +22,7 @@ TORCH_PIN=2.11.0
 GSPLAT_PIN=1.5.3
 PY=${PYTHON:-python3}
 OUT=outputs/gpu_check
+WORK=
 WHEELS=${GPU_CHECK_WHEELS:-}
 BUDGET=470
 BUILD_TIMEOUT=${GPU_CHECK_BUILD_TIMEOUT:-300}
@@ -28,6 +31,7 @@ DRIVER_ARGS=()
 while [ $# -gt 0 ]; do
   case "$1" in
     --out) OUT=$2; shift 2 ;;
+    --work) WORK=$2; shift 2 ;;
     --wheels) WHEELS=$2; shift 2 ;;
     --budget) BUDGET=$2; shift 2 ;;
     --dry-run) DRY=1; shift ;;
@@ -38,6 +42,8 @@ done
 T0=$(date +%s)
 DEADLINE=$((T0 + BUDGET))
 mkdir -p "$OUT"
+WORK=${WORK:-$OUT/work}
+exec > >(tee "$OUT/gpu_check.log") 2>&1
 export PYTHONPATH="$PWD${PYTHONPATH:+:$PYTHONPATH}" PYTHONUNBUFFERED=1
 step() { echo "[gpu_check +$(( $(date +%s) - T0 ))s] $*"; }
 
@@ -109,7 +115,7 @@ try:
     rec["ok"] = _C is not None
     rec["message"] = "" if rec["ok"] else "gsplat found no CUDA toolkit (nvcc)"
 except Exception as e:  # noqa: BLE001
-    rec["message"] = f"{type(e).__name__}: {str(e)[-800:]}"
+    rec["message"] = f"{type(e).__name__}: {str(e)[-3000:]}"
 rec["seconds"] = round(time.time() - t0, 1)
 json.dump(rec, open(sys.argv[1], "w"))
 print("gsplat build:", rec)
@@ -119,7 +125,7 @@ EOF
   if [ $rc -eq 124 ]; then
     echo "{\"ok\": false, \"seconds\": $t, \"arch\": \"$TORCH_CUDA_ARCH_LIST\", \"message\": \"timed out after ${t}s\"}" \
       > "$OUT/gsplat_build.json"
-    step "gsplat build timed out after ${t}s (rerun: the finished objects are kept)"
+    step "gsplat build timed out after ${t}s (gsplat starts its build afresh next time: raise GPU_CHECK_BUILD_TIMEOUT)"
   fi
 }
 
@@ -140,7 +146,7 @@ else
   step "install skipped (dry run)"
   DRIVER_ARGS=(--dry-run "${DRIVER_ARGS[@]}")
 fi
-"$PY" bench/gpu_check.py --out "$OUT" --deadline "$DEADLINE" "${DRIVER_ARGS[@]}"
+"$PY" bench/gpu_check.py --out "$OUT" --work "$WORK" --deadline "$DEADLINE" "${DRIVER_ARGS[@]}"
 rc=$?
 step "done (exit $rc): $OUT/gpu_check.md"
 exit $rc

@@ -86,7 +86,9 @@ def report_markdown(report: dict) -> str:
     lines += [f"| {n} | {p.get('status')} | {_f(p.get('seconds'), '{}')} |" for n, p in parts.items()]
     for name, p in parts.items():
         title, fmt = SECTIONS.get(name, (name, lambda r: []))
-        lines += ["", f"## {title}", ""] + fmt(p.get("result") or {})
+        res = p.get("result") or {}
+        lines += ["", f"## {title}", ""] + [f"{k.capitalize()}: {res[k]}" for k in ("skipped", "note") if k in res]
+        lines += fmt(res)
         if p.get("error"):
             lines += ["", "Error:", "```", p["error"].strip()[-1500:], "```"]
     return "\n".join(lines) + "\n"
