@@ -137,8 +137,11 @@ stages:
     module: stages.export
     description: canonical.ply, trajectories, orbit + 3D-track videos, self-contained report.html
     needs: [dmp_fit, evaluate]
-    params: {per_frame_ply: false, orbit_frames: null, fps: null, num_tracks: 200, track_upscale: 1,
-             track_tail: null, num_previews: 6, backend: auto}
-    outs: [canonical.ply, trajectories.parquet, orbit.mp4, tracks.png, tracks.mp4, metrics.json, report.html]
+    params: {per_frame_ply: auto, orbit_frames: null, fps: null, num_tracks: 200, track_upscale: 1,
+             track_tail: null, num_previews: 6, backend: auto,
+             per_frame_ply_max_mb: 256, recording: true, recording_max_mb: 64}  # per_frame_ply auto: up to per_frame_ply_max_mb
+    outs: [canonical.ply, trajectories.parquet, orbit.mp4, tracks.png, tracks.mp4, metrics.json, report.html,
+           cameras.parquet, scene_info.json]
     publish: [canonical.ply, trajectories.parquet, frames, orbit.mp4, tracks.png, tracks.mp4, metrics.json,
-              report.html, per_frame.png]
+              report.html, per_frame.png,
+              cameras.parquet, scene_info.json, gt_tracks.parquet, viewer.html]  # the 4D viewer's inputs

@@ -224,7 +224,8 @@ def render_cmd(seq, cameras_path, out_dir, profile, overrides, pipeline_path):
 @click.argument("seq")
 @click.option("--out", "out_dir", default=None, type=click.Path(file_okay=False),
               help="Output folder (default outputs/<scene name>/).")
-@click.option("--per-frame-ply", is_flag=True, default=None, help="Also write frames/frame_<t>.ply.")
+@click.option("--per-frame-ply/--no-per-frame-ply", default=None,
+              help="Write frames/frame_<t>.ply (default: export.per_frame_ply, auto = up to a size limit).")
 @_pipeline_options
 def export_cmd(seq, out_dir, per_frame_ply, profile, overrides, pipeline_path):
     """Export the fitted model of SEQ: canonical.ply, trajectories.parquet, orbit.mp4, tracks.png/.mp4,
@@ -249,6 +250,25 @@ def export_cmd(seq, out_dir, per_frame_ply, profile, overrides, pipeline_path):
     out = Path(out_dir) if out_dir else outputs_root() / r.scene.name
     written = export_all(model, r.scene, out, params, eval_dir=ev, dmp_dir=dmp, log=log)
     click.echo(f"wrote {len(written)} file(s) into {out}/ (open {out / 'report.html'})")
+
+
+@cli.command("view")
+@click.argument("seq")
+@click.option("--port", default=8080, show_default=True, help="Port of the web viewer.")
+@click.option("--host", default="127.0.0.1", show_default=True, help="Address to listen on (0.0.0.0: all).")
+@click.option("--tracks", "num_tracks", default=200, show_default=True, help="Fitted 3D tracks shown at first.")
+@click.option("--tail", default=10, show_default=True, help="Track tail length in frames at first.")
+@click.option("--paused", is_flag=True, help="Start paused at frame 0 (default: playing).")
+def view_cmd(seq, port, host, num_tracks, tail, paused):
+    """Interactive 4D viewer of SEQ's results in the browser (viser): SEQ is a scene name, a scene folder or a
+    results folder (outputs/<scene>/, also one copied from another machine). Reads canonical.ply,
+    trajectories.parquet and, if there, cameras.parquet, scene_info.json, gt_tracks.parquet."""
+    from drops_core.viewer.data import load_results, resolve_results
+    from drops_core.viewer.scene import SceneOptions
+    from drops_core.viewer.server import serve
+
+    data = load_results(resolve_results(seq), seq)
+    serve(data, host, port, SceneOptions(num_tracks=num_tracks, tail=tail), play=not paused, echo=click.echo)
 
 
 @cli.command("bench")

@@ -18,8 +18,9 @@ import numpy as np
 
 from drops_core.dynamic import DynamicModel, write_trajectories
 
-DEFAULTS = {"per_frame_ply": False, "orbit_frames": None, "fps": None, "num_tracks": 200, "track_upscale": 1,
-            "track_tail": None, "num_previews": 6, "backend": "auto"}
+DEFAULTS = {"per_frame_ply": "auto", "orbit_frames": None, "fps": None, "num_tracks": 200, "track_upscale": 1,
+            "track_tail": None, "num_previews": 6, "backend": "auto", "per_frame_ply_max_mb": 256,
+            "recording": True, "recording_max_mb": 64}
 
 FILES = ("canonical.ply", "trajectories.parquet", "orbit.mp4", "tracks.png", "tracks.mp4", "metrics.json",
          "report.html")
@@ -126,7 +127,8 @@ def export_all(model: DynamicModel, scene, out_dir, params: dict | None = None, 
     dmp_dir = None if dmp_dir is None else Path(dmp_dir)
     written = [model.canonical.save_ply(out / "canonical.ply"),
                write_trajectories(out / "trajectories.parquet", model.means, model.quats)]
-    if p["per_frame_ply"]:
+    written += write_viewer_inputs(model, scene, out)
+    if per_frame_ply_wanted(p, model, log):
         for t in range(model.num_frames):
             written.append(model.gaussians_at(t).save_ply(out / "frames" / f"frame_{t:04d}.ply"))
     fps = float(p["fps"] or scene.fps)
@@ -153,8 +155,69 @@ def export_all(model: DynamicModel, scene, out_dir, params: dict | None = None, 
     if per_frame is not None:
         written.append(per_frame)
     info = {"scene": scene.name, "gaussians": len(model.canonical), "frames": model.num_frames}
+    viewer = _recording(out, p, log)
+    if viewer is not None:
+        written.append(viewer)
     written.append(write_report(out / "report.html", f"drops: {scene.name}", metrics, previews,
                                 _loss_curve(dmp_dir), still,
                                 {"orbit (360°, time advancing)": "orbit.mp4", "3D tracks": "tracks.mp4"}, info,
-                                per_frame=per_frame))
+                                per_frame=per_frame, viewer=viewer.name if viewer is not None else None))
     return written
+
+
+# -- the 4D viewer's inputs and recording (issue 16) -----------------------------------------------------------------
+PLY_BYTES_PER_GAUSSIAN = 17 * 4  # the 3DGS PLY layout of GaussianSet.save_ply
+
+
+def per_frame_ply_wanted(p: dict, model, log=None) -> bool:
+    """``per_frame_ply``: true / false, or "auto" (the default): on while the PLY sequence stays within
+    ``per_frame_ply_max_mb``."""
+    mode = p["per_frame_ply"]
+    if mode != "auto":
+        return bool(mode)
+    mb = model.num_frames * len(model.canonical) * PLY_BYTES_PER_GAUSSIAN / 1e6
+    if mb > float(p["per_frame_ply_max_mb"]) and log:
+        log.info("export: no frames/*.ply (%.0f MB > per_frame_ply_max_mb %s; --set export.per_frame_ply=true)",
+                 mb, p["per_frame_ply_max_mb"])
+    return mb <= float(p["per_frame_ply_max_mb"])
+
+
+def write_viewer_inputs(model, scene, out: Path) -> list[Path]:
+    """What ``drops view`` needs beside canonical.ply and trajectories.parquet: ``cameras.parquet`` (the scene's
+    camera rows without image paths; ``drops render --cameras`` reads it too), ``scene_info.json`` (fps, frames,
+    background) and, where the scene has them, ``gt_tracks.parquet``."""
+    from drops_core.io import write_table
+    from drops_core.viewer.data import CAMERAS_FILE, GT_TRACKS_FILE, INFO_FILE
+
+    cols = {k: [] for k in ("split", "frame", "view", "width", "height", "fx", "fy", "cx", "cy", "w2c")}
+    for v in scene.views:
+        c = v.camera
+        for k, val in zip(cols, (v.split, v.frame, v.view, c.width, c.height, c.fx, c.fy, c.cx, c.cy,
+                                 np.asarray(c.w2c, np.float64).reshape(16).tolist())):
+            cols[k].append(val)
+    written = [write_table(out / CAMERAS_FILE, cols)]
+    info = {"scene": scene.name, "fps": float(scene.fps), "num_frames": model.num_frames,
+            "background": None if scene.background is None else list(scene.background),
+            "gaussians": len(model.canonical)}
+    (out / INFO_FILE).write_text(json.dumps(info, indent=2) + "\n")
+    written.append(out / INFO_FILE)
+    if scene.gt_tracks_path is not None:
+        shutil.copy2(scene.gt_tracks_path, out / GT_TRACKS_FILE)
+        written.append(out / GT_TRACKS_FILE)
+    return written
+
+
+def _recording(out: Path, p: dict, log=None) -> Path | None:
+    """``viewer.html``, the offline 4D recording, from the files just written (so it shows what ``drops view``
+    shows); None when ``recording`` is off."""
+    if not p["recording"]:
+        return None
+    from drops_core.viewer.data import load_results
+    from drops_core.viewer.recording import write_recording
+
+    data = load_results(out)
+    path, kept = write_recording(data, out / "viewer.html", max_mb=float(p["recording_max_mb"]))
+    if log and kept < data.num_gaussians:
+        log.info("export: viewer.html shows %d of %d Gaussians (recording_max_mb %s)", kept, data.num_gaussians,
+                 p["recording_max_mb"])
+    return path

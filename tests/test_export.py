@@ -18,7 +18,7 @@ from drops_core.gaussians import GaussianSet
 from toy_dynamic import make_toy_project, toy_model
 
 FILES = ["canonical.ply", "trajectories.parquet", "orbit.mp4", "tracks.png", "tracks.mp4", "metrics.json",
-         "report.html", "per_frame.png"]
+         "report.html", "per_frame.png", "cameras.parquet", "scene_info.json", "gt_tracks.parquet", "viewer.html"]
 
 
 class _Refs(HTMLParser):
@@ -71,7 +71,7 @@ def _check_exports(out: Path, frames: int, orbit_frames: int, per_frame: bool):
     assert count_frames(out / "tracks.mp4") == frames
     refs = report_refs(out / "report.html")
     assert any(r.startswith("data:image/png;base64,") for r in refs)
-    assert "orbit.mp4" in refs and "tracks.mp4" in refs
+    assert "orbit.mp4" in refs and "tracks.mp4" in refs and "viewer.html" in refs  # the 4D recording
     for r in refs:
         assert r.startswith("data:") or (out / r).is_file(), r
     html = (out / "report.html").read_text()

@@ -114,7 +114,7 @@ stages:
              num_previews: 3, backend: auto}
     outs: [canonical.ply, trajectories.parquet, orbit.mp4, tracks.png, tracks.mp4, metrics.json, report.html]
     publish: [canonical.ply, trajectories.parquet, frames, orbit.mp4, tracks.png, tracks.mp4, metrics.json,
-              report.html, per_frame.png]
+              report.html, per_frame.png, cameras.parquet, scene_info.json, gt_tracks.parquet, viewer.html]
 '''
 
 

@@ -101,14 +101,26 @@ def _ceilings_table(metrics: dict) -> str:
             f"<table><tr><th></th>{head}</tr>{body}</table>")
 
 
+def _viewer_section(viewer: str | None, folder: Path) -> str:
+    """The 4D viewer: a link to the offline recording (when written) and the live viewer's command."""
+    cmd = "<code>drops view FOLDER</code> (FOLDER: this report's folder, or the scene's name)"
+    if viewer and (folder / viewer).is_file():
+        return (f"<h2>4D viewer</h2><p><a href='{html.escape(viewer)}'>Open the 4D recording</a> (self-contained, "
+                f"opens from disk: turn the object, play / pause, scrub time). Live viewer with time slider, "
+                f"track and camera controls: {cmd}.</p>")
+    return f"<h2>4D viewer</h2><p>Live viewer with time slider, track and camera controls: {cmd}.</p>"
+
+
 def write_report(path, title: str, metrics: dict | None, previews=(), loss_curve: str | None = None,
-                 tracks_png=None, videos: dict | None = None, extra: dict | None = None, per_frame=None) -> Path:
+                 tracks_png=None, videos: dict | None = None, extra: dict | None = None, per_frame=None,
+                 viewer: str | None = None) -> Path:
     """Write the report.
 
     metrics: metrics.json content or None ("not evaluated"); previews: [(caption, render, gt)] images;
     loss_curve: a data URI or None; tracks_png: an image array or a PNG path; videos: {caption: file name beside
     the report} (missing files are skipped); extra: {key: value} shown under "Run"; per_frame: the per-frame quality
-    figure (a PNG path or a data URI; :func:`drops_core.viz.per_frame.plot_per_frame`) or None."""
+    figure (a PNG path or a data URI; :func:`drops_core.viz.per_frame.plot_per_frame`) or None; viewer: the 4D
+    recording's file name beside the report (``viewer.html``) or None."""
     path = Path(path)
     out = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
            f"<style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>"]
@@ -130,6 +142,7 @@ def write_report(path, title: str, metrics: dict | None, previews=(), loss_curve
         out.append("<h2>Run</h2><table>" + "".join(
             f"<tr><td>{html.escape(str(k))}</td><td>{html.escape(json.dumps(v) if not isinstance(v, str) else v)}"
             f"</td></tr>" for k, v in extra.items()) + "</table>")
+    out.append(_viewer_section(viewer, path.parent))
     if per_frame is not None:
         out.append(_per_frame_section(per_frame))
     if loss_curve:

@@ -1,0 +1,142 @@
+"""What the viewer shows, read from a published results folder (``outputs/<scene>/``) and nothing else.
+
+Required: ``canonical.ply`` (the exported canonical Gaussians) and ``trajectories.parquet`` (their per-frame world
+positions and orientations). Optional, written by ``export``: ``cameras.parquet`` (scene-format camera rows without
+image paths: video, test and pre-scan cameras), ``scene_info.json`` (fps, frame count, background) and
+``gt_tracks.parquet`` (the scene's ground-truth 3D tracks). So a results folder copied to another machine opens as
+it is.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from drops_core.cameras import Camera
+from drops_core.errors import InputError, MissingArtifactError
+
+CAMERAS_FILE = "cameras.parquet"
+INFO_FILE = "scene_info.json"
+GT_TRACKS_FILE = "gt_tracks.parquet"
+DEFAULT_FPS = 30.0
+
+
+@dataclass(frozen=True)
+class CameraRow:
+    """One camera of the published ``cameras.parquet``."""
+
+    split: str  # "video" | "test" | "prescan"
+    frame: int
+    view: int
+    camera: Camera
+
+
+@dataclass
+class ViewerData:
+    """A fitted result as numpy arrays. T frames, N Gaussians, K GT tracks."""
+
+    root: Path
+    name: str
+    fps: float
+    background: tuple[float, float, float] | None
+    model: "object"  # drops_core.dynamic.DynamicModel on the CPU (canonical from canonical.ply)
+    cameras: list[CameraRow]
+    gt_tracks: np.ndarray | None  # [T, K, 3] world metres, NaN where a track misses a frame
+    notes: list[str]  # what is missing from the folder (shown by `drops view`)
+
+    @property
+    def num_frames(self) -> int:
+        return self.model.num_frames
+
+    @property
+    def num_gaussians(self) -> int:
+        return len(self.model.canonical)
+
+    def split(self, name: str) -> list[CameraRow]:
+        return [c for c in self.cameras if c.split == name]
+
+
+def resolve_results(seq: str) -> Path:
+    """SEQ → its results folder: a folder holding ``trajectories.parquet`` or ``canonical.ply`` as it is; a scene
+    folder (``scene.json``) → ``outputs/<its name>``; otherwise a scene name → ``outputs/<seq>``."""
+    from drops_core.pipeline.runner import outputs_root
+
+    p = Path(seq)
+    if p.is_dir() and ((p / "trajectories.parquet").is_file() or (p / "canonical.ply").is_file()):
+        return p
+    if p.is_dir() and (p / "scene.json").is_file():
+        try:
+            return outputs_root() / json.loads((p / "scene.json").read_text())["name"]
+        except (ValueError, KeyError) as e:
+            raise InputError(f"{p / 'scene.json'} has no readable 'name' ({e})") from e
+    return outputs_root() / p.name if p.is_dir() else outputs_root() / seq
+
+
+def load_results(folder, seq: str | None = None) -> ViewerData:
+    """Read a results folder; a missing fitted model raises MissingArtifactError naming the command to run."""
+    from drops_core.dynamic import DynamicModel, read_trajectories
+    from drops_core.gaussians import GaussianSet
+
+    root = Path(folder)
+    seq = seq or root.name
+    missing = [f for f in ("canonical.ply", "trajectories.parquet") if not (root / f).is_file()]
+    if missing:
+        raise MissingArtifactError(f"no fitted model in {root}/ ({' and '.join(missing)} missing): run "
+                                   f"`drops run {seq}` first (or `drops export {seq}` if the fit is cached)")
+    canonical = GaussianSet.load_ply(root / "canonical.ply")
+    means, quats = read_trajectories(root / "trajectories.parquet")
+    if means.shape[1] != len(canonical):
+        raise InputError(f"{root / 'canonical.ply'} has {len(canonical)} Gaussians but {root / 'trajectories.parquet'}"
+                         f" has {means.shape[1]}: they come from different runs; re-run `drops export {seq}`")
+    info, notes = _read_info(root)
+    cameras = _read_cameras(root, notes)
+    gt = _read_gt_tracks(root / GT_TRACKS_FILE, int(means.shape[0]))
+    bg = info.get("background")
+    return ViewerData(root=root, name=str(info.get("scene", root.name)), fps=float(info.get("fps", DEFAULT_FPS)),
+                      background=None if bg is None else tuple(float(c) for c in bg),
+                      model=DynamicModel(canonical, means, quats), cameras=cameras, gt_tracks=gt, notes=notes)
+
+
+def _read_info(root: Path) -> tuple[dict, list[str]]:
+    p = root / INFO_FILE
+    if not p.is_file():
+        return {}, [f"{INFO_FILE} missing (an older export): playing at {DEFAULT_FPS:g} fps"]
+    try:
+        return json.loads(p.read_text()), []
+    except ValueError as e:
+        raise InputError(f"{p} is not valid JSON ({e}); re-run `drops export`") from e
+
+
+def _read_cameras(root: Path, notes: list[str]) -> list[CameraRow]:
+    from drops_core.io import read_table
+
+    p = root / CAMERAS_FILE
+    if not p.is_file():
+        notes.append(f"{CAMERAS_FILE} missing (an older export): no camera frustums")
+        return []
+    t = read_table(p).to_pydict()
+    rows = []
+    for i in range(len(t["frame"])):
+        w2c = np.asarray(t["w2c"][i], np.float64).reshape(4, 4)
+        cam = Camera(float(t["fx"][i]), float(t["fy"][i]), float(t["cx"][i]), float(t["cy"][i]), w2c,
+                     int(t["width"][i]), int(t["height"][i]))
+        rows.append(CameraRow(str(t["split"][i]), int(t["frame"][i]), int(t["view"][i]), cam))
+    return rows
+
+
+def _read_gt_tracks(path: Path, num_frames: int) -> np.ndarray | None:
+    """gt_tracks.parquet (long format) → [T, K, 3], NaN where a track misses a frame; None if absent."""
+    from drops_core.io import read_table
+
+    if not path.is_file():
+        return None
+    t = read_table(path, columns=["track", "frame", "x", "y", "z"]).to_pydict()
+    ids, k = np.unique(np.asarray(t["track"], np.int64), return_inverse=True)
+    f = np.asarray(t["frame"], np.int64)
+    ok = (f >= 0) & (f < num_frames)
+    xyz = np.full((num_frames, len(ids), 3), np.nan)
+    xyz[f[ok], k[ok]] = np.stack([np.asarray(t[c], np.float64) for c in "xyz"], 1)[ok]
+    return xyz
