@@ -9,8 +9,9 @@ STAMP  := $(VENV)/.installed
 SEQ    ?= demo
 PROFILE ?= cpu
 ARGS   ?=
+SHOTS  ?=
 
-.PHONY: setup run test test-slow bench demo status clean-artifacts
+.PHONY: setup run test test-slow test-browser bench demo status clean-artifacts
 
 $(STAMP): requirements.txt pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -33,6 +34,11 @@ test: $(STAMP)
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow $(ARGS)
+
+# `drops view` end to end in headless Chromium (installs chromium + chromium-driver with apt-get when root, skips
+# saying why when no browser can start); screenshots into $(SHOTS) when set.
+test-browser: $(STAMP)
+	DROPS_SCREENSHOTS=$(SHOTS) $(PY) -m pytest -q -m slow -rs tests/test_viewer_browser.py $(ARGS)
 
 status: $(STAMP)
 	$(DROPS) status $(SEQ)

@@ -95,3 +95,18 @@ def scene_extent(model) -> tuple[np.ndarray, float]:
     m = model.means.numpy().reshape(-1, 3)
     lo, hi = np.percentile(m, 1, axis=0), np.percentile(m, 99, axis=0)
     return (lo + hi) / 2, float(max(np.linalg.norm(hi - lo) / 2, 1e-3))
+
+
+def start_view(rows, centre: np.ndarray, radius: float, fov_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """(camera position, look-at) of the viewer's start view: from the direction of the video camera at frame 0
+    (else +x), raised by 30°, far enough back that the object (``radius``) fills half the view's height."""
+    horiz = np.array([1.0, 0.0, 0.0])
+    video = cameras_at(rows, "video", 0)
+    if video:
+        d = video[0].camera.center - centre
+        if np.linalg.norm(d[:2]) > 1e-6 * max(np.linalg.norm(d), 1e-12):
+            horiz = np.array([d[0], d[1], 0.0]) / np.linalg.norm(d[:2])
+    e = np.radians(30.0)
+    direction = np.cos(e) * horiz + np.array([0.0, 0.0, np.sin(e)])
+    distance = 2.0 * radius / np.tan(np.radians(fov_deg) / 2)
+    return centre + distance * direction, np.asarray(centre, np.float64)

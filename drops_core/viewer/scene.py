@@ -23,12 +23,13 @@ class SceneOptions:
     tail: int = 10  # frames of track history drawn behind the current frame
     num_gt_tracks: int = 200
     show_canonical: bool = False
-    show_prescan: bool = True
+    show_prescan: bool = False  # many cameras around the object: off at first
 
 
 class FourDScene:
     """Builds every node once, then ``set_frame`` / ``set_tail`` / ``set_num_tracks`` / ``set_visible`` update
-    them in place (the deformed splats keep one node whose buffer is replaced per frame)."""
+    them in place. The deformed Gaussians are one node whose buffer is replaced per frame (one node per frame,
+    shown one at a time, was slower: viser's browser client draws and sorts hidden splats too)."""
 
     def __init__(self, scene_api, data, options: SceneOptions | None = None):
         self.api, self.data = scene_api, data
@@ -125,16 +126,5 @@ class FourDScene:
             self.nodes["video_path"].visible = bool(visible)
 
     def start_view(self) -> tuple[np.ndarray, np.ndarray]:
-        """(camera position, look-at) of the start view: from the direction of the video camera at frame 0 (else
-        +x), raised by 30° and far enough back that the object fills about half the height of a 45° view."""
-        d = np.array([1.0, 0.0, 0.0])
-        rows = geo.cameras_at(self.data.cameras, "video", 0)
-        if rows:
-            d = rows[0].camera.center - self.centre
-            d = d / max(np.linalg.norm(d), 1e-9)
-        horiz = np.array([d[0], d[1], 0.0])
-        horiz = horiz / np.linalg.norm(horiz) if np.linalg.norm(horiz) > 1e-6 else np.array([1.0, 0.0, 0.0])
-        e = np.radians(30.0)
-        direction = np.cos(e) * horiz + np.array([0.0, 0.0, np.sin(e)])
-        distance = 2.0 * self.radius / np.tan(np.radians(START_FOV_DEG) / 2)
-        return self.centre + distance * direction, self.centre
+        """(camera position, look-at) of the start view: :func:`drops_core.viewer.geometry.start_view`."""
+        return geo.start_view(self.data.cameras, self.centre, self.radius, START_FOV_DEG)
