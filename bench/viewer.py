@@ -20,7 +20,10 @@ from tests import browser  # noqa: E402
 FRAME_RATE_JS = """
 const done = arguments[arguments.length - 1];
 const ms = arguments[0];
-const slider = () => { const s = document.querySelector('[role=slider]'); return s ? s.getAttribute('aria-valuenow') : null; };
+const slider = () => {
+  const s = document.querySelector('[role=slider]');  // the first slider: Frame
+  return s ? s.getAttribute('aria-valuenow') : null;
+};
 let renders = 0, changes = 0, last = slider();
 const t0 = performance.now();
 function tick() {

@@ -61,42 +61,6 @@ def start_driver(width: int = 1280, height: int = 800):
     return webdriver.Chrome(service=Service(shutil.which("chromedriver")), options=opts)
 
 
-# JavaScript run in the page. The viewer's WebGL canvas is the largest <canvas> on the page.
-CANVAS_JS = """
-const cs = Array.from(document.querySelectorAll('canvas'));
-if (!cs.length) return null;
-cs.sort((a, b) => b.width * b.height - a.width * a.height);
-return cs[0];
-"""
-
-# Counts animation frames (browser renders) and changes of the "Frame" slider value (scene frames shown) over
-# `ms` milliseconds; returns [renders per second, scene frames per second].
-RATE_JS = """
-const done = arguments[arguments.length - 1];
-const ms = arguments[0];
-const slider = () => { const s = document.querySelector('input[type=range]'); return s ? s.value : null; };
-let renders = 0, changes = 0, last = slider();
-const t0 = performance.now();
-function tick() {
-  renders += 1;
-  const v = slider(); if (v !== last) { changes += 1; last = v; }
-  if (performance.now() - t0 < ms) requestAnimationFrame(tick);
-  else { const s = (performance.now() - t0) / 1000; done([renders / s, changes / s]); }
-}
-requestAnimationFrame(tick);
-"""
-
-
-def wait_for(predicate, timeout: float, poll: float = 0.1):
-    """Poll ``predicate`` until it returns a truthy value or ``timeout`` seconds pass; returns the last value."""
-    t0 = time.perf_counter()
-    value = predicate()
-    while not value and time.perf_counter() - t0 < timeout:
-        time.sleep(poll)
-        value = predicate()
-    return value
-
-
 # -- where the object is in the page, and how much of it shows ----------------------------------------------------
 def object_mask(points, eye, target, fov_deg: float, width: int, height: int, grow: int = 2):
     """[H, W] bool: the pixels within ``grow`` px of the projections of ``points`` [N, 3] in the browser's start
