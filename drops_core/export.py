@@ -2,7 +2,8 @@
 (``frames/frame_<t:04d>.ply``; by default up to a size limit), the 4D viewer's inputs (``cameras.parquet``,
 ``scene_info.json``, ``gt_tracks.parquet``) and offline recording (``viewer.html``), ``orbit.mp4`` (360° around
 the object while time advances), ``tracks.png`` / ``tracks.mp4`` (coloured 3D trajectories over a novel view),
-``metrics.json``, ``report.html`` and, with an evaluate artifact, ``per_frame.png`` (per-frame PSNR / EPE, :mod:`drops_core.viz.per_frame`; also in the report).
+``metrics.json``, ``report.html`` and, with an evaluate artifact, ``per_frame.png`` (per-frame PSNR / EPE,
+:mod:`drops_core.viz.per_frame`; also in the report).
 
 Shared by the ``export`` stage and ``drops export``. ``eval_dir`` (an evaluate artifact) provides metrics.json, the
 test-view previews and the per-frame tables; ``dmp_dir`` (a dmp_fit artifact) the loss curves (``loss_curves.png``
