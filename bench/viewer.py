@@ -78,6 +78,18 @@ def main():
         renders, frames, now = driver.execute_async_script(FRAME_RATE_JS, int(a.seconds * 1000))
         print(f"playing: {renders:.1f} browser renders/s, {frames:.1f} scene frames/s shown "
               f"(scene fps {data.fps:g}) over {a.seconds:g} s")
+        html = Path(a.results) / "viewer.html"
+        if html.is_file():  # the offline recording, from disk (it starts playing by itself)
+            t2 = time.perf_counter()
+            driver.get(html.resolve().as_uri())
+            t_get = time.perf_counter() - t2
+            seconds, share, _ = browser.wait_for_object(driver, mask, 0.5, timeout=120)
+            print("viewer.html from disk: time to first frame "
+                  + ("not reached" if seconds is None else f"{t_get + seconds:.2f} s"))
+            renders, _, _ = driver.execute_async_script(FRAME_RATE_JS, int(a.seconds * 1000))
+            print(f"viewer.html playing: {renders:.1f} browser renders/s over {a.seconds:g} s")
+            driver.get(f"http://127.0.0.1:{port}/")
+            browser.wait_for_object(driver, mask, 0.5, timeout=120)
         if a.screenshot:
             driver.execute_script(CLOSE_NOTICE_JS)
             time.sleep(0.5)

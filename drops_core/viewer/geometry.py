@@ -99,7 +99,7 @@ def scene_extent(model) -> tuple[np.ndarray, float]:
 
 def start_view(rows, centre: np.ndarray, radius: float, fov_deg: float) -> tuple[np.ndarray, np.ndarray]:
     """(camera position, look-at) of the viewer's start view: from the direction of the video camera at frame 0
-    (else +x), raised by 30°, far enough back that the object (``radius``) fills half the view's height."""
+    (else +x), raised by 30°, far enough back that the object (``radius``) fills 2/3 of the view's height."""
     horiz = np.array([1.0, 0.0, 0.0])
     video = cameras_at(rows, "video", 0)
     if video:
@@ -108,5 +108,5 @@ def start_view(rows, centre: np.ndarray, radius: float, fov_deg: float) -> tuple
             horiz = np.array([d[0], d[1], 0.0]) / np.linalg.norm(d[:2])
     e = np.radians(30.0)
     direction = np.cos(e) * horiz + np.array([0.0, 0.0, np.sin(e)])
-    distance = 2.0 * radius / np.tan(np.radians(fov_deg) / 2)
+    distance = 1.5 * radius / np.tan(np.radians(fov_deg) / 2)
     return centre + distance * direction, np.asarray(centre, np.float64)
