@@ -211,14 +211,19 @@ def write_viewer_inputs(model, scene, out: Path) -> list[Path]:
 
 def _recording(out: Path, p: dict, log=None) -> Path | None:
     """``viewer.html``, the offline 4D recording, from the files just written (so it shows what ``drops view``
-    shows); None when ``recording`` is off."""
+    shows); None when ``recording`` is off or no loopback port could be opened (a warning; the export goes on)."""
     if not p["recording"]:
         return None
     from drops_core.viewer.data import load_results
     from drops_core.viewer.recording import write_recording
 
     data = load_results(out)
-    path, kept = write_recording(data, out / "viewer.html", max_mb=float(p["recording_max_mb"]))
+    try:
+        path, kept = write_recording(data, out / "viewer.html", max_mb=float(p["recording_max_mb"]))
+    except OSError as e:  # viser's serialiser runs a server on an ephemeral loopback port
+        if log:
+            log.warning("export: no viewer.html (viser could not listen on 127.0.0.1: %s)", e)
+        return None
     if log and kept < data.num_gaussians:
         log.info("export: viewer.html shows %d of %d Gaussians (recording_max_mb %s)", kept, data.num_gaussians,
                  p["recording_max_mb"])
