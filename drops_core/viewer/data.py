@@ -12,11 +12,15 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from drops_core.cameras import Camera
 from drops_core.errors import InputError, MissingArtifactError
+
+if TYPE_CHECKING:
+    from drops_core.dynamic import DynamicModel
 
 CAMERAS_FILE = "cameras.parquet"
 INFO_FILE = "scene_info.json"
@@ -42,7 +46,7 @@ class ViewerData:
     name: str
     fps: float
     background: tuple[float, float, float] | None
-    model: "object"  # drops_core.dynamic.DynamicModel on the CPU (canonical from canonical.ply)
+    model: "DynamicModel"  # on the CPU; canonical from canonical.ply (fg = 1: the PLY has no foreground)
     cameras: list[CameraRow]
     gt_tracks: np.ndarray | None  # [T, K, 3] world metres, NaN where a track misses a frame
     notes: list[str]  # what is missing from the folder (shown by `drops view`)
