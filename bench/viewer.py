@@ -83,8 +83,10 @@ def main():
             t2 = time.perf_counter()
             driver.get(html.resolve().as_uri())
             t_get = time.perf_counter() - t2
-            seconds, share, _ = browser.wait_for_object(driver, mask, 0.5, timeout=120)
-            print("viewer.html from disk: time to first frame "
+            # it starts playing at once: the object may be at any frame, so its mask is that of all frames
+            every = browser.object_mask(data.model.means.numpy().reshape(-1, 3), eye, target, START_FOV_DEG, *size)
+            seconds, share, _ = browser.wait_for_object(driver, every, 0.3, timeout=120)
+            print("viewer.html from disk: time to first frame (object over 30 % of its all-frames mask) "
                   + ("not reached" if seconds is None else f"{t_get + seconds:.2f} s"))
             renders, _, _ = driver.execute_async_script(FRAME_RATE_JS, int(a.seconds * 1000))
             print(f"viewer.html playing: {renders:.1f} browser renders/s over {a.seconds:g} s")
