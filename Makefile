@@ -9,8 +9,9 @@ STAMP  := $(VENV)/.installed
 SEQ    ?= demo
 PROFILE ?= cpu
 ARGS   ?=
+SHOTS  ?=
 
-.PHONY: setup run test test-slow test-slurm bench demo status clean-artifacts
+.PHONY: setup run test test-slow test-slurm test-browser bench demo status clean-artifacts
 
 $(STAMP): requirements.txt pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -37,6 +38,11 @@ test-slow: $(STAMP)
 # drops batch against a real single-node Slurm (tools/slurm-local.sh; needs root; skipped with the reason otherwise)
 test-slurm: $(STAMP)
 	$(PY) -m pytest -q -m slurm $(ARGS)
+
+# `drops view` end to end in headless Chromium (installs chromium + chromium-driver with apt-get when root, skips
+# saying why when no browser can start); screenshots into $(SHOTS) when set.
+test-browser: $(STAMP)
+	DROPS_SCREENSHOTS=$(SHOTS) $(PY) -m pytest -q -m slow -rs tests/test_viewer_browser.py $(ARGS)
 
 status: $(STAMP)
 	$(DROPS) status $(SEQ)
