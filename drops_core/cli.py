@@ -443,6 +443,64 @@ def prepare_mesh_prescan_cmd(mesh, video_scene, out, views, candidates, hemisphe
                f"mask IoU {r['mask_iou']}; report {path / 'alignment_report.json'}")
 
 
+# -- your own reconstruction: COLMAP / nerfstudio pre-scans (issue 17) ----------------------------------------------
+def _posed_options(f):
+    """Options shared by `prepare colmap` and `prepare nerfstudio`."""
+    opts = [
+        click.option("--video", required=True, type=click.Path(exists=True),
+                     help="Video file or folder of frames of the object moving."),
+        click.option("--masks", "masks_dir", type=click.Path(exists=True, file_okay=False), default=None,
+                     help="Folder of object masks, <image name>.png for every pre-scan image and video frame "
+                          "(a video file's frames are 00000, 00001, ...)."),
+        click.option("--mask", type=click.Path(exists=True, dir_okay=False), default=None,
+                     help="Or: object mask of the first video frame (propagated through the video)."),
+        click.option("--box", default=None, metavar="X0,Y0,X1,Y1", help="Or: object box in the first video frame."),
+        click.option("--focal", type=float, default=None,
+                     help="Video focal length in pixels (default: the model's camera of the video's size)."),
+        click.option("--scale", type=float, default=None, help="Metres per model unit (default: unknown)."),
+        click.option("--fps", type=float, default=None, help="Frame rate (default: the video's, else 30)."),
+        click.option("--min-inliers", default=15, show_default=True,
+                     help="2D-3D inliers a video frame needs to register."),
+        click.option("--upsample", default=1, show_default=True, help="Feature upsampling (helps small images)."),
+        click.option("--threads", default=2, show_default=True),
+        click.option("--out", type=click.Path(file_okay=False), default=None,
+                     help="Scene folder (default scenes/<video name>)."),
+    ]
+    for o in reversed(opts):
+        f = o(f)
+    return f
+
+
+def _posed_kwargs(masks_dir, mask, box, focal, scale, fps, min_inliers, upsample, threads) -> dict:
+    return dict(masks_dir=masks_dir, mask=mask, box=_box(box), focal=focal, scale=scale, fps=fps,
+                min_inliers=min_inliers, upsample=upsample, threads=threads)
+
+
+@prepare.command("colmap")
+@click.argument("sparse_dir", type=click.Path(exists=True, file_okay=False))
+@click.argument("images_dir", type=click.Path(exists=True, file_okay=False))
+@_posed_options
+def prepare_colmap_cmd(sparse_dir, images_dir, video, out, **kw):
+    """A COLMAP model of the walk-around (SPARSE_DIR: cameras/images/points3D .bin or .txt; IMAGES_DIR: its
+    images) as the pre-scan, the video registered into it (pycolmap, intrinsics fixed)."""
+    from drops_core.datasets.colmap import prepare_colmap
+
+    path = prepare_colmap(sparse_dir, images_dir, video, _out_or_default(out, video), **_posed_kwargs(**kw))
+    click.echo(f"wrote {path}")
+
+
+@prepare.command("nerfstudio")
+@click.argument("transforms", type=click.Path(exists=True, dir_okay=False))
+@_posed_options
+def prepare_nerfstudio_cmd(transforms, video, out, **kw):
+    """A nerfstudio / instant-ngp TRANSFORMS.json of the walk-around as the pre-scan, the video registered into it
+    (pycolmap, intrinsics fixed)."""
+    from drops_core.datasets.nerfstudio import prepare_nerfstudio
+
+    path = prepare_nerfstudio(transforms, video, _out_or_default(out, video), **_posed_kwargs(**kw))
+    click.echo(f"wrote {path}")
+
+
 def main(argv=None):  # console-script entry point
     """``--debug`` may stand anywhere on the command line."""
     global _DEBUG

@@ -47,6 +47,51 @@ def run_sfm(images: dict, intrinsics, ignore_masks: dict | None = None, workdir=
         raise DropsError(f"unknown SfM mapper '{mapper}' (known: global, incremental)")
     tmp = tempfile.TemporaryDirectory() if workdir is None else None
     root = Path(workdir or tmp.name)
+    s = int(upsample)
+    db, img_dir = extract_and_match(images, intrinsics, root, ignore_masks, upsample=s, num_threads=num_threads,
+                                    max_features=max_features)
+    out = root / "sparse"
+    out.mkdir(exist_ok=True)
+    recs = {}
+    if mapper == "global":
+        recs = pycolmap.global_mapping(db, img_dir, out, options=_global_options(num_threads, seed))
+        if not recs:
+            log.warning("sfm: global mapping reconstructed nothing; trying incremental mapping")
+    if not recs:
+        recs = pycolmap.incremental_mapping(db, img_dir, out, options=_incremental_options(num_threads, seed,
+                                                                                            min_inliers))
+    if tmp is not None:
+        tmp.cleanup()
+    if not recs:
+        raise DropsError("structure from motion failed: COLMAP registered no images (too few features or "
+                         "matches; try `drops prepare demo --background textured` or a larger image size)")
+    rec = max(recs.values(), key=lambda r: r.num_reg_images())
+    res = SfMResult({}, {}, rec.num_points3D(), rec.num_reg_images())
+    for img in rec.images.values():
+        if not img.has_pose:
+            continue
+        n = img.name[:-4]
+        T = np.eye(4)
+        T[:3, :4] = np.asarray(img.cam_from_world().matrix())
+        res.w2c[n] = T
+        uv, xyz = [], []
+        for p2 in img.points2D:
+            if p2.has_point3D():
+                uv.append((np.asarray(p2.xy) / s) - 0.5)
+                xyz.append(rec.points3D[p2.point3D_id].xyz)
+        res.points[n] = (np.asarray(uv).reshape(-1, 2), np.asarray(xyz).reshape(-1, 3))
+    return res
+
+
+def extract_and_match(images: dict, intrinsics, root, ignore_masks: dict | None = None, upsample: int = 1,
+                      num_threads: int = 2, max_features: int = 4096) -> tuple[Path, Path]:
+    """Write ``images`` ({name: RGB}) as ``root/images/<name>.png`` (``upsample``-times enlarged) with their
+    ignore-masks, extract SIFT features (one PINHOLE COLMAP camera per distinct ``intrinsics`` — OpenCV (fx, fy,
+    cx, cy) of the given images, or one shared tuple — held as given) and match every pair exhaustively.
+    Returns (database path, image folder); COLMAP pixel coordinates in it are ``(u + 0.5) · upsample``."""
+    import pycolmap
+
+    root = Path(root)
     img_dir, mask_dir = root / "images", root / "masks"
     img_dir.mkdir(parents=True, exist_ok=True)
     mask_dir.mkdir(parents=True, exist_ok=True)
@@ -92,37 +137,7 @@ def run_sfm(images: dict, intrinsics, ignore_masks: dict | None = None, workdir=
     mo.num_threads = num_threads
     mo.use_gpu = False
     pycolmap.match_exhaustive(db, matching_options=mo, device=pycolmap.Device.cpu)
-    out = root / "sparse"
-    out.mkdir(exist_ok=True)
-    recs = {}
-    if mapper == "global":
-        recs = pycolmap.global_mapping(db, img_dir, out, options=_global_options(num_threads, seed))
-        if not recs:
-            log.warning("sfm: global mapping reconstructed nothing; trying incremental mapping")
-    if not recs:
-        recs = pycolmap.incremental_mapping(db, img_dir, out, options=_incremental_options(num_threads, seed,
-                                                                                            min_inliers))
-    if tmp is not None:
-        tmp.cleanup()
-    if not recs:
-        raise DropsError("structure from motion failed: COLMAP registered no images (too few features or "
-                         "matches; try `drops prepare demo --background textured` or a larger image size)")
-    rec = max(recs.values(), key=lambda r: r.num_reg_images())
-    res = SfMResult({}, {}, rec.num_points3D(), rec.num_reg_images())
-    for img in rec.images.values():
-        if not img.has_pose:
-            continue
-        n = img.name[:-4]
-        T = np.eye(4)
-        T[:3, :4] = np.asarray(img.cam_from_world().matrix())
-        res.w2c[n] = T
-        uv, xyz = [], []
-        for p2 in img.points2D:
-            if p2.has_point3D():
-                uv.append((np.asarray(p2.xy) / s) - 0.5)
-                xyz.append(rec.points3D[p2.point3D_id].xyz)
-        res.points[n] = (np.asarray(uv).reshape(-1, 2), np.asarray(xyz).reshape(-1, 3))
-    return res
+    return db, img_dir
 
 
 def _incremental_options(num_threads: int, seed: int, min_inliers: int):
