@@ -61,7 +61,8 @@ stages:
     module: stages.prescan_3dgs
     description: 3DGS fit of the pre-scan views with a distilled per-Gaussian foreground probability (Sec. 3.1)
     needs: [cameras, masks]
-    params: {init: auto, init_points: 8000, hull_resolution: 64, hull_min_fraction: 0.95, iterations: 2000,
+    params: {provider: 3dgs, path: null,  # provider ply: a trained 3DGS PLY at path instead of a fit
+             init: auto, init_points: 8000, hull_resolution: 64, hull_min_fraction: 0.95, iterations: 2000,
              batch_size: 1, max_gaussians: 40000, densify_from: 100, densify_until: 1500, densify_every: 100,
              opacity_reset_every: 1000, grad_threshold: 0.0002, percent_dense: 0.01, min_opacity: 0.005,
              max_world_scale: 0.1, max_screen_fraction: 0.15, lr_means: 0.00016, lr_means_final: 0.0000016,
@@ -141,4 +142,4 @@ stages:
              track_tail: null, num_previews: 6, backend: auto}
     outs: [canonical.ply, trajectories.parquet, orbit.mp4, tracks.png, tracks.mp4, metrics.json, report.html]
     publish: [canonical.ply, trajectories.parquet, frames, orbit.mp4, tracks.png, tracks.mp4, metrics.json,
-              report.html, per_frame.png]
+              report.html, per_frame.png, tracks_tapvid3d.npz]

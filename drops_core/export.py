@@ -1,4 +1,5 @@
-"""Exports of a fitted model: ``canonical.ply`` (3DGS PLY), ``trajectories.parquet``, optional per-frame PLYs
+"""Exports of a fitted model: ``canonical.ply`` (3DGS PLY), ``trajectories.parquet``, ``tracks_tapvid3d.npz`` (the
+predicted tracks in the TAP-Vid-3D layout, :func:`tapvid3d_tracks`), optional per-frame PLYs
 (``frames/frame_<t:04d>.ply``), ``orbit.mp4`` (360° around the object while time advances), ``tracks.png`` /
 ``tracks.mp4`` (coloured 3D trajectories over a novel view), ``metrics.json``, ``report.html`` and, with an
 evaluate artifact, ``per_frame.png`` (per-frame PSNR / EPE, :mod:`drops_core.viz.per_frame`; also in the report).
@@ -126,6 +127,11 @@ def export_all(model: DynamicModel, scene, out_dir, params: dict | None = None, 
     dmp_dir = None if dmp_dir is None else Path(dmp_dir)
     written = [model.canonical.save_ply(out / "canonical.ply"),
                write_trajectories(out / "trajectories.parquet", model.means, model.quats)]
+    if p.get("tapvid3d", True):
+        from drops_core.datasets.tapvid3d import write_tapvid3d
+
+        written.append(write_tapvid3d(out / "tracks_tapvid3d.npz", **tapvid3d_tracks(model, scene,
+                                                                                     backend=p["backend"])))
     if p["per_frame_ply"]:
         for t in range(model.num_frames):
             written.append(model.gaussians_at(t).save_ply(out / "frames" / f"frame_{t:04d}.ply"))
@@ -158,3 +164,44 @@ def export_all(model: DynamicModel, scene, out_dir, params: dict | None = None, 
                                 {"orbit (360°, time advancing)": "orbit.mp4", "3D tracks": "tracks.mp4"}, info,
                                 per_frame=per_frame))
     return written
+
+
+def tapvid3d_tracks(model: DynamicModel, scene, fg_threshold: float = 0.5, backend: str = "auto") -> dict:
+    """The predicted tracks in TAP-Vid-3D form (:func:`drops_core.datasets.tapvid3d.write_tapvid3d` arguments).
+
+    Tracks: with GT tracks in the scene, the Gaussian matched to each GT track as the evaluation matches it
+    (:func:`drops_core.metrics.tracking.match_tracks`, same order as the GT track ids), queried at that track's first
+    GT frame; without, every foreground Gaussian, queried at frame 0. ``tracks_XYZ`` are in the video camera's
+    OpenCV frame per frame; ``visibility`` is a depth test against the model's own render from that camera
+    (:func:`drops_core.scene.demo.track_visibility`, render alpha > 0.5 as the mask); ``queries_xyt`` the query
+    point's pixel (OpenCV, top-left pixel centre (0, 0)) and frame; ``fx_fy_cx_cy`` the frame-0 video pinhole."""
+    from drops_core.datasets.tapvid3d import world_to_camera
+    from drops_core.metrics.tracking import match_tracks
+    from drops_core.novel_view import render_model
+    from drops_core.scene.demo import track_visibility
+
+    means = model.means.detach().cpu().numpy().astype(np.float64)                      # [T, N, 3]
+    fg = model.canonical.fg.detach().cpu().numpy() >= fg_threshold
+    gt = scene.load_gt_tracks()
+    if gt is not None:
+        ids = match_tracks(gt[0], means, fg)
+        defined = np.isfinite(gt[0]).all(-1)
+        qt = np.where(defined.any(0), defined.argmax(0), 0)
+        extra = {"gt_track_ids": np.asarray(gt[2], dtype=np.int64)}
+    else:
+        ids = np.nonzero(fg)[0] if fg.any() else np.arange(means.shape[1])
+        qt = np.zeros(len(ids), dtype=np.int64)
+        extra = {}
+    T = min(model.num_frames, scene.num_frames)
+    cams = [scene.video_frame(t).camera for t in range(T)]
+    xyz = world_to_camera(means[:T, ids], np.stack([c.w2c for c in cams]))             # [T, M, 3]
+    vis = np.zeros(xyz.shape[:2], dtype=bool)
+    for t, cam in enumerate(cams):
+        r = render_model(model, cam, t, backend=backend)
+        vis[t] = track_visibility(means[t, ids], cam, r.depth, r.alpha > 0.5)
+    c0 = cams[0]
+    q = xyz[qt, np.arange(len(ids))]                                                    # [M, 3] camera frame
+    with np.errstate(divide="ignore", invalid="ignore"):
+        qxy = np.stack([c0.fx * q[:, 0] / q[:, 2] + c0.cx, c0.fy * q[:, 1] / q[:, 2] + c0.cy], 1)
+    return {"queries_xyt": np.concatenate([qxy, qt[:, None]], 1), "tracks_xyz": xyz, "visibility": vis,
+            "fx_fy_cx_cy": (c0.fx, c0.fy, c0.cx, c0.cy), "gaussian_ids": ids.astype(np.int64), **extra}

@@ -78,3 +78,21 @@ def tapvid3d_gt_tracks(data: dict, video_w2c: np.ndarray):
     if len(video_w2c) != len(xyz):
         raise InputError(f"TAP-Vid-3D tracks cover {len(xyz)} frames but the video has {len(video_w2c)}")
     return camera_to_world(xyz, video_w2c), data["visibility"]
+
+
+def write_tapvid3d(path, queries_xyt, tracks_xyz, visibility, fx_fy_cx_cy, **extra) -> Path:
+    """Write a TAP-Vid-3D npz (the layout :func:`load_tapvid3d` reads): ``queries_xyt`` [N, 3], ``tracks_XYZ``
+    [T, N, 3] in the video camera's frame, metres, ``visibility`` [T, N] bool, ``fx_fy_cx_cy`` [4] (float32 as
+    the benchmark's files); ``extra`` arrays are stored alongside under their own names."""
+    path = Path(path)
+    xyz = np.asarray(tracks_xyz, dtype=np.float32)
+    vis = np.asarray(visibility, dtype=bool)
+    q = np.asarray(queries_xyt, dtype=np.float32).reshape(-1, 3)
+    if xyz.ndim != 3 or xyz.shape[2] != 3 or vis.shape != xyz.shape[:2] or len(q) != xyz.shape[1]:
+        raise InputError(f"{path}: tracks_XYZ must be [T, N, 3], visibility [T, N], queries_xyt [N, 3]; got "
+                         f"{xyz.shape}, {vis.shape}, {q.shape}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "wb") as f:  # np.savez would append .npz to a name without it
+        np.savez_compressed(f, queries_xyt=q, tracks_XYZ=xyz, visibility=vis,
+                            fx_fy_cx_cy=np.asarray(fx_fy_cx_cy, dtype=np.float32).reshape(4), **extra)
+    return path
