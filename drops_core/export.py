@@ -173,12 +173,11 @@ def tapvid3d_tracks(model: DynamicModel, scene, fg_threshold: float = 0.5, backe
     (:func:`drops_core.metrics.tracking.match_tracks`, same order as the GT track ids), queried at that track's first
     GT frame; without, every foreground Gaussian, queried at frame 0. ``tracks_XYZ`` are in the video camera's
     OpenCV frame per frame; ``visibility`` is a depth test against the model's own render from that camera
-    (:func:`drops_core.scene.demo.track_visibility`, render alpha > 0.5 as the mask); ``queries_xyt`` the query
+    (:func:`visible_in_render`); ``queries_xyt`` the query
     point's pixel (OpenCV, top-left pixel centre (0, 0)) and frame; ``fx_fy_cx_cy`` the frame-0 video pinhole."""
     from drops_core.datasets.tapvid3d import world_to_camera
     from drops_core.metrics.tracking import match_tracks
     from drops_core.novel_view import render_model
-    from drops_core.scene.demo import track_visibility
 
     means = model.means.detach().cpu().numpy().astype(np.float64)                      # [T, N, 3]
     fg = model.canonical.fg.detach().cpu().numpy() >= fg_threshold
@@ -193,15 +192,32 @@ def tapvid3d_tracks(model: DynamicModel, scene, fg_threshold: float = 0.5, backe
         qt = np.zeros(len(ids), dtype=np.int64)
         extra = {}
     T = min(model.num_frames, scene.num_frames)
+    sizes = model.canonical.scales.detach().cpu().numpy().max(1)[ids]
     cams = [scene.video_frame(t).camera for t in range(T)]
     xyz = world_to_camera(means[:T, ids], np.stack([c.w2c for c in cams]))             # [T, M, 3]
     vis = np.zeros(xyz.shape[:2], dtype=bool)
     for t, cam in enumerate(cams):
         r = render_model(model, cam, t, backend=backend)
-        vis[t] = track_visibility(means[t, ids], cam, r.depth, r.alpha > 0.5)
+        vis[t] = visible_in_render(xyz[t], sizes, cam, r.depth, r.alpha)
     c0 = cams[0]
     q = xyz[qt, np.arange(len(ids))]                                                    # [M, 3] camera frame
     with np.errstate(divide="ignore", invalid="ignore"):
         qxy = np.stack([c0.fx * q[:, 0] / q[:, 2] + c0.cx, c0.fy * q[:, 1] / q[:, 2] + c0.cy], 1)
     return {"queries_xyt": np.concatenate([qxy, qt[:, None]], 1), "tracks_xyz": xyz, "visibility": vis,
             "fx_fy_cx_cy": (c0.fx, c0.fy, c0.cx, c0.cy), "gaussian_ids": ids.astype(np.int64), **extra}
+
+
+def visible_in_render(xyz_cam: np.ndarray, sizes: np.ndarray, camera, depth: np.ndarray, alpha: np.ndarray):
+    """[M] bool: camera-frame centres [M, 3] that project into the image onto the rendered object (alpha > 0.5)
+    and are not behind the rendered depth by more than max(2 pixel footprints, 1 cm, 3 × the Gaussian's largest
+    standard deviation ``sizes`` [M]) — the rendered depth lies in front of a large Gaussian's centre."""
+    z = xyz_cam[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        col = np.round(camera.fx * xyz_cam[:, 0] / z + camera.cx)
+        row = np.round(camera.fy * xyz_cam[:, 1] / z + camera.cy)
+    ok = (z > 0) & (col >= 0) & (col < camera.width) & (row >= 0) & (row < camera.height)
+    r, c = row[ok].astype(np.int64), col[ok].astype(np.int64)
+    tol = np.maximum.reduce([2.0 * z[ok] / camera.fx, np.full(len(r), 0.01), 3.0 * sizes[ok]])
+    out = np.zeros(len(z), dtype=bool)
+    out[ok] = (alpha[r, c] > 0.5) & (z[ok] - depth[r, c] < tol)
+    return out

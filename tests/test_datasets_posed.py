@@ -202,11 +202,11 @@ def test_fisheye_model_is_refused_cleanly(tmp_path):
 
 
 def test_unregistered_video_fails_and_leaves_nothing(capture, tmp_path):
-    """A video of something else (noise) cannot register: one line, exit 2, no scene folder."""
+    """A video of something else (a blank wall) cannot register: one line, exit 2, no scene folder."""
     demo, root = capture
     (tmp_path / "noise").mkdir()
     for t in range(2):
-        cv2.imwrite(str(tmp_path / "noise" / f"{t:05d}.png"), RNG.integers(0, 255, (96, 96, 3), dtype=np.uint8))
+        cv2.imwrite(str(tmp_path / "noise" / f"{t:05d}.png"), np.full((96, 96, 3), 90 + 40 * t, np.uint8))
     out = tmp_path / "scene"
     res = CliRunner().invoke(cli, ["prepare", "nerfstudio", str(root / "shared.json"), "--video",
                                    str(tmp_path / "noise"), "--out", str(out)])
