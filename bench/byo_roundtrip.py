@@ -10,7 +10,7 @@ test views, GT tracks and video depth (the adapters keep the model's world, whic
 these stay valid). Then `drops run` on each scene gives test PSNR comparable with `drops run SCENE`; ``--compare``
 prints the three metrics.json side by side.
 
-    python bench/byo_roundtrip.py scenes/demo_textured --graft          # writes scenes/demo_textured_{colmap,nerfstudio}
+    python bench/byo_roundtrip.py scenes/demo_textured --graft   # -> scenes/demo_textured_{colmap,nerfstudio}
     flock /tmp/drops-heavy.lock drops run demo_textured_colmap          # (and _nerfstudio, and demo_textured)
     python bench/byo_roundtrip.py scenes/demo_textured --compare
 """

@@ -68,7 +68,8 @@ def _gl_pixels(meta: dict, frame: dict, X: np.ndarray) -> np.ndarray:
     key = lambda k: frame.get(k, meta.get(k))  # noqa: E731
     c2w = np.asarray(frame["transform_matrix"], dtype=np.float64)
     pc = (np.linalg.inv(c2w) @ np.c_[X, np.ones(len(X))].T).T[:, :3]   # camera: x right, y up, looking down -z
-    return np.stack([key("fl_x") * pc[:, 0] / -pc[:, 2] + key("cx"), -key("fl_y") * pc[:, 1] / -pc[:, 2] + key("cy")], 1)
+    x, y = pc[:, 0] / -pc[:, 2], pc[:, 1] / -pc[:, 2]
+    return np.stack([key("fl_x") * x + key("cx"), -key("fl_y") * y + key("cy")], 1)
 
 
 def _error_lines(output: str) -> int:
