@@ -180,6 +180,9 @@ def prepare_posed(refs: list[RefImage], video, out, masks_dir=None, mask=None, b
     if not refs:
         raise InputError("the reconstruction has no posed images")
     pre = [load_reference(r) for r in refs]
+    if masks_dir is None:
+        log.warning("no --masks DIR: the pre-scan has no object masks, which prescan_3dgs needs (the masks stage "
+                    "can only key out a plain background); pass --masks DIR for `drops run`")
     pre_masks = [None] * len(refs) if masks_dir is None else \
         [undistort_mask(read_mask_for(Path(masks_dir), r.name), r.camera, r.dist) for r in refs]
     frames, vmasks, vcam, video_fps, vdist = load_video(video, refs, focal, masks_dir, mask, box)
