@@ -47,6 +47,8 @@ def capture(tmp_path_factory):
     views = list(zip(names, [v.camera for v in pre]))
     write_colmap_model(views, root / "sparse_bin")
     write_colmap_model(views, root / "sparse_txt", binary=False)
+    for f in ("rigs.txt", "frames.txt"):  # the classic COLMAP 3.x layout: cameras, images, points3D only
+        (root / "sparse_txt" / f).unlink()
     ns = [(f"images/{n}", c) for n, c in views]
     write_transforms(root / "shared.json", ns, shared=True)
     write_transforms(root / "perframe.json", ns, shared=False)
