@@ -138,7 +138,7 @@ def _check_mask_options(masks_dir, mask, box):
 
 
 def load_video(video, refs: list[RefImage], focal, masks_dir, mask, box):
-    """(undistorted frames, masks or None, video Camera with identity pose, fps or None)."""
+    """(undistorted frames, masks or None, video Camera with identity pose, fps or None, whether undistorted)."""
     raw, names, fps = read_video(video)
     H, W = raw[0].shape[:2]
     if any(f.shape[:2] != (H, W) for f in raw):
