@@ -73,7 +73,8 @@ def _run_stages(spec: dict, row: dict, only_if_cached: bool) -> dict:
         return row
     summary = {}
     for t in _targets(spec):
-        summary.update({k: v for k, v in r.run(until=t).items() if k not in summary or not v["cached"]})
+        ran = r.run(until=t, wait=True)  # jobs of one scene queue on its store lock (never interleave)
+        summary.update({k: v for k, v in ran.items() if k not in summary or not v["cached"]})
     row["stages_ran"] = sum(1 for v in summary.values() if not v["cached"])
     row["state"] = "ok" if row["stages_ran"] else "cached"
     row["time_s"] = sum(float((r.store.read_manifest(r.artifact(n)) or {}).get("seconds", 0.0)) for n in summary)
