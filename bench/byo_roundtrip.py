@@ -7,7 +7,8 @@ as a new scene. The video cameras they register are compared with the scene's ow
 
 With ``--graft`` the new scenes also get what a user capture does not have and the evaluation needs: the source's
 test views, GT tracks and video depth (the adapters keep the model's world, which here is the source's world, so
-these stay valid). Then `drops run` on each scene gives test PSNR comparable with `drops run SCENE`; ``--compare``
+these stay valid); ``--prescan-depth colmap nerfstudio`` also copies the source's pre-scan depth, which
+prescan_3dgs initialises from (a reconstruction brings none back). Then `drops run` on each scene gives test PSNR comparable with `drops run SCENE`; ``--compare``
 prints the three metrics.json side by side.
 
     python bench/byo_roundtrip.py scenes/demo_textured --graft   # -> scenes/demo_textured_{colmap,nerfstudio}
@@ -98,6 +99,27 @@ def graft(src, dst: Path) -> None:
         raise SystemExit(f"grafted scene {dst} is invalid: {problems}")
 
 
+def add_prescan_depth(src, dst: Path) -> None:
+    """Give the pre-scan rows of the scene at ``dst`` the depth maps of ``src``'s (same order, same cameras): a
+    COLMAP model or transforms.json carries no depth, and prescan_3dgs initialises from depth when there is some."""
+    rows = read_table(dst / "cameras.parquet").to_pylist()
+    pre = iter(src.split("prescan"))
+    for r in rows:
+        if r["split"] == "prescan":
+            v = next(pre)
+            if v.depth is not None:
+                r["depth"] = f"prescan/depth/f0000_v{r['view']:03d}.exr"
+                link_or_copy(v.depth, dst / r["depth"])
+    meta = json.loads((dst / "scene.json").read_text())
+    meta["generator"]["prescan_depth_from"] = str(src.root)
+    gt = read_table(dst / "gt_tracks.parquet").to_pydict() if (dst / "gt_tracks.parquet").is_file() else None
+    write_scene(dst, meta["name"], meta["fps"], meta["num_frames"], meta["background"], rows, gt_tracks=gt,
+                extra_meta={"generator": meta["generator"]})
+    problems = validate_scene(dst)
+    if problems:
+        raise SystemExit(f"scene {dst} is invalid after adding pre-scan depth: {problems}")
+
+
 def prepare(kind: str, cap: dict, out: Path) -> None:
     drops = [sys.executable, "-m", "drops_core.cli", "prepare", kind]
     args = [str(cap["sparse"]), str(cap["images"])] if kind == "colmap" else [str(cap["transforms"])]
@@ -121,6 +143,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("scene", type=Path)
     ap.add_argument("--graft", action="store_true", help="add the source's test views, GT tracks, video depth")
+    ap.add_argument("--prescan-depth", nargs="*", default=[], choices=["colmap", "nerfstudio"],
+                    help="also give these scenes the source's pre-scan depth (with --graft)")
     ap.add_argument("--compare", action="store_true", help="only print the three scenes' metrics")
     ap.add_argument("--outputs", type=Path, default=Path("outputs"))
     a = ap.parse_args(argv)
@@ -137,6 +161,8 @@ def main(argv=None):
             errs = camera_errors(src, load_scene(out))
             if a.graft:
                 graft(src, out)
+                if kind in a.prescan_depth:
+                    add_prescan_depth(src, out)
             print(json.dumps({"scene": str(out), **errs}))
 
 
