@@ -122,6 +122,7 @@ stages:
       track_scale: 1.0         # track errors in pixels (the paper's formula); "image" = units of max(H, W), as Shape-of-Motion
       reference_refresh: 10    # steps between recomputing the (detached) frame-0 pose used by the track losses
       opacity: 0.98
+      fit_splats: canonical    # splats the fit renders: canonical (as refined) | nominal (D/f·0.95, opacity 0.98)
       export_dedup_set: 0      # the fixed de-duplication set used for exports and evaluation
       model: {dmp: {}, mlp: {}, direct: {}}
       backend: auto

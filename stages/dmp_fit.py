@@ -18,7 +18,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from drops_core.canonical.grids import SCALE_FACTOR, load_canonical
+from drops_core.canonical.grids import load_canonical, nominal_splats
 from drops_core.errors import DropsError
 from drops_core.io import write_table
 from drops_core.motion.factory import build_motion_model
@@ -92,10 +92,13 @@ def setup_fit(ctx) -> FitSetup:
     p = ctx.params
     device = ctx.torch_device()
     torch.manual_seed(int(p["seed"]))
-    grids, _ = load_canonical(ctx.input("canonical_refine"))
+    grids, views = load_canonical(ctx.input("canonical_refine"))
+    if p["fit_splats"] not in ("nominal", "canonical"):
+        raise ValueError(f"dmp_fit.fit_splats must be 'nominal' or 'canonical', got {p['fit_splats']!r}")
+    fit_grids = (nominal_splats(grids, views) if p["fit_splats"] == "nominal" else grids).to(device)
     grids = grids.to(device)
     frames, info = load_frames(ctx, device)
-    trainer = build_trainer(p, grids, ctx.scene.num_frames, tuple(frames[0].image.shape[:2]), device)
+    trainer = build_trainer(p, fit_grids, ctx.scene.num_frames, tuple(frames[0].image.shape[:2]), device)
     info["warm_start"] = p["warm_start"] or False
     if p["warm_start"] and not (ctx.scratch is not None and (ctx.scratch / CHECKPOINT).is_file()):
         info.update(_warm_start(ctx, trainer, frames))   # a resumed fit has it in its checkpoint
@@ -119,7 +122,7 @@ def run(ctx):
     history = fit(trainer, setup.frames, int(p["iterations"]), setup.render_fn, checkpoint_dir=ctx.scratch,
                   checkpoint_every=int(p["checkpoint_every"]), progress=ctx.progress)
     seconds = time.time() - t0
-    dyn = export_dynamic(trainer, grids, dedup_set=p["export_dedup_set"])
+    dyn = export_dynamic(trainer, grids, dedup_set=p["export_dedup_set"], splats=grids)  # the canonical splats
     dyn.save(ctx.out)
     torch.save(trainer.model.state_dict(), ctx.out / "motion_model.pt")
     cols = _write_losses(ctx, history)
@@ -134,14 +137,23 @@ def run(ctx):
     ctx.record(provider=p["motion"], oracle=setup.info["oracle_tracks"], seconds=seconds, gaussians=len(dyn.canonical))
 
 
+def grid_spacing(points: np.ndarray) -> float:
+    """Median distance from each of ``points`` [N, 3] to its nearest other point (0 for fewer than two)."""
+    if len(points) < 2:
+        return 0.0
+    from scipy.spatial import cKDTree
+
+    return float(np.median(cKDTree(points).query(points, k=2, workers=1)[0][:, 1]))
+
+
 def _health(ctx, dyn, cols: dict, weights: dict) -> dict:
     """Signs of a fit gone wrong, for fit.json (and a warning): the frame-0 pose should stay on the canonical model
-    it was built from (median displacement vs the median grid footprint, the Gaussians' spacing), and the total loss
+    it was built from (median displacement vs the median grid footprint: the median distance from a canonical Gaussian
+to its nearest neighbour, which a refined splat scale does not change), and the total loss
     should end below where it started (means over the first and last 10 % of the steps). The total is taken at the
     configured weights, not the annealed ones, so a schedule that lowers a weight does not make it fall."""
     shift = float((dyn.means[0] - dyn.canonical.means).norm(dim=-1).median()) if len(dyn.canonical) else 0.0
-    footprint = float(dyn.canonical.scales.mean(-1).median()) / SCALE_FACTOR \
-        if len(dyn.canonical) else 0.0
+    footprint = grid_spacing(dyn.canonical.means.detach().cpu().numpy())
     n_steps = len(cols.get("iteration", ()))
     total = np.zeros(n_steps)
     for term, weight in weights.items():   # a term logged only on some steps (the anchor) counts 0 elsewhere

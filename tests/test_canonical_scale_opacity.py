@@ -113,3 +113,47 @@ def test_trainer_uses_the_grids_own_opacities():
     plain = grids_from_depth(depth, mask, colors, [cam])
     trainer = MotionTrainer(build_motion_model("direct", plain, 3), plain, weights=no_neighbours)
     assert torch.allclose(trainer.opacities, torch.full((int(mask.sum()),), 0.98))
+
+
+def test_fit_health_footprint_is_the_grid_spacing_not_the_splat_size():
+    """dmp_fit's divergence check compares the frame-0 shift with the Gaussians' spacing: a refined (smaller)
+    splat scale must not make a healthy fit look diverged."""
+    from stages.dmp_fit import grid_spacing
+
+    xs, ys = np.meshgrid(np.arange(10) * 0.007, np.arange(8) * 0.007)
+    points = np.stack([xs.ravel(), ys.ravel(), np.zeros(xs.size)], 1)
+    assert abs(grid_spacing(points) - 0.007) < 1e-12
+    assert grid_spacing(points[:1]) == 0.0
+
+
+def test_nominal_splats_restore_the_papers_values():
+    from drops_core.canonical.grids import nominal_splats
+
+    cam, depth, mask, colors = _plane()
+    refined = grids_from_depth(depth, mask, colors, [cam], scales=np.full(depth.shape, 0.01, np.float32),
+                               opacities=np.full(depth.shape, 0.3, np.float32))
+    nominal = nominal_splats(refined, [cam])
+    plain = grids_from_depth(depth, mask, colors, [cam])
+    assert nominal.opacities is None
+    assert torch.allclose(nominal.flat_scales(), plain.flat_scales())
+    assert torch.equal(nominal.positions, refined.positions) and torch.equal(nominal.colors, refined.colors)
+
+
+def test_export_takes_the_refined_splats_after_a_nominal_fit():
+    from drops_core.canonical.grids import nominal_splats
+    from drops_core.motion.factory import build_motion_model
+    from drops_core.motion.fit import export_dynamic
+    from drops_core.motion.trainer import MotionTrainer
+
+    cam, depth, mask, colors = _plane()
+    refined = grids_from_depth(depth, mask, colors, [cam], scales=np.full(depth.shape, 0.01, np.float32),
+                               opacities=np.full(depth.shape, 0.3, np.float32))
+    fit_grids = nominal_splats(refined, [cam])
+    trainer = MotionTrainer(build_motion_model("direct", fit_grids, 2), fit_grids,
+                            weights={"coarse_iso": 0, "rigid": 0, "dense_iso": 0})
+    assert torch.allclose(trainer.opacities, torch.tensor(OPACITY))
+    dyn = export_dynamic(trainer, refined, dedup_set=None, splats=refined)
+    assert torch.allclose(dyn.canonical.opacities, torch.tensor(0.3))
+    assert torch.allclose(dyn.canonical.scales, torch.tensor(0.01))
+    same = export_dynamic(trainer, refined, dedup_set=None)
+    assert torch.allclose(same.canonical.opacities, torch.tensor(OPACITY))

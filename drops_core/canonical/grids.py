@@ -14,6 +14,7 @@ with one channel per view ``v00``, ``v01``, … (1 = keep).
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -74,6 +75,14 @@ def depth_of(grids: CanonicalGrids, cams: list[Camera]) -> torch.Tensor:
     w2c = torch.tensor(np.stack([c.w2c for c in cams]), dtype=grids.positions.dtype)
     z = torch.einsum("vhwk,vk->vhw", grids.positions, w2c[:, 2, :3]) + w2c[:, 2, 3][:, None, None]
     return z * grids.mask
+
+
+def nominal_splats(grids: CanonicalGrids, cams: list[Camera]) -> CanonicalGrids:
+    """``grids`` with the paper's fixed splats (s = D / f · 0.95, no per-Gaussian opacity: every Gaussian
+    ``OPACITY``) in place of refined ones; positions, colours, features and de-duplication sets unchanged."""
+    f = torch.tensor([c.fx for c in cams], dtype=grids.positions.dtype)
+    scales = depth_of(grids, cams) / f[:, None, None] * SCALE_FACTOR
+    return dataclasses.replace(grids, scales=scales * grids.mask, opacities=None)
 
 
 def to_gaussian_set(grids: CanonicalGrids, keep: torch.Tensor | None = None):

@@ -132,9 +132,11 @@ def fit(trainer: MotionTrainer, frames: list[FrameData], iterations: int, render
 
 
 @torch.no_grad()
-def export_dynamic(trainer: MotionTrainer, grids: CanonicalGrids, dedup_set: int | None = 0) -> DynamicModel:
+def export_dynamic(trainer: MotionTrainer, grids: CanonicalGrids, dedup_set: int | None = 0,
+                   splats: CanonicalGrids | None = None) -> DynamicModel:
     """The fitted model as a DynamicModel: the Gaussians kept by de-duplication set ``dedup_set`` (the fixed,
-    documented export set; None = all) and their poses at every frame."""
+    documented export set; None = all) and their poses at every frame. Scales and opacities are the trainer's, or
+    those of ``splats`` (the same grids with other splats, e.g. refined ones after a fit with the nominal ones)."""
     model = trainer.model
     model.eval()
     keep = grids.dedup_active(dedup_set if grids.dedup_masks is not None else None).to(model.canon_means.device)
@@ -144,7 +146,12 @@ def export_dynamic(trainer: MotionTrainer, grids: CanonicalGrids, dedup_set: int
         means.append(m[keep])
         quats.append(torch.nn.functional.normalize(q[keep], dim=-1))
     n = int(keep.sum())
+    scales, opacities = trainer.scales, trainer.opacities
+    if splats is not None:
+        scales = splats.flat_scales().to(keep.device)[:, None].expand(-1, 3)
+        o = splats.flat_opacities()
+        opacities = o.to(keep.device) if o is not None else opacities
     canonical = GaussianSet(means=model.canon_means[keep], quats=model.canon_quats[keep],
-                            scales=trainer.scales[keep], opacities=trainer.opacities[keep],
+                            scales=scales[keep].contiguous(), opacities=opacities[keep],
                             colors=trainer.colors[keep].clamp(0, 1), fg=torch.ones(n, device=keep.device))
     return DynamicModel(canonical.detach().to("cpu"), torch.stack(means).cpu(), torch.stack(quats).cpu())
