@@ -16,9 +16,8 @@ profiles:
       prescan_3dgs: {iterations: 30000, init_points: 100000, max_gaussians: 0, densify_from: 500,
                      densify_until: 15000, densify_every: 100, opacity_reset_every: 3000, torch_threads: 0}
       virtual_stereo: {num_views: 8, placement: corners, resolution: 512, provider: foundationstereo, torch_threads: 0}
-      # paper-literal grid Gaussians: scale D/f·0.95 and opacity 0.98 fixed, de-duplication at transmittance 0.1
       canonical_refine: {iterations: 5000, batch_views: 4, tv_weight: 0.1, dedup_depth_tau: 0.01, dedup_depth_tau_px: null,
-                         lr_scale: 0.0, lr_opacity: 0.0, dedup_transmittance: 0.1, torch_threads: 0}
+                         torch_threads: 0}
       # the Appendix schedule: constant lr and loss weights, no anchor, every depth pixel; the warm start stays on
       # (an initialisation; the paper-literal fit is one --set away: --set dmp_fit.warm_start=false)
       dmp_fit: {iterations: 50000, checkpoint_every: 1000, lr_final_factor: 1.0, anneal: {track: 1.0, reproj: 1.0},
@@ -85,10 +84,11 @@ stages:
     description: surface-aligned grid Gaussians refined on the pre-scan views, de-duplication masks (Sec. 3.1)
     needs: [virtual_stereo, prescan_3dgs, cameras]
     params: {iterations: 300, batch_views: 2, lr_depth: 0.00003, lr_color: 0.002, lr_final_factor: 0.5,
-             # per-Gaussian scale and opacity refined too (issue 20; 0 = the paper's fixed values)
-             lr_scale: 0.02, lr_opacity: 0.1, scale_range: [0.5, 1.5], opacity_border: null,
+             # lr_scale / lr_opacity > 0: per-Gaussian scale and opacity refined too (sharper canonical model, but a
+             # worse motion fit on the demo: method notes, issue 20); 0 = the paper's fixed values
+             lr_scale: 0.0, lr_opacity: 0.0, scale_range: [0.5, 1.5], opacity_border: null,
              ssim_weight: 0.25, tv_weight: 0.01, refine_dedup: true, ls_iterations: 0, ls_final_iterations: 8,
-             ls_weights: mask, oracle_iterations: 10, dedup_transmittance: 0.3, dedup_depth_tau: 0.05,
+             ls_weights: mask, oracle_iterations: 10, dedup_transmittance: 0.1, dedup_depth_tau: 0.05,
              dedup_depth_tau_px: null, dedup_depth_test: band, torch_threads: 1}
     outs: [views.parquet, metrics.json, canonical.ply, grids.png, dedup_00.exr]
     publish: [canonical.ply]
