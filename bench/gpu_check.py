@@ -128,6 +128,9 @@ def part_cuda_tests(args, rec: Recorder) -> None:
         print("\n".join(lines[-15:]), flush=True)
         rec.set(name, {"rc": proc.returncode, "summary": lines[-1] if lines else proc.stderr[-300:],
                        "tail": lines[-15:]})
+    bad = [n for n, r in rec.data.items() if r["rc"] not in (0, 5)]  # 5: nothing collected
+    if bad:
+        raise RuntimeError(f"tests failed: {', '.join(bad)}")
 
 
 def _compare_pairs(broken: str | None):
@@ -163,6 +166,9 @@ def part_compare(args, rec: Recorder) -> None:
                 f"worst grad {worst[0]} {worst[1]['rel_l2']:.2e} -> {'ok' if not bad else '; '.join(bad)}")
             rec.set("rows", rows)
     rec.set("tolerances", compare.TOLERANCES)
+    n_bad = sum(1 for r in rows if r["failures"])
+    if n_bad:
+        raise RuntimeError(f"{n_bad} of {len(rows)} comparisons beyond tolerance (table above)")
 
 
 def part_timings(args, rec: Recorder) -> None:
@@ -207,22 +213,34 @@ def part_demo(args, rec: Recorder) -> None:
     rec.set("command", " ".join(["drops"] + cmd[3:]))
     rec.set("dry_run_budget", bool(args.dry_run and not args.demo_set))
     t0 = time.time()
-    stages = {}
-    rc = _stream(cmd, env, on_line=lambda line: _stage_time(line, stages, rec))
+    stages, tail = {}, []
+    rc = _stream(cmd, env, on_line=lambda line: _stage_time(line, stages, tail, rec))
     rec.set("rc", rc)
     rec.set("wall_s", time.time() - t0)
     metrics = work / "outputs" / "demo" / "metrics.json"
-    if metrics.is_file():
+    if rc == 0 and metrics.is_file():
         m = json.loads(metrics.read_text())
         rec.set("metrics", {k: m.get(k) for k in ("psnr", "ssim", "psnr_full", "epe", "delta_0.05", "delta_0.1")})
         rec.set("ceilings", m.get("ceilings"))
+    if rc != 0:
+        raise RuntimeError(f"drops run exited {rc}; its last lines:\n" + "".join(tail[-12:]))
 
 
-def _stage_time(line: str, stages: dict, rec: Recorder) -> None:
-    m = re.search(r"\[([a-z0-9_]+)\] done in ([0-9.]+) s", line)
-    if m:
-        stages[m.group(1)] = float(m.group(2))
-        rec.set("stage_seconds", dict(stages))
+def _stage_time(line: str, stages: dict, tail: list, rec: Recorder) -> None:
+    """Collect a stage's seconds from the run's output: "[stage] done in X s" as it runs, and the closing summary's
+    cached stages (their seconds read from the artifact's manifest.json, marked "cached")."""
+    tail.append(line)
+    done = re.search(r"\[([a-z0-9_]+)\] done in ([0-9.]+) s", line)
+    cached = re.match(r"\s+([a-z0-9_]+)\s+cached\s+(\S+)\s*$", line)
+    if done:
+        stages[done.group(1)] = float(done.group(2))
+    elif cached:
+        manifest = Path(cached.group(2)) / "manifest.json"
+        sec = json.loads(manifest.read_text()).get("seconds") if manifest.is_file() else None
+        stages[f"{cached.group(1)} (cached)"] = sec
+    else:
+        return
+    rec.set("stage_seconds", dict(stages))
 
 
 def _importable(name: str) -> bool:

@@ -9,7 +9,8 @@
 # 2. install (pinned): torch $TORCH_PIN from the package registry (its Linux wheel is the CUDA 13.0 build) unless the
 #    python already has a torch that sees the GPU (kept: reinstalling costs minutes; GPU_CHECK_TORCH=pin forces the
 #    pin); gsplat $GSPLAT_PIN and whatever of requirements.txt (torch excluded) is not installed yet. --wheels DIR
-#    installs from a folder of wheels instead (--no-index), for a machine without network.
+#    installs from a folder of wheels instead (--no-index), for a machine without network; GPU_CHECK_PIP_TARGET=DIR
+#    installs into DIR (put first on PYTHONPATH) where the python's site-packages cannot be written.
 # 3. gsplat's CUDA extension: the registry's gsplat is a py3-none-any wheel whose kernels JIT-compile with nvcc at
 #    first use (minutes, once; cached in ~/.cache/torch_extensions); built here, for this card's arch only, with a
 #    timeout, and timed (OUT/gsplat_build.json). nvcc's CUDA major must match torch.version.cuda.
@@ -47,12 +48,13 @@ exec > >(tee "$OUT/gpu_check.log") 2>&1
 export PYTHONPATH="$PWD${PYTHONPATH:+:$PYTHONPATH}" PYTHONUNBUFFERED=1
 step() { echo "[gpu_check +$(( $(date +%s) - T0 ))s] $*"; }
 
+TARGET=${GPU_CHECK_PIP_TARGET:-}  # a folder to install into (then on PYTHONPATH) where site-packages is read-only
+[ -n "$TARGET" ] && export PYTHONPATH="$TARGET:$PYTHONPATH"
 pip_install() {  # pip install ARGS..., from the wheel folder when one is given
-  if [ -n "$WHEELS" ]; then
-    "$PY" -m pip install -q --no-index --find-links "$WHEELS" "$@"
-  else
-    "$PY" -m pip install -q "$@"
-  fi
+  local opts=(-q)
+  [ -n "$WHEELS" ] && opts+=(--no-index --find-links "$WHEELS")
+  [ -n "$TARGET" ] && opts+=(--no-deps --target "$TARGET")  # --target ignores what is installed: no deps
+  "$PY" -m pip install "${opts[@]}" "$@"
 }
 
 install_torch() {

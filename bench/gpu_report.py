@@ -61,8 +61,8 @@ def _demo_lines(res: dict) -> list[str]:
         if res.get("command") else []
     stages = res.get("stage_seconds") or {}
     if stages:
-        out += ["| stage | seconds |", "|---|---|"] + [f"| {k} | {v:.1f} |" for k, v in stages.items()]
-        out += [f"| total (stages) | {sum(stages.values()):.1f} |", ""]
+        out += ["| stage | seconds |", "|---|---|"] + [f"| {k} | {_f(v, '{:.1f}')} |" for k, v in stages.items()]
+        out += [f"| total (stages) | {sum(v for v in stages.values() if v is not None):.1f} |", ""]
     m = res.get("metrics") or {}
     if m:
         out.append("Test metrics: " + ", ".join(f"{k} {_f(v, '{:.4g}')}" for k, v in m.items()))
