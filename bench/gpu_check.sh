@@ -127,7 +127,7 @@ EOF
   if [ $rc -eq 124 ]; then
     echo "{\"ok\": false, \"seconds\": $t, \"arch\": \"$TORCH_CUDA_ARCH_LIST\", \"message\": \"timed out after ${t}s\"}" \
       > "$OUT/gsplat_build.json"
-    step "gsplat build timed out after ${t}s (gsplat starts its build afresh next time: raise GPU_CHECK_BUILD_TIMEOUT)"
+    step "gsplat build timed out after ${t}s (the next start rebuilds from scratch: raise GPU_CHECK_BUILD_TIMEOUT)"
   fi
 }
 
