@@ -67,7 +67,8 @@ def test_batch_local_executor_one_row_one_failure(suite, tmp_path):
     assert "cameras.parquet" in (out / "failures.log").read_text()
 
     # resumable: the good scene is cached and not resubmitted; the broken one is tried (and reported) again
-    res = CliRunner().invoke(cli, ["batch", str(suite), "--executor", "local", "--out", str(out)])
+    # (the same command: a job's thread count follows --parallel, and the thread count is part of every cache key)
+    res = CliRunner().invoke(cli, ["batch", str(suite), "--executor", "local", "--out", str(out), "--parallel", "2"])
     rows = read_table(out / "results.parquet").to_pylist()
     assert [r["state"] for r in rows] == ["cached", "failed"]
     assert rows[0]["job_id"] is None and rows[0]["psnr"] == 28.0 and rows[1]["job_id"]

@@ -13,12 +13,13 @@ runs what is missing); per scene, the stages every variant shares run once in a 
 
 from __future__ import annotations
 
+import contextlib
 import logging
 from pathlib import Path
 
 import yaml
 
-from drops_core.batch.executors import BatchOptions, check_options, make_executor, parse_slurm_args
+from drops_core.batch.executors import BatchOptions, check_options, job_thread_count, make_executor, parse_slurm_args
 from drops_core.batch.jobs import BatchJob, job_specs, new_row, run_job
 from drops_core.batch.monitor import Monitor
 from drops_core.batch.plan import plan_tasks
@@ -49,6 +50,20 @@ def load_batch_suite(path) -> Suite:
     return suite
 
 
+@contextlib.contextmanager
+def torch_threads(n: int | None):
+    """torch's intra-op thread count set to ``n`` (unchanged for None) inside the block."""
+    import torch
+
+    before = torch.get_num_threads()
+    if n:
+        torch.set_num_threads(int(n))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 def run_batch(suite: Suite, opts: BatchOptions, out_dir, skip_cached: bool = True) -> list[dict]:
     """Run every (scene, variant) of ``suite`` as one job; returns the rows in suite order. results.parquet /
     results.md in ``out_dir`` are rewritten after every job that finishes. Rows of jobs cut off by
@@ -57,8 +72,10 @@ def run_batch(suite: Suite, opts: BatchOptions, out_dir, skip_cached: bool = Tru
     specs = job_specs(suite, opts.max_requeue)
     rows: list[dict | None] = [None] * len(specs)
     todo = []
+    with torch_threads(job_thread_count(opts)):   # a job's thread count is in its stages' cache keys
+        cached_rows = [run_job(spec, only_if_cached=True) if skip_cached else None for spec in specs]
     for i, spec in enumerate(specs):
-        row = run_job(spec, only_if_cached=True) if skip_cached else None
+        row = cached_rows[i]
         if row is not None and row["state"] == "cached":
             log.info("batch: %s / %s cached, not submitted", spec["scene"], spec["variant"])
             rows[i] = row

@@ -128,6 +128,17 @@ def local_parameters(opts: BatchOptions) -> dict:
     return params
 
 
+def job_thread_count(opts: BatchOptions) -> int | None:
+    """The CPU threads each job of ``opts`` will run with (None: the inline executor, in this process). The
+    submitting process checks what is cached at this count: it is part of every CPU stage's cache key."""
+    if opts.executor == "local":
+        return local_threads(opts.parallel, opts.cpus_per_job)
+    if opts.executor == "slurm":
+        node = None if opts.cpus_per_job else node_resources(opts.partition)
+        return int(opts.cpus_per_job or (max(1, node[0] // max(1, int(opts.parallel))) if node else 1))
+    return None
+
+
 def make_executor(opts: BatchOptions, folder: Path):
     """The submitit executor of ``opts.executor`` ("local" or "slurm"), parameters set."""
     import submitit
