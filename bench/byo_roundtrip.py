@@ -12,7 +12,7 @@ prescan_3dgs initialises from (a reconstruction brings none back). Then `drops r
 prints the three metrics.json side by side.
 
     python bench/byo_roundtrip.py scenes/demo_textured --graft   # -> scenes/demo_textured_{colmap,nerfstudio}
-    flock /tmp/drops-heavy.lock drops run demo_textured_colmap          # (and _nerfstudio, and demo_textured)
+    drops run demo_textured_colmap          # (and _nerfstudio, and demo_textured; one at a time)
     python bench/byo_roundtrip.py scenes/demo_textured --compare
 """
 

@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from scene_artifacts import stage_artifact  # noqa: E402  (puts the repository on sys.path)
 from drops_core.canonical.grids import load_canonical, to_gaussian_set  # noqa: E402
 from drops_core.canonical.render import render  # noqa: E402
 from drops_core.gaussians import GaussianSet  # noqa: E402
@@ -28,13 +28,7 @@ from drops_core.pipeline import Runner, load_pipeline  # noqa: E402
 
 
 def artifact(scene: str, overrides: list[str], run: bool, stage: str) -> Path:
-    r = Runner(load_pipeline(profile="cpu", overrides=overrides), scene, show_progress=False)
-    if run:
-        r.run(until=stage)
-    folder = r.artifact(stage)
-    if not (folder / "manifest.json").is_file():
-        raise SystemExit(f"{scene}: no {stage} artifact for {overrides or 'the defaults'}; pass --run")
-    return folder
+    return stage_artifact(scene, overrides, run, stage)[1]
 
 
 def splat(gaussians: GaussianSet, camera, background) -> np.ndarray:
@@ -51,7 +45,6 @@ def main(argv=None):
     ap.add_argument("--views", type=int, nargs="+", default=[10, 30, 50], help="indices into the sorted pre-scan")
     ap.add_argument("--run", action="store_true")
     a = ap.parse_args(argv)
-    torch.set_num_threads(1)
     runner = Runner(load_pipeline(profile="cpu"), a.scene, show_progress=False)
     prescan = runner.scene.split("prescan")
     bg = torch.as_tensor(runner.scene.background or (0.0, 0.0, 0.0), dtype=torch.float32)

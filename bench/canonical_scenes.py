@@ -19,23 +19,16 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from drops_core.pipeline import Runner, load_pipeline  # noqa: E402
+from scene_artifacts import stage_artifact  # noqa: E402
 
 HEAD = ("| scene | masked 3DGS | masked grids | gap (dB) | full 3DGS | full grids | gap (dB) | overhang 3DGS / grids "
         "| geometry (% diag) | coverage | max dedup overlap | refine s |")
 
 
 def scene_row(scene: str, overrides: list[str], run: bool) -> dict:
-    r = Runner(load_pipeline(profile="cpu", overrides=overrides), scene, show_progress=False)
-    if run:
-        r.run(until="canonical_refine")
-    folder = r.artifact("canonical_refine")
-    if not (folder / "manifest.json").is_file():
-        raise SystemExit(f"{scene}: no canonical_refine artifact for the current pipeline ({folder}); run `drops run "
-                         f"{scene} --until canonical_refine` first or pass --run")
+    r, folder = stage_artifact(scene, overrides, run, "canonical_refine")
     m = json.loads((folder / "metrics.json").read_text())
     pm, pf, over = m["psnr_masked"], m["psnr_full"], m.get("overhang", {})
     return {"scene": r.scene.name, "masked_3dgs": pm["prescan_3dgs"], "masked": pm["grids_after"],
