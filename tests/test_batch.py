@@ -96,17 +96,22 @@ def run(ctx):
 '''
 
 
+def _use_slow_stage(suite, steps: int) -> None:
+    """Point the suite's toy project at the one-stage pipeline of the checkpointing SLOW stage."""
+    proj = suite.parent
+    (proj / "batchtoy" / "slow.py").write_text(textwrap.dedent(SLOW))
+    (proj / "pipeline.yaml").write_text(textwrap.dedent(f'''
+        version: 1
+        profiles: {{cpu: {{device: cpu, params: {{}}}}}}
+        stages:
+          slow: {{module: batchtoy.slow, needs: [], params: {{steps: {steps}}}, outs: [metrics.json]}}
+    '''))
+
+
 @pytest.mark.slow
 def test_local_job_past_its_time_limit_is_requeued_and_resumes(suite, tmp_path):
     """A 24 s stage with checkpoints under a 30 s limit (signal 7 s before it): requeued, resumed, finished."""
-    proj = suite.parent
-    (proj / "batchtoy" / "slow.py").write_text(textwrap.dedent(SLOW))
-    (proj / "pipeline.yaml").write_text(textwrap.dedent('''
-        version: 1
-        profiles: {cpu: {device: cpu, params: {}}}
-        stages:
-          slow: {module: batchtoy.slow, needs: [], params: {steps: 24}, outs: [metrics.json]}
-    '''))
+    _use_slow_stage(suite, steps=24)
     s = load_batch_suite(suite)
     s.scenes = s.scenes[:1]
     rows = run_batch(s, BatchOptions(executor="local", timeout_min=0.5, max_requeue=3), tmp_path / "r")
@@ -121,14 +126,7 @@ def test_max_wait_cancels_and_says_so(suite, tmp_path):
     """--max-wait: the job still running is cancelled, its row is unfinished, the command says so (exit 1)."""
     from drops_core.cli import cli
 
-    proj = suite.parent
-    (proj / "batchtoy" / "slow.py").write_text(textwrap.dedent(SLOW))
-    (proj / "pipeline.yaml").write_text(textwrap.dedent('''
-        version: 1
-        profiles: {cpu: {device: cpu, params: {}}}
-        stages:
-          slow: {module: batchtoy.slow, needs: [], params: {steps: 600}, outs: [metrics.json]}
-    '''))
+    _use_slow_stage(suite, steps=600)
     out = tmp_path / "r"
     res = CliRunner().invoke(cli, ["batch", str(suite), "--executor", "local", "--max-wait", "0.1", "--out", str(out)])
     assert res.exit_code == 1
