@@ -74,10 +74,7 @@ stages:
     module: stages.virtual_stereo
     description: inward virtual stereo views of the FG Gaussians' box, rendered colour/mask + depth (Sec. 3.1)
     needs: [prescan_3dgs]
-    params: {num_views: 6, placement: faces, resolution: 128, baseline: 0.1, provider: render, render_depth: median,
-             fg_threshold: 0.5, margin: 0.05, distance: 1.0, alpha_threshold: 0.5, bbox_quantile: 0.0,
-             sgbm_block: 5, checkpoint: null, dino_checkpoint: null, dino_hub_dir: null, feature_dim: 32,
-             torch_threads: 1}
+    params: {num_views: 6, placement: faces, resolution: 128, provider: render, checkpoint: null}
     outs: [views.parquet, bbox.json, views.png]
     publish: []
   canonical_refine:

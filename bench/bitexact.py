@@ -113,7 +113,8 @@ def cmd_replay(args) -> bool:
         out, outputs_dir, scratch = (Path(tmp) / n for n in ("out", "outputs", "scratch"))
         for d in (out, outputs_dir, scratch):
             d.mkdir()
-        ctx = StageContext(stage=args.stage, scene=scene, params=spec.params, out=out, outputs_dir=outputs_dir,
+        ctx = StageContext(stage=args.stage, scene=scene, params=spec.params, config=spec.typed_params(), out=out,
+                           outputs_dir=outputs_dir,
                            device="cpu", inputs=inputs, profile=manifest.get("profile", "cpu"), scratch=scratch,
                            show_progress=False)
         with _torch_state_for_stage(deterministic=True):

@@ -77,6 +77,14 @@ def _runner(seq, profile, overrides, pipeline_path, rehash_scene=False):
     return Runner(cfg, seq, rehash_scene=rehash_scene)
 
 
+def _providers(module: str) -> list[str]:
+    """The names in the stage module's provider registry (``PROVIDERS``); [] for a stage without one."""
+    import importlib
+
+    registry = getattr(importlib.import_module(module), "PROVIDERS", None)
+    return registry.names() if registry is not None else []
+
+
 _WAIT_HELP = "When another run holds this scene's store lock, wait for it instead of refusing."
 
 
@@ -105,18 +113,61 @@ def run(seq, profile, overrides, pipeline_path, until, force, wait):
 
 @cli.command()
 @click.argument("name")
-@click.argument("seq")
+@click.argument("seq", required=False)
 @_pipeline_options
 @click.option("--with-deps", is_flag=True, help="Also run the upstream stages it needs (when not cached).")
 @click.option("--wait", is_flag=True, help=_WAIT_HELP)
-def stage(name, seq, profile, overrides, pipeline_path, with_deps, wait):
+@click.option("--help-params", is_flag=True, help="Print every param of stage NAME (as `drops params NAME`) and exit.")
+def stage(name, seq, profile, overrides, pipeline_path, with_deps, wait, help_params):
     """Run one stage NAME on SEQ (re-runs it even if cached)."""
+    if help_params:
+        _echo_params(name, profile, overrides, pipeline_path)
+        return
+    if seq is None:
+        raise click.UsageError("missing argument SEQ (the scene to run the stage on)")
     r = _runner(seq, profile, overrides, pipeline_path)
     if with_deps:
         r.run(until=name, force=(name,), wait=wait)
     else:
         r.run(only=name, force=(name,), wait=wait)
     click.echo(f"{name}: {r.artifact(name)}")
+
+
+def _echo_params(name, profile, overrides, pipeline_path, as_json=False):
+    from drops_core.pipeline import load_pipeline
+    from drops_core.pipeline.params import describe
+
+    cfg = load_pipeline(pipeline_path, profile=profile, overrides=overrides)
+    if name not in cfg.stages:
+        raise DropsError(f"unknown stage '{name}' (known: {', '.join(cfg.stages)})")
+    spec = cfg.stages[name]
+    if spec.params_class is None:
+        rows = [{"name": k, "value": v, "default": v, "source": "pipeline.yaml", "type": type(v).__name__,
+                 "help": ""} for k, v in spec.params.items()]
+    else:
+        rows = describe(spec.params_class, spec.params, spec.param_sources)
+    if as_json:
+        click.echo(json.dumps({"stage": name, "profile": profile, "params": rows}, indent=2, default=str))
+        return
+    cls = spec.params_class
+    where = f"{cls.__module__}.{cls.__qualname__}" if cls is not None else "pipeline.yaml (no Params dataclass)"
+    click.echo(f"{name}: {spec.module}, params defined in {where}; profile {profile}")
+    width = max((len(r["name"]) for r in rows), default=4)
+    for r in rows:
+        shown = f"{r['value']!r}" if r["source"] == "default" else f"{r['value']!r}  ({r['source']})"
+        click.echo(f"  {r['name']:<{width}}  {shown}")
+        if r["help"]:
+            click.echo(f"  {'':<{width}}    {r['help']}")
+
+
+@cli.command()
+@click.argument("name")
+@_pipeline_options
+@click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
+def params(name, profile, overrides, pipeline_path, as_json):
+    """Every param of stage NAME: its value for the profile, where it was set (default, pipeline.yaml, profile,
+    --set) and one line of meaning."""
+    _echo_params(name, profile, overrides, pipeline_path, as_json)
 
 
 @cli.command()
@@ -129,15 +180,18 @@ def status(seq, profile, overrides, pipeline_path, as_json, verify):
     """Per stage: cached / stale / missing, why, and its artifact folder."""
     r = _runner(seq, profile, overrides, pipeline_path, rehash_scene=verify)
     st = r.status(verify=verify)
+    providers = {s.stage: _providers(r.config.stages[s.stage].module) for s in st}
     if as_json:
-        click.echo(json.dumps({"scene": r.scene.name, "profile": profile, "stages": [s.as_dict() for s in st]},
-                              indent=2))
+        rows = [dict(s.as_dict(), providers=providers[s.stage]) for s in st]
+        click.echo(json.dumps({"scene": r.scene.name, "profile": profile, "stages": rows}, indent=2))
         return
     click.echo(f"scene '{r.scene.name}' ({r.scene.root}), profile {profile}, store {r.store.root}")
     for s in st:
         extra = f"  [{', '.join(f'{k}={v}' for k, v in s.info.items() if k in ('provider', 'oracle'))}]" \
             if s.info else ""
         click.echo(f"  {s.stage:<18} {s.state:<8} {s.key}{extra}")
+        if providers[s.stage]:
+            click.echo(f"  {'':<18} providers: {', '.join(providers[s.stage])}")
         if s.folder is not None:
             click.echo(f"  {'':<18} {s.folder}")
         for why in s.reasons:

@@ -1,18 +1,22 @@
 """pipeline.yaml: stages (module, needs, params, outs, publish, code) and profiles that override params.
 
-Resolution order for a param: the stage's ``params`` → the profile's ``params.<stage>`` → ``--set stage.key=value``.
-Dotted keys reach into nested dicts (``--set dmp_fit.losses.track=0``).
+A stage module's ``Params`` dataclass (drops_core.pipeline.params) holds every default; resolution order for a
+param: that default → the stage's ``params`` in pipeline.yaml → the profile's ``params.<stage>`` → ``--set
+stage.key=value``. Dotted keys reach into param groups (``--set dmp_fit.weights.track=0``). A stage module without
+``Params`` (a user's own stage) takes its pipeline.yaml ``params`` as its defaults instead.
 """
 
 from __future__ import annotations
 
 import copy
+import importlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import yaml
 
 from drops_core.errors import DropsError
+from drops_core.pipeline import params as typed
 
 DEFAULT_PIPELINE = Path(__file__).resolve().parents[2] / "pipeline.yaml"
 
@@ -29,6 +33,14 @@ class StageSpec:
     publish: list[str] = field(default_factory=list)  # outs copied to outputs/<scene name>/ after every run
     code: list[str] = field(default_factory=list)  # extra source globs (repo-relative) in the code version
     description: str = ""
+    params_class: type | None = None  # the module's ``Params`` dataclass (None: a stage without one)
+    param_sources: dict = field(default_factory=dict)  # dotted param → "pipeline.yaml" | "profile X" | "--set"
+
+    def typed_params(self):
+        """The resolved params as the stage's ``Params`` instance (None for a stage without one)."""
+        if self.params_class is None:
+            return None
+        return typed.build(self.params_class, self.params, f"stage '{self.name}'")
 
 
 @dataclass
@@ -119,6 +131,39 @@ def _toposort(raw: dict, path) -> list[str]:
     return order
 
 
+def _params_class(path, name: str, module: str):
+    try:
+        mod = importlib.import_module(module)
+    except ImportError as e:
+        raise DropsError(f"{path}: stage '{name}': cannot import its module '{module}' ({e})") from e
+    cls = getattr(mod, "Params", None)
+    return cls if typed.is_params_class(cls) else None
+
+
+def _resolve_params(path, name: str, cls, layers: list[tuple[str, dict]], overrides) -> tuple[dict, dict]:
+    """Defaults → pipeline.yaml → profile → --set for one stage: (resolved params, their sources)."""
+    if cls is None:  # a stage without Params: pipeline.yaml's params are the defaults, later layers known keys only
+        params = copy.deepcopy(layers[0][1] or {})
+        for label, over in layers[1:]:
+            _deep_update(params, over or {}, f"{path}: {label} {name}")
+        for dotted, value in overrides:
+            _set_dotted(params, dotted, value, name)
+        return params, {}
+    params = typed.default_dict(cls)
+    for label, over in layers:
+        typed.merge(params, copy.deepcopy(over or {}), cls, f"{path}: {label} {name}")
+    set_layer: dict = {}
+    for dotted, value in overrides:
+        typed.set_dotted(params, cls, dotted, value, name)
+        cur = set_layer
+        keys = dotted.split(".")
+        for k in keys[:-1]:
+            cur = cur.setdefault(k, {})
+        cur[keys[-1]] = value
+    resolved = typed.to_dict(typed.build(cls, params, f"{path}: stage '{name}'"))
+    return resolved, typed.sources_of(layers + [("--set", set_layer)])
+
+
 def load_pipeline(path=None, profile: str = "cpu", overrides=None) -> PipelineConfig:
     """Read pipeline.yaml, apply ``profile`` and ``--set`` overrides (list of "stage.key=value")."""
     path = Path(path) if path is not None else DEFAULT_PIPELINE
@@ -132,22 +177,33 @@ def load_pipeline(path=None, profile: str = "cpu", overrides=None) -> PipelineCo
     if profile not in profiles:
         raise DropsError(f"{path}: unknown profile '{profile}' (known: {', '.join(profiles) or '(none)'})")
     prof = profiles[profile] or {}
-    order = _toposort(raw, path)
+    prof_params = prof.get("params") or {}
+    sets = parse_set(overrides)
+    for n in list(prof_params) + [s for s, _, _ in sets]:
+        if n not in raw:
+            what = f"profile '{profile}' overrides" if n in prof_params else "--set names"
+            raise DropsError(f"{path}: {what} unknown stage '{n}' (known: {', '.join(raw)})")
     stages: dict[str, StageSpec] = {}
-    for n in order:
+    for n in _toposort(raw, path):
         s = raw[n]
         if "module" not in s:
             raise DropsError(f"{path}: stage '{n}' has no 'module'")
-        params = copy.deepcopy(s.get("params") or {})
+        cls = _params_class(path, n, s["module"])
+        layers = [("pipeline.yaml", s.get("params") or {}), (f"profile '{profile}'", prof_params.get(n) or {})]
+        params, sources = _resolve_params(path, n, cls, layers, [(d, v) for st, d, v in sets if st == n])
         stages[n] = StageSpec(name=n, module=s["module"], needs=list(s.get("needs") or []), params=params,
                               outs=list(s.get("outs") or []), publish=list(s.get("publish") or []),
-                              code=list(s.get("code") or []), description=str(s.get("description", "")))
-    for n, over in (prof.get("params") or {}).items():
-        if n not in stages:
-            raise DropsError(f"{path}: profile '{profile}' overrides unknown stage '{n}'")
-        _deep_update(stages[n].params, over or {}, f"{path}: profile '{profile}' {n}")
-    for stage, dotted, value in parse_set(overrides):
-        if stage not in stages:
-            raise DropsError(f"--set {stage}.{dotted}: unknown stage '{stage}' (known: {', '.join(stages)})")
-        _set_dotted(stages[stage].params, dotted, value, stage)
+                              code=list(s.get("code") or []), description=str(s.get("description", "")),
+                              params_class=cls, param_sources=sources)
     return PipelineConfig(path=path, profile=profile, device=str(prof.get("device", "auto")), stages=stages)
+
+
+def stage_config(name: str, profile: str = "cpu", path=None, **values):
+    """The ``Params`` instance of stage ``name`` as pipeline.yaml and ``profile`` resolve it, with ``values``
+    (top-level params or whole groups as dicts) overlaid: what a test or a bench script runs a stage with."""
+    spec = load_pipeline(path, profile).stages[name]
+    if spec.params_class is None:
+        raise DropsError(f"stage '{name}' ({spec.module}) has no Params dataclass")
+    params = copy.deepcopy(spec.params)
+    typed.merge(params, values, spec.params_class, f"stage_config('{name}')")
+    return typed.build(spec.params_class, params, f"stage '{name}'")

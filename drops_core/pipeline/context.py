@@ -16,8 +16,9 @@ from drops_core.scene import Scene
 class StageContext:
     """Everything one stage run may touch.
 
-    * ``scene``: the validated input scene; ``params``: this stage's resolved params (pipeline.yaml + profile +
-      ``--set``); ``out``: the (temporary) artifact folder to write every output into;
+    * ``scene``: the validated input scene; ``config``: this stage's resolved params as its ``Params`` dataclass
+      (defaults + pipeline.yaml + profile + ``--set``; None for a stage without one); ``params``: the same as plain
+      data; ``out``: the (temporary) artifact folder to write every output into;
       ``outputs_dir``: ``outputs/<scene name>/`` for user-facing copies; ``device``: torch device string.
     * ``input(name)``: the artifact folder of an upstream stage (read-only).
     * ``record(**info)``: facts stored in the manifest and shown by ``drops status`` (e.g. ``provider="opencv"``).
@@ -37,6 +38,7 @@ class StageContext:
     log: logging.Logger = field(default_factory=lambda: logging.getLogger("drops"))
     info: dict = field(default_factory=dict)
     show_progress: bool = True
+    config: object | None = None
 
     def input(self, name: str) -> Path:
         if name not in self.inputs:

@@ -248,7 +248,8 @@ class Runner:
         tmp = self.store.begin(self.scene.name, name, key)
         scratch = self.store.scratch_dir(self.scene.name, name, key)
         out_dir.mkdir(parents=True, exist_ok=True)
-        ctx = StageContext(stage=name, scene=self.scene, params=spec.params, out=tmp, outputs_dir=out_dir,
+        ctx = StageContext(stage=name, scene=self.scene, params=spec.params, config=spec.typed_params(), out=tmp,
+                           outputs_dir=out_dir,
                            device=resolve_device(self.config.device), inputs=inputs, profile=self.config.profile,
                            scratch=scratch, show_progress=self.show_progress and sys.stderr.isatty())
         log.info("[%s] start (key %s)", name, key)
