@@ -9,7 +9,9 @@ import torch
 
 from drops_core.canonical.grids import load_canonical
 from drops_core.gaussians import GaussianSet
+from drops_core.pipeline.config import stage_config
 from drops_core.pipeline.context import StageContext
+from drops_core.pipeline.params import to_dict
 from drops_core.scene import load_scene
 from stages import canonical_refine, virtual_stereo
 
@@ -23,8 +25,9 @@ CR = dict(iterations=2, batch_views=1, lr_depth=0.002, lr_color=0.01, ssim_weigh
 def _ctx(stage, scene, params, out, inputs):
     out.mkdir(parents=True)
     (out / "manifest.json").write_text(json.dumps({"info": {"provider": "render"}}))
-    return StageContext(stage, scene, params, out, out.parent / "outputs", "cpu", inputs,
-                        log=logging.getLogger("drops"), show_progress=False)
+    config = stage_config(stage, **params) if stage == "virtual_stereo" else None
+    return StageContext(stage, scene, params if config is None else to_dict(config), out, out.parent / "outputs", "cpu", inputs,
+                        log=logging.getLogger("drops"), show_progress=False, config=config)
 
 
 def test_stages_smoke(tiny_scene, tmp_path, caplog):
