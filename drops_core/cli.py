@@ -250,7 +250,7 @@ def prepare_demo(out, res, frames, background, seed):
     click.echo(f"wrote {path}")
 
 
-# -- evaluation outputs: render / export / bench (issue 7) -----------------------------------------------------------
+# -- evaluation outputs: render / export / bench --------------------------------------------------------------------
 def _fitted_model_dir(r, seq) -> Path:
     """The cached dmp_fit artifact of runner ``r``, or a clear error telling how to make it."""
     from drops_core.errors import MissingArtifactError
@@ -352,7 +352,7 @@ def bench_cmd(suite_path, out_dir):
         sys.exit(1)
 
 
-# -- dataset adapters and batch runs (issue 8) -----------------------------------------------------------------------
+# -- dataset adapters and batch runs --------------------------------------------------------------------------------
 def _out_or_default(out, src) -> Path:
     from drops_core.scene.format import scenes_root
 
@@ -506,7 +506,7 @@ def batch_cmd(suite_path, executor, partition, gpus_per_job, cpus_per_job, mem, 
         sys.exit(1)
 
 
-# -- in-the-wild pre-scan from a mesh (issue 9) ----------------------------------------------------------------------
+# -- in-the-wild pre-scan from a mesh -------------------------------------------------------------------------------
 @prepare.command("mesh-prescan")
 @click.argument("mesh", type=click.Path(exists=True, dir_okay=False))
 @click.argument("video_scene")
@@ -546,7 +546,7 @@ def prepare_mesh_prescan_cmd(mesh, video_scene, out, views, candidates, hemisphe
                f"mask IoU {r['mask_iou']}; report {path / 'alignment_report.json'}")
 
 
-# -- your own reconstruction: COLMAP / nerfstudio pre-scans (issue 17) ----------------------------------------------
+# -- your own reconstruction: COLMAP / nerfstudio pre-scans --------------------------------------------------------
 def _posed_options(f):
     """Options shared by `prepare colmap` and `prepare nerfstudio`."""
     opts = [

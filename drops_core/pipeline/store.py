@@ -1,7 +1,8 @@
 """Content-hashed artifact store.
 
 Layout: ``<store>/<scene name>/<stage>/<key>/`` holds the stage's outputs plus ``manifest.json`` (files, sizes,
-sha256, the key's ingredients and what the stage recorded). A folder is complete iff its manifest exists: stages write
+sha256, the key's ingredients and what the stage recorded). A folder is complete when its manifest exists and every
+file it lists is there with its recorded size (``is_complete``; ``drops status --verify`` re-hashes them): stages write
 into ``<stage>/.tmp-<key>-<pid>/`` and the finished folder is renamed into place, so an interrupted run (Ctrl-C or
 ``kill -9``) leaves only a ``.tmp-*`` folder, which the next run ignores and ``drops gc`` removes.
 ``<stage>/last.json`` remembers the ingredients of the last successful run so ``drops status`` can say why a stage
