@@ -11,7 +11,7 @@ PROFILE ?= cpu
 ARGS   ?=
 SHOTS  ?=
 
-.PHONY: setup run test test-slow test-slurm test-browser bench demo status clean-artifacts
+.PHONY: setup run test lint format test-slow test-slurm test-browser bench demo status clean-artifacts
 
 $(STAMP): requirements.txt pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -28,9 +28,19 @@ run: $(STAMP)
 		$(DROPS) prepare demo --out "$${DROPS_SCENES:-scenes}/demo"; fi
 	$(DROPS) run $(SEQ) --profile $(PROFILE) $(ARGS)
 
-# pytest's exit 5 ("no tests collected") is a failure, not a pass.
-test: $(STAMP)
+# Lint and format first (seconds), then the tests; pytest's exit 5 ("no tests collected") is a failure, not a pass.
+test: $(STAMP) lint
 	@$(PY) -m pytest -q $(ARGS); rc=$$?; if [ $$rc -eq 5 ]; then echo "no tests collected" >&2; exit 1; fi; exit $$rc
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+# Rewrites the sources: import order and other safe lint fixes, then the formatter (the AST, and so every cache key,
+# stays the same under formatting).
+format: $(STAMP)
+	$(VENV)/bin/ruff check --fix .
+	$(VENV)/bin/ruff format .
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow $(ARGS)
