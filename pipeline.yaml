@@ -1,8 +1,10 @@
 # drops pipeline: one block per stage. Each stage's code is the module named by `module` (find it in stages/);
 # its code version is the digest of that module and every drops_core module it imports (found automatically),
-# plus optional `code` globs for other files it reads at run time; `needs` are upstream stages;
-# `params` are the defaults (the `cpu` profile's base); `outs` must exist in the artifact after a run;
-# `publish` files are copied to outputs/<scene name>/ after every run.
+# plus optional `code` globs for other files it reads at run time; `needs` are upstream stages; `outs` must exist in
+# the artifact after a run; `publish` files are copied to outputs/<scene name>/ after every run.
+# `params` holds only the params a user tunes. Every param, its default and its meaning is in the stage's Params
+# dataclass, drops_core/params/<stage>.py (the only place a default is written): `drops params <stage>` prints
+# them; profiles below and `--set stage.param=value` override any of them.
 # A stage re-runs when its code, its resolved params, an upstream artifact or the scene's files change.
 version: 1
 
