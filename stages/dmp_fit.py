@@ -18,8 +18,9 @@ from typing import Callable
 import numpy as np
 import torch
 
-from drops_core.canonical.grids import load_canonical, nominal_splats
+from drops_core.canonical.grids import nominal_splats
 from drops_core.errors import DropsError
+from drops_core.formats.grids import load_canonical
 from drops_core.io import write_table
 from drops_core.motion.factory import build_motion_model
 from drops_core.motion.fit import CHECKPOINT, build_frames, export_dynamic, fit

@@ -5,9 +5,10 @@ import numpy as np
 import torch
 
 from drops_core.cameras import Camera, look_at
-from drops_core.canonical.grids import OPACITY, SCALE_FACTOR, grids_from_depth, load_canonical, save_canonical
+from drops_core.canonical.grids import OPACITY, SCALE_FACTOR, grids_from_depth
 from drops_core.canonical.metrics import overhang
 from drops_core.canonical.refine import GridModel, RefineConfig, mask_border, refine, render_alpha, render_model
+from drops_core.formats.grids import load_canonical, save_canonical
 
 S = 16
 

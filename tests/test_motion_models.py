@@ -5,7 +5,8 @@ import math
 import pytest
 import torch
 
-from drops_core.motion import (CanonicalGrids, DeepMotionPrior, MaskedBatchNorm2d, PartialConv2d,
+from drops_core.formats.grids import CanonicalGrids
+from drops_core.motion import (DeepMotionPrior, MaskedBatchNorm2d, PartialConv2d,
                                build_motion_model, quat_multiply, quat_normalize,
                                quat_rotate, quat_to_matrix, time_encoding)
 from drops_core.motion.deform import deform

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from drops_core.motion import (CanonicalGrids, FrameData, MotionTrainer, build_motion_model)
+from drops_core.formats.grids import CanonicalGrids
+from drops_core.motion import (FrameData, MotionTrainer, build_motion_model)
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tiny tensors (tests/conftest.py)

@@ -1,7 +1,8 @@
 """drops.motion: motion models (DMP U-Net, MLP, direct) and the DRoPS motion losses.
 
-Names are imported lazily (PEP 562), so ``import drops_core.motion.grids`` loads only that module: a stage that
-needs the grids dataclass does not depend on (and is not invalidated by) the trainer or the networks.
+Names are imported lazily (PEP 562), so ``import drops_core.motion.deform`` loads only that module: a stage that
+needs one helper does not depend on (and is not invalidated by) the trainer or the networks. The grids dataclass
+the models operate on is the canonical artifact's, ``drops_core.formats.grids.CanonicalGrids``.
 """
 
 from __future__ import annotations
@@ -16,7 +17,6 @@ _EXPORTS = {
     "direct": ("DirectMotion",),
     "encoding": ("positional_encoding", "time_encoding"),
     "factory": ("MOTION_KINDS", "build_motion_model"),
-    "grids": ("CanonicalGrids",),
     "losses": ("DEFAULT_WEIGHTS", "coarse_isometry_loss", "dense_isometry_loss", "depth_loss", "neighbour_distances",
                "photometric_loss", "reprojected_depth_loss", "rigidity_loss", "sample_depth", "sample_map", "track_loss"),
     "mlp": ("MotionMLP",),

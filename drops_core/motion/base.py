@@ -13,7 +13,7 @@ import torch
 from torch import Tensor, nn
 
 from .deform import deform, identity_quats
-from .grids import CanonicalGrids
+from drops_core.formats.grids import CanonicalGrids
 from .unet import DeepMotionPrior
 
 

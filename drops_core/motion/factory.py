@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from .base import DMPMotion, MotionModel
 from .direct import DirectMotion
-from .grids import CanonicalGrids
+from drops_core.formats.grids import CanonicalGrids
 from .mlp import MotionMLP
 
 MOTION_KINDS = ("dmp", "mlp", "direct")

@@ -19,7 +19,7 @@ import torch
 from drops_core.checkpoints import safe_torch_load
 from drops_core.dynamic import DynamicModel
 from drops_core.gaussians import GaussianSet
-from drops_core.motion.grids import CanonicalGrids
+from drops_core.formats.grids import CanonicalGrids
 from drops_core.motion.trainer import FrameData, MotionTrainer
 
 log = logging.getLogger("drops")

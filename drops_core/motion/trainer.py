@@ -16,7 +16,7 @@ from torch import Tensor
 
 from .base import MotionModel
 from .deform import deform
-from .grids import CanonicalGrids
+from drops_core.formats.grids import CanonicalGrids
 from .losses import (DEFAULT_WEIGHTS, EXTRA_WEIGHTS, anchor_loss, coarse_isometry_loss, dense_isometry_loss, depth_loss,
                      neighbour_distances, photometric_loss, reprojected_depth_loss, rigidity_loss, sample_map,
                      track_loss)
