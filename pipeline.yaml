@@ -81,13 +81,10 @@ stages:
     module: stages.canonical_refine
     description: surface-aligned grid Gaussians refined on the pre-scan views, de-duplication masks (Sec. 3.1)
     needs: [virtual_stereo, prescan_3dgs, cameras]
-    params: {iterations: 300, batch_views: 2, lr_depth: 0.00003, lr_color: 0.002, lr_final_factor: 0.5,
+    params: {iterations: 300, batch_views: 2, lr_depth: 0.00003, lr_color: 0.002,
              # lr_scale / lr_opacity > 0: per-Gaussian scale and opacity refined too (sharper canonical model, but a
              # worse motion fit on the demo: method notes, issue 20); 0 = the paper's fixed values
-             lr_scale: 0.0, lr_opacity: 0.0, scale_range: [0.5, 1.5], opacity_border: null,
-             ssim_weight: 0.25, tv_weight: 0.01, refine_dedup: true, ls_iterations: 0, ls_final_iterations: 8,
-             ls_weights: mask, oracle_iterations: 10, dedup_transmittance: 0.1, dedup_depth_tau: 0.05,
-             dedup_depth_tau_px: null, dedup_depth_test: band, torch_threads: 1}
+             lr_scale: 0.0, lr_opacity: 0.0}
     outs: [views.parquet, metrics.json, canonical.ply, grids.png, dedup_00.exr]
     publish: [canonical.ply]
   dmp_fit:

@@ -7,6 +7,7 @@ import torch
 from drops_core.cameras import Camera, look_at, pixel_rays
 from drops_core.canonical.dedup import dedup_masks, empty_pixels, view_order
 from drops_core.canonical.grids import grids_from_depth
+from drops_core.pipeline.config import stage_config
 
 S = 32
 
@@ -32,7 +33,8 @@ def test_two_facing_cameras():
     depth = np.stack([d0, d1]).astype(np.float32)
     mask = depth > 0
     g = grids_from_depth(depth, mask, np.ones(depth.shape + (3,), np.float32), [above, below])
-    dd = dedup_masks(g.positions, g.scales, g.mask, torch.from_numpy(depth), [above, below], 0.1, 0.01)
+    dd = dedup_masks(g.positions, g.scales, g.mask, torch.from_numpy(depth), [above, below], 0.1, 0.01,
+                     depth_tau_px=None, depth_test="band")
     assert dd.shape == (2, 2, S, S)
     keep0 = dd[0]
     assert torch.equal(keep0[0], g.mask[0])                             # the starting view keeps everything
@@ -63,13 +65,13 @@ def test_view_tau_pixel_footprints():
     from drops_core.cameras import Camera
 
     c = Camera(200.0, 200.0, 63.5, 63.5, np.eye(4), 128, 128)
-    assert view_tau(c, 0.01) == 0.01                                   # relative (paper) form
+    assert view_tau(c, 0.01, None) == 0.01                                   # relative (paper) form
     assert abs(view_tau(c, 0.01, 4.0) - 4.0 / 200.0) < 1e-12          # τ_px footprints D/f → relative τ_px / f
 
 
 def test_refine_with_dedup_renders_only_kept_gaussians():
     """A de-duplication set restricts both the rendered Gaussians and the gradients to its kept pixels."""
-    from drops_core.canonical.refine import GridModel, RefineConfig, refine, render_model
+    from drops_core.canonical.refine import GridModel, refine, render_model
     from drops_core.cameras import Camera, look_at
 
     cams = [Camera(20.0, 20.0, 5.5, 5.5, look_at([0, 0, 2.0 * s], [0, 0, 0], [0, 1, 0]), 12, 12) for s in (1, -1)]
@@ -84,7 +86,8 @@ def test_refine_with_dedup_renders_only_kept_gaussians():
     with torch.no_grad():
         img = render_model(model, [cams[0]], bg, keep[0])
     target = (img * 0).numpy()                                          # pull every rendered colour to black
-    refine(model, [cams[0]], target, bg, RefineConfig(iterations=3, batch_views=1, tv_weight=0.0), dedup=keep)
+    cfg = stage_config("canonical_refine", iterations=3, batch_views=1, lr_depth=1e-4, lr_color=5e-3, tv_weight=0.0)
+    refine(model, [cams[0]], target, bg, cfg, dedup=keep)
     with torch.no_grad():
         c = model.colors()
     assert (c[0] < 0.5).any() and torch.equal(c[1], torch.full_like(c[1], 0.5))   # view 1 never rendered
@@ -133,9 +136,9 @@ def test_band_test_removes_contour_duplicates():
     mask = np.ones(depth.shape, bool)
     g = grids_from_depth(depth, mask, np.ones(depth.shape + (3,), np.float32), [cam, cam])
     band = dedup_masks(g.positions, g.scales, g.mask, torch.from_numpy(depth), [cam, cam], 0.1, 0.05,
-                       starts=[0], depth_test="band")[0]
+                       depth_tau_px=None, starts=[0], depth_test="band")[0]
     literal = dedup_masks(g.positions, g.scales, g.mask, torch.from_numpy(depth), [cam, cam], 0.1, 0.05,
-                          starts=[0], depth_test="expected")[0]
+                          depth_tau_px=None, starts=[0], depth_test="expected")[0]
     inner = torch.zeros(S, S, dtype=torch.bool)
     inner[2:-2, 2:-2] = True                                             # away from the image border
     assert not band[1][inner].any()
@@ -144,4 +147,5 @@ def test_band_test_removes_contour_duplicates():
     import pytest
 
     with pytest.raises(ValueError, match="depth_test"):
-        dedup_masks(g.positions, g.scales, g.mask, torch.from_numpy(depth), [cam, cam], depth_test="median")
+        dedup_masks(g.positions, g.scales, g.mask, torch.from_numpy(depth), [cam, cam], 0.1, 0.05, depth_tau_px=None,
+                    depth_test="median")

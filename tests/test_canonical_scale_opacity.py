@@ -7,8 +7,9 @@ import torch
 from drops_core.cameras import Camera, look_at
 from drops_core.canonical.grids import OPACITY, SCALE_FACTOR, grids_from_depth
 from drops_core.canonical.metrics import overhang
-from drops_core.canonical.refine import GridModel, RefineConfig, mask_border, refine, render_alpha, render_model
+from drops_core.canonical.refine import GridModel, mask_border, refine, render_alpha, render_model
 from drops_core.formats.grids import load_canonical, save_canonical
+from drops_core.pipeline.config import stage_config
 
 S = 16
 
@@ -48,15 +49,15 @@ def test_refinement_recovers_smaller_splats_and_lower_opacity():
     cam, depth, mask, colors = _plane()
     views = [Camera(22.0, 22.0, (S - 1) / 2, (S - 1) / 2, look_at([x, 0.0, 2.2], [0, 0, 0], up=(0, 1, 0)), S, S)
              for x in (0.0, 0.1, -0.1)]
-    truth = GridModel(depth, colors, mask, [cam], learn_scale=True, learn_opacity=True,
+    truth = GridModel(depth, colors, mask, [cam], learn_scale=True, learn_opacity=True, scale_range=(0.5, 1.5),
                       log_scale0=np.full(depth.shape, np.log(0.6), np.float32),
                       opacity0=np.full(depth.shape, 0.6, np.float32))
     bg = np.ones(3, np.float32)
     with torch.no_grad():
         images = render_model(truth, views, bg).numpy()
-    model = GridModel(depth, colors, mask, [cam], learn_scale=True, learn_opacity=True)
-    cfg = RefineConfig(iterations=150, batch_views=3, lr_depth=0.0, lr_color=0.0, ssim_weight=0.0, tv_weight=0.0,
-                       lr_final_factor=1.0, lr_scale=0.02, lr_opacity=0.05)
+    model = GridModel(depth, colors, mask, [cam], learn_scale=True, learn_opacity=True, scale_range=(0.5, 1.5))
+    cfg = stage_config("canonical_refine", iterations=150, batch_views=3, lr_depth=0.0, lr_color=0.0, ssim_weight=0.0,
+                       tv_weight=0.0, lr_final_factor=1.0, lr_scale=0.02, lr_opacity=0.05)
     history = refine(model, views, images, bg, cfg)
     m = torch.as_tensor(mask)
     with torch.no_grad():

@@ -25,8 +25,8 @@ CR = dict(iterations=2, batch_views=1, lr_depth=0.002, lr_color=0.01, ssim_weigh
 def _ctx(stage, scene, params, out, inputs):
     out.mkdir(parents=True)
     (out / "manifest.json").write_text(json.dumps({"info": {"provider": "render"}}))
-    config = stage_config(stage, **params) if stage == "virtual_stereo" else None
-    return StageContext(stage, scene, params if config is None else to_dict(config), out, out.parent / "outputs", "cpu", inputs,
+    config = stage_config(stage, **params)
+    return StageContext(stage, scene, to_dict(config), out, out.parent / "outputs", "cpu", inputs,
                         log=logging.getLogger("drops"), show_progress=False, config=config)
 
 

@@ -19,12 +19,17 @@ r mod S), so the colours fit every set the refinement and the motion fit draw, a
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import torch
 
 from drops_core.cameras import Camera
 from drops_core.canonical.render import camera_tensors
 from drops_core.render import rasterize
+
+VIEWS_PER_RENDER = 8  # training views rendered together (one rasteriser call) per de-duplication set
+CG_CONVERGED = 1e-20  # squared residual norm at which conjugate gradients stop early
 
 
 def _groups(num_views: int, num_sets: int, chunk: int) -> list[tuple[int, list[int]]]:
@@ -36,73 +41,94 @@ def _groups(num_views: int, num_sets: int, chunk: int) -> list[tuple[int, list[i
     return out
 
 
-@torch.no_grad()
-def solve_colors(model, cams: list[Camera], images, background, keep_sets: torch.Tensor | None = None,
-                 weights=None, iterations: int = 10, chunk: int = 8, log=None) -> dict:
-    """Set ``model.color`` (a :class:`~drops_core.canonical.refine.GridModel`) to the least-squares colours on
-    ``cams`` / ``images`` [R, H, W, 3] (on ``background`` [3]) with the model's geometry; ``weights`` [R, H, W]
-    (default 1); ``keep_sets`` [S, V, H, W] bool de-duplication sets (default: all Gaussians). Returns
-    {"iterations", "residual_first_last" (weighted RMS of the image residual), "clamped_fraction"}."""
-    R = len(cams)
-    w, h = cams[0].width, cams[0].height
+@dataclass
+class ViewGroup:
+    """Views rendered together with one de-duplication set: that set's fixed Gaussians (geometry, opacities and
+    ``selection`` [V, H, W] bool, the grid pixels they are) and the views' cameras."""
+
+    means: torch.Tensor
+    quats: torch.Tensor
+    scales: torch.Tensor
+    opacities: torch.Tensor
+    selection: torch.Tensor
+    K: torch.Tensor
+    w2c: torch.Tensor
+    views: list[int]
+    width: int
+    height: int
+
+    def render(self, color_grid: torch.Tensor, background: torch.Tensor) -> torch.Tensor:
+        """[len(views), H, W, 3]: the group's views rendered with colours ``color_grid`` [V, H, W, 3]."""
+        return rasterize(self.means, self.quats, self.scales, self.opacities, color_grid[self.selection], self.K,
+                         self.w2c, self.width, self.height, background=background).features
+
+
+def view_groups(model, cams: list[Camera], keep_sets: torch.Tensor | None, chunk: int) -> list[ViewGroup]:
+    """The training views in groups (:func:`_groups`), each with the model's Gaussians of its de-duplication set
+    (all of them without ``keep_sets``)."""
     dev, dt = model.color.device, model.color.dtype
-    Y = torch.as_tensor(np.asarray(images), dtype=dt, device=dev)
-    W = (torch.ones(Y.shape[:3], dtype=dt, device=dev) if weights is None
-         else torch.as_tensor(np.asarray(weights), dtype=dt, device=dev))[..., None]
-    bg = torch.as_tensor(np.asarray(background), dtype=dt, device=dev)
-    zero_bg = torch.zeros_like(bg)
     sets = [None] if keep_sets is None else [keep_sets[s].to(dev) for s in range(keep_sets.shape[0])]
-    groups = _groups(R, len(sets), chunk)
     per_set = []                                            # per set: (means, quats, scales, opacities, selection)
     for keep in sets:
         means, q, sc, op, _ = model.gaussians(keep)
         per_set.append((means, q, sc, op, model.mask if keep is None else model.mask & keep))
-    geo = []                                                # per group: (*per_set[s], K, w2c, views)
-    for s, views in groups:
+    groups = []
+    for s, views in _groups(len(cams), len(sets), chunk):
         K, w2c = camera_tensors([cams[r] for r in views], dev, dt)
-        geo.append((*per_set[s], K, w2c, views))
+        groups.append(ViewGroup(*per_set[s], K, w2c, views, cams[0].width, cams[0].height))
+    return groups
 
-    def render(col_grid, g, background):
-        means, q, sc, op, m, K, w2c, _ = g
-        return rasterize(means, q, sc, op, col_grid[m], K, w2c, w, h, background=background).features
 
-    def normal(p):                                          # Σ_r A_rᵀ W_r A_r p  (one forward + backward)
-        out = torch.zeros_like(p)
-        for g in geo:
-            with torch.enable_grad():
-                x = p.detach().requires_grad_(True)
-                img = render(x, g, zero_bg)
-                (gr,) = torch.autograd.grad(img, x, W[g[7]] * img.detach())
-            out += gr
-        return out
+def adjoint(group: ViewGroup, image_weights: torch.Tensor, like: torch.Tensor, zero_bg: torch.Tensor,
+            at: torch.Tensor | None = None) -> torch.Tensor:
+    """Aᵀ y for the group's views: the gradient of ⟨render(c), y⟩ w.r.t. the colours c [V, H, W, 3] (shaped as
+    ``like``), with y = ``image_weights`` · render(``at``) when ``at`` is given (the normal operator), else
+    y = ``image_weights``."""
+    with torch.enable_grad():
+        x = (torch.zeros_like(like) if at is None else at.detach()).requires_grad_(True)
+        img = group.render(x, zero_bg)
+        (grad,) = torch.autograd.grad(img, x, image_weights if at is None else image_weights * img.detach())
+    return grad
 
-    def residual_rms(c):
-        se, n = 0.0, 0.0
-        for g in geo:
-            r = (render(c, g, bg) - Y[g[7]]) * W[g[7]]
-            se += float((r * r).sum())
-            n += float(W[g[7]].sum()) * 3
-        return (se / max(n, 1.0)) ** 0.5
 
-    c0 = model.color.detach().clone() * model.mask[..., None]
-    rhs = torch.zeros_like(c0)
-    for g in geo:                                           # Σ_r A_rᵀ W_r (I_r − b_r)
-        b = render(torch.zeros_like(c0), g, bg)
-        with torch.enable_grad():
-            x = torch.zeros_like(c0).requires_grad_(True)
-            img = render(x, g, zero_bg)
-            (gr,) = torch.autograd.grad(img, x, W[g[7]] * (Y[g[7]] - b))
-        rhs += gr
-    first = residual_rms(c0)
-    x = c0
-    r = rhs - normal(x)
+def normal_operator(p: torch.Tensor, groups: list[ViewGroup], weights: torch.Tensor, zero_bg: torch.Tensor):
+    """Σ_r A_rᵀ W_r A_r p (one forward and one backward pass per group)."""
+    out = torch.zeros_like(p)
+    for g in groups:
+        out += adjoint(g, weights[g.views], p, zero_bg, at=p)
+    return out
+
+
+def right_hand_side(groups: list[ViewGroup], images, weights, background, zero_bg, like) -> torch.Tensor:
+    """Σ_r A_rᵀ W_r (I_r − b_r), b_r the render with every colour 0 (the background showing through)."""
+    rhs = torch.zeros_like(like)
+    for g in groups:
+        b = g.render(torch.zeros_like(like), background)
+        rhs += adjoint(g, weights[g.views] * (images[g.views] - b), like, zero_bg)
+    return rhs
+
+
+def weighted_rms(colors: torch.Tensor, groups: list[ViewGroup], images, weights, background) -> float:
+    """The weighted RMS of the image residual render(colors) − images over the groups' views."""
+    se, n = 0.0, 0.0
+    for g in groups:
+        r = (g.render(colors, background) - images[g.views]) * weights[g.views]
+        se += float((r * r).sum())
+        n += float(weights[g.views].sum()) * 3
+    return (se / max(n, 1.0)) ** 0.5
+
+
+def conjugate_gradients(apply_normal, rhs: torch.Tensor, x: torch.Tensor, iterations: int):
+    """(x, iterations done): CG on ``apply_normal``(x) = ``rhs`` from ``x``, at most ``iterations`` steps (fewer
+    once the residual vanishes or the operator stops being positive along the search direction)."""
+    r = rhs - apply_normal(x)
     p = r.clone()
     rs = float((r * r).sum())
     done = 0
     for it in range(int(iterations)):
-        if rs <= 1e-20:
+        if rs <= CG_CONVERGED:
             break
-        Ap = normal(p)
+        Ap = apply_normal(p)
         pAp = float((p * Ap).sum())
         if pAp <= 0:
             break
@@ -113,10 +139,32 @@ def solve_colors(model, cams: list[Camera], images, background, keep_sets: torch
         p = r + (rs_new / rs) * p
         rs = rs_new
         done = it + 1
+    return x, done
+
+
+@torch.no_grad()
+def solve_colors(model, cams: list[Camera], images, background, keep_sets: torch.Tensor | None = None,
+                 weights=None, *, iterations: int, log=None) -> dict:
+    """Set ``model.color`` (a :class:`~drops_core.canonical.refine.GridModel`) to the least-squares colours on
+    ``cams`` / ``images`` [R, H, W, 3] (on ``background`` [3]) with the model's geometry, ``iterations`` CG steps
+    from the current colours; ``weights`` [R, H, W] (None: 1); ``keep_sets`` [S, V, H, W] bool de-duplication
+    sets (None: all Gaussians). Returns {"iterations", "residual_first_last" (weighted RMS of the image residual),
+    "clamped_fraction"}."""
+    dev, dt = model.color.device, model.color.dtype
+    Y = torch.as_tensor(np.asarray(images), dtype=dt, device=dev)
+    W = (torch.ones(Y.shape[:3], dtype=dt, device=dev) if weights is None
+         else torch.as_tensor(np.asarray(weights), dtype=dt, device=dev))[..., None]
+    bg = torch.as_tensor(np.asarray(background), dtype=dt, device=dev)
+    zero_bg = torch.zeros_like(bg)
+    groups = view_groups(model, cams, keep_sets, VIEWS_PER_RENDER)
+    c0 = model.color.detach().clone() * model.mask[..., None]
+    rhs = right_hand_side(groups, Y, W, bg, zero_bg, c0)
+    first = weighted_rms(c0, groups, Y, W, bg)
+    x, done = conjugate_gradients(lambda p: normal_operator(p, groups, W, zero_bg), rhs, c0, iterations)
     seen = model.mask[..., None].expand_as(x)
     clamped = float(((x < 0) | (x > 1))[seen].float().mean()) if bool(seen.any()) else 0.0
     model.color.copy_(torch.where(seen, x.clamp(0, 1), model.color))
-    last = residual_rms(model.color.clamp(0, 1))
+    last = weighted_rms(model.color.clamp(0, 1), groups, Y, W, bg)
     if log is not None:
         log.info("canonical colours: least squares, %d CG iterations, weighted RMS residual %.4f -> %.4f, "
                  "%.1f%% clamped", done, first, last, 100 * clamped)

@@ -18,8 +18,8 @@ relative form works for scenes of any scale. ``depth_tau_px`` (when given) repla
 threshold in pixel footprints, τ_px · D_j / f_j: the depth quantisation of two grids of the same surface scales with
 the footprint, so coarse grids (few pixels across the object) need a wider relative band than 512-px ones.
 
-Depth test (``depth_test``): ``band`` (default) evaluates (a) and (b) together per depth band: the pixel is empty
-when the placed Gaussians *within* |z − D_j| ≤ τ·D_j alone make its transmittance < 0.1,
+Depth test (``depth_test``): ``band`` (the stage's default) evaluates (a) and (b) together per depth band: the
+pixel is empty when the placed Gaussians *within* |z − D_j| ≤ τ·D_j alone make its transmittance < 0.1,
 
     T_band = 1 − w_band / (1 − w_front),
 
@@ -47,15 +47,16 @@ def view_order(start: int, num_views: int) -> list[int]:
 
 
 def empty_pixels(T: torch.Tensor, rendered_depth: torch.Tensor, depth: torch.Tensor, valid: torch.Tensor,
-                 transmittance: float = 0.1, depth_tau: float = 0.01) -> torch.Tensor:
+                 transmittance: float, depth_tau: float) -> torch.Tensor:
     """[H, W] bool: valid pixels already represented (T < transmittance and |rendered − depth| ≤ τ·depth)."""
     covered = T < transmittance
     same = (rendered_depth - depth).abs() <= depth_tau * depth
     return valid & covered & same
 
 
-def view_tau(cam: Camera, depth_tau: float = 0.01, depth_tau_px: float | None = None) -> float:
-    """The relative depth threshold of view ``cam``: ``depth_tau``, or ``depth_tau_px`` / f (pixel footprints)."""
+def view_tau(cam: Camera, depth_tau: float, depth_tau_px: float | None) -> float:
+    """The relative depth threshold of view ``cam``: ``depth_tau``, or (when not None) ``depth_tau_px`` / f (pixel
+    footprints)."""
     return float(depth_tau) if depth_tau_px is None else float(depth_tau_px) / float(cam.fx)
 
 
@@ -110,8 +111,8 @@ def band_transmittance(means, scales, cam: Camera, depth, depth_tau: float) -> t
 
 
 @torch.no_grad()
-def dedup_set(start: int, positions, scales, mask, depth, cams: list[Camera], transmittance: float = 0.1,
-              depth_tau: float = 0.01, depth_tau_px: float | None = None, depth_test: str = "band") -> torch.Tensor:
+def dedup_set(start: int, positions, scales, mask, depth, cams: list[Camera], transmittance: float,
+              depth_tau: float, depth_tau_px: float | None, depth_test: str) -> torch.Tensor:
     """Keep masks [V, H, W] bool for starting view ``start``. positions [V,H,W,3], scales [V,H,W] (std),
     mask [V,H,W] bool, depth [V,H,W] (camera z of each grid pixel in its own view). ``depth_tau_px``: see
     :func:`view_tau`; ``depth_test``: ``band`` or ``expected`` (module docstring)."""
@@ -138,10 +139,10 @@ def dedup_set(start: int, positions, scales, mask, depth, cams: list[Camera], tr
     return keep
 
 
-def dedup_masks(positions, scales, mask, depth, cams: list[Camera], transmittance: float = 0.1,
-                depth_tau: float = 0.01, starts=None, depth_tau_px: float | None = None,
-                depth_test: str = "band") -> torch.Tensor:
-    """[S, V, H, W] bool: one keep-mask set per starting view (all V by default)."""
+def dedup_masks(positions, scales, mask, depth, cams: list[Camera], transmittance: float, depth_tau: float, *,
+                depth_tau_px: float | None, depth_test: str, starts=None) -> torch.Tensor:
+    """[S, V, H, W] bool: one keep-mask set (:func:`dedup_set`) per starting view in ``starts`` (default: every
+    view)."""
     starts = range(mask.shape[0]) if starts is None else starts
     return torch.stack([dedup_set(s, positions, scales, mask, depth, cams, transmittance, depth_tau, depth_tau_px,
                                   depth_test) for s in starts])

@@ -8,12 +8,11 @@ the paper's values). Optionally (``lr_scale`` / ``lr_opacity`` > 0) the per-Gaus
 s = D / f · 0.95 · exp(σ_j) with σ_j clamped to log(``scale_range``) (the range keeps neighbouring pixels'
 splats overlapping: no holes), and opacity = sigmoid(ω_j), ω_j starting at logit(0.98).
 Each iteration renders a random batch of ``batch_views`` pre-scan views (scene cameras, images composited on the
-scene background) with Adam; all learning rates decay exponentially to ``lr_final_factor`` of their start.
+scene background) with Adam; all learning rates decay exponentially to ``lr_final_factor`` of their start. The
+step sizes and weights are the stage's params (drops_core.params.canonical_refine).
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -22,22 +21,11 @@ from drops_core.cameras import Camera
 from drops_core.canonical.grids import OPACITY, SCALE_FACTOR, world_rays
 from drops_core.canonical.render import camera_tensors, isotropic
 from drops_core.canonical.tv import masked_tv
-from drops_core.ssim import ssim
+from drops_core.params.canonical_refine import Params
 from drops_core.render import rasterize
+from drops_core.ssim import ssim
 
-
-@dataclass
-class RefineConfig:
-    iterations: int = 300
-    batch_views: int = 4
-    lr_depth: float = 1e-4       # Adam step on log-depth (≈ 0.01 % of depth)
-    lr_color: float = 5e-3
-    ssim_weight: float = 0.25
-    tv_weight: float = 0.1
-    lr_final_factor: float = 0.05   # every learning rate decays exponentially to this fraction at the end
-    lr_scale: float = 0.0        # Adam step on the log-scale offset σ_j (0: scale fixed at D / f · 0.95)
-    lr_opacity: float = 0.0      # Adam step on the opacity logit ω_j (0: opacity fixed at 0.98)
-    seed: int = 0
+REFINE_SEED = 0  # the generator of the refinement's view batches and de-duplication set draws
 
 
 def mask_border(mask: torch.Tensor, width: int) -> torch.Tensor:
@@ -50,12 +38,18 @@ def mask_border(mask: torch.Tensor, width: int) -> torch.Tensor:
 
 
 class GridModel(torch.nn.Module):
-    """Differentiable canonical grids: depth0 [V,H,W] (metres), colors0 [V,H,W,3], mask [V,H,W] bool."""
+    """Differentiable canonical grids: depth0 [V,H,W] (metres), colors0 [V,H,W,3], mask [V,H,W] bool.
+
+    Scale and opacity are the paper's fixed values unless ``learn_scale`` (σ clamped to log(``scale_range``),
+    which it then needs) / ``learn_opacity`` (ω free on the mask, or only within ``opacity_border`` pixels of its
+    edge); ``log_scale0`` / ``opacity0`` [V,H,W] start them elsewhere than at 0 / 0.98."""
 
     def __init__(self, depth0, colors0, mask, cams: list[Camera], learn_scale: bool = False,
-                 learn_opacity: bool = False, scale_range: tuple[float, float] = (0.5, 1.5), log_scale0=None,
+                 learn_opacity: bool = False, scale_range: tuple[float, float] | None = None, log_scale0=None,
                  opacity0=None, opacity_border: int | None = None):
         super().__init__()
+        if learn_scale and scale_range is None:
+            raise ValueError("GridModel: learn_scale needs a scale_range (the clamp of the refined scale)")
         self.register_buffer("depth0", torch.as_tensor(depth0, dtype=torch.float32))
         self.register_buffer("mask", torch.as_tensor(mask).bool() & (self.depth0 > 0))
         o, r = world_rays(cams)
@@ -65,7 +59,8 @@ class GridModel(torch.nn.Module):
         self.log_offset = torch.nn.Parameter(torch.zeros_like(self.depth0))  # [V, H, W]
         self.color = torch.nn.Parameter(torch.as_tensor(colors0, dtype=torch.float32).clone())  # [V, H, W, 3]
         self.learn_scale, self.learn_opacity = bool(learn_scale), bool(learn_opacity)
-        self.scale_log_range = (float(np.log(scale_range[0])), float(np.log(scale_range[1])))
+        self.scale_log_range = None if scale_range is None else (float(np.log(scale_range[0])),
+                                                                 float(np.log(scale_range[1])))
         init_log_scale = torch.zeros_like(self.depth0) if log_scale0 is None else torch.as_tensor(log_scale0).float()
         init_opacity = torch.full_like(self.depth0, OPACITY) if opacity0 is None else torch.as_tensor(opacity0).float()
         self.log_scale = torch.nn.Parameter(init_log_scale.clone(), requires_grad=self.learn_scale)   # σ [V, H, W]
@@ -120,12 +115,13 @@ def render_alpha(model: GridModel, cams: list[Camera], keep: torch.Tensor | None
     return out.alpha[..., 0]
 
 
-def refine(model: GridModel, cams: list[Camera], images: np.ndarray, background, cfg: RefineConfig,
+def refine(model: GridModel, cams: list[Camera], images: np.ndarray, background, cfg: Params,
            progress=None, log=None, dedup: torch.Tensor | None = None) -> list[float]:
-    """Optimise ``model`` on pre-scan views (cams, images [R, H, W, 3] in [0, 1] on ``background``); returns the
-    loss history. ``dedup`` [S, V, H, W] bool: de-duplication mask sets; each iteration then renders only the
-    Gaussians kept by one set drawn at random (the way the DMP fit and the exports use the grids). ``progress``:
-    optional wrapper (e.g. ctx.progress) around the iteration range."""
+    """Optimise ``model`` on pre-scan views (cams, images [R, H, W, 3] in [0, 1] on ``background``) with the
+    schedule and loss weights of ``cfg``; returns the loss history. ``dedup`` [S, V, H, W] bool: de-duplication
+    mask sets; each iteration then renders only the Gaussians kept by one set drawn at random (the way the DMP fit
+    and the exports use the grids). ``progress``: optional wrapper (e.g. ctx.progress) around the iteration
+    range."""
     target = torch.as_tensor(images, dtype=torch.float32)
     groups = [{"params": [model.log_offset], "lr": cfg.lr_depth}, {"params": [model.color], "lr": cfg.lr_color}]
     if model.learn_scale and cfg.lr_scale > 0:
@@ -135,13 +131,13 @@ def refine(model: GridModel, cams: list[Camera], images: np.ndarray, background,
     opt = torch.optim.Adam(groups)
     gamma = cfg.lr_final_factor ** (1.0 / max(cfg.iterations, 1))
     sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma)
-    g = torch.Generator().manual_seed(cfg.seed)
-    R = len(cams)
+    generator = torch.Generator().manual_seed(REFINE_SEED)
+    num_views = len(cams)
     history = []
-    it = range(cfg.iterations)
-    for i in (progress(it, total=cfg.iterations) if progress else it):
-        idx = torch.randperm(R, generator=g)[:min(cfg.batch_views, R)].tolist()
-        keep = None if dedup is None else dedup[int(torch.randint(dedup.shape[0], (1,), generator=g))]
+    steps = range(cfg.iterations)
+    for i in (progress(steps, total=cfg.iterations) if progress else steps):
+        idx = torch.randperm(num_views, generator=generator)[:min(cfg.batch_views, num_views)].tolist()
+        keep = None if dedup is None else dedup[int(torch.randint(dedup.shape[0], (1,), generator=generator))]
         pred = render_model(model, [cams[k] for k in idx], background, keep)  # [B, H, W, 3]
         gt = target[idx]
         loss = (pred - gt).abs().mean() + cfg.ssim_weight * (1 - ssim(pred.permute(0, 3, 1, 2),
