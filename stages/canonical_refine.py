@@ -33,8 +33,8 @@ import torch
 
 from drops_core.canonical.dedup import view_tau
 from drops_core.canonical.grids import load_virtual_views, to_gaussian_set
-from drops_core.canonical.preview import contact_sheet
 from drops_core.canonical.prescan_views import load_prescan_views, scene_surface_points
+from drops_core.canonical.preview import contact_sheet
 from drops_core.canonical.report import (CanonicalReport, dedup_figures, gaussian_set_renderer, geometry_figures,
                                          model_renderer, refined_splat_figures, silhouette_figures)
 from drops_core.canonical.steps import StereoViews, fit_canonical_grids, oracle_model

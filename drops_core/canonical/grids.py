@@ -54,7 +54,7 @@ def backproject_grids(depth: torch.Tensor, cams: list[Camera]) -> tuple[torch.Te
 
 def grids_from_depth(depth, mask, colors, cams: list[Camera], features=None, dedup_masks=None, scales=None,
                      opacities=None) -> CanonicalGrids:
-    """CanonicalGrids from depth [V,H,W], mask [V,H,W], colors [V,H,W,3] (numpy or torch); ``scales`` /
+    """CanonicalGrids from depth [V,H,W], mask [V,H,W], colors [V,H,W,3] or None (numpy or torch); ``scales`` /
     ``opacities`` [V,H,W] refined per Gaussian (default: s = D / f · 0.95 and no per-Gaussian opacity)."""
     d = torch.as_tensor(np.asarray(depth) if not torch.is_tensor(depth) else depth).float()
     m = torch.as_tensor(np.asarray(mask) if not torch.is_tensor(mask) else mask).bool() & (d > 0)

@@ -7,9 +7,10 @@ Parametrisation: D_j = D0_j · exp(δ_j) (log-depth offset, so steps are scale-r
 the paper's values). Optionally (``lr_scale`` / ``lr_opacity`` > 0) the per-Gaussian scale and opacity are free too:
 s = D / f · 0.95 · exp(σ_j) with σ_j clamped to log(``scale_range``) (the range keeps neighbouring pixels'
 splats overlapping: no holes), and opacity = sigmoid(ω_j), ω_j starting at logit(0.98).
-Each iteration renders a random batch of ``batch_views`` pre-scan views (scene cameras, images composited on the
-scene background) with Adam; all learning rates decay exponentially to ``lr_final_factor`` of their start. The
-step sizes and weights are the stage's params (drops_core.params.canonical_refine).
+Each iteration renders a random batch of ``batch_views`` training pre-scan views (images on the stage's
+background: the scene's backdrop, or black outside the GT mask) with Adam; all learning rates decay exponentially
+to ``lr_final_factor`` of their start. The step sizes and weights are the stage's params
+(drops_core.params.canonical_refine).
 """
 
 from __future__ import annotations

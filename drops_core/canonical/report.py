@@ -70,9 +70,10 @@ def silhouette_figures(prescan_3dgs, model: GridModel, keep: torch.Tensor, presc
     prescan_alpha = [render(gs.means, gs.quats, gs.scales, gs.opacities, gs.colors,
                             [prescan.cameras[i]])[2][0, ..., 0].numpy() for i in held]
     grid_alpha = [render_alpha(model, [prescan.cameras[i]], keep)[0].numpy() for i in held]
-    return {"overhang": {"prescan_3dgs": float(np.mean([overhang(a, masks[i]) for a, i in zip(prescan_alpha, held)])),
-                         "grids_after": float(np.mean([overhang(a, masks[i]) for a, i in zip(grid_alpha, held)]))},
-            "mask_alpha": float(np.mean([a[masks[i]].mean() for a, i in zip(grid_alpha, held)]))}
+    overhang_3dgs = [overhang(prescan_alpha[k], masks[i]) for k, i in enumerate(held)]
+    overhang_grids = [overhang(grid_alpha[k], masks[i]) for k, i in enumerate(held)]
+    return {"overhang": {"prescan_3dgs": float(np.mean(overhang_3dgs)), "grids_after": float(np.mean(overhang_grids))},
+            "mask_alpha": float(np.mean([grid_alpha[k][masks[i]].mean() for k, i in enumerate(held)]))}
 
 
 @torch.no_grad()

@@ -61,7 +61,7 @@ class CanonicalGrids:
 
     @classmethod
     def from_tensors(cls, positions, mask, colors=None, scales=None, features=None,
-                     dedup_masks=None, opacities=None) -> "CanonicalGrids":
+                     dedup_masks=None, opacities=None) -> CanonicalGrids:
         """Build from array-likes (numpy or torch); positions/colors/scales/features/opacities -> float32, mask and
         dedup_masks -> bool."""
         def f32(x):
@@ -93,7 +93,7 @@ class CanonicalGrids:
     def num_dedup_sets(self) -> int:
         return 0 if self.dedup_masks is None else self.dedup_masks.shape[0]
 
-    def to(self, device) -> "CanonicalGrids":
+    def to(self, device) -> CanonicalGrids:
         kw = {f.name: (None if getattr(self, f.name) is None else getattr(self, f.name).to(device))
               for f in fields(self)}
         return CanonicalGrids(**kw)
@@ -178,7 +178,7 @@ def dedup_channels(num_views: int) -> tuple[str, ...]:
 
 def save_canonical(folder, grids: CanonicalGrids, cams: list[Camera], baseline: float = 0.0) -> Path:
     """Write views.parquet, grid_XX.exr, features_XX.exr (if any) and dedup_XX.exr (if any) into ``folder``."""
-    from drops_core.canonical.grids import write_views  # (imports this module: not at the top)
+    from drops_core.canonical.grids import write_views  # that module imports this one: imported here, not on top
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -204,7 +204,7 @@ def save_canonical(folder, grids: CanonicalGrids, cams: list[Camera], baseline: 
 
 def load_canonical(folder) -> tuple[CanonicalGrids, list[Camera]]:
     """Read a canonical artifact folder → (CanonicalGrids, virtual left cameras)."""
-    from drops_core.canonical.grids import read_view_channels, read_views  # (imports this module: not at the top)
+    from drops_core.canonical.grids import read_view_channels, read_views  # (imports this module: not on top)
 
     folder = Path(folder)
     if not (folder / "views.parquet").is_file():
