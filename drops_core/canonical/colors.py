@@ -91,11 +91,11 @@ def adjoint(group: ViewGroup, image_weights: torch.Tensor, like: torch.Tensor, z
     return grad
 
 
-def normal_operator(p: torch.Tensor, groups: list[ViewGroup], weights: torch.Tensor, zero_bg: torch.Tensor):
-    """Σ_r A_rᵀ W_r A_r p (one forward and one backward pass per group)."""
-    out = torch.zeros_like(p)
+def normal_operator(colors: torch.Tensor, groups: list[ViewGroup], weights: torch.Tensor, zero_bg: torch.Tensor):
+    """Σ_r A_rᵀ W_r A_r c for colours c [V, H, W, 3] (one forward and one backward pass per group)."""
+    out = torch.zeros_like(colors)
     for g in groups:
-        out += adjoint(g, weights[g.views], p, zero_bg, at=p)
+        out += adjoint(g, weights[g.views], colors, zero_bg, at=colors)
     return out
 
 
@@ -110,34 +110,34 @@ def right_hand_side(groups: list[ViewGroup], images, weights, background, zero_b
 
 def weighted_rms(colors: torch.Tensor, groups: list[ViewGroup], images, weights, background) -> float:
     """The weighted RMS of the image residual render(colors) − images over the groups' views."""
-    se, n = 0.0, 0.0
+    squared_error, weight_sum = 0.0, 0.0
     for g in groups:
         r = (g.render(colors, background) - images[g.views]) * weights[g.views]
-        se += float((r * r).sum())
-        n += float(weights[g.views].sum()) * 3
-    return (se / max(n, 1.0)) ** 0.5
+        squared_error += float((r * r).sum())
+        weight_sum += float(weights[g.views].sum()) * 3
+    return (squared_error / max(weight_sum, 1.0)) ** 0.5
 
 
 def conjugate_gradients(apply_normal, rhs: torch.Tensor, x: torch.Tensor, iterations: int):
     """(x, iterations done): CG on ``apply_normal``(x) = ``rhs`` from ``x``, at most ``iterations`` steps (fewer
     once the residual vanishes or the operator stops being positive along the search direction)."""
-    r = rhs - apply_normal(x)
-    p = r.clone()
-    rs = float((r * r).sum())
+    residual = rhs - apply_normal(x)
+    direction = residual.clone()
+    residual_sq = float((residual * residual).sum())
     done = 0
     for it in range(int(iterations)):
-        if rs <= CG_CONVERGED:
+        if residual_sq <= CG_CONVERGED:
             break
-        Ap = apply_normal(p)
-        pAp = float((p * Ap).sum())
-        if pAp <= 0:
+        normal_direction = apply_normal(direction)
+        curvature = float((direction * normal_direction).sum())
+        if curvature <= 0:
             break
-        a = rs / pAp
-        x = x + a * p
-        r = r - a * Ap
-        rs_new = float((r * r).sum())
-        p = r + (rs_new / rs) * p
-        rs = rs_new
+        step = residual_sq / curvature
+        x = x + step * direction
+        residual = residual - step * normal_direction
+        residual_sq_new = float((residual * residual).sum())
+        direction = residual + (residual_sq_new / residual_sq) * direction
+        residual_sq = residual_sq_new
         done = it + 1
     return x, done
 
@@ -151,20 +151,21 @@ def solve_colors(model, cams: list[Camera], images, background, keep_sets: torch
     sets (None: all Gaussians). Returns {"iterations", "residual_first_last" (weighted RMS of the image residual),
     "clamped_fraction"}."""
     dev, dt = model.color.device, model.color.dtype
-    Y = torch.as_tensor(np.asarray(images), dtype=dt, device=dev)
-    W = (torch.ones(Y.shape[:3], dtype=dt, device=dev) if weights is None
-         else torch.as_tensor(np.asarray(weights), dtype=dt, device=dev))[..., None]
+    targets = torch.as_tensor(np.asarray(images), dtype=dt, device=dev)
+    pixel_weights = (torch.ones(targets.shape[:3], dtype=dt, device=dev) if weights is None
+                     else torch.as_tensor(np.asarray(weights), dtype=dt, device=dev))[..., None]
     bg = torch.as_tensor(np.asarray(background), dtype=dt, device=dev)
     zero_bg = torch.zeros_like(bg)
     groups = view_groups(model, cams, keep_sets, VIEWS_PER_RENDER)
-    c0 = model.color.detach().clone() * model.mask[..., None]
-    rhs = right_hand_side(groups, Y, W, bg, zero_bg, c0)
-    first = weighted_rms(c0, groups, Y, W, bg)
-    x, done = conjugate_gradients(lambda p: normal_operator(p, groups, W, zero_bg), rhs, c0, iterations)
-    seen = model.mask[..., None].expand_as(x)
-    clamped = float(((x < 0) | (x > 1))[seen].float().mean()) if bool(seen.any()) else 0.0
-    model.color.copy_(torch.where(seen, x.clamp(0, 1), model.color))
-    last = weighted_rms(model.color.clamp(0, 1), groups, Y, W, bg)
+    start = model.color.detach().clone() * model.mask[..., None]
+    rhs = right_hand_side(groups, targets, pixel_weights, bg, zero_bg, start)
+    first = weighted_rms(start, groups, targets, pixel_weights, bg)
+    solution, done = conjugate_gradients(lambda c: normal_operator(c, groups, pixel_weights, zero_bg), rhs, start,
+                                         iterations)
+    seen = model.mask[..., None].expand_as(solution)
+    clamped = float(((solution < 0) | (solution > 1))[seen].float().mean()) if bool(seen.any()) else 0.0
+    model.color.copy_(torch.where(seen, solution.clamp(0, 1), model.color))
+    last = weighted_rms(model.color.clamp(0, 1), groups, targets, pixel_weights, bg)
     if log is not None:
         log.info("canonical colours: least squares, %d CG iterations, weighted RMS residual %.4f -> %.4f, "
                  "%.1f%% clamped", done, first, last, 100 * clamped)

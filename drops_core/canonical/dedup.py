@@ -87,27 +87,27 @@ def band_transmittance(means, scales, cam: Camera, depth, depth_tau: float) -> t
     ratio = 1.0 + 0.5 * float(depth_tau)
     span = float(np.log(max(float(zv.max()), z0 * (1 + 1e-6)) / z0))
     ratio = max(ratio, float(np.exp(span / (MAX_SLABS - 1))))                  # bounded feature count
-    lr = float(np.log(ratio))
-    K = int(span / lr) + 1
-    k = torch.zeros_like(z, dtype=torch.long)
-    k[front] = (torch.log(zv / z0) / lr).floor().long().clamp(0, K - 1)
-    feats = torch.nn.functional.one_hot(k, K).to(means.dtype) * front[:, None].to(means.dtype)
+    log_ratio = float(np.log(ratio))
+    num_slabs = int(span / log_ratio) + 1
+    slab = torch.zeros_like(z, dtype=torch.long)
+    slab[front] = (torch.log(zv / z0) / log_ratio).floor().long().clamp(0, num_slabs - 1)
+    feats = torch.nn.functional.one_hot(slab, num_slabs).to(means.dtype) * front[:, None].to(means.dtype)
     q, sc = isotropic(scales)
-    w, _, alpha = render(means, q, sc, torch.full_like(scales, OPACITY), feats, [cam])
-    w = w[0]                                                                   # [H, W, K]
+    slab_weights, _, alpha = render(means, q, sc, torch.full_like(scales, OPACITY), feats, [cam])
+    slab_weights = slab_weights[0]                                             # [H, W, num_slabs]
     t_final = 1 - alpha[0, ..., 0]
     rest = torch.where(t_final < EARLY_STOP_T, t_final, torch.zeros_like(t_final))
     d = depth.clamp(min=1e-12)
-    lo = (torch.log(d * (1 - depth_tau) / z0) / lr).floor()
-    hi = (torch.log(d * (1 + depth_tau) / z0) / lr).floor()
-    cum = torch.cat([torch.zeros_like(w[..., :1]), w.cumsum(-1)], -1)       # cum[..., i] = Σ_{k<i} w_k
-    idx = lambda t: t.clamp(0, K).long()[..., None]                          # noqa: E731
+    lo = (torch.log(d * (1 - depth_tau) / z0) / log_ratio).floor()
+    hi = (torch.log(d * (1 + depth_tau) / z0) / log_ratio).floor()
+    cum = torch.cat([torch.zeros_like(slab_weights[..., :1]), slab_weights.cumsum(-1)], -1)  # cum[..., i] = Σ_{k<i} w_k
+    idx = lambda t: t.clamp(0, num_slabs).long()[..., None]                  # noqa: E731
     w_front = torch.gather(cum, -1, idx(lo)).squeeze(-1)
     w_upto = torch.gather(cum, -1, idx(hi + 1)).squeeze(-1)
     t_front = 1 - w_front - rest
     cover = (w_upto - w_front) / t_front.clamp(min=1e-3)
-    T = torch.where((t_front > 1e-3) & (depth > 0), 1 - cover, torch.ones_like(cover))
-    return T.clamp(0, 1)
+    band_t = torch.where((t_front > 1e-3) & (depth > 0), 1 - cover, torch.ones_like(cover))
+    return band_t.clamp(0, 1)
 
 
 @torch.no_grad()
@@ -118,24 +118,23 @@ def dedup_set(start: int, positions, scales, mask, depth, cams: list[Camera], tr
     :func:`view_tau`; ``depth_test``: ``band`` or ``expected`` (module docstring)."""
     if depth_test not in DEPTH_TESTS:
         raise ValueError(f"dedup depth_test must be one of {DEPTH_TESTS}, got {depth_test!r}")
-    V = mask.shape[0]
     keep = torch.zeros_like(mask)
     keep[start] = mask[start]
-    placed_mu = [positions[start][mask[start]]]
-    placed_s = [scales[start][mask[start]]]
-    for j in view_order(start, V)[1:]:
-        mu, s = torch.cat(placed_mu), torch.cat(placed_s)
+    placed_means = [positions[start][mask[start]]]
+    placed_scales = [scales[start][mask[start]]]
+    for j in view_order(start, mask.shape[0])[1:]:
+        means, stds = torch.cat(placed_means), torch.cat(placed_scales)
         tau = view_tau(cams[j], depth_tau, depth_tau_px)
         if depth_test == "band":
-            empty = mask[j] & (band_transmittance(mu, s, cams[j], depth[j], tau) < transmittance)
+            empty = mask[j] & (band_transmittance(means, stds, cams[j], depth[j], tau) < transmittance)
         else:
-            q, sc = isotropic(s)
-            ones = torch.ones(mu.shape[0], 1, dtype=mu.dtype)
-            _, rd, alpha = render(mu, q, sc, torch.full_like(s, OPACITY), ones, [cams[j]])
+            q, sc = isotropic(stds)
+            ones = torch.ones(means.shape[0], 1, dtype=means.dtype)
+            _, rd, alpha = render(means, q, sc, torch.full_like(stds, OPACITY), ones, [cams[j]])
             empty = empty_pixels(1 - alpha[0, ..., 0], rd[0, ..., 0], depth[j], mask[j], transmittance, tau)
         keep[j] = mask[j] & ~empty
-        placed_mu.append(positions[j][keep[j]])
-        placed_s.append(scales[j][keep[j]])
+        placed_means.append(positions[j][keep[j]])
+        placed_scales.append(scales[j][keep[j]])
     return keep
 
 
