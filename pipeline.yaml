@@ -94,36 +94,13 @@ stages:
     module: stages.dmp_fit
     description: Deep Motion Prior (or mlp / direct ablation) fitted to the video (Sec. 3.2-3.3, Appendix)
     needs: [canonical_refine, cameras, masks, depth, tracks]
-    params:
+    params:   # every other param has its default in drops_core/params/dmp_fit.py (drops params dmp_fit)
       motion: dmp              # dmp | mlp | direct (the paper's ablations)
       iterations: 500
       lr: 0.002
       lr_final_factor: 0.1     # the learning rate decays to lr * this over the fit (cosine); 1 = constant
-      anneal: {track: 0.1, reproj: 0.1}  # loss term -> factor its weight decays to over the fit (cosine); {} = fixed
-      seed: 0
       warm_start: tracks       # first fit the model to the rigid motion of the lifted 2D tracks: tracks | false
-      warm_iterations: 300     # regression steps of that warm start (no rendering)
-      warm_lr: 0.005
-      warm_k: 32               # lifted tracks per Gaussian in the warm-start Procrustes
-      warm_robust: 0.01        # its robust residual scale, in canonical box diagonals
-      warm_rotation_prior: 1.0 # its pull of noisy local rotations towards the identity (method notes)
-      depth_edge_footprints: 6 # drop video depth at discontinuities over this many pixel footprints (null: keep)
       checkpoint_every: 50     # a multiple of reference_refresh
-      weights: {l1: 1.0, ssim: 0.25, track: 1.0, depth: 100.0, reproj: 100.0, coarse_iso: 10.0, dense_iso: 1.0,
-                rigid: 10.0, anchor: 100.0}  # Appendix values (anchor: drops' frame-0 tie); 0 disables a term
-      beta: 2000.0             # dense-isometry falloff, distances in units of the canonical bbox diagonal
-      dense_k: 200
-      coarse_fraction: 0.01
-      coarse_min_points: 64
-      coarse_k_fraction: 0.01
-      coarse_min_k: 1
-      track_scale: 1.0         # track errors in pixels (the paper's formula); "image" = units of max(H, W), as Shape-of-Motion
-      reference_refresh: 10    # steps between recomputing the (detached) frame-0 pose used by the track losses
-      opacity: 0.98
-      fit_splats: canonical    # splats the fit renders: canonical (as refined) | nominal (D/f·0.95, opacity 0.98)
-      export_dedup_set: 0      # the fixed de-duplication set used for exports and evaluation
-      model: {dmp: {}, mlp: {}, direct: {}}
-      backend: auto
     outs: [canonical_gaussians.parquet, trajectories.parquet, motion_model.pt, losses.parquet, loss_curves.png,
            fit.json]
     publish: [trajectories.parquet, loss_curves.png]

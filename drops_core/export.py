@@ -19,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from drops_core.dynamic import DynamicModel, write_trajectories
+from drops_core.dynamic import DynamicModel
+from drops_core.formats.trajectories import write_trajectories
 
 DEFAULTS = {"per_frame_ply": "auto", "orbit_frames": None, "fps": None, "num_tracks": 200, "track_upscale": 1,
             "track_tail": None, "num_previews": 6, "backend": "auto", "per_frame_ply_max_mb": 256,

@@ -13,7 +13,7 @@ import pytest
 from click.testing import CliRunner
 
 from drops_core.cli import cli
-from drops_core.dynamic import read_trajectories
+from drops_core.formats.trajectories import read_trajectories
 from drops_core.gaussians import GaussianSet
 from toy_dynamic import make_toy_project, toy_model
 

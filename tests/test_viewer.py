@@ -25,7 +25,7 @@ from toy_dynamic import make_toy_scene, toy_model
 @pytest.fixture(scope="module")
 def results(tmp_path_factory):
     """A results folder as export publishes it: canonical.ply, trajectories.parquet and the viewer's inputs."""
-    from drops_core.dynamic import write_trajectories
+    from drops_core.formats.trajectories import write_trajectories
 
     root = tmp_path_factory.mktemp("viewer")
     model = toy_model()
@@ -185,7 +185,7 @@ def test_missing_model_names_the_command(tmp_path):
 def test_mismatched_files_are_an_error(results, tmp_path):
     import shutil
 
-    from drops_core.dynamic import write_trajectories
+    from drops_core.formats.trajectories import write_trajectories
 
     out, _, model = results
     bad = tmp_path / "bad"

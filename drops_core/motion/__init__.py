@@ -1,7 +1,12 @@
-"""drops.motion: motion models (DMP U-Net, MLP, direct) and the DRoPS motion losses.
+"""drops_core.motion: the motion fit of stage dmp_fit (paper Sec. 3.2-3.3).
 
-Names are imported lazily (PEP 562), so ``import drops_core.motion.grids`` loads only that module: a stage that
-needs the grids dataclass does not depend on (and is not invalidated by) the trainer or the networks.
+The motion variants (``factory.MOTION_MODELS``: the DMP U-Net, the mlp and direct ablations), the DRoPS motion
+losses, the trainer (one optimisation step), the fit loop with its checkpoints and export, and the warm start from
+the lifted 2D tracks (``rigid``, ``warm_start``). Their settings are the stage's params (drops_core.params.dmp_fit).
+
+The names below are imported lazily (PEP 562): ``import drops_core.motion.<module>`` loads only that module and
+what it imports, so code that needs one piece (e.g. the losses) does not depend on (and is not invalidated by) the
+trainer or the networks.
 """
 
 from __future__ import annotations
@@ -15,15 +20,16 @@ _EXPORTS = {
                "quat_to_matrix"),
     "direct": ("DirectMotion",),
     "encoding": ("positional_encoding", "time_encoding"),
-    "factory": ("MOTION_KINDS", "build_motion_model"),
+    "factory": ("MOTION_MODELS", "build_motion_model"),
     "grids": ("CanonicalGrids",),
-    "losses": ("DEFAULT_WEIGHTS", "coarse_isometry_loss", "dense_isometry_loss", "depth_loss", "neighbour_distances",
-               "photometric_loss", "reprojected_depth_loss", "rigidity_loss", "sample_depth", "sample_map", "track_loss"),
+    "losses": ("anchor_loss", "coarse_isometry_loss", "dense_isometry_loss", "depth_loss", "neighbour_distances",
+               "photometric_loss", "reprojected_depth_loss", "rigidity_loss", "sample_depth", "sample_map",
+               "track_loss"),
     "mlp": ("MotionMLP",),
     "neighbours": ("Neighbours", "build_coarse_neighbours", "build_dense_neighbours", "build_neighbours",
                    "coarse_subset", "knn"),
     "pconv": ("MaskedBatchNorm2d", "PartialConv2d"),
-    "trainer": ("FrameData", "MotionTrainer"),
+    "trainer": ("FrameData", "MotionTrainer", "track_scale_pixels"),
     "tracks": ("predicted_tracks", "project", "render_track_features", "world_to_camera"),
     "unet": ("DeepMotionPrior",),
 }

@@ -12,6 +12,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from drops_core.params.dmp_fit import DMPOptions
+
 from .deform import deform, identity_quats
 from .grids import CanonicalGrids
 from .unet import DeepMotionPrior
@@ -65,13 +67,13 @@ class MotionModel(nn.Module):
 
 
 class DMPMotion(MotionModel):
-    """The Deep Motion Prior (U-Net over the V virtual-view grids) as a MotionModel."""
+    """The Deep Motion Prior (U-Net over the V virtual-view grids, ``options``: its architecture) as a
+    MotionModel; ``center`` / ``scale`` default to the grids' bbox centre and half diagonal."""
 
     kind = "dmp"
 
-    def __init__(self, grids: CanonicalGrids, num_frames: int, num_freqs: int = 4,
-                 enc=(16, 32, 128, 128), skip: int = 4, negative_slope: float = 0.2,
-                 time_film: bool = True, center: Tensor | None = None, scale: float | None = None):
+    def __init__(self, grids: CanonicalGrids, num_frames: int, options: DMPOptions, center: Tensor | None = None,
+                 scale: float | None = None):
         c, diag = grids.bbox()
         center = c if center is None else center
         scale = 0.5 * diag if scale is None else scale
@@ -81,8 +83,7 @@ class DMPMotion(MotionModel):
                              persistent=False)                                    # [V,3,H,W]
         self.register_buffer("mask_grid", grids.mask[:, None].float(), persistent=False)  # [V,1,H,W]
         self.register_buffer("valid", grids.mask.clone(), persistent=False)              # [V,H,W]
-        self.net = DeepMotionPrior(3, num_freqs, enc, skip, center=self.center, scale=self.scale,
-                                   negative_slope=negative_slope, time_film=time_film)
+        self.net = DeepMotionPrior(options, in_pos=3, center=self.center, scale=self.scale)
 
     def forward_grid(self, t_index: int) -> tuple[Tensor, Tensor]:
         """(quat [V,4,H,W], trans [V,3,H,W]) on the grids."""

@@ -1,35 +1,50 @@
-"""``build_motion_model(kind, grids, num_frames, **cfg)`` for dmp | mlp | direct."""
+"""The motion variants of stage dmp_fit (``MOTION_MODELS``: dmp | mlp | direct) and ``build_motion_model``.
+
+Each variant is a function ``(grids, num_frames, options, center, scale) -> MotionModel`` registered under its
+name; ``options`` is that variant's group of the stage's ``model`` params (drops_core.params.dmp_fit).
+"""
 
 from __future__ import annotations
+
+from torch import Tensor
+
+from drops_core.params.dmp_fit import DirectOptions, DMPOptions, MLPOptions, ModelOptions
+from drops_core.registry import Registry
 
 from .base import DMPMotion, MotionModel
 from .direct import DirectMotion
 from .grids import CanonicalGrids
 from .mlp import MotionMLP
 
-MOTION_KINDS = ("dmp", "mlp", "direct")
+MOTION_MODELS = Registry("motion model")
+
+
+@MOTION_MODELS.register("dmp")
+def dmp_motion(grids: CanonicalGrids, num_frames: int, options: DMPOptions, center: Tensor,
+               scale: float) -> MotionModel:
+    """The Deep Motion Prior: a partial-convolution U-Net over the virtual-view grids."""
+    return DMPMotion(grids, num_frames, options, center=center, scale=scale)
+
+
+@MOTION_MODELS.register("mlp")
+def mlp_motion(grids: CanonicalGrids, num_frames: int, options: MLPOptions, center: Tensor,
+               scale: float) -> MotionModel:
+    """Ablation: a per-Gaussian MLP on (PE(position), gamma(t))."""
+    return MotionMLP(grids.flat_positions(), num_frames, options, center=center, scale=scale)
+
+
+@MOTION_MODELS.register("direct")
+def direct_motion(grids: CanonicalGrids, num_frames: int, options: DirectOptions, center: Tensor,
+                  scale: float) -> MotionModel:
+    """Ablation: free per-Gaussian, per-frame rotations and translations (``options`` has no fields)."""
+    return DirectMotion(grids.flat_positions(), num_frames, center=center, scale=scale)
 
 
 def build_motion_model(kind: str, canonical_grids: CanonicalGrids, num_frames: int,
-                       **cfg) -> MotionModel:
-    """Build a motion model over the grids' N valid Gaussians.
-
-    dmp:    cfg num_freqs=4, enc=(16,32,128,128), skip=4, negative_slope=0.2,
-            time_film=True (FiLM time conditioning after each BatchNorm; False = paper-literal)
-    mlp:    cfg hidden=256, depth=4, pos_freqs=6, num_freqs=4, chunk=None
-    direct: no cfg
-    All: center / scale (default: canonical bbox centre and half diagonal).
-    """
-    g = canonical_grids
-    c, diag = g.bbox()
-    cfg.setdefault("center", c)
-    cfg.setdefault("scale", 0.5 * diag)
-    if kind == "dmp":
-        if "enc" in cfg:
-            cfg["enc"] = tuple(cfg["enc"])
-        return DMPMotion(g, num_frames, **cfg)
-    if kind == "mlp":
-        return MotionMLP(g.flat_positions(), num_frames, **cfg)
-    if kind == "direct":
-        return DirectMotion(g.flat_positions(), num_frames, **cfg)
-    raise ValueError(f"unknown motion kind {kind!r}; expected one of {MOTION_KINDS}")
+                       options: ModelOptions) -> MotionModel:
+    """The motion model ``kind`` (a name in ``MOTION_MODELS``) over the grids' N valid Gaussians, with the options
+    of that variant (``options.<kind>``). Rotations act about the canonical bbox centre; the networks' positions
+    and translations are normalised by half its diagonal."""
+    build = MOTION_MODELS.get(kind)
+    center, diag = canonical_grids.bbox()
+    return build(canonical_grids, num_frames, getattr(options, kind), center=center, scale=0.5 * diag)

@@ -61,23 +61,23 @@ def build_frames(images, masks, depths, cameras, tracks=None, background=None, d
     frames = []
     for t, (img, cam) in enumerate(zip(images, cameras)):
         image = torch.as_tensor(np.asarray(img), dtype=torch.float32)
-        m = masks[t] if masks is not None else None
-        mask = None if m is None else torch.as_tensor(np.asarray(m) > 0.5)
+        given_mask = masks[t] if masks is not None else None
+        mask = None if given_mask is None else torch.as_tensor(np.asarray(given_mask) > 0.5)
         if mask is not None:
             image = torch.where(mask[..., None], image, bg)
-        d = depths.get(t) if depths else None
-        fd = FrameData(t=t, image=image, K=torch.tensor(cam.K, dtype=torch.float32),
-                       w2c=torch.tensor(cam.w2c, dtype=torch.float32), mask=mask,
-                       depth=None if d is None else torch.as_tensor(d, dtype=torch.float32), background=bg)
-        if d is not None and depth_edge_footprints is not None:
-            fd.depth_edges = torch.as_tensor(depth_edges(d, float(cam.K[0, 0]), float(depth_edge_footprints)))
+        depth = depths.get(t) if depths else None
+        frame = FrameData(t=t, image=image, K=torch.tensor(cam.K, dtype=torch.float32),
+                          w2c=torch.tensor(cam.w2c, dtype=torch.float32), mask=mask,
+                          depth=None if depth is None else torch.as_tensor(depth, dtype=torch.float32), background=bg)
+        if depth is not None and depth_edge_footprints is not None:
+            frame.depth_edges = torch.as_tensor(depth_edges(depth, float(cam.K[0, 0]), float(depth_edge_footprints)))
         if tracks is not None:
-            fd.K_ref, fd.w2c_ref = K0, w2c0
-            fd.query_xy = torch.as_tensor(tracks.queries, dtype=torch.float32)
-            fd.track_xy = torch.as_tensor(tracks.xy[t], dtype=torch.float32)
-            fd.visible = torch.as_tensor(tracks.visible[t])
-            fd.confidence = torch.as_tensor(tracks.confidence[t], dtype=torch.float32)
-        frames.append(_to(fd, device))
+            frame.K_ref, frame.w2c_ref = K0, w2c0
+            frame.query_xy = torch.as_tensor(tracks.queries, dtype=torch.float32)
+            frame.track_xy = torch.as_tensor(tracks.xy[t], dtype=torch.float32)
+            frame.visible = torch.as_tensor(tracks.visible[t])
+            frame.confidence = torch.as_tensor(tracks.confidence[t], dtype=torch.float32)
+        frames.append(_to(frame, device))
     return frames
 
 
@@ -94,24 +94,33 @@ def _save_atomic(obj, path: Path):
     os.replace(tmp, path)
 
 
+def _resume(trainer: MotionTrainer, ckpt: Path | None) -> list[dict]:
+    """Restore ``trainer`` from the checkpoint ``ckpt`` if there is one; returns its loss log ([] without)."""
+    if ckpt is None:
+        return []
+    ckpt.parent.mkdir(parents=True, exist_ok=True)
+    if not ckpt.is_file():
+        return []
+    state = safe_torch_load(ckpt, map_location=trainer.model.canon_means.device, what="motion-fit checkpoint")
+    trainer.load_state_dict(state["trainer"])
+    log.info("resuming the motion fit from iteration %d (%s)", trainer.step_count, ckpt)
+    return state["history"]
+
+
 def fit(trainer: MotionTrainer, frames: list[FrameData], iterations: int, render_fn: Callable,
-        checkpoint_dir: Path | None = None, checkpoint_every: int = 100, progress: Callable | None = None,
+        checkpoint_dir: Path | None = None, checkpoint_every: int | None = None, progress: Callable | None = None,
         stop_after: int | None = None, on_step: Callable[[MotionTrainer], None] | None = None) -> list[dict]:
-    """Run ``iterations`` steps (resuming from ``checkpoint_dir`` if a checkpoint is there).
+    """Run ``iterations`` steps (resuming from ``checkpoint_dir`` if a checkpoint is there; with a folder, a
+    checkpoint is written every ``checkpoint_every`` steps and at the end).
 
     Returns the loss log: one dict per iteration with ``iteration``, ``frame`` and every unweighted term.
     ``stop_after`` ends the call early after that many iterations of this call (to test resumption);
     ``on_step(trainer)`` is called after every step (e.g. to evaluate snapshots in a benchmark).
     """
-    history: list[dict] = []
+    if checkpoint_dir is not None and not checkpoint_every:
+        raise ValueError("fit: a checkpoint_dir needs checkpoint_every (steps between checkpoints)")
     ckpt = None if checkpoint_dir is None else Path(checkpoint_dir) / CHECKPOINT
-    if ckpt is not None:
-        ckpt.parent.mkdir(parents=True, exist_ok=True)
-    if ckpt is not None and ckpt.is_file():
-        state = safe_torch_load(ckpt, map_location=trainer.model.canon_means.device, what="motion-fit checkpoint")
-        trainer.load_state_dict(state["trainer"])
-        history = state["history"]
-        log.info("resuming the motion fit from iteration %d (%s)", trainer.step_count, ckpt)
+    history = _resume(trainer, ckpt)
     bar = progress(total=iterations, initial=trainer.step_count, desc="dmp_fit") if progress else None
     done_here = 0
     while trainer.step_count < iterations:
@@ -134,7 +143,7 @@ def fit(trainer: MotionTrainer, frames: list[FrameData], iterations: int, render
 
 
 @torch.no_grad()
-def export_dynamic(trainer: MotionTrainer, grids: CanonicalGrids, dedup_set: int | None = 0,
+def export_dynamic(trainer: MotionTrainer, grids: CanonicalGrids, dedup_set: int | None,
                    splats: CanonicalGrids | None = None) -> DynamicModel:
     """The fitted model as a DynamicModel: the Gaussians kept by de-duplication set ``dedup_set`` (the fixed,
     documented export set; None = all) and their poses at every frame. Scales and opacities are the trainer's, or

@@ -1,4 +1,5 @@
-"""The DRoPS motion losses (paper Sec. 3.3), one small function each.
+"""The DRoPS motion losses (paper Sec. 3.3), one small function each; their weights are the stage's
+``weights`` params (drops_core.params.dmp_fit.LossWeights).
 
 Units: images in [0, 1]; pixel coordinates in the scene convention (centre of the
 top-left pixel is (0, 0)); depths in metres; isometry distances in units of the
@@ -15,20 +16,11 @@ from torch import Tensor
 from .neighbours import Neighbours
 from drops_core.ssim import ssim
 
-# Appendix "Hyperparameters": L = L1 + 0.25 SSIM-term + 1 track + 100 depth + 100 reproj
-#                               + 10 coarse-iso + 1 dense-iso + 10 rigid
-DEFAULT_WEIGHTS = {"ssim": 0.25, "track": 1.0, "depth": 100.0, "reproj": 100.0,
-                   "coarse_iso": 10.0, "dense_iso": 1.0, "rigid": 10.0}
-# drops' additions (not in the paper; 0 = off unless configured): "anchor" ties the frame-0 pose to the canonical model
-EXTRA_WEIGHTS = {"anchor": 0.0}
-
-
 def _masked_mean(x: Tensor, w: Tensor) -> Tensor:
     return (x * w).sum() / w.sum().clamp(min=1e-12)
 
 
-def photometric_loss(pred: Tensor, gt: Tensor, mask: Tensor | None = None,
-                     ssim_weight: float = 0.25) -> Tensor:
+def photometric_loss(pred: Tensor, gt: Tensor, mask: Tensor | None = None, *, ssim_weight: float) -> Tensor:
     """L1 + ssim_weight * (1 - SSIM) of images [H, W, 3]; ``mask`` [H, W] restricts both means."""
     l1 = (pred - gt).abs()
     if mask is None:
@@ -147,10 +139,10 @@ def coarse_isometry_loss(means_canon: Tensor, means_t: Tensor, nb: Neighbours,
 
 def dense_isometry_loss(means_canon: Tensor, means_t: Tensor, nb: Neighbours,
                         d0: Tensor | None = None) -> Tensor:
-    """Same sum over every Gaussian and its 200 NN, weights exp(-beta d^2).
+    """Same sum over every Gaussian and its k nearest neighbours (the paper: 200), weights exp(-beta d^2).
 
-    beta = 2000 is in the paper's (unnormalised) scene units; here d is measured in units of
-    ``nb.length_scale`` (the trainer passes the canonical bbox diagonal), i.e. weight 1/e at
+    The paper's beta (2000) is in its (unnormalised) scene units; here d is measured in units of
+    ``nb.length_scale`` (the trainer passes the canonical bbox diagonal), i.e. with beta = 2000 weight 1/e at
     d = 0.022 diagonals.  Pass ``length_scale=1`` to ``build_dense_neighbours`` for metres.
     ``d0`` as for :func:`coarse_isometry_loss`.
     """

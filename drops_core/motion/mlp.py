@@ -5,6 +5,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from drops_core.params.dmp_fit import MLPOptions
+
 from .base import MotionModel
 from .encoding import positional_encoding, time_encoding
 
@@ -12,24 +14,22 @@ from .encoding import positional_encoding, time_encoding
 class MotionMLP(MotionModel):
     """MLP(PE((mu - c) / scale), gamma(t)) -> (quat, trans) per Gaussian; identity at init.
 
-    ``pos_freqs`` NeRF frequencies on the normalised position (plus the raw input),
-    ``num_freqs`` for time, ``depth`` hidden layers of width ``hidden`` with ReLU.
+    ``options`` (drops_core.params.dmp_fit.MLPOptions): ``pos_freqs`` NeRF frequencies on the normalised position
+    (plus the raw input), ``num_freqs`` for time, ``depth`` hidden layers of width ``hidden`` with ReLU.
     The last layer is zero, so quat = (1, 0, 0, 0) and trans = 0 at init; trans is in
     normalised units times ``scale`` (metres).  ``chunk`` bounds the Gaussians per pass.
     """
 
     kind = "mlp"
 
-    def __init__(self, means: Tensor, num_frames: int, hidden: int = 256, depth: int = 4,
-                 pos_freqs: int = 6, num_freqs: int = 4, center=None, scale=None,
-                 chunk: int | None = None):
+    def __init__(self, means: Tensor, num_frames: int, options: MLPOptions, center=None, scale=None):
         super().__init__(means, num_frames, center=center, scale=scale)
-        self.pos_freqs, self.num_freqs, self.chunk = pos_freqs, num_freqs, chunk
-        cin = 3 * (1 + 2 * pos_freqs) + 2 * num_freqs
+        self.pos_freqs, self.num_freqs, self.chunk = options.pos_freqs, options.num_freqs, options.chunk
+        cin = 3 * (1 + 2 * self.pos_freqs) + 2 * self.num_freqs
         layers: list[nn.Module] = []
-        for _ in range(depth):
-            layers += [nn.Linear(cin, hidden), nn.ReLU(inplace=True)]
-            cin = hidden
+        for _ in range(options.depth):
+            layers += [nn.Linear(cin, options.hidden), nn.ReLU(inplace=True)]
+            cin = options.hidden
         self.body = nn.Sequential(*layers)
         self.head = nn.Linear(cin, 7)
         nn.init.zeros_(self.head.weight)

@@ -66,27 +66,24 @@ def build_neighbours(positions: Tensor, k: int, subset: Tensor | None = None,
     return Neighbours(anchors.to(dev), index.to(dev), w.to(dev), float(length_scale))
 
 
-def coarse_subset(n: int, fraction: float = 0.01, min_points: int = 64,
-                  generator: torch.Generator | None = None) -> Tensor:
+def coarse_subset(n: int, fraction: float, min_points: int, generator: torch.Generator | None = None) -> Tensor:
     """Random subset [P] (sorted) of max(min_points, fraction * n) Gaussian ids (<= n)."""
     P = int(min(n, max(min_points, round(fraction * n))))
     return torch.randperm(n, generator=generator)[:P].sort().values
 
 
-def build_coarse_neighbours(positions: Tensor, features: Tensor | None = None,
-                            fraction: float = 0.01, min_points: int = 64,
-                            k_fraction: float = 0.01, min_k: int = 1,
-                            length_scale: float = 1.0,
+def build_coarse_neighbours(positions: Tensor, features: Tensor | None = None, *, fraction: float, min_points: int,
+                            k_fraction: float, min_k: int, length_scale: float = 1.0,
                             generator: torch.Generator | None = None) -> Neighbours:
-    """Paper's coarse set: 1% of the Gaussians, k = 1% of the subset (at least ``min_k``),
-    DINO cosine weights (1 without features)."""
+    """The coarse set: ``fraction`` of the Gaussians (at least ``min_points``; the paper: 1 %), each with
+    k = ``k_fraction`` of the subset as neighbours (at least ``min_k``; the paper: 1 %), DINO cosine weights (1
+    without features)."""
     sub = coarse_subset(positions.shape[0], fraction, min_points, generator)
     k = max(int(min_k), int(round(k_fraction * sub.numel())))
     return build_neighbours(positions, k, subset=sub, features=features, length_scale=length_scale)
 
 
-def build_dense_neighbours(positions: Tensor, k: int = 200, beta: float = 2000.0,
-                           length_scale: float = 1.0) -> Neighbours:
-    """Paper's dense set: k = 200 nearest neighbours of every Gaussian, weights
+def build_dense_neighbours(positions: Tensor, *, k: int, beta: float, length_scale: float = 1.0) -> Neighbours:
+    """The dense set: the k nearest neighbours of every Gaussian (the paper: 200), weights
     exp(-beta d^2) with d in units of ``length_scale`` (see losses.dense_isometry_loss)."""
     return build_neighbours(positions, k, beta=beta, length_scale=length_scale)

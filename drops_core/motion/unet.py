@@ -2,7 +2,7 @@
 
 Architecture (paper Appendix "Architecture"):
   input  = [normalised positions (3), mask (1), gamma(t) (2F, broadcast)]   -> 4 + 2F channels
-  encoder blocks e_i, i = 0..3, widths enc = (16, 32, 128, 128):
+  encoder blocks e_i, i = 0..3, widths enc (the paper's 16, 32, 128, 128):
       3x3 PartialConv (stride 1 for e_0, stride 2 for e_1..e_3) -> MaskedBatchNorm -> LeakyReLU
   skips s_i = 1x1 PartialConv(e_i -> skip) -> MaskedBatchNorm -> LeakyReLU
   decoder, deepest first: d_i = block(enc[i]) of the (upsampled) previous decoder output,
@@ -38,6 +38,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from drops_core.params.dmp_fit import DMPOptions
+
 from .encoding import time_encoding
 from .pconv import MaskedBatchNorm2d, PartialConv2d
 
@@ -51,8 +53,8 @@ class PConvBlock(nn.Module):
     (conditional BatchNorm, de Vries et al. 2017).
     """
 
-    def __init__(self, cin: int, cout: int, kernel: int = 3, stride: int = 1,
-                 negative_slope: float = 0.2, cond_dim: int = 0):
+    def __init__(self, cin: int, cout: int, kernel: int = 3, stride: int = 1, *, negative_slope: float,
+                 cond_dim: int = 0):
         super().__init__()
         self.conv = PartialConv2d(cin, cout, kernel, stride=stride, padding=kernel // 2, bias=True)
         self.bn = MaskedBatchNorm2d(cout)
@@ -81,15 +83,18 @@ def _up(x: Tensor, size) -> Tensor:
 class DeepMotionPrior(nn.Module):
     """Partial-conv U-Net mapping canonical grids + time to per-pixel rigid motions.
 
+    ``options``: the architecture (drops_core.params.dmp_fit.DMPOptions: num_freqs, enc, skip, negative_slope,
+    time_film); ``center`` [in_pos] and ``scale`` normalise the input positions (see the module docstring).
+
     forward(pos_grid [V,3,H,W] world, mask [V,1,H,W], t_norm float/0-dim tensor in [0,1])
         -> quat [V,4,H,W] (w,x,y,z, unit), trans [V,3,H,W] (world units).
     """
 
-    def __init__(self, in_pos: int = 3, num_freqs: int = 4, enc=(16, 32, 128, 128), skip: int = 4,
-                 center=None, scale: float = 1.0, negative_slope: float = 0.2,
-                 time_film: bool = True):
+    def __init__(self, options: DMPOptions, in_pos: int = 3, center=None, scale: float = 1.0):
         super().__init__()
-        enc = tuple(int(c) for c in enc)
+        enc = tuple(int(c) for c in options.enc)
+        num_freqs, skip, negative_slope = options.num_freqs, options.skip, options.negative_slope
+        time_film = options.time_film
         self.num_freqs = num_freqs
         self.enc_widths = enc
         self.register_buffer("center", torch.zeros(in_pos) if center is None

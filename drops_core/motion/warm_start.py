@@ -19,10 +19,13 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from drops_core.params.dmp_fit import Params
+
 from .base import MotionModel
 from .deform import deform
 from .losses import sample_depth, sample_map
 from .rigid import TrackMotion, motion_from_tracks
+
 
 @dataclass
 class Tracks3D:
@@ -68,16 +71,16 @@ def lift_tracks(frames) -> Tracks3D | None:
     return Tracks3D(torch.stack(xyz), torch.stack(weight))
 
 
-def warm_start_motion(model: MotionModel, frames, length_scale: float, k: int = 32, robust_fraction: float = 0.01,
-                      rotation_prior: float = 1.0) -> TrackMotion | None:
+def warm_start_motion(model: MotionModel, frames, length_scale: float, config: Params) -> TrackMotion | None:
     """Per-Gaussian rigid motion of ``model``'s canonical Gaussians from the lifted tracks (None without tracks or
-    depth). ``robust_fraction``: residual scale of the robust re-weighting, in units of ``length_scale``;
-    ``rotation_prior``: see :func:`drops_core.motion.rigid.motion_from_tracks`."""
+    depth), with the stage's warm-start params: ``warm_k`` tracks per Gaussian, ``warm_robust`` the residual scale
+    of the robust re-weighting in units of ``length_scale``, ``warm_rotation_prior`` the rotation prior (see
+    :func:`drops_core.motion.rigid.motion_from_tracks`)."""
     tracks = lift_tracks(frames)
     if tracks is None:
         return None
-    return motion_from_tracks(model.canon_means, tracks.xyz, tracks.weight, k=k,
-                              robust_scale=robust_fraction * length_scale, prior=rotation_prior)
+    return motion_from_tracks(model.canon_means, tracks.xyz, tracks.weight, k=config.warm_k,
+                              robust_scale=config.warm_robust * length_scale, prior=config.warm_rotation_prior)
 
 
 def distillation_loss(model: MotionModel, t: int, target_means: Tensor, target_quats: Tensor,
@@ -92,8 +95,8 @@ def distillation_loss(model: MotionModel, t: int, target_means: Tensor, target_q
     return position + rotation
 
 
-def distill(model: MotionModel, motion: TrackMotion, iterations: int, lr: float, length_scale: float,
-            seed: int = 0, progress=None) -> list[float]:
+def distill(model: MotionModel, motion: TrackMotion, iterations: int, lr: float, length_scale: float, *,
+            seed: int, progress=None) -> list[float]:
     """Fit ``model`` to ``motion`` by regression (:func:`distillation_loss`), one frame per Adam step, frames in
     a seeded random order without repetition within each pass; the step size decays from ``lr`` to lr / 10
     (cosine), so the last steps settle instead of oscillating between frames. A model that can hold any motion exactly

@@ -81,7 +81,8 @@ def resolve_results(seq: str) -> Path:
 
 def load_results(folder, seq: str | None = None) -> ViewerData:
     """Read a results folder; a missing fitted model raises MissingArtifactError naming the command to run."""
-    from drops_core.dynamic import DynamicModel, read_trajectories
+    from drops_core.dynamic import DynamicModel
+    from drops_core.formats.trajectories import read_trajectories
     from drops_core.gaussians import GaussianSet
 
     root = Path(folder)
