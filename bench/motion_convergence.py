@@ -21,6 +21,7 @@ import logging
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -35,19 +36,24 @@ from drops_core.motion.warm_start import distill  # noqa: E402
 from drops_core.motion.fit import export_dynamic, fit  # noqa: E402
 from drops_core.pipeline import Runner, load_pipeline  # noqa: E402
 from drops_core.pipeline.context import StageContext  # noqa: E402
+from drops_core.pipeline.params import to_dict  # noqa: E402
 from stages.dmp_fit import setup_fit  # noqa: E402
 
 METRICS = ("psnr", "epe", "delta_0.05")
 
 
-def stage_context(runner: Runner, name: str, out: Path) -> StageContext:
+def stage_context(runner: Runner, name: str, out: Path, **changes) -> StageContext:
+    """A context for stage ``name`` on the runner's artifacts, its params with ``changes`` (field=value) applied."""
     spec = runner.config.stages[name]
-    return StageContext(stage=name, scene=runner.scene, params=spec.params, out=out, outputs_dir=out, device="cpu",
-                        inputs={d: runner.artifact(d) for d in spec.needs}, show_progress=False)
+    config = replace(spec.typed_params(), **changes)
+    return StageContext(stage=name, scene=runner.scene, params=to_dict(config), config=config, out=out,
+                        outputs_dir=out, device="cpu", inputs={d: runner.artifact(d) for d in spec.needs},
+                        show_progress=False)
 
 
-def evaluate(trainer, grids, scene, eval_params, ceilings=False) -> dict:
-    dyn = export_dynamic(trainer, grids, dedup_set=0)
+def evaluate(trainer, grids, scene, eval_params, dedup_set: int, ceilings=False) -> dict:
+    """The evaluate stage's metrics of the model exported as dmp_fit exports it (de-duplication set ``dedup_set``)."""
+    dyn = export_dynamic(trainer, grids, dedup_set=dedup_set)
     ev = evaluate_model(dyn, scene, {**eval_params, "ceilings": ceilings, "num_previews": 0})
     return ev.metrics
 
@@ -59,15 +65,14 @@ def start_from_gt(setup, scene) -> None:
     model = setup.trainer.model
     motion = motion_from_tracks(model.canon_means, torch.nan_to_num(xyz), defined, k=ORACLE_K,
                                 robust_scale=ORACLE_ROBUST_FRACTION * setup.trainer.length_scale)
-    distill(model, motion, 300, 5e-3, setup.trainer.length_scale)
+    distill(model, motion, 300, 5e-3, setup.trainer.length_scale, seed=0)
 
 
 def run_variant(runner: Runner, variant: str, at: list[int], eval_params: dict, log,
                 start: str = "stage") -> tuple[list[dict], dict]:
     with tempfile.TemporaryDirectory() as tmp:
-        ctx = stage_context(runner, "dmp_fit", Path(tmp))
-        ctx.params = {**ctx.params, "motion": variant, "iterations": max(at),
-                      **({"warm_start": False} if start == "gt" else {})}
+        ctx = stage_context(runner, "dmp_fit", Path(tmp), motion=variant, iterations=max(at),
+                            **({"warm_start": False} if start == "gt" else {}))
         t0 = time.perf_counter()
         setup = setup_fit(ctx)
         if start == "gt":
@@ -80,7 +85,7 @@ def run_variant(runner: Runner, variant: str, at: list[int], eval_params: dict, 
             if step not in at:
                 return
             clock["fit"] += time.perf_counter() - clock["since"]
-            m = evaluate(trainer, setup.grids, runner.scene, eval_params)
+            m = evaluate(trainer, setup.grids, runner.scene, eval_params, ctx.config.export_dedup_set)
             rows.append({"variant": variant, "iterations": step, "fit_seconds": clock["fit"],
                          **{k: m[k] for k in METRICS}})
             log.info("%s %5d its %7.1f s: PSNR %.2f EPE %.4f d0.05 %.3f", variant, step, clock["fit"], m["psnr"],
@@ -89,7 +94,8 @@ def run_variant(runner: Runner, variant: str, at: list[int], eval_params: dict, 
 
         snapshot(setup.trainer)
         fit(setup.trainer, setup.frames, max(at), setup.render_fn, on_step=snapshot)
-        refs = evaluate(setup.trainer, setup.grids, runner.scene, eval_params, ceilings=True)["ceilings"]
+        refs = evaluate(setup.trainer, setup.grids, runner.scene, eval_params, ctx.config.export_dedup_set,
+                        ceilings=True)["ceilings"]
         return rows, refs
 
 

@@ -103,15 +103,16 @@ def test_artifact_carries_refined_opacity_and_scale(tmp_path):
 def test_trainer_uses_the_grids_own_opacities():
     from drops_core.motion.factory import build_motion_model
     from drops_core.motion.trainer import MotionTrainer
+    from drops_core.pipeline.config import stage_config
 
     cam, depth, mask, colors = _plane()
     opac = np.full(depth.shape, 0.4, np.float32)
     grids = grids_from_depth(depth, mask, colors, [cam], opacities=opac)
-    no_neighbours = {"coarse_iso": 0, "rigid": 0, "dense_iso": 0}
-    trainer = MotionTrainer(build_motion_model("direct", grids, 3), grids, weights=no_neighbours)
+    config = stage_config("dmp_fit", weights={"coarse_iso": 0, "rigid": 0, "dense_iso": 0})
+    trainer = MotionTrainer(build_motion_model("direct", grids, 3, config.model), grids, config)
     assert torch.allclose(trainer.opacities, torch.full((int(mask.sum()),), 0.4))
     plain = grids_from_depth(depth, mask, colors, [cam])
-    trainer = MotionTrainer(build_motion_model("direct", plain, 3), plain, weights=no_neighbours)
+    trainer = MotionTrainer(build_motion_model("direct", plain, 3, config.model), plain, config)
     assert torch.allclose(trainer.opacities, torch.full((int(mask.sum()),), 0.98))
 
 
@@ -144,13 +145,14 @@ def test_export_takes_the_refined_splats_after_a_nominal_fit():
     from drops_core.motion.factory import build_motion_model
     from drops_core.motion.fit import export_dynamic
     from drops_core.motion.trainer import MotionTrainer
+    from drops_core.pipeline.config import stage_config
 
     cam, depth, mask, colors = _plane()
     refined = grids_from_depth(depth, mask, colors, [cam], scales=np.full(depth.shape, 0.01, np.float32),
                                opacities=np.full(depth.shape, 0.3, np.float32))
     fit_grids = nominal_splats(refined, [cam])
-    trainer = MotionTrainer(build_motion_model("direct", fit_grids, 2), fit_grids,
-                            weights={"coarse_iso": 0, "rigid": 0, "dense_iso": 0})
+    config = stage_config("dmp_fit", weights={"coarse_iso": 0, "rigid": 0, "dense_iso": 0})
+    trainer = MotionTrainer(build_motion_model("direct", fit_grids, 2, config.model), fit_grids, config)
     assert torch.allclose(trainer.opacities, torch.tensor(OPACITY))
     dyn = export_dynamic(trainer, refined, dedup_set=None, splats=refined)
     assert torch.allclose(dyn.canonical.opacities, torch.tensor(0.3))

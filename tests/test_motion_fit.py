@@ -9,6 +9,7 @@ from drops_core.motion.factory import build_motion_model
 from drops_core.motion.fit import build_frames, export_dynamic, fit
 from drops_core.motion.grids import CanonicalGrids
 from drops_core.motion.trainer import MotionTrainer
+from drops_core.pipeline.config import stage_config
 from drops_core.render import rasterize
 from drops_core.upstream import Tracks2D
 
@@ -42,11 +43,15 @@ def _problem(T=3, S=16):
     return grids, frames
 
 
-def _trainer(grids, T):
+def _trainer(grids, T, iterations):
+    """The stage's params (schedules over ``iterations``, the anchor) with a small DMP and small neighbour sets; the
+    frame-0 reference refreshed every step, so a checkpoint after any step resumes exactly."""
+    config = stage_config("dmp_fit", iterations=iterations, seed=3, coarse_min_points=8, dense_k=4,
+                          reference_refresh=1, weights={"depth": 0.0, "reproj": 0.0, "dense_iso": 0.0},
+                          model={"dmp": {"enc": [4, 8, 8, 8]}})
     torch.manual_seed(0)  # as the stage does: the network init is seeded
-    model = build_motion_model("dmp", grids, T, enc=(4, 8, 8, 8))
-    w = {"depth": 0.0, "reproj": 0.0, "dense_iso": 0.0}
-    return MotionTrainer(model, grids, weights=w, seed=3, coarse_min_points=8, dense_k=4)
+    model = build_motion_model("dmp", grids, T, config.model)
+    return MotionTrainer(model, grids, config)
 
 
 def _render(*a, **k):
@@ -55,11 +60,11 @@ def _render(*a, **k):
 
 def test_resume_equals_uninterrupted(tmp_path):
     grids, frames = _problem()
-    a = _trainer(grids, 3)
+    a = _trainer(grids, 3, 6)
     hist_a = fit(a, frames, 6, _render, checkpoint_dir=tmp_path / "a", checkpoint_every=1)
-    b = _trainer(grids, 3)
+    b = _trainer(grids, 3, 6)
     fit(b, frames, 6, _render, checkpoint_dir=tmp_path / "b", checkpoint_every=1, stop_after=3)
-    b2 = _trainer(grids, 3)  # a fresh process would build a fresh trainer
+    b2 = _trainer(grids, 3, 6)  # a fresh process would build a fresh trainer
     hist_b = fit(b2, frames, 6, _render, checkpoint_dir=tmp_path / "b", checkpoint_every=1)
     assert b2.step_count == 6 and len(hist_b) == 6
     assert [h["frame"] for h in hist_a] == [h["frame"] for h in hist_b]
@@ -70,7 +75,7 @@ def test_resume_equals_uninterrupted(tmp_path):
 
 def test_fit_reduces_loss_and_export_uses_fixed_dedup_set(tmp_path):
     grids, frames = _problem()
-    tr = _trainer(grids, 3)
+    tr = _trainer(grids, 3, 12)
     hist = fit(tr, frames, 12, _render)
     assert np.isfinite([h["total"] for h in hist]).all()
     dyn = export_dynamic(tr, grids, dedup_set=0)
@@ -80,6 +85,12 @@ def test_fit_reduces_loss_and_export_uses_fixed_dedup_set(tmp_path):
     m0, _ = tr.model.deformed(0)
     assert torch.allclose(dyn.means[0], m0[keep].detach())
     assert torch.allclose(dyn.quats.norm(dim=-1), torch.ones(()))
+
+
+def test_a_checkpoint_folder_needs_an_interval(tmp_path):
+    grids, frames = _problem()
+    with pytest.raises(ValueError, match="needs checkpoint_every"):
+        fit(_trainer(grids, 3, 2), frames, 2, _render, checkpoint_dir=tmp_path)
 
 
 def test_composited_targets_hide_background():

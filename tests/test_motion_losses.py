@@ -40,14 +40,14 @@ def test_ssim_is_differentiable():
 
 def test_photometric_loss_known_values():
     gt = torch.rand(16, 16, 3) * 0.8
-    assert float(photometric_loss(gt, gt)) == pytest.approx(0.0, abs=1e-6)
+    assert float(photometric_loss(gt, gt, ssim_weight=0.25)) == pytest.approx(0.0, abs=1e-6)
     assert float(photometric_loss(gt + 0.1, gt, ssim_weight=0.0)) == pytest.approx(0.1, abs=1e-6)
     mask = torch.zeros(16, 16, dtype=torch.bool)
     mask[:8] = True
     pred = gt.clone()
     pred[8:] += 0.5  # error only outside the mask
     assert float(photometric_loss(pred, gt, mask=mask, ssim_weight=0.0)) == pytest.approx(0.0, abs=1e-6)
-    full = photometric_loss(gt + 0.1, gt)
+    full = photometric_loss(gt + 0.1, gt, ssim_weight=0.25)
     assert float(full) > 0.1  # SSIM term adds (1 - SSIM) * 0.25 > 0 for a shifted image
 
 
@@ -112,7 +112,7 @@ def test_isometry_zero_for_rigid_motion():
     mu = cloud()
     q = quat_normalize(torch.tensor([[0.3, -0.2, 0.5, 0.1]])).expand(mu.shape[0], 4)
     mu_t = quat_rotate(q, mu) + torch.tensor([1.0, 2.0, -3.0])
-    nb_c = build_coarse_neighbours(mu, fraction=0.1, min_points=64, k_fraction=0.1)
+    nb_c = build_coarse_neighbours(mu, fraction=0.1, min_points=64, k_fraction=0.1, min_k=1)
     nb_d = build_dense_neighbours(mu, k=20, beta=2.0)
     assert float(coarse_isometry_loss(mu, mu_t, nb_c)) == pytest.approx(0.0, abs=1e-5)
     assert float(dense_isometry_loss(mu, mu_t, nb_d)) == pytest.approx(0.0, abs=1e-5)
@@ -146,14 +146,14 @@ def test_neighbour_weights():
     nb_d = build_dense_neighbours(mu, k=4, beta=2000.0, length_scale=10.0)
     d = (mu[nb_d.anchors][:, None] - mu[nb_d.index]).norm(dim=-1)
     torch.testing.assert_close(nb_d.weight, torch.exp(-2000.0 * (d / 10.0) ** 2))
-    nb_c = build_coarse_neighbours(cloud(10000), min_points=64)
+    nb_c = build_coarse_neighbours(cloud(10000), fraction=0.01, min_points=64, k_fraction=0.01, min_k=1)
     assert nb_c.anchors.numel() == 100 and nb_c.k == 1                    # 1 % and 1 % of it
     assert torch.isin(nb_c.index, nb_c.anchors).all()                     # neighbours within the subset
 
 
 def test_rigidity_loss():
     mu = cloud(300)
-    nb = build_coarse_neighbours(mu, fraction=0.2, k_fraction=0.05)
+    nb = build_coarse_neighbours(mu, fraction=0.2, min_points=64, k_fraction=0.05, min_k=1)
     q = quat_normalize(torch.tensor([0.9, 0.1, -0.3, 0.2])).expand(300, 4).clone()
     assert float(rigidity_loss(q, nb)) == pytest.approx(0.0, abs=1e-7)
     q[::2] = -q[::2]                                                      # q and -q: same rotation

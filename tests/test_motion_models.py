@@ -8,8 +8,10 @@ import torch
 from drops_core.motion import (CanonicalGrids, DeepMotionPrior, MaskedBatchNorm2d, PartialConv2d,
                                build_motion_model, quat_multiply, quat_normalize,
                                quat_rotate, quat_to_matrix, time_encoding)
+from drops_core.errors import DropsError
 from drops_core.motion.deform import deform
-from drops_core.motion.factory import MOTION_KINDS
+from drops_core.motion.factory import MOTION_MODELS
+from drops_core.params.dmp_fit import DMPOptions, ModelOptions
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tiny tensors (tests/conftest.py)
@@ -120,10 +122,30 @@ def test_time_encoding():
     torch.testing.assert_close(g, torch.tensor(ref))
 
 
-@pytest.mark.parametrize("kind", MOTION_KINDS)
+def test_motion_variants_are_the_stage_providers_and_unknown_names_fail():
+    from stages import dmp_fit
+
+    assert dmp_fit.PROVIDERS is MOTION_MODELS and MOTION_MODELS.names() == ["dmp", "mlp", "direct"]
+    with pytest.raises(DropsError, match=r"unknown motion model provider 'unet' \(known: dmp, mlp, direct\)"):
+        build_motion_model("unet", toy_grids(), 3, ModelOptions())
+
+
+def test_variant_options_reach_the_model():
+    grids = toy_grids()
+    small = build_motion_model("dmp", grids, 3, ModelOptions(dmp=DMPOptions(enc=(4, 8, 8, 8), skip=2)))
+    assert small.net.enc_widths == (4, 8, 8, 8) and small.net.skips[0].conv.out_channels == 2
+    default = build_motion_model("dmp", grids, 3, ModelOptions())
+    assert default.net.enc_widths == DMPOptions().enc
+    c, diag = grids.bbox()
+    for kind in MOTION_MODELS.names():     # every variant: centre and scale from the canonical bbox
+        model = build_motion_model(kind, grids, 3, ModelOptions())
+        assert torch.equal(model.center, c) and model.scale == 0.5 * diag
+
+
+@pytest.mark.parametrize("kind", MOTION_MODELS.names())
 def test_identity_at_init(kind):
     grids = toy_grids()
-    model = build_motion_model(kind, grids, num_frames=6)
+    model = build_motion_model(kind, grids, 6, ModelOptions())
     N = grids.num_gaussians
     for t in (0, 3, 5):
         q, d = model.forward_frame(t)
@@ -136,7 +158,7 @@ def test_identity_at_init(kind):
 
 
 def test_dmp_grid_shapes_and_odd_sizes():
-    net = DeepMotionPrior()
+    net = DeepMotionPrior(DMPOptions())
     pos, mask = torch.randn(3, 3, 13, 10), (torch.rand(3, 1, 13, 10) > 0.3).float()
     q, t = net(pos, mask, 0.5)
     assert q.shape == (3, 4, 13, 10) and t.shape == (3, 3, 13, 10)
@@ -151,7 +173,7 @@ def _perturb(model, seed=0):
 
 def test_dmp_empty_pixels_do_not_leak():
     grids = toy_grids()
-    model = build_motion_model("dmp", grids, num_frames=4)
+    model = build_motion_model("dmp", grids, 4, ModelOptions())
     _perturb(model)  # leave the identity init so the head is non-trivial
     model.eval()
     q1, t1 = model.forward_frame(2)
@@ -166,10 +188,10 @@ def test_dmp_empty_pixels_do_not_leak():
     torch.testing.assert_close(t1, t3)
 
 
-@pytest.mark.parametrize("kind", MOTION_KINDS)
+@pytest.mark.parametrize("kind", MOTION_MODELS.names())
 def test_gradient_reaches_all_parameters_after_one_step(kind):
     grids = toy_grids(V=2, H=12, W=12)
-    model = build_motion_model(kind, grids, num_frames=3)
+    model = build_motion_model(kind, grids, 3, ModelOptions())
     opt = torch.optim.Adam(model.parameters(), lr=2e-3)
     target = grids.flat_positions() + 0.05 * torch.randn(grids.num_gaussians, 3)
     t_index = 1
@@ -246,10 +268,10 @@ def test_dmp_output_depends_on_time_in_the_interior():
     """gamma(t) is a per-batch constant; FiLM after BatchNorm keeps it (see unet.py)."""
     torch.manual_seed(0)
     pos, mask = torch.randn(2, 3, 16, 16), torch.ones(2, 1, 16, 16)
-    net = DeepMotionPrior(time_film=True)
+    net = DeepMotionPrior(DMPOptions(time_film=True))
     _perturb(net)
     _, a = net(pos, mask, 0.1)
     _, b = net(pos, mask, 0.9)
     assert (a - b)[:, :, 4:-4, 4:-4].abs().amax() > 0.1 * a.abs().amax()
-    literal = DeepMotionPrior(time_film=False)
+    literal = DeepMotionPrior(DMPOptions(time_film=False))
     assert not any("film" in n for n, _ in literal.named_parameters())

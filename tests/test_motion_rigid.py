@@ -14,6 +14,8 @@ from drops_core.motion import CanonicalGrids, FrameData, build_motion_model
 from drops_core.motion.deform import quat_from_matrix, quat_normalize, quat_to_matrix
 from drops_core.motion.rigid import motion_from_tracks, weighted_procrustes
 from drops_core.motion.warm_start import distill, lift_tracks, warm_start_motion
+from drops_core.params.dmp_fit import ModelOptions
+from drops_core.pipeline.config import stage_config
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -131,10 +133,10 @@ def test_distill_fits_each_motion_model_to_a_known_motion(kind):
     T = 3
     grids = _grids()
     torch.manual_seed(0)
-    model = build_motion_model(kind, grids, T)
+    model = build_motion_model(kind, grids, T, ModelOptions())
     xyz = _rigid_motion_targets(model, T)
     motion = motion_from_tracks(model.canon_means, xyz, torch.ones(T, xyz.shape[1]), k=8)
-    history = distill(model, motion, iterations=150, lr=5e-3, length_scale=grids.bbox()[1])
+    history = distill(model, motion, iterations=150, lr=5e-3, length_scale=grids.bbox()[1], seed=0)
     with torch.no_grad():
         err = torch.stack([(model.deformed(t)[0].double() - xyz[t]).norm(dim=-1) for t in range(T)])
     if kind == "direct":
@@ -146,10 +148,10 @@ def test_distill_fits_each_motion_model_to_a_known_motion(kind):
 
 def test_warm_start_without_depth_is_none():
     grids = _grids()
-    model = build_motion_model("direct", grids, 2)
+    model = build_motion_model("direct", grids, 2, ModelOptions())
     frames = [_plane_frame(0, 0.0), _plane_frame(1, 0.1)]
     frames[1].depth = None
-    assert warm_start_motion(model, frames, length_scale=1.0) is None
+    assert warm_start_motion(model, frames, length_scale=1.0, config=stage_config("dmp_fit")) is None
 
 
 def test_static_and_oracle_references():

@@ -7,7 +7,10 @@ import numpy as np
 import pytest
 import torch
 
+from drops_core.errors import DropsError
 from drops_core.motion import (CanonicalGrids, FrameData, MotionTrainer, build_motion_model)
+from drops_core.motion.trainer import track_scale_pixels
+from drops_core.pipeline.config import stage_config
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tiny tensors (tests/conftest.py)
@@ -76,10 +79,19 @@ def toy_problem(seed=0, T=4):
     return grids, frames
 
 
-def make_trainer(grids, T, kind="dmp", **kw):
+# constant learning rate and weights, the frame-0 reference refreshed every step, no anchor: the plain trainer the
+# tests below start from (each sets what it tests)
+PLAIN = {"lr_final_factor": 1.0, "anneal": {"track": 1.0, "reproj": 1.0}, "reference_refresh": 1}
+
+
+def make_trainer(grids, T, kind="dmp", weights=None, **params):
+    """A trainer with the stage's params (pipeline.yaml), the toy's small neighbour structures, PLAIN and
+    ``params`` / ``weights`` overlaid."""
+    config = stage_config("dmp_fit", seed=7, coarse_min_points=16, dense_k=8, beta=2000.0,
+                          weights={"anchor": 0.0, **(weights or {})}, **{**PLAIN, **params})
     torch.manual_seed(123)  # network init
-    model = build_motion_model(kind, grids, T)
-    return MotionTrainer(model, grids, seed=7, coarse_min_points=16, dense_k=8, beta=2000.0, **kw)
+    model = build_motion_model(kind, grids, T, config.model)
+    return MotionTrainer(model, grids, config)
 
 
 def run(trainer, frames, n):
@@ -153,7 +165,7 @@ def test_track_loss_skips_queries_the_model_does_not_cover():
 
 def test_schedules_anneal_weights_and_decay_the_learning_rate_by_step():
     grids, frames = toy_problem()
-    tr = make_trainer(grids, len(frames), lr=1e-2, total_steps=5, lr_final_factor=0.1,
+    tr = make_trainer(grids, len(frames), lr=1e-2, iterations=5, lr_final_factor=0.1,
                       anneal={"track": 0.2, "reproj": 0.0})
     seen = []
     for _ in range(5):
@@ -164,8 +176,27 @@ def test_schedules_anneal_weights_and_decay_the_learning_rate_by_step():
     assert abs(seen[-1][0] - 1e-3) < 1e-12 and abs(seen[-1][1] - 0.2) < 1e-12 and seen[-1][2] == 0.0  # ... the last
     assert all(a[0] > b[0] and a[1] > b[1] for a, b in zip(seen, seen[1:]))  # monotone in between
     assert tr.current_weights()["l1"] == 1.0 and np.isfinite(rep["total"])
-    with pytest.raises(ValueError, match="unknown loss terms to anneal"):
+    with pytest.raises(DropsError, match="unknown param 'trak'"):
         make_trainer(grids, len(frames), anneal={"trak": 0.1})
+
+
+def test_weights_are_the_stage_params_and_track_scale_resolves_image():
+    grids, frames = toy_problem()
+    tr = make_trainer(grids, len(frames), weights={"ssim": 0.5})
+    config = stage_config("dmp_fit")
+    assert list(tr.weights) == ["l1", "ssim", "track", "depth", "reproj", "coarse_iso", "dense_iso", "rigid",
+                                "anchor"]
+    assert tr.weights["ssim"] == 0.5 and tr.weights["track"] == config.weights.track
+    assert tr.anneal == {}                                        # factors of 1 (PLAIN): constant weights
+    assert make_trainer(grids, len(frames), anneal={"track": 0.5, "reproj": 1.0}).anneal == {"track": 0.5}
+    stage_schedule = MotionTrainer(build_motion_model("direct", grids, len(frames), config.model), grids, config)
+    assert stage_schedule.anneal == {"track": config.anneal.track, "reproj": config.anneal.reproj}
+    assert track_scale_pixels(1.0, None) == 1.0 and track_scale_pixels("image", (16, 24)) == 24.0
+    with pytest.raises(ValueError, match="needs the image size"):
+        make_trainer(grids, len(frames), track_scale="image")
+    image_scaled = stage_config("dmp_fit", track_scale="image")
+    model = build_motion_model("direct", grids, len(frames), image_scaled.model)
+    assert MotionTrainer(model, grids, image_scaled, image_size=(16, 24)).track_scale == 24.0
 
 
 def test_anchor_pulls_the_frame0_pose_back_and_keeps_resume_exact():
