@@ -220,3 +220,15 @@ def test_anchor_pulls_the_frame0_pose_back_and_keeps_resume_exact():
     run(c, frames, 2)
     for (n1, p1), (n2, p2) in zip(a.model.state_dict().items(), c.model.state_dict().items()):
         assert torch.equal(p1, p2), n1
+
+
+def test_paper_profile_overrides_reach_the_trainer():
+    """pipeline.yaml's paper profile: the Appendix schedule (constant lr and weights, no anchor, every depth pixel)."""
+    paper, cpu = stage_config("dmp_fit", profile="paper"), stage_config("dmp_fit")
+    assert (paper.iterations, paper.checkpoint_every, paper.lr_final_factor) == (50000, 1000, 1.0)
+    assert paper.depth_edge_footprints is None and cpu.depth_edge_footprints == 6.0
+    assert paper.weights.anchor == 0.0 and paper.weights.track == cpu.weights.track
+    grids, frames = toy_problem()
+    tr = MotionTrainer(build_motion_model("direct", grids, len(frames), paper.model), grids, paper)
+    tr.step_count = 25000
+    assert tr.anneal == {} and tr.current_lr() == paper.lr and tr.current_weights() == tr.weights

@@ -27,15 +27,15 @@ class LossWeights:
 class Anneal:
     """The factor each loss weight decays to over the fit (cosine, by step); 1 = constant."""
 
-    l1: float = 1.0  # photometric L1
-    ssim: float = 1.0  # photometric 1 - SSIM
-    track: float = 0.1  # 2D track error
-    depth: float = 1.0  # video depth
-    reproj: float = 0.1  # reprojected depth
-    coarse_iso: float = 1.0  # coarse isometry
-    dense_iso: float = 1.0  # dense isometry
-    rigid: float = 1.0  # rigidity
-    anchor: float = 1.0  # frame-0 anchor
+    l1: float = 1.0  # weights.l1 ends at this fraction of itself
+    ssim: float = 1.0  # weights.ssim ends at this fraction of itself
+    track: float = 0.1  # weights.track ends at this fraction of itself
+    depth: float = 1.0  # weights.depth ends at this fraction of itself
+    reproj: float = 0.1  # weights.reproj ends at this fraction of itself
+    coarse_iso: float = 1.0  # weights.coarse_iso ends at this fraction of itself
+    dense_iso: float = 1.0  # weights.dense_iso ends at this fraction of itself
+    rigid: float = 1.0  # weights.rigid ends at this fraction of itself
+    anchor: float = 1.0  # weights.anchor ends at this fraction of itself
 
 
 @dataclass(frozen=True, kw_only=True)
