@@ -161,8 +161,8 @@ class MotionTrainer:
         if not (w["l1"] or w["ssim"] or w["depth"]):
             return
         H, W = frame.image.shape[:2]
-        r = self._render(render_fn, means_t, quats_t, active, frame.K, frame.w2c, W, H, frame.background)
-        pred = r.features[0]                                          # [H, W, 3]
+        rendered = self._render(render_fn, means_t, quats_t, active, frame.K, frame.w2c, W, H, frame.background)
+        pred = rendered.features[0]                                   # [H, W, 3]
         pmask = frame.mask if (self.photometric_mask and frame.mask is not None) else None
         if w["l1"] or w["ssim"]:
             out["l1"] = photometric_loss(pred, frame.image, pmask, ssim_weight=0.0)
@@ -170,7 +170,7 @@ class MotionTrainer:
                 out["ssim"] = 1.0 - ssim(pred, frame.image, mask=pmask)
         if w["depth"] and frame.depth is not None and frame.mask is not None:
             region = frame.mask if frame.depth_edges is None else frame.mask & ~frame.depth_edges
-            out["depth"] = depth_loss(r.depth[0], frame.depth, r.alpha[0], region, self.alpha_thresh)
+            out["depth"] = depth_loss(rendered.depth[0], frame.depth, rendered.alpha[0], region, self.alpha_thresh)
 
     def _track_terms(self, out: dict, frame: FrameData, render_fn, means_t, quats_t, active) -> None:
         """The 2D track error and the reprojected depth of the frame-0 points rendered at the query pixels."""
