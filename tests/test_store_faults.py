@@ -212,7 +212,7 @@ def test_a_planted_pickle_in_the_fit_checkpoint_is_refused(tmp_path):
             canon_means = torch.zeros(1)
 
     with pytest.raises(MissingCheckpointError, match="refusing to load motion-fit checkpoint"):
-        fit_mod.fit(Trainer(), [], 1, render_fn=None, checkpoint_dir=tmp_path / "scratch")
+        fit_mod.fit(Trainer(), [], 1, render_fn=None, checkpoint_dir=tmp_path / "scratch", checkpoint_every=1)
     assert not marker.exists()
 
 
