@@ -62,12 +62,7 @@ stages:
     description: 3DGS fit of the pre-scan views with a distilled per-Gaussian foreground probability (Sec. 3.1)
     needs: [cameras, masks]
     params: {provider: 3dgs, path: null,  # provider ply: a trained 3DGS PLY at path instead of a fit
-             init: auto, init_points: 8000, hull_resolution: 64, hull_min_fraction: 0.95, iterations: 2000,
-             batch_size: 1, max_gaussians: 40000, densify_from: 100, densify_until: 1500, densify_every: 100,
-             opacity_reset_every: 1000, grad_threshold: 0.0002, percent_dense: 0.01, min_opacity: 0.005,
-             max_world_scale: 0.1, max_screen_fraction: 0.15, lr_means: 0.00016, lr_means_final: 0.0000016,
-             lr_scales: 0.005, lr_quats: 0.001, lr_opacity: 0.05, lr_colors: 0.0025, lr_fg: 0.025,
-             ssim_weight: 0.2, fg_weight: 0.1, holdout_every: 10, seed: 0, torch_threads: 1, backend: auto}
+             init: auto, init_points: 8000, iterations: 2000, max_gaussians: 40000}
     outs: [gaussians.parquet, metrics.json, holdout.json, prescan_3dgs.ply, preview.png]
     publish: [prescan_3dgs.ply]
   virtual_stereo:

@@ -35,26 +35,17 @@ import torch
 from drops_core.cameras import backproject_depth
 from drops_core.canonical.colors import solve_colors
 from drops_core.canonical.dedup import dedup_masks, view_tau
-from drops_core.canonical.grids import grids_from_depth, load_virtual_views, save_canonical, to_gaussian_set
+from drops_core.canonical.grids import grids_from_depth, save_canonical, to_gaussian_set
 from drops_core.canonical.metrics import dedup_overlap, geometry_stats, masked_psnr, overhang
 from drops_core.canonical.preview import contact_sheet
 from drops_core.canonical.refine import GridModel, RefineConfig, refine, render_alpha, render_model
 from drops_core.canonical.render import render
+from drops_core.formats.bbox import read_bbox
+from drops_core.formats.holdout import read_holdout
+from drops_core.formats.views import load_virtual_views
 from drops_core.gaussians import GaussianSet
 from drops_core.io import write_png
 from drops_core.upstream import read_cameras
-
-
-def read_holdout(folder, num_prescan: int) -> list[int]:
-    """Held-out indices into the sorted pre-scan list: holdout.json (a list, or a dict with one list value);
-    every 10th view when the file is absent."""
-    p = folder / "holdout.json"
-    if not p.is_file():
-        return list(range(0, num_prescan, 10))
-    h = json.loads(p.read_text())
-    if isinstance(h, dict):
-        h = next(v for k, v in h.items() if isinstance(v, list) and k in ("holdout", "indices", "views", "heldout"))
-    return sorted(int(i) for i in h)
 
 
 def run(ctx):
@@ -63,7 +54,7 @@ def run(ctx):
     torch.manual_seed(0)
     vs = ctx.input("virtual_stereo")
     cams, baseline, colors, masks, depths, feats = load_virtual_views(vs)
-    diag = float(json.loads((vs / "bbox.json").read_text())["diagonal"])
+    diag = read_bbox(vs).box.diagonal
     if feats is None:
         ctx.log.info("canonical_refine: no DINO features (virtual_stereo has none): feature weights w_ij = 1")
 

@@ -38,9 +38,10 @@ def load_dino(checkpoint, hub_dir=None, model: str = "dinov2_vits14", device="cp
 
 
 @torch.no_grad()
-def dino_features(images: np.ndarray, masks: np.ndarray, checkpoint=None, hub_dir=None, dim: int = 32,
+def dino_features(images: np.ndarray, masks: np.ndarray, checkpoint, hub_dir, dim: int,
                   model: str = "dinov2_vits14", device="cpu", log: logging.Logger | None = None):
-    """images [V, H, W, 3] in [0, 1], masks [V, H, W] bool → features [V, H, W, dim] or None (no checkpoint)."""
+    """images [V, H, W, 3] in [0, 1], masks [V, H, W] bool → features [V, H, W, dim] or None (no ``checkpoint``);
+    ``hub_dir``: the local DINOv2 code (None: the checkpoint's folder)."""
     log = log or logging.getLogger("drops")
     if not checkpoint:
         log.info(NO_FEATURES_MESSAGE)

@@ -6,10 +6,10 @@ Back-projection (paper Sec. 3.1): pixel (x, y) of view j with depth D becomes an
 Gaussian: the grids then carry them).
 
 On disk (the ``canonical_refine`` artifact): ``views.parquet`` (one row per virtual left camera, columns
-``VIEW_SCHEMA``), ``grid_{j:02d}.exr`` with channels X,Y,Z (world metres), R,G,B, mask, scale (std, metres),
-depth (camera z, metres) and, when opacity was refined per Gaussian, opacity (absent: every Gaussian has
-``OPACITY``), optional ``features_{j:02d}.exr`` (channels f000..), and ``dedup_{s:02d}.exr`` per starting view s
-with one channel per view ``v00``, ``v01``, … (1 = keep).
+``VIEW_SCHEMA`` of drops_core.formats.views), ``grid_{j:02d}.exr`` with channels X,Y,Z (world metres), R,G,B, mask,
+scale (std, metres), depth (camera z, metres) and, when opacity was refined per Gaussian, opacity (absent: every
+Gaussian has ``OPACITY``), optional ``features_{j:02d}.exr`` (channels f000..), and ``dedup_{s:02d}.exr`` per
+starting view s with one channel per view ``v00``, ``v01``, … (1 = keep).
 """
 
 from __future__ import annotations
@@ -18,22 +18,18 @@ import dataclasses
 from pathlib import Path
 
 import numpy as np
-import pyarrow as pa
 import torch
 
 from drops_core.cameras import Camera, invert_rigid, pixel_rays
 from drops_core.errors import InputError
-from drops_core.io import read_table, write_exr, write_table
+from drops_core.formats.views import read_view_channels, read_views, write_views
+from drops_core.io import write_exr
 from drops_core.io.exr import read_exr_channels
 from drops_core.motion.grids import CanonicalGrids
 
 SCALE_FACTOR = 0.95   # s = depth / f · 0.95
 OPACITY = 0.98
 GRID_CHANNELS = ("X", "Y", "Z", "R", "G", "B", "mask", "scale", "depth")
-
-VIEW_SCHEMA = pa.schema([("view", pa.int32()), ("width", pa.int32()), ("height", pa.int32()),
-                         ("fx", pa.float64()), ("fy", pa.float64()), ("cx", pa.float64()), ("cy", pa.float64()),
-                         ("w2c", pa.list_(pa.float64())), ("baseline", pa.float64())])
 
 
 # -- geometry -----------------------------------------------------------------------------------------------------
@@ -98,47 +94,7 @@ def to_gaussian_set(grids: CanonicalGrids, keep: torch.Tensor | None = None):
     return GaussianSet(grids.positions[m].contiguous(), q, s, o, grids.colors[m].contiguous(), torch.ones(n))
 
 
-# -- views table --------------------------------------------------------------------------------------------------
-def write_views(path, cams: list[Camera], baseline: float) -> Path:
-    cols = {"view": list(range(len(cams))), "width": [c.width for c in cams], "height": [c.height for c in cams],
-            "fx": [c.fx for c in cams], "fy": [c.fy for c in cams], "cx": [c.cx for c in cams],
-            "cy": [c.cy for c in cams], "w2c": [[float(v) for v in c.w2c.reshape(16)] for c in cams],
-            "baseline": [float(baseline)] * len(cams)}
-    return write_table(path, cols, VIEW_SCHEMA)
-
-
-def read_views(path) -> tuple[list[Camera], float]:
-    """views.parquet → (cameras sorted by view, baseline)."""
-    rows = sorted(read_table(path).to_pylist(), key=lambda r: r["view"])
-    cams = [Camera(r["fx"], r["fy"], r["cx"], r["cy"], np.asarray(r["w2c"], np.float64).reshape(4, 4),
-                   int(r["width"]), int(r["height"])) for r in rows]
-    return cams, float(rows[0]["baseline"]) if rows else 0.0
-
-
 # -- canonical artifact -------------------------------------------------------------------------------------------
-def read_view_channels(folder, prefix: str, num_views: int) -> tuple[list[dict[str, np.ndarray]], np.ndarray | None]:
-    """Per view j the channels of ``{prefix}_{j:02d}.exr`` by name ([H, W] each), and the ``features_{j:02d}.exr``
-    stack [V, H, W, F] (None unless every view has one)."""
-    folder = Path(folder)
-    chans, feats = [], []
-    for j in range(num_views):
-        a, names = read_exr_channels(folder / f"{prefix}_{j:02d}.exr")
-        chans.append({n: a[..., i] for i, n in enumerate(names)})
-        fp = folder / f"features_{j:02d}.exr"
-        if fp.is_file():
-            feats.append(read_exr_channels(fp)[0])
-    return chans, (np.stack(feats) if feats and len(feats) == num_views else None)
-
-
-def load_virtual_views(folder):
-    """The ``virtual_stereo`` artifact → (left cameras, baseline m, colours [V, H, W, 3], masks [V, H, W] bool,
-    depths [V, H, W] camera z metres (0 = none), features [V, H, W, F] or None)."""
-    cams, baseline = read_views(Path(folder) / "views.parquet")
-    chans, feats = read_view_channels(folder, "view", len(cams))
-    return (cams, baseline, np.stack([np.stack([ch["R"], ch["G"], ch["B"]], -1) for ch in chans]),
-            np.stack([ch["A"] > 0.5 for ch in chans]), np.stack([ch["Z"] for ch in chans]), feats)
-
-
 def save_canonical(folder, grids: CanonicalGrids, cams: list[Camera], baseline: float = 0.0) -> Path:
     """Write views.parquet, grid_XX.exr, features_XX.exr (if any) and dedup_XX.exr (if any) into ``folder``."""
     folder = Path(folder)

@@ -1,28 +1,41 @@
-"""Depth providers for the virtual views.
+"""Depth providers for the virtual views (``virtual_stereo.provider``), registered in :data:`DEPTH`.
 
-* ``sgbm``: OpenCV StereoSGBM on the rendered rectified pair (sub-pixel disparity in 1/16 px), an explicit
-  left-right consistency check (|d_L(x) − d_R(x − d_L(x))| ≤ ``lr_tolerance`` px), z = fx·B / d. Foreground pixels
-  without a valid disparity are filled with the nearest valid depth (the filled fraction is reported).
+A provider takes one :class:`StereoView`, the stage's Params and the torch device and returns (depth, the
+fraction of the view's mask pixels with a depth):
+
 * ``render``: the 3DGS depth of the left view: ``median`` (the depth where the accumulated weight crosses half the
   pixel's alpha, found on ``bins`` depth slabs, then the weighted mean z inside that slab) or ``expected``
   (alpha-normalised mean z).
-* ``foundationstereo``: the learned stereo network from a user-given local checkpoint (FoundationStereo source importable);
-  :class:`MissingCheckpointError` says which file is missing and how to provide it.
+* ``sgbm``: OpenCV StereoSGBM on the rendered rectified pair (sub-pixel disparity in 1/16 px), an explicit
+  left-right consistency check (|d_L(x) − d_R(x − d_L(x))| ≤ ``lr_tolerance`` px), z = fx·B / d. Foreground pixels
+  without a valid disparity are filled with the nearest valid depth (the reported fraction is the one before
+  filling).
+* ``foundationstereo``: the learned stereo network from a user-given local checkpoint (FoundationStereo source
+  importable); :class:`MissingCheckpointError` says which file is missing and how to provide it.
 
-Depth maps are [H, W] float32 camera z in metres, 0 where there is none.
+The stereo providers render the rectified right view (:func:`stereo_right`) only when they run. Depth maps are
+[H, W] float32 camera z in metres, 0 where there is none.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 import torch
 from scipy import ndimage
 
+from drops_core.cameras import Camera
+from drops_core.canonical.render import render
+from drops_core.canonical.virtual_cameras import stereo_right
 from drops_core.checkpoints import require_checkpoint
+from drops_core.gaussians import GaussianSet
+from drops_core.params.virtual_stereo import Params
+from drops_core.registry import Registry
 
-PROVIDERS = ("sgbm", "render", "foundationstereo")
+DEPTH = Registry("virtual_stereo depth")
+MEDIAN_DEPTH_BINS = 32  # depth slabs of the render provider's median depth
 
 
 # -- SGBM ---------------------------------------------------------------------------------------------------------
@@ -33,7 +46,7 @@ def _to_gray8(img: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(a, cv2.COLOR_RGB2GRAY) if a.ndim == 3 else a
 
 
-def sgbm_disparity(left, right, min_disp: int, num_disp: int, block: int = 5) -> np.ndarray:
+def sgbm_disparity(left, right, min_disp: int, num_disp: int, block: int) -> np.ndarray:
     """Left disparity [H, W] float32 in pixels (NaN = invalid) of a rectified pair (RGB float [0,1] or uint8).
     ``num_disp`` is rounded up to a multiple of 16."""
     num_disp = int(np.ceil(max(num_disp, 16) / 16.0) * 16)
@@ -58,12 +71,14 @@ def lr_consistent(d_left: np.ndarray, d_right: np.ndarray, tolerance: float = 1.
     return ok & np.isfinite(dr) & (np.abs(d_left - dr) <= tolerance)
 
 
-def sgbm_depth(left, right, fx: float, baseline: float, z_range: tuple[float, float], mask=None,
-               block: int = 5, lr_tolerance: float = 1.0) -> tuple[np.ndarray, dict]:
-    """Depth [H, W] of the left view from a rectified pair (right camera ``baseline`` metres along +x).
+def sgbm_depth(left, right, fx: float, baseline: float, z_range: tuple[float, float], mask, block: int,
+               lr_tolerance: float = 1.0) -> tuple[np.ndarray, dict]:
+    """Depth [H, W] of the left view from a rectified pair (right camera ``baseline`` metres along +x), SGBM with
+    ``block``-pixel blocks.
 
-    ``z_range`` (near, far) in metres bounds the disparity search; ``mask`` [H, W] bool limits the output (holes
-    inside it are filled from the nearest valid pixel). Returns (depth, info)."""
+    ``z_range`` (near, far) in metres bounds the disparity search; ``mask`` [H, W] bool (None: everywhere) limits
+    the output (holes inside it are filled from the nearest valid pixel). Returns (depth, info: the
+    ``valid_fraction`` of the mask with an LR-consistent disparity)."""
     near, far = z_range
     dmin = int(np.floor(fx * baseline / far)) - 1
     dmax = int(np.ceil(fx * baseline / near)) + 1
@@ -96,10 +111,9 @@ def median_depth(weights_per_bin: torch.Tensor, zsum_per_bin: torch.Tensor, alph
     return torch.where(w > 1e-8, z / w.clamp(min=1e-8), torch.zeros_like(z))
 
 
-def render_depth(means, quats, scales, opacities, cam, z_range, mode: str = "median", bins: int = 32):
-    """3DGS depth [H, W] (numpy, metres) of one camera; ``mode`` ``median`` or ``expected``."""
-    from drops_core.canonical.render import render
-
+def render_depth(means, quats, scales, opacities, cam, z_range, mode: str, bins: int = MEDIAN_DEPTH_BINS):
+    """3DGS depth [H, W] (numpy, metres) of one camera; ``mode`` ``median`` (on ``bins`` slabs of ``z_range``) or
+    ``expected``."""
     if mode == "expected":
         ones = torch.ones(means.shape[0], 1, dtype=means.dtype)
         _, depth, _ = render(means, quats, scales, opacities, ones, [cam])
@@ -134,3 +148,52 @@ def foundationstereo_depth(left, right, fx: float, baseline: float, checkpoint, 
                                       device)
     depth = np.where(disp > 0, fx * baseline / np.maximum(disp, 1e-6), 0.0).astype(np.float32)
     return depth if mask is None else np.where(mask, depth, 0.0).astype(np.float32)
+
+
+# -- the registry ------------------------------------------------------------------------------------------------
+@dataclass
+class StereoView:
+    """One virtual view as a depth provider sees it."""
+
+    gaussians: GaussianSet          # the foreground Gaussians
+    camera: Camera                  # the left camera
+    z_range: tuple[float, float]    # (near, far) camera z of the box the cameras frame, metres
+    left: np.ndarray                # [H, W, 3] the left image over the background, in [0, 1]
+    mask: np.ndarray                # [H, W] bool: rendered foreground
+    baseline: float                 # metres
+    background: np.ndarray          # [3] behind the Gaussians
+
+    def right(self) -> np.ndarray:
+        """The rectified right image [H, W, 3] (:func:`stereo_right`, over the background, in [0, 1])."""
+        g = self.gaussians
+        with torch.no_grad():
+            rc, _, ra = render(g.means, g.quats, g.scales, g.opacities, g.colors,
+                               [stereo_right(self.camera, self.baseline)])
+        return np.clip(rc[0].numpy() + (1 - ra[0].numpy()) * self.background, 0, 1)
+
+
+@DEPTH.register("render")
+def rendered_depth(view: StereoView, cfg: Params, device) -> tuple[np.ndarray, float]:
+    """The Gaussians' own depth (``cfg.render_depth``: median | expected); every mask pixel has one."""
+    g = view.gaussians
+    with torch.no_grad():
+        depth = render_depth(g.means, g.quats, g.scales, g.opacities, view.camera, view.z_range, cfg.render_depth)
+    return depth, 1.0
+
+
+@DEPTH.register("sgbm")
+def sgbm_stereo_depth(view: StereoView, cfg: Params, device) -> tuple[np.ndarray, float]:
+    """OpenCV SGBM (``cfg.sgbm_block``) on the rendered left / right pair."""
+    depth, info = sgbm_depth(view.left, view.right(), view.camera.fx, view.baseline, view.z_range, view.mask,
+                             cfg.sgbm_block)
+    return depth, info["valid_fraction"]
+
+
+@DEPTH.register("foundationstereo")
+def foundationstereo_stereo_depth(view: StereoView, cfg: Params, device) -> tuple[np.ndarray, float]:
+    """FoundationStereo (``cfg.checkpoint``) on the rendered left / right pair; a missing checkpoint fails before
+    the right view is rendered."""
+    check_foundationstereo(cfg.checkpoint)
+    depth = foundationstereo_depth(view.left, view.right(), view.camera.fx, view.baseline, cfg.checkpoint,
+                                   view.mask, device)
+    return depth, float((depth[view.mask] > 0).mean()) if view.mask.any() else 0.0

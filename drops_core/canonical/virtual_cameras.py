@@ -10,7 +10,7 @@ direction; up to 8) and ``fibonacci`` (any count, evenly spread over the sphere)
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -52,14 +52,8 @@ class BBox:
         return np.array([[(lo, hi)[i][0], (lo, hi)[j][1], (lo, hi)[k][2]]
                          for i in (0, 1) for j in (0, 1) for k in (0, 1)])
 
-    def as_json(self) -> dict:
-        d = asdict(self)
-        d = {"min": [float(v) for v in d["min"]], "max": [float(v) for v in d["max"]]}
-        d.update(centre=[float(v) for v in self.centre], diagonal=self.diagonal)
-        return d
 
-
-def foreground_bbox(means: np.ndarray, fg: np.ndarray, threshold: float = 0.5, quantile: float = 0.0) -> BBox:
+def foreground_bbox(means: np.ndarray, fg: np.ndarray, threshold: float, quantile: float) -> BBox:
     """Box of the Gaussians with ``fg > threshold`` (``means`` [N, 3], ``fg`` [N]). ``quantile`` > 0 trims that
     fraction of outliers (floaters) per axis and side."""
     p = np.asarray(means, np.float64)[np.asarray(fg) > threshold]
@@ -93,12 +87,12 @@ def _up_for(direction: np.ndarray) -> np.ndarray:
     return np.array([0.0, 1.0, 0.0]) if abs(direction[2]) > 0.99 else np.array([0.0, 0.0, 1.0])
 
 
-def inward_cameras(box: BBox, num_views: int = 6, placement: str = "faces", resolution: int = 128,
-                   distance: float = 1.0, points: np.ndarray | None = None, margin: float = 0.05) -> list[Camera]:
-    """Square ``resolution``² cameras at ``centre + distance·diagonal·dir`` looking at the box centre. The focal
-    length is the largest that keeps every box corner inside the image or, with ``points`` [N, 3] given (the
-    foreground Gaussian centres), every point inside the image shrunk by ``margin`` (a fraction of its half-size)
-    on each side, so the object (not its box) fills the view."""
+def inward_cameras(box: BBox, num_views: int, placement: str, resolution: int, distance: float,
+                   points: np.ndarray | None = None, margin: float = 0.0) -> list[Camera]:
+    """Square ``resolution``² cameras at ``centre + distance·diagonal·dir`` (the first ``num_views`` directions of
+    ``placement``) looking at the box centre. The focal length is the largest that keeps every box corner inside
+    the image or, with ``points`` [N, 3] given (the foreground Gaussian centres), every point inside the image
+    shrunk by ``margin`` (a fraction of its half-size) on each side, so the object (not its box) fills the view."""
     dirs = placement_directions(placement, num_views)
     c, diag = box.centre, box.diagonal
     if distance * diag <= 0.5 * diag:

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 @dataclass(frozen=True, kw_only=True)
 class Params:
     num_views: int  # virtual stereo pairs around the foreground box
-    placement: str  # where they look from: faces (box faces) | corners (box corners)
+    placement: str  # where they look from: faces (box faces, ≤ 6) | corners (box corners, ≤ 8) | fibonacci (any number)
     resolution: int  # width and height of each virtual view, pixels
     provider: str  # depth of the views: render (the Gaussians' depth) | sgbm | foundationstereo
     checkpoint: str | None  # FoundationStereo checkpoint (provider foundationstereo)

@@ -8,30 +8,21 @@ the Gaussian was visible, so ``grad_threshold = 2e-4`` means the same at any res
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import torch
+
+from drops_core.params.prescan_3dgs import Params
 
 # parameter names and their meaning: means [N,3] metres, log_scales [N,3] log-std metres, quats [N,4] wxyz,
 # opacity_logits [N], colors [N,3] (SH DC), fg_logits [N]
 PARAM_NAMES = ("means", "log_scales", "quats", "opacity_logits", "colors", "fg_logits")
-
-
-@dataclass
-class DensifyConfig:
-    grad_threshold: float = 2e-4      # NDC units, as 3DGS
-    percent_dense: float = 0.01       # clone if max scale <= percent_dense * extent, else split
-    min_opacity: float = 0.005        # prune below
-    max_world_scale: float = 0.1      # prune if max scale > this * extent (after the first opacity reset)
-    max_screen_fraction: float = 0.15  # prune if 3σ radius > this * max(W, H) px (after the first reset); 0 = off
-    split_count: int = 2
-    max_gaussians: int = 0            # budget cap on N (0 = unlimited)
+SPLIT_COUNT = 2  # a split Gaussian becomes this many samples of itself
 
 
 class DensityController:
-    """Accumulates view-space gradients and applies clone / split / prune / opacity reset."""
+    """Accumulates view-space gradients and applies clone / split / prune / opacity reset with the thresholds of
+    ``cfg`` (grad_threshold, percent_dense, min_opacity, max_world_scale, max_screen_fraction, max_gaussians)."""
 
-    def __init__(self, n: int, extent: float, cfg: DensifyConfig, device="cpu"):
+    def __init__(self, n: int, extent: float, cfg: Params, device="cpu"):
         self.extent = float(extent)
         self.cfg = cfg
         self.device = device
@@ -68,7 +59,7 @@ class DensityController:
         split = big_grad & ~small
         if cfg.max_gaussians > 0:  # keep the strongest candidates within the budget
             room = max(cfg.max_gaussians - n, 0)
-            cost = clone.long() + split.long() * (cfg.split_count - 1)
+            cost = clone.long() + split.long() * (SPLIT_COUNT - 1)
             if int(cost.sum()) > room:
                 order = torch.argsort(torch.where(clone | split, avg, torch.full_like(avg, -1)), descending=True)
                 take = torch.cumsum(cost[order], 0) <= room
@@ -79,8 +70,8 @@ class DensityController:
 
         # clone: a copy at the same place (the optimiser moves them apart)
         new = {k: params[k][clone] for k in PARAM_NAMES}
-        # split: split_count samples from the Gaussian, scales / (0.8 · split_count)
-        k = cfg.split_count
+        # split: SPLIT_COUNT samples from the Gaussian, scales / (0.8 · SPLIT_COUNT)
+        k = SPLIT_COUNT
         if split.any():
             s = params["log_scales"][split].exp()                        # [S, 3]
             q = torch.nn.functional.normalize(params["quats"][split], dim=-1)

@@ -24,7 +24,7 @@ def psnr(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = None) -> fl
     return -10.0 * np.log10(mse)
 
 
-def evaluate(g: GaussianSet, views: list[PrescanView], background, backend="auto", device="cpu") -> dict:
+def evaluate(g: GaussianSet, views: list[PrescanView], background, backend: str, device) -> dict:
     """Per-view and mean PSNR / masked PSNR / fg IoU (rendered fg > 0.5 vs mask > 0.5), plus the renders."""
     if not views:
         return {"psnr": float("nan"), "masked_psnr": float("nan"), "fg_iou": float("nan"), "per_view": [],

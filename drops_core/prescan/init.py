@@ -97,8 +97,7 @@ def _surface(keep: np.ndarray) -> np.ndarray:
     return keep & ~interior
 
 
-def visual_hull(views: list[PrescanView], resolution: int = 64, min_fraction: float = 0.95,
-                coarse: int = 40):
+def visual_hull(views: list[PrescanView], resolution: int, min_fraction: float, coarse: int = 40):
     """Carve the masks' visual hull. Returns (surface points [M, 3], all kept voxel centres [K, 3], voxel size).
 
     The search box is a cube around the cameras' common look-at point with the half-size of the median camera's
@@ -149,8 +148,8 @@ def _hull_colors(views: list[PrescanView], pts: np.ndarray, centre: np.ndarray) 
     return cols
 
 
-def init_from_hull(views: list[PrescanView], budget: int, rng: np.random.Generator, resolution: int = 64,
-                   min_fraction: float = 0.95, background_points: int = 0) -> GaussianSet:
+def init_from_hull(views: list[PrescanView], budget: int, rng: np.random.Generator, resolution: int,
+                   min_fraction: float, background_points: int = 0) -> GaussianSet:
     """``budget`` Gaussians on the surface voxels of the masks' visual hull (jittered within their voxel, fg = 1), plus
     ``background_points`` fg = 0 Gaussians on a sphere enclosing the cameras (for scenes whose background is not
     a plain colour), coloured with the images' mean background colour."""
@@ -172,9 +171,11 @@ def init_from_hull(views: list[PrescanView], budget: int, rng: np.random.Generat
     return make_gaussians(pts, cols, fg)
 
 
-def initialise(views: list[PrescanView], mode: str, budget: int, rng: np.random.Generator,
-               plain_background: bool, hull_resolution: int = 64, hull_min_fraction: float = 0.95) -> tuple[GaussianSet, str]:
-    """Pick the initialisation (``auto``: depth when every view has depth, else hull) → (Gaussians, mode used)."""
+def initialise(views: list[PrescanView], mode: str, budget: int, rng: np.random.Generator, plain_background: bool,
+               hull_resolution: int, hull_min_fraction: float) -> tuple[GaussianSet, str]:
+    """Pick the initialisation (``auto``: depth when every view has depth, else hull) → (at most ``budget``
+    Gaussians, the mode used). Without a ``plain_background`` a hull spends a fifth of the budget on background
+    Gaussians."""
     if mode not in ("auto", "depth", "hull"):
         raise ValueError(f"init must be auto|depth|hull, got {mode!r}")
     if mode == "auto":

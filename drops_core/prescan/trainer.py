@@ -9,39 +9,19 @@ SH term only (view-independent RGB). Learning rates follow 3DGS; the position lr
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from drops_core.gaussians import SH_C0, GaussianSet
-from drops_core.prescan.densify import PARAM_NAMES, DensifyConfig, DensityController
-from drops_core.ssim import ssim
-from drops_core.prescan.views import PrescanView
+from drops_core.params.prescan_3dgs import Params
+from drops_core.prescan.densify import PARAM_NAMES, DensityController
+from drops_core.prescan.views import PrescanView, camera_extent
 from drops_core.render import rasterize
+from drops_core.ssim import ssim
 
-
-@dataclass
-class TrainConfig:
-    iterations: int = 2000
-    batch_size: int = 1               # views per iteration
-    lr_means: float = 1.6e-4          # × extent, decays to lr_means_final × extent
-    lr_means_final: float = 1.6e-6
-    lr_scales: float = 5e-3           # log-scales
-    lr_quats: float = 1e-3
-    lr_opacity: float = 5e-2          # logits
-    lr_colors: float = 2.5e-3         # SH DC coefficients (rgb = 0.5 + SH_C0 · dc)
-    lr_fg: float = 2.5e-2             # fg logits
-    ssim_weight: float = 0.2
-    fg_weight: float = 0.1
-    densify_from: int = 100
-    densify_until: int = 1500
-    densify_every: int = 100
-    opacity_reset_every: int = 1000   # 0 = never
-    densify: DensifyConfig = field(default_factory=DensifyConfig)
-    seed: int = 0
-    backend: str = "auto"
-    torch_threads: int = 0            # > 0: torch intra-op threads during the fit (CPU; restored after)
+LOG_EVERY = 50  # iterations between loss-curve rows
 
 
 def _logit(p: torch.Tensor, eps: float = 1e-4) -> torch.Tensor:
@@ -69,7 +49,7 @@ def to_gaussians(params: dict) -> GaussianSet:
             fg=torch.sigmoid(params["fg_logits"].detach())).to("cpu")
 
 
-def render_views(g: GaussianSet, cams: list, background, backend: str = "auto", device="cpu"):
+def render_views(g: GaussianSet, cams: list, background, backend: str, device):
     """Render [rgb, fg] of a GaussianSet in each camera → (rgb [C,H,W,3], fg [C,H,W], alpha [C,H,W], depth)."""
     g = g.to(device)
     feats = torch.cat([g.colors, g.fg[:, None]], 1)
@@ -89,18 +69,20 @@ def render_views(g: GaussianSet, cams: list, background, backend: str = "auto", 
 
 
 def camera_extent_of(views: list[PrescanView]) -> float:
-    from drops_core.prescan.views import camera_extent
-
     return camera_extent([v.camera for v in views])[1]
 
 
-def fit(views: list[PrescanView], init: GaussianSet, cfg: TrainConfig, background=(0.0, 0.0, 0.0),
-        extent: float | None = None, device="cpu", progress=None, log_every: int = 50):
-    """Optimise ``init`` on ``views`` (the training views only). Returns (GaussianSet, history).
+def fit(views: list[PrescanView], init: GaussianSet, cfg: Params, background, extent: float | None = None,
+        device="cpu", progress=None, log_every: int = LOG_EVERY):
+    """Optimise ``init`` on ``views`` (the training views only) with the schedule, loss weights and densification
+    of ``cfg``. Returns (GaussianSet, history).
 
     ``background`` [3] is composited behind the Gaussians (use the colour the images were rendered over; black
-    when unknown); the fg channel's background is 0. ``progress(iterable)`` may wrap the iteration range (a tqdm
-    bar gets the running loss as postfix). ``history``: list of {it, loss, l1, fg_bce, n}."""
+    when unknown); the fg channel's background is 0. ``extent`` (metres) scales the position learning rate and
+    the densification thresholds (default: the training cameras' radius). ``progress(iterable)`` may wrap the
+    iteration range (a tqdm bar gets the running loss as postfix). ``history``: list of {it, loss, l1, fg_bce, n}
+    every ``log_every`` iterations and at the last one. Gaussians below ``cfg.min_opacity`` at the end are
+    dropped (unless that is all of them)."""
     if not views:
         raise ValueError("no training views")
     threads = torch.get_num_threads()
@@ -112,74 +94,114 @@ def fit(views: list[PrescanView], init: GaussianSet, cfg: TrainConfig, backgroun
         torch.set_num_threads(threads)
 
 
-def _fit(views, init, cfg, background, extent, device, progress, log_every):
+@dataclass
+class TrainingViews:
+    """The training views as tensors on the fit's device."""
+
+    images: torch.Tensor      # [V, H, W, 3] in [0, 1]
+    masks: torch.Tensor       # [V, H, W] foreground probability
+    Ks: torch.Tensor          # [V, 3, 3]
+    w2cs: torch.Tensor        # [V, 4, 4] world-to-camera
+    width: int
+    height: int
+    background: torch.Tensor  # [4]: the RGB background, then 0 for the fg channel
+
+
+def _training_views(views: list[PrescanView], background, dev: torch.device) -> TrainingViews:
+    images = torch.as_tensor(np.stack([v.image for v in views]), dtype=torch.float32, device=dev)
+    masks = torch.as_tensor(np.stack([v.mask for v in views]), dtype=torch.float32, device=dev)
+    Ks = torch.as_tensor(np.stack([v.camera.K for v in views]), dtype=torch.float32, device=dev)
+    w2cs = torch.as_tensor(np.stack([v.camera.w2c for v in views]), dtype=torch.float32, device=dev)
+    width, height = views[0].camera.width, views[0].camera.height
+    if any((v.camera.width, v.camera.height) != (width, height) for v in views):
+        raise ValueError("all pre-scan views must share one image size")
+    bg = torch.cat([torch.as_tensor(background, dtype=torch.float32, device=dev), torch.zeros(1, device=dev)])
+    return TrainingViews(images, masks, Ks, w2cs, width, height, bg)
+
+
+def _optimiser(params: dict, cfg: Params, lr_means: float) -> torch.optim.Adam:
+    """Adam with one param group per name (``group["name"]``, in the order of PARAM_NAMES: ``means`` first)."""
+    lrs = {"means": lr_means, "log_scales": cfg.lr_scales, "quats": cfg.lr_quats,
+           "opacity_logits": cfg.lr_opacity, "colors": cfg.lr_colors, "fg_logits": cfg.lr_fg}
+    return torch.optim.Adam([{"params": [params[k]], "lr": lrs[k], "name": k} for k in PARAM_NAMES], eps=1e-15)
+
+
+def _loss(params: dict, data: TrainingViews, idx: torch.Tensor, cfg: Params, densifying: bool):
+    """Render the views ``idx`` → (loss, l1, fg BCE, rasteriser output); while ``densifying`` the projected means
+    keep their gradient for the density controller."""
+    feats = torch.cat([rgb_of(params), torch.sigmoid(params["fg_logits"])[:, None]], 1)  # [N, 4]
+    out = rasterize(params["means"], params["quats"], params["log_scales"].exp(),
+                    torch.sigmoid(params["opacity_logits"]), feats, data.Ks[idx], data.w2cs[idx], data.width,
+                    data.height, background=data.background, backend=cfg.backend)
+    means2d = out.meta["means2d"]
+    if densifying and means2d.requires_grad:
+        means2d.retain_grad()
+    pred = out.features[..., :3]                          # [C, H, W, 3]
+    fg_pred = out.features[..., 3].clamp(1e-5, 1 - 1e-5)  # [C, H, W]
+    gt = data.images[idx]
+    l1 = (pred - gt).abs().mean()
+    loss = (1 - cfg.ssim_weight) * l1
+    if cfg.ssim_weight > 0:
+        loss = loss + cfg.ssim_weight * (1 - ssim(pred.permute(0, 3, 1, 2), gt.permute(0, 3, 1, 2)))
+    bce = torch.nn.functional.binary_cross_entropy(fg_pred, data.masks[idx])
+    loss = loss + cfg.fg_weight * bce
+    return loss, l1, bce, out
+
+
+@torch.no_grad()
+def _step(params: dict, opt, ctl: DensityController, out, data: TrainingViews, cfg: Params, it: int,
+          densifying: bool) -> int:
+    """After the backward pass of iteration ``it``: gradient statistics, the Adam step, then densification and
+    opacity reset when they are due. Returns the number of Gaussians before densifying."""
+    if densifying and out.meta["means2d"].grad is not None:
+        ctl.accumulate(out.meta["means2d"].grad, out.meta["radii"], data.width, data.height)
+    opt.step()
+    n = params["means"].shape[0]
+    if densifying and it >= cfg.densify_from and it % cfg.densify_every == 0:
+        past_reset = cfg.opacity_reset_every > 0 and it > cfg.opacity_reset_every
+        ctl.densify_and_prune(params, opt, data.width, data.height, prune_big=past_reset)
+    if densifying and cfg.opacity_reset_every > 0 and it % cfg.opacity_reset_every == 0:
+        ctl.reset_opacity(params, opt)
+    return n
+
+
+@torch.no_grad()
+def _drop_transparent(params: dict, min_opacity: float) -> None:
+    """The final clean-up: drop the Gaussians below ``min_opacity`` (unless that is all of them)."""
+    keep = torch.sigmoid(params["opacity_logits"]) >= min_opacity
+    if bool(keep.any()):
+        for k in PARAM_NAMES:
+            params[k] = torch.nn.Parameter(params[k].detach()[keep])
+
+
+def _fit(views, init, cfg: Params, background, extent, device, progress, log_every):
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
     dev = torch.device(device)
     extent = float(extent if extent is not None else camera_extent_of(views))
-    imgs = torch.as_tensor(np.stack([v.image for v in views]), dtype=torch.float32, device=dev)  # [V, H, W, 3]
-    masks = torch.as_tensor(np.stack([v.mask for v in views]), dtype=torch.float32, device=dev)  # [V, H, W]
-    Ks = torch.as_tensor(np.stack([v.camera.K for v in views]), dtype=torch.float32, device=dev)
-    w2cs = torch.as_tensor(np.stack([v.camera.w2c for v in views]), dtype=torch.float32, device=dev)
-    W, H = views[0].camera.width, views[0].camera.height
-    if any((v.camera.width, v.camera.height) != (W, H) for v in views):
-        raise ValueError("all pre-scan views must share one image size")
-    bg = torch.cat([torch.as_tensor(background, dtype=torch.float32, device=dev), torch.zeros(1, device=dev)])
-
+    data = _training_views(views, background, dev)
     params = to_params(init, dev)
-    lrs = {"means": cfg.lr_means * extent, "log_scales": cfg.lr_scales, "quats": cfg.lr_quats,
-           "opacity_logits": cfg.lr_opacity, "colors": cfg.lr_colors, "fg_logits": cfg.lr_fg}
-    opt = torch.optim.Adam([{"params": [params[k]], "lr": lrs[k], "name": k} for k in PARAM_NAMES], eps=1e-15)
-    ctl = DensityController(params["means"].shape[0], extent, cfg.densify, dev)
+    lr_means = cfg.lr_means * extent
+    opt = _optimiser(params, cfg, lr_means)
+    ctl = DensityController(params["means"].shape[0], extent, cfg, dev)
     decay = math.log(cfg.lr_means_final / cfg.lr_means)
-
-    history = []
+    history, running = [], None
     steps = range(1, cfg.iterations + 1)
     bar = progress(steps) if progress is not None else steps
-    run = None
     for it in bar:
         t = (it - 1) / max(cfg.iterations - 1, 1)
-        opt.param_groups[0]["lr"] = lrs["means"] * math.exp(decay * t)
+        opt.param_groups[0]["lr"] = lr_means * math.exp(decay * t)
         idx = torch.as_tensor(rng.choice(len(views), min(cfg.batch_size, len(views)), replace=False), device=dev)
-        feats = torch.cat([rgb_of(params), torch.sigmoid(params["fg_logits"])[:, None]], 1)  # [N, 4]
-        out = rasterize(params["means"], params["quats"], params["log_scales"].exp(),
-                        torch.sigmoid(params["opacity_logits"]), feats, Ks[idx], w2cs[idx], W, H,
-                        background=bg, backend=cfg.backend)
-        means2d = out.meta["means2d"]
         densifying = it <= cfg.densify_until
-        if densifying and means2d.requires_grad:
-            means2d.retain_grad()
-        pred = out.features[..., :3]                          # [C, H, W, 3]
-        fg_pred = out.features[..., 3].clamp(1e-5, 1 - 1e-5)  # [C, H, W]
-        gt = imgs[idx]
-        l1 = (pred - gt).abs().mean()
-        loss = (1 - cfg.ssim_weight) * l1
-        if cfg.ssim_weight > 0:
-            loss = loss + cfg.ssim_weight * (1 - ssim(pred.permute(0, 3, 1, 2), gt.permute(0, 3, 1, 2)))
-        bce = torch.nn.functional.binary_cross_entropy(fg_pred, masks[idx])
-        loss = loss + cfg.fg_weight * bce
+        loss, l1, bce, out = _loss(params, data, idx, cfg, densifying)
         opt.zero_grad(set_to_none=True)
         loss.backward()
-        with torch.no_grad():
-            if densifying and means2d.grad is not None:
-                ctl.accumulate(means2d.grad, out.meta["radii"], W, H)
-            opt.step()
-            n = params["means"].shape[0]
-            if densifying and it >= cfg.densify_from and it % cfg.densify_every == 0:
-                past_reset = cfg.opacity_reset_every > 0 and it > cfg.opacity_reset_every
-                ctl.densify_and_prune(params, opt, W, H, prune_big=past_reset)
-            if densifying and cfg.opacity_reset_every > 0 and it % cfg.opacity_reset_every == 0:
-                ctl.reset_opacity(params, opt)
+        n = _step(params, opt, ctl, out, data, cfg, it, densifying)
         lv = float(loss.detach())
-        run = lv if run is None else 0.95 * run + 0.05 * lv
+        running = lv if running is None else 0.95 * running + 0.05 * lv
         if it % log_every == 0 or it == cfg.iterations:
             history.append({"it": it, "loss": lv, "l1": float(l1.detach()), "fg_bce": float(bce.detach()), "n": n})
             if hasattr(bar, "set_postfix"):
-                bar.set_postfix(loss=f"{run:.4f}", n=n)
-    # final clean-up: drop what is (nearly) transparent
-    with torch.no_grad():
-        keep = torch.sigmoid(params["opacity_logits"]) >= cfg.densify.min_opacity
-        if bool(keep.any()):
-            for k in PARAM_NAMES:
-                params[k] = torch.nn.Parameter(params[k].detach()[keep])
+                bar.set_postfix(loss=f"{running:.4f}", n=n)
+    _drop_transparent(params, cfg.min_opacity)
     return to_gaussians(params), history
