@@ -8,6 +8,7 @@ import numpy as np
 import torch
 
 from drops_core.canonical.grids import load_canonical
+from drops_core.formats.bbox import read_bbox
 from drops_core.gaussians import GaussianSet
 from drops_core.pipeline.config import stage_config
 from drops_core.pipeline.context import StageContext
@@ -52,8 +53,7 @@ def test_stages_smoke(tiny_scene, tmp_path, caplog):
     assert "no DINO checkpoint: feature weights w_ij = 1" in caplog.text
     for f in ["views.parquet", "bbox.json", "views.png"] + [f"view_{j:02d}.exr" for j in range(6)]:
         assert (vs / f).is_file(), f
-    box = json.loads((vs / "bbox.json").read_text())
-    assert 0.9 < box["diagonal"] / (np.sqrt(3) * 0.6) < 1.01
+    assert 0.9 < read_bbox(vs).box.diagonal / (np.sqrt(3) * 0.6) < 1.01
 
     cr = tmp_path / "cr"
     canonical_refine.run(_ctx("canonical_refine", scene, CR, cr,

@@ -27,7 +27,7 @@ def test_sgbm_plane_depth(z):
     right = np.clip(right, 0, 1)                           # u_right = u_left − d  (right camera moved +x)
     mask = np.zeros((h, w), bool)
     mask[8:-8, 24:-8] = True
-    depth, info = sgbm_depth(left, right, f, B, (0.8 * z, 1.25 * z), mask)
+    depth, info = sgbm_depth(left, right, f, B, (0.8 * z, 1.25 * z), mask, block=5)
     assert info["valid_fraction"] > 0.8
     assert (depth[mask] > 0).all() and (depth[~mask] == 0).all()
     # SGBM sub-pixel interpolation locks towards integer disparities (≤ ~0.2 px here): ~1 % of z

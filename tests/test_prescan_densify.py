@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import torch
 
-from drops_core.prescan.densify import PARAM_NAMES, DensifyConfig, DensityController
+from drops_core.pipeline.config import stage_config
+from drops_core.prescan.densify import PARAM_NAMES, DensityController
 
 
 def _setup(max_gaussians=0):
@@ -22,7 +23,8 @@ def _setup(max_gaussians=0):
     for p in params.values():  # one step so that Adam has moments to carry along
         p.grad = torch.ones_like(p)
     opt.step()
-    ctl = DensityController(5, extent=1.0, cfg=DensifyConfig(max_gaussians=max_gaussians))
+    cfg = stage_config("prescan_3dgs", max_gaussians=max_gaussians)  # grad_threshold 2e-4, percent_dense 0.01, …
+    ctl = DensityController(5, extent=1.0, cfg=cfg)
     W = H = 100
     # pixel gradients: NDC norm = |g_px| * W/2 -> 1e-3 for G0, 5e-4 for G1, 1e-5 for the rest
     g = torch.tensor([[2e-5, 0], [1e-5, 0], [2e-7, 0], [2e-7, 0], [2e-7, 0]])[None]

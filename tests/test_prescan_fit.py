@@ -6,22 +6,23 @@ import numpy as np
 import torch
 from prescan_synthetic import blob_on_floor, orbit_cameras, render_gt_views
 
-from drops_core.prescan.densify import DensifyConfig
+from drops_core.pipeline.config import stage_config
 from drops_core.prescan.evaluate import evaluate, psnr
 from drops_core.prescan.init import initialise
-from drops_core.prescan.trainer import TrainConfig, fit
+from drops_core.prescan.trainer import fit
 
 
 def test_fit_improves_psnr_and_separates_foreground():
     gt, is_fg = blob_on_floor()
     views = render_gt_views(gt, orbit_cameras(8, 32, elevations=(25.0, 50.0)))
-    init, mode = initialise(views, "auto", 300, np.random.default_rng(0), plain_background=False)
+    init, mode = initialise(views, "auto", 300, np.random.default_rng(0), plain_background=False,
+                            hull_resolution=64, hull_min_fraction=0.95)
     assert mode == "depth"
-    before = evaluate(init, views, (0, 0, 0))
-    cfg = TrainConfig(iterations=250, densify_from=50, densify_until=200, densify_every=50, opacity_reset_every=0,
-                      densify=DensifyConfig(max_gaussians=1500), torch_threads=1)
-    g, history = fit(views, init, cfg)
-    after = evaluate(g, views, (0, 0, 0))
+    before = evaluate(init, views, (0, 0, 0), "auto", "cpu")
+    cfg = stage_config("prescan_3dgs", iterations=250, densify_from=50, densify_until=200, densify_every=50,
+                       opacity_reset_every=0, max_gaussians=1500, torch_threads=1)
+    g, history = fit(views, init, cfg, (0, 0, 0))
+    after = evaluate(g, views, (0, 0, 0), "auto", "cpu")
     assert len(history) > 0 and history[-1]["it"] == 250
     assert after["psnr"] > before["psnr"] + 8 and after["psnr"] > 25
     assert after["masked_psnr"] > before["masked_psnr"] + 5

@@ -21,7 +21,7 @@ def _views(size=48):
 
 def test_visual_hull_contains_sphere_and_is_tighter_than_its_box():
     views = _views()
-    surf, kept, size = visual_hull(views, resolution=32)
+    surf, kept, size = visual_hull(views, resolution=32, min_fraction=0.95)
     rng = np.random.default_rng(0)
     # points inside the sphere (shrunk by half a voxel diagonal and a pixel footprint: masks are sampled at the
     # nearest pixel) all lie in a kept voxel
@@ -43,7 +43,8 @@ def test_visual_hull_contains_sphere_and_is_tighter_than_its_box():
 
 def test_hull_initialisation_gives_foreground_surface_gaussians():
     views = _views(32)
-    g, mode = initialise(views, "hull", 400, np.random.default_rng(0), plain_background=True, hull_resolution=24)
+    g, mode = initialise(views, "hull", 400, np.random.default_rng(0), plain_background=True, hull_resolution=24,
+                         hull_min_fraction=0.95)
     assert mode == "hull" and len(g) == 400
     assert torch.all(g.fg == 1)
     r = (g.means.double() - torch.tensor(CENTRE)).norm(dim=1)

@@ -15,7 +15,9 @@ import torch
 from drops_core.cameras import Camera, look_at
 from drops_core.errors import InputError
 from drops_core.gaussians import SH_C0, GaussianSet
+from drops_core.pipeline.config import load_pipeline, stage_config
 from drops_core.pipeline.context import StageContext
+from drops_core.pipeline.params import to_dict
 from drops_core.prescan.from_ply import foreground_from_masks, load_3dgs_ply, sh_degree
 from drops_core.scene import load_scene
 
@@ -90,10 +92,13 @@ def test_foreground_from_masks_is_the_fraction_of_views_inside():
     np.testing.assert_allclose(foreground_from_masks(pts, cams, [full, empty]), [0.5, 0.5, 0])
 
 
-def _ctx(scene, params, out, inputs):
+def _ctx(stage, scene, params, out, inputs):
+    """A hand-made context of ``stage``: its Params from pipeline.yaml with ``params`` overlaid (a stage without
+    Params gets ``params`` as they are)."""
     out.mkdir(parents=True)
-    return StageContext("prescan_3dgs", scene, params, out, out.parent / "outputs", "cpu", inputs,
-                        log=logging.getLogger("drops"), show_progress=False)
+    config = stage_config(stage, **params) if load_pipeline().stages[stage].params_class is not None else None
+    return StageContext(stage, scene, params if config is None else to_dict(config), out, out.parent / "outputs",
+                        "cpu", inputs, log=logging.getLogger("drops"), show_progress=False, config=config)
 
 
 def test_stage_with_a_ply(tiny_scene, tmp_path, caplog):
@@ -104,15 +109,16 @@ def test_stage_with_a_ply(tiny_scene, tmp_path, caplog):
     scene = load_scene(tiny_scene)
     base = dict(provider="auto")
     cam_dir, mask_dir = tmp_path / "cameras", tmp_path / "masks"
-    cameras.run(_ctx(scene, dict(base, upsample=1, threads=1, max_features=1024, mapper="global", min_inliers=20,
-                                 scale_from="depth", scale=None, align_to_scene=False), cam_dir, {}))
-    masks.run(_ctx(scene, dict(base, splits=["prescan", "video"], first_box=None, flow_method="dis", refine=False,
-                               sam2_checkpoint=None, sam2_config=None), mask_dir, {}))
+    cameras.run(_ctx("cameras", scene, dict(base, upsample=1, threads=1, max_features=1024, mapper="global",
+                                            min_inliers=20, scale_from="depth", scale=None, align_to_scene=False),
+                     cam_dir, {}))
+    masks.run(_ctx("masks", scene, dict(base, splits=["prescan", "video"], first_box=None, flow_method="dis",
+                                        refine=False, sam2_checkpoint=None, sam2_config=None), mask_dir, {}))
     a = _inria_ply(tmp_path / "pc.ply", n=30, degree=3)
-    params = {"provider": "ply", "path": str(tmp_path / "pc.ply"), "holdout_every": 2, "backend": "auto"}
+    params = {"provider": "ply", "path": str(tmp_path / "pc.ply"), "holdout_every": 2}
     out = tmp_path / "pre"
     with caplog.at_level(logging.WARNING, logger="drops"):
-        prescan_3dgs.run(_ctx(scene, params, out, {"cameras": cam_dir, "masks": mask_dir}))
+        prescan_3dgs.run(_ctx("prescan_3dgs", scene, params, out, {"cameras": cam_dir, "masks": mask_dir}))
     assert "bands 1..3 are dropped" in caplog.text
     m = json.loads((out / "metrics.json").read_text())
     assert m["provider"] == "ply" and m["sh_degree_source"] == 3 and m["num_gaussians"] == 30
@@ -125,5 +131,5 @@ def test_stage_with_a_ply(tiny_scene, tmp_path, caplog):
     for f in ("prescan_3dgs.ply", "holdout.json", "preview.png"):
         assert (out / f).is_file()
     with pytest.raises(InputError, match="needs the PLY"):
-        prescan_3dgs.run(_ctx(scene, dict(params, path=None), tmp_path / "pre2", {"cameras": cam_dir,
-                                                                                   "masks": mask_dir}))
+        prescan_3dgs.run(_ctx("prescan_3dgs", scene, dict(params, path=None), tmp_path / "pre2",
+                              {"cameras": cam_dir, "masks": mask_dir}))

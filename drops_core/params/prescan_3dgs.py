@@ -25,7 +25,7 @@ class Params:
     percent_dense: float = 0.01  # clone if the largest scale is at most this × extent, else split
     min_opacity: float = 0.005  # prune below this opacity
     max_world_scale: float = 0.1  # after the first opacity reset prune scales above this × extent
-    max_screen_fraction: float = 0.15  # after the first reset also prune 3σ screen radii above this × max(W, H) (0: off)
+    max_screen_fraction: float = 0.15  # after the first reset also prune 3σ radii above this × max(W, H) px (0: off)
     lr_means: float = 0.00016  # position learning rate × extent, decays exponentially to lr_means_final × extent
     lr_means_final: float = 0.0000016  # final position learning rate × extent
     lr_scales: float = 0.005  # learning rate of the log-scales
