@@ -55,3 +55,30 @@ def test_foundationstereo_needs_checkpoint(tmp_path):
         foundationstereo_depth(img, img, 10.0, 0.1, None)
     with pytest.raises(MissingCheckpointError, match="not found"):
         foundationstereo_depth(img, img, 10.0, 0.1, tmp_path / "model_best_bp2.pth")
+
+
+def _sphere_gaussians(n=600, radius=0.3):
+    from drops_core.gaussians import GaussianSet
+
+    g = torch.Generator().manual_seed(0)
+    means = torch.nn.functional.normalize(torch.randn(n, 3, generator=g), dim=-1) * radius
+    quats = torch.zeros(n, 4)
+    quats[:, 0] = 1
+    return GaussianSet(means, quats, torch.full((n, 3), 0.03), torch.full((n,), 0.9), torch.rand(n, 3, generator=g),
+                       torch.ones(n))
+
+
+def test_sgbm_provider_agrees_with_rendered_depth():
+    """The registry's sgbm provider renders the right view itself; its depth matches the Gaussians' own depth."""
+    from drops_core.canonical.views import build_virtual_views
+    from drops_core.pipeline.config import stage_config
+
+    gs = _sphere_gaussians()
+    views = {p: build_virtual_views(gs, stage_config("virtual_stereo", provider=p, num_views=2, resolution=64))
+             for p in ("render", "sgbm")}
+    assert views["render"].info["valid_fraction"] == [1.0, 1.0]
+    assert all(0.3 < v <= 1.0 for v in views["sgbm"].info["valid_fraction"])   # LR-consistent disparities
+    both = views["render"].masks & views["sgbm"].masks
+    assert both.sum() > 0.5 * views["render"].masks.sum()
+    rel = np.abs(views["sgbm"].depths[both] / views["render"].depths[both] - 1)
+    assert np.median(rel) < 0.05

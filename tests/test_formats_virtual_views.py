@@ -58,7 +58,8 @@ def test_bbox_round_trip_and_strict_reader(tmp_path):
     assert doc["diagonal"] == box.diagonal and doc["centre"] == list(box.centre)
     boxes = read_bbox(tmp_path)
     assert boxes.box == BBox(tuple(box.lo), tuple(box.hi)) and boxes.box.diagonal == box.diagonal
-    assert boxes.camera_box.diagonal == pytest.approx(box.diagonal * 1.1)
+    grown = box.expanded(0.05)
+    assert boxes.camera_box == BBox(tuple(grown.lo), tuple(grown.hi)) and boxes.camera_box.diagonal > box.diagonal
     (tmp_path / "bbox.json").write_text(json.dumps({"diagonal": 1.0}))
     with pytest.raises(InputError, match="not a virtual_stereo bbox.json"):
         read_bbox(tmp_path)

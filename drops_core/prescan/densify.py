@@ -3,7 +3,7 @@ prune transparent and huge Gaussians, periodic opacity reset — operating on a 
 ``torch.nn.Parameter`` s and the Adam optimiser that owns them (one param group per name, ``group["name"]``).
 
 Gradient units follow 3DGS: ‖∂L/∂(NDC xy)‖ = ‖∂L/∂(pixel xy) · (W/2, H/2)‖, averaged over the iterations in which
-the Gaussian was visible, so ``grad_threshold = 2e-4`` means the same at any resolution.
+the Gaussian was visible, so a ``grad_threshold`` means the same at any resolution.
 """
 
 from __future__ import annotations
