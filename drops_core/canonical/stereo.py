@@ -1,7 +1,7 @@
 """Depth providers for the virtual views (``virtual_stereo.provider``), registered in :data:`DEPTH`.
 
 A provider takes one :class:`StereoView`, the stage's Params and the torch device and returns (depth, the
-fraction of the view's mask pixels with a depth):
+fraction of the view's mask pixels its matching found a depth for):
 
 * ``render``: the 3DGS depth of the left view: ``median`` (the depth where the accumulated weight crosses half the
   pixel's alpha, found on ``bins`` depth slabs, then the weighted mean z inside that slab) or ``expected``
@@ -174,7 +174,8 @@ class StereoView:
 
 @DEPTH.register("render")
 def rendered_depth(view: StereoView, cfg: Params, device) -> tuple[np.ndarray, float]:
-    """The Gaussians' own depth (``cfg.render_depth``: median | expected); every mask pixel has one."""
+    """The Gaussians' own depth (``cfg.render_depth``: median | expected); no matching step can fail, so the
+    reported fraction is 1."""
     g = view.gaussians
     with torch.no_grad():
         depth = render_depth(g.means, g.quats, g.scales, g.opacities, view.camera, view.z_range, cfg.render_depth)
