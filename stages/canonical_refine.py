@@ -32,29 +32,20 @@ import json
 import torch
 
 from drops_core.canonical.dedup import view_tau
-from drops_core.canonical.grids import load_virtual_views, to_gaussian_set
+from drops_core.canonical.grids import to_gaussian_set
 from drops_core.canonical.prescan_views import load_prescan_views, scene_surface_points
 from drops_core.canonical.preview import contact_sheet
 from drops_core.canonical.report import (CanonicalReport, dedup_figures, gaussian_set_renderer, geometry_figures,
                                          model_renderer, refined_splat_figures, silhouette_figures)
 from drops_core.canonical.steps import StereoViews, fit_canonical_grids, oracle_model
+from drops_core.formats.bbox import read_bbox
 from drops_core.formats.grids import save_canonical
+from drops_core.formats.holdout import read_holdout
+from drops_core.formats.views import load_virtual_views
 from drops_core.gaussians import GaussianSet
 from drops_core.io import write_png
 from drops_core.params.canonical_refine import Params
 from drops_core.upstream import read_cameras
-
-
-def read_holdout(folder, num_prescan: int) -> list[int]:
-    """Held-out indices into the sorted pre-scan list: holdout.json (a list, or a dict with one list value);
-    every 10th view when the file is absent."""
-    p = folder / "holdout.json"
-    if not p.is_file():
-        return list(range(0, num_prescan, 10))
-    h = json.loads(p.read_text())
-    if isinstance(h, dict):
-        h = next(v for k, v in h.items() if isinstance(v, list) and k in ("holdout", "indices", "views", "heldout"))
-    return sorted(int(i) for i in h)
 
 
 def run(ctx):
@@ -63,7 +54,7 @@ def run(ctx):
     torch.manual_seed(0)
     vs = ctx.input("virtual_stereo")
     cams, baseline, colors, masks, depths, feats = load_virtual_views(vs)
-    diag = float(json.loads((vs / "bbox.json").read_text())["diagonal"])
+    diag = read_bbox(vs).box.diagonal
     if feats is None:
         ctx.log.info("canonical_refine: no DINO features (virtual_stereo has none): feature weights w_ij = 1")
 

@@ -22,6 +22,7 @@ from torch import Tensor
 
 from drops_core.cameras import Camera
 from drops_core.errors import InputError
+from drops_core.formats.views import read_view_channels, read_views, write_views
 from drops_core.io import write_exr
 from drops_core.io.exr import read_exr_channels
 
@@ -178,7 +179,6 @@ def dedup_channels(num_views: int) -> tuple[str, ...]:
 
 def save_canonical(folder, grids: CanonicalGrids, cams: list[Camera], baseline: float = 0.0) -> Path:
     """Write views.parquet, grid_XX.exr, features_XX.exr (if any) and dedup_XX.exr (if any) into ``folder``."""
-    from drops_core.canonical.grids import write_views  # that module imports this one: imported here, not on top
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -204,7 +204,6 @@ def save_canonical(folder, grids: CanonicalGrids, cams: list[Camera], baseline: 
 
 def load_canonical(folder) -> tuple[CanonicalGrids, list[Camera]]:
     """Read a canonical artifact folder → (CanonicalGrids, virtual left cameras)."""
-    from drops_core.canonical.grids import read_view_channels, read_views  # (imports this module: not on top)
 
     folder = Path(folder)
     if not (folder / "views.parquet").is_file():
