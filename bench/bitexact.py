@@ -5,8 +5,9 @@ CPU stages are deterministic, so the same inputs, params and thread count give b
   compare REF NEW --scene demo        every stage's last artifact in store NEW against the same stage in REF:
                                       one line per file (same / DIFFERS); JSON files that differ list the keys
                                       whose values differ, with wall-clock fields (``*seconds*``, ``*_s``) apart
-  replay REF --scene demo --stage S   run stage S of the current code alone, on REF's artifacts of its needs (the
-                                      reference inputs), into a temporary folder, and compare with REF's artifact
+  replay REF --scene demo --stage S   run stage S of the current code alone, on the inputs REF's last artifact of
+                                      S was built from (its manifest's keys), into a temporary folder, and compare
+                                      with that artifact
 
 Exit 0 when every file is identical (JSON wall-clock fields aside), 1 otherwise. The reference is a copy of a
 store taken before the change (``cp -a artifacts/demo /work/ref/demo``) so that later runs cannot touch it.
@@ -106,7 +107,8 @@ def cmd_replay(args) -> bool:
     manifest = json.loads((ref_art / "manifest.json").read_text())
     torch.set_num_threads(int(manifest["env"].get("threads", torch.get_num_threads())))
     spec = load_pipeline(profile=manifest.get("profile", "cpu")).stages[args.stage]
-    inputs = {d: _last(args.ref, args.scene, d) for d in spec.needs}
+    # the reference artifact's own inputs (its manifest names their keys), not whatever ran last upstream
+    inputs = {d: args.ref / args.scene / d / manifest["inputs"][d] for d in spec.needs}
     scene = load_scene(args.scene_path or REPO / "scenes" / args.scene)
     module = importlib.import_module(spec.module)
     with tempfile.TemporaryDirectory(prefix=f"replay-{args.stage}-") as tmp:
