@@ -131,17 +131,14 @@ stages:
     module: stages.evaluate
     description: novel-view PSNR/SSIM (GT-masked + full), LPIPS/CLIP from local checkpoints, 3D tracking EPE/δ
     needs: [dmp_fit]
-    params: {split: test, lpips_checkpoint: null, clip_checkpoint: null, track_fg_threshold: 0.5, num_previews: 6,
-             backend: auto, ceilings: true}
+    params: {split: test, lpips_checkpoint: null, clip_checkpoint: null}
     outs: [metrics.json, per_view.parquet, per_frame_tracking.parquet]
     publish: [metrics.json, per_view.parquet, per_frame_tracking.parquet]
   export:
     module: stages.export
     description: canonical.ply, trajectories, orbit + 3D-track videos, self-contained report.html
     needs: [dmp_fit, evaluate]
-    params: {per_frame_ply: auto, orbit_frames: null, fps: null, num_tracks: 200, track_upscale: 1,
-             track_tail: null, num_previews: 6, backend: auto,
-             per_frame_ply_max_mb: 256, recording: true, recording_max_mb: 64}  # per_frame_ply auto: up to per_frame_ply_max_mb
+    params: {per_frame_ply: auto, orbit_frames: null, fps: null, num_tracks: 200}  # auto: up to per_frame_ply_max_mb
     outs: [canonical.ply, trajectories.parquet, orbit.mp4, tracks.png, tracks.mp4, metrics.json, report.html,
            cameras.parquet, scene_info.json]
     publish: [canonical.ply, trajectories.parquet, frames, orbit.mp4, tracks.png, tracks.mp4, metrics.json,

@@ -16,6 +16,7 @@ Usage: .venv/bin/python bench/motion_convergence.py [--scene demo] [--variants d
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import sys
@@ -30,6 +31,7 @@ import torch  # noqa: E402
 
 from drops_core.metrics.ceilings import ORACLE_K, ORACLE_ROBUST_FRACTION  # noqa: E402
 from drops_core.metrics.evaluate import evaluate_model  # noqa: E402
+from drops_core.params.evaluate import Params as EvaluateParams  # noqa: E402
 from drops_core.motion.rigid import motion_from_tracks  # noqa: E402
 from drops_core.motion.warm_start import distill  # noqa: E402
 from drops_core.motion.fit import export_dynamic, fit  # noqa: E402
@@ -48,7 +50,7 @@ def stage_context(runner: Runner, name: str, out: Path) -> StageContext:
 
 def evaluate(trainer, grids, scene, eval_params, ceilings=False) -> dict:
     dyn = export_dynamic(trainer, grids, dedup_set=0)
-    ev = evaluate_model(dyn, scene, {**eval_params, "ceilings": ceilings, "num_previews": 0})
+    ev = evaluate_model(dyn, scene, dataclasses.replace(eval_params, ceilings=ceilings, num_previews=0))
     return ev.metrics
 
 
@@ -62,7 +64,7 @@ def start_from_gt(setup, scene) -> None:
     distill(model, motion, 300, 5e-3, setup.trainer.length_scale)
 
 
-def run_variant(runner: Runner, variant: str, at: list[int], eval_params: dict, log,
+def run_variant(runner: Runner, variant: str, at: list[int], eval_params: EvaluateParams, log,
                 start: str = "stage") -> tuple[list[dict], dict]:
     with tempfile.TemporaryDirectory() as tmp:
         ctx = stage_context(runner, "dmp_fit", Path(tmp))
@@ -156,7 +158,7 @@ def main(argv=None):
     runner = Runner(load_pipeline(profile="cpu", overrides=a.overrides), a.scene, show_progress=False)
     runner.run(until="canonical_refine")
     runner.run(until="tracks")
-    eval_params = dict(runner.config.stages["evaluate"].params)
+    eval_params = runner.config.stages["evaluate"].typed_params()
     if a.profile_steps:  # the profile alone (add --set dmp_fit.warm_iterations=0 to skip the warm start's regression)
         profile_step(runner, a.profile_steps)
         return

@@ -292,18 +292,24 @@ def render_cmd(seq, cameras_path, out_dir, profile, overrides, pipeline_path):
 @_pipeline_options
 def export_cmd(seq, out_dir, per_frame_ply, profile, overrides, pipeline_path):
     """Export the fitted model of SEQ: canonical.ply, trajectories.parquet, orbit.mp4, tracks.png/.mp4,
-    metrics.json (from the cached evaluate artifact, if any) and a self-contained report.html."""
+    metrics.json (from the cached evaluate artifact, if any) and a self-contained report.html, with the pipeline's
+    export params (--set export.PARAM=VALUE)."""
+    import dataclasses
+
     from drops_core.dynamic import DynamicModel
     from drops_core.export import export_all
+    from drops_core.pipeline.config import stage_config
     from drops_core.pipeline.runner import outputs_root, resolve_device
 
     r = _runner(seq, profile, overrides, pipeline_path)
     dmp = _fitted_model_dir(r, seq)
     device = resolve_device(r.config.device)
     model = DynamicModel.load(dmp, device=device)
-    params = dict(r.config.stages["export"].params) if "export" in r.config.stages else {}
+    # the pipeline's export params (profile and --set applied); a pipeline without an export stage: the project's
+    spec = r.config.stages.get("export")
+    cfg = spec.typed_params() if spec is not None and spec.params_class is not None else stage_config("export")
     if per_frame_ply is not None:
-        params["per_frame_ply"] = per_frame_ply
+        cfg = dataclasses.replace(cfg, per_frame_ply=per_frame_ply)
     ev = None
     if "evaluate" in r.config.stages and r.store.is_complete(r.scene.name, "evaluate", r.key("evaluate")):
         ev = r.artifact("evaluate")
@@ -311,7 +317,7 @@ def export_cmd(seq, out_dir, per_frame_ply, profile, overrides, pipeline_path):
         log.warning("no cached evaluate artifact for '%s': the report has no metrics (run `drops run %s`)",
                     r.scene.name, seq)
     out = Path(out_dir) if out_dir else outputs_root() / r.scene.name
-    written = export_all(model, r.scene, out, params, eval_dir=ev, dmp_dir=dmp, log=log)
+    written = export_all(model, r.scene, out, cfg, eval_dir=ev, dmp_dir=dmp, log=log)
     click.echo(f"wrote {len(written)} file(s) into {out}/ (open {out / 'report.html'})")
 
 

@@ -20,14 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from drops_core.dynamic import DynamicModel, write_trajectories
-
-DEFAULTS = {"per_frame_ply": "auto", "orbit_frames": None, "fps": None, "num_tracks": 200, "track_upscale": 1,
-            "track_tail": None, "num_previews": 6, "backend": "auto", "per_frame_ply_max_mb": 256,
-            "recording": True, "recording_max_mb": 64}
-
-FILES = ("canonical.ply", "trajectories.parquet", "orbit.mp4", "tracks.png", "tracks.mp4", "metrics.json",
-         "report.html")
-
+from drops_core.params.export import Params
 
 def _previews_from_eval(eval_dir: Path):
     from drops_core.io import read_image
@@ -114,48 +107,19 @@ def track_camera(model, scene):
     return orbit_cameras(reference_cameras(scene), object_centre(model), 8)[1]
 
 
-def export_all(model: DynamicModel, scene, out_dir, params: dict | None = None, eval_dir=None, dmp_dir=None,
-               progress=None, log=None) -> list[Path]:
-    """Write every export into ``out_dir``; returns the paths written."""
-    from drops_core.viz.orbit import render_orbit
+def export_all(model: DynamicModel, scene, out_dir, cfg: Params, eval_dir=None, dmp_dir=None, progress=None,
+               log=None) -> list[Path]:
+    """Write every export of the module docstring into ``out_dir``; returns the paths written."""
     from drops_core.viz.report import write_report
-    from drops_core.viz.tracks_viz import track_visualisation
-    from drops_core.viz.video import write_mp4
-    from drops_core.io import write_png
 
-    p = dict(DEFAULTS, **(params or {}))
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     eval_dir = None if eval_dir is None else Path(eval_dir)
     dmp_dir = None if dmp_dir is None else Path(dmp_dir)
-    written = [model.canonical.save_ply(out / "canonical.ply"),
-               write_trajectories(out / "trajectories.parquet", model.means, model.quats)]
-    written += write_viewer_inputs(model, scene, out)
-    if p.get("tapvid3d", True):
-        from drops_core.datasets.tapvid3d import write_tapvid3d
-
-        written.append(write_tapvid3d(out / "tracks_tapvid3d.npz", **tapvid3d_tracks(model, scene,
-                                                                                     backend=p["backend"])))
-    if per_frame_ply_wanted(p, model, log):
-        for t in range(model.num_frames):
-            written.append(model.gaussians_at(t).save_ply(out / "frames" / f"frame_{t:04d}.ply"))
-    fps = float(p["fps"] or scene.fps)
-    bg = scene.background or (1.0, 1.0, 1.0)
-    written.append(write_mp4(out / "orbit.mp4", render_orbit(model, scene, p["orbit_frames"], bg, p["backend"],
-                                                             progress), fps=fps))
-    still, frames = track_visualisation(model, track_camera(model, scene), int(p["num_tracks"]), bg, p["backend"],
-                                        p["track_tail"], int(p["track_upscale"]), progress)
-    written.append(write_png(out / "tracks.png", still))
-    written.append(write_mp4(out / "tracks.mp4", frames, fps=fps))
-
-    metrics = None
-    if eval_dir is not None and (eval_dir / "metrics.json").is_file():
-        shutil.copy2(eval_dir / "metrics.json", out / "metrics.json")
-        metrics = json.loads((out / "metrics.json").read_text())
-        previews = _previews_from_eval(eval_dir)
-    else:
-        (out / "metrics.json").write_text(json.dumps({"scene": scene.name, "evaluated": False}, indent=2) + "\n")
-        previews = _render_previews(model, scene, int(p["num_previews"]), p["backend"])
+    written = _model_files(model, scene, out, cfg, log)
+    videos, still = _videos(model, scene, out, cfg, progress)
+    written += videos
+    metrics, previews = _metrics_and_previews(model, scene, out, eval_dir, cfg)
     written.append(out / "metrics.json")
     if log and metrics is None:
         log.warning("export: no evaluate artifact; metrics.json says evaluated=false")
@@ -163,7 +127,7 @@ def export_all(model: DynamicModel, scene, out_dir, params: dict | None = None, 
     if per_frame is not None:
         written.append(per_frame)
     info = {"scene": scene.name, "gaussians": len(model.canonical), "frames": model.num_frames}
-    viewer = _recording(out, p, log)
+    viewer = _recording(out, cfg, log)
     if viewer is not None:
         written.append(viewer)
     written.append(write_report(out / "report.html", f"drops: {scene.name}", metrics, previews,
@@ -173,21 +137,66 @@ def export_all(model: DynamicModel, scene, out_dir, params: dict | None = None, 
     return written
 
 
+def _model_files(model: DynamicModel, scene, out: Path, cfg: Params, log=None) -> list[Path]:
+    """canonical.ply, trajectories.parquet, the viewer's inputs, tracks_tapvid3d.npz (``tapvid3d``) and the
+    per-frame PLYs (:func:`per_frame_ply_wanted`)."""
+    written = [model.canonical.save_ply(out / "canonical.ply"),
+               write_trajectories(out / "trajectories.parquet", model.means, model.quats)]
+    written += write_viewer_inputs(model, scene, out)
+    if cfg.tapvid3d:
+        from drops_core.datasets.tapvid3d import write_tapvid3d
+
+        tracks = tapvid3d_tracks(model, scene, fg_threshold=cfg.track_fg_threshold, backend=cfg.backend)
+        written.append(write_tapvid3d(out / "tracks_tapvid3d.npz", **tracks))
+    if per_frame_ply_wanted(cfg.per_frame_ply, cfg.per_frame_ply_max_mb, model, log):
+        for t in range(model.num_frames):
+            written.append(model.gaussians_at(t).save_ply(out / "frames" / f"frame_{t:04d}.ply"))
+    return written
+
+
+def _videos(model: DynamicModel, scene, out: Path, cfg: Params, progress=None):
+    """(orbit.mp4, tracks.png, tracks.mp4 written, the tracks still image) over the scene background (white if
+    none), at ``fps`` (the scene's if none)."""
+    from drops_core.io import write_png
+    from drops_core.viz.orbit import render_orbit
+    from drops_core.viz.tracks_viz import track_visualisation
+    from drops_core.viz.video import write_mp4
+
+    fps = float(cfg.fps or scene.fps)
+    bg = scene.background or (1.0, 1.0, 1.0)
+    written = [write_mp4(out / "orbit.mp4", render_orbit(model, scene, cfg.orbit_frames, bg, cfg.backend, progress),
+                         fps=fps)]
+    still, frames = track_visualisation(model, track_camera(model, scene), cfg.num_tracks, bg, cfg.backend,
+                                        cfg.track_tail, cfg.track_upscale, progress)
+    written.append(write_png(out / "tracks.png", still))
+    written.append(write_mp4(out / "tracks.mp4", frames, fps=fps))
+    return written, still
+
+
+def _metrics_and_previews(model: DynamicModel, scene, out: Path, eval_dir: Path | None, cfg: Params):
+    """metrics.json (the evaluate artifact's, else ``{"scene", "evaluated": false}``) and the report's previews
+    (the evaluate artifact's, else ``num_previews`` test views rendered here): (metrics or None, previews)."""
+    if eval_dir is not None and (eval_dir / "metrics.json").is_file():
+        shutil.copy2(eval_dir / "metrics.json", out / "metrics.json")
+        return json.loads((out / "metrics.json").read_text()), _previews_from_eval(eval_dir)
+    (out / "metrics.json").write_text(json.dumps({"scene": scene.name, "evaluated": False}, indent=2) + "\n")
+    return None, _render_previews(model, scene, cfg.num_previews, cfg.backend)
+
+
 # -- the 4D viewer's inputs and recording (issue 16) -----------------------------------------------------------------
 PLY_BYTES_PER_GAUSSIAN = 17 * 4  # the 3DGS PLY layout of GaussianSet.save_ply
 
 
-def per_frame_ply_wanted(p: dict, model, log=None) -> bool:
-    """``per_frame_ply``: true / false, or "auto" (the default): on while the PLY sequence stays within
-    ``per_frame_ply_max_mb``."""
-    mode = p["per_frame_ply"]
+def per_frame_ply_wanted(mode, max_mb: float, model, log=None) -> bool:
+    """The ``per_frame_ply`` param ``mode``: true / false, or "auto": on while the PLY sequence of ``model`` stays
+    within ``max_mb`` (``per_frame_ply_max_mb``) MB."""
     if mode != "auto":
         return bool(mode)
     mb = model.num_frames * len(model.canonical) * PLY_BYTES_PER_GAUSSIAN / 1e6
-    if mb > float(p["per_frame_ply_max_mb"]) and log:
+    if mb > float(max_mb) and log:
         log.info("export: no frames/*.ply (%.0f MB > per_frame_ply_max_mb %s; --set export.per_frame_ply=true)",
-                 mb, p["per_frame_ply_max_mb"])
-    return mb <= float(p["per_frame_ply_max_mb"])
+                 mb, max_mb)
+    return mb <= float(max_mb)
 
 
 def write_viewer_inputs(model, scene, out: Path) -> list[Path]:
@@ -215,28 +224,28 @@ def write_viewer_inputs(model, scene, out: Path) -> list[Path]:
     return written
 
 
-def _recording(out: Path, p: dict, log=None) -> Path | None:
+def _recording(out: Path, cfg: Params, log=None) -> Path | None:
     """``viewer.html``, the offline 4D recording, from the files just written (so it shows what ``drops view``
     shows); None when ``recording`` is off or no loopback port could be opened (a warning; the export goes on)."""
-    if not p["recording"]:
+    if not cfg.recording:
         return None
     from drops_core.viewer.data import load_results
     from drops_core.viewer.recording import write_recording
 
     data = load_results(out)
     try:
-        path, kept = write_recording(data, out / "viewer.html", max_mb=float(p["recording_max_mb"]))
+        path, kept = write_recording(data, out / "viewer.html", max_mb=cfg.recording_max_mb)
     except OSError as e:  # viser's serialiser runs a server on an ephemeral loopback port
         if log:
             log.warning("export: no viewer.html (viser could not listen on 127.0.0.1: %s)", e)
         return None
     if log and kept < data.num_gaussians:
         log.info("export: viewer.html shows %d of %d Gaussians (recording_max_mb %s)", kept, data.num_gaussians,
-                 p["recording_max_mb"])
+                 cfg.recording_max_mb)
     return path
 
 
-def tapvid3d_tracks(model: DynamicModel, scene, fg_threshold: float = 0.5, backend: str = "auto") -> dict:
+def tapvid3d_tracks(model: DynamicModel, scene, fg_threshold: float, backend: str) -> dict:
     """The predicted tracks in TAP-Vid-3D form (:func:`drops_core.datasets.tapvid3d.write_tapvid3d` arguments).
 
     Tracks: with GT tracks in the scene, the Gaussian matched to each GT track as the evaluation matches it

@@ -78,7 +78,8 @@ def read_camera_table(path) -> list[CameraRow]:
         raise InputError(f"camera table {path} has no rows")
     missing = [c for c in CAMERA_COLUMNS if c not in rows[0]]
     if missing:
-        raise InputError(f"camera table {path} lacks column(s) {', '.join(missing)} (needs {', '.join(CAMERA_COLUMNS)})")
+        raise InputError(f"camera table {path} lacks column(s) {', '.join(missing)} "
+                         f"(needs {', '.join(CAMERA_COLUMNS)})")
     return [_camera_row(r, i, f"camera table {path} row {i}") for i, r in enumerate(rows)]
 
 

@@ -1,10 +1,12 @@
-"""evaluate: render every test camera at its frame with the fitted model; masked/full PSNR and SSIM, LPIPS/CLIP
-when checkpoints are configured (else "unavailable"), 3D tracking vs gt_tracks.parquet when the scene has it.
+"""evaluate: render every view of the ``split`` (test) at its frame with the fitted model; masked/full PSNR and SSIM,
+LPIPS/CLIP when checkpoints are configured (else "unavailable"), 3D tracking vs gt_tracks.parquet when the scene
+has it.
 
 Outputs: ``metrics.json``, ``per_view.parquet`` (one row per test view), ``per_frame_tracking.parquet`` (one row per
 frame; only with GT tracks; empty table otherwise), ``previews/<split>_<view:03d>_<frame:04d>_{render,gt}.png``.
-With ``ceilings`` (default) the static and motion-oracle references are evaluated too (``metrics.json`` "ceilings"; ``psnr_<name>`` columns per view and
-``epe_all_<name>`` per frame)."""
+With ``ceilings`` (default) the static and motion-oracle references are evaluated too (``metrics.json``
+"ceilings"; ``psnr_<name>`` columns per view and ``epe_all_<name>`` per frame). Params:
+:class:`drops_core.params.evaluate.Params`."""
 
 from __future__ import annotations
 
@@ -16,6 +18,7 @@ import pyarrow as pa
 from drops_core.dynamic import DynamicModel
 from drops_core.io import write_png, write_table
 from drops_core.metrics.evaluate import evaluate_model
+from drops_core.params.evaluate import Params
 
 VIEW_FIELDS = [("split", pa.string()), ("view", pa.int32()), ("frame", pa.int32())] + [
     (c, pa.float64()) for c in ("psnr", "ssim", "psnr_full", "ssim_full", "lpips", "clip", "mask_fraction")]
@@ -28,8 +31,9 @@ def view_schema(columns) -> pa.Schema:
 
 
 def run(ctx):
+    cfg: Params = ctx.config
     model = DynamicModel.load(ctx.input("dmp_fit"), device=ctx.device)
-    ev = evaluate_model(model, ctx.scene, ctx.params, device=ctx.device, progress=ctx.progress, log=ctx.log)
+    ev = evaluate_model(model, ctx.scene, cfg, device=ctx.device, progress=ctx.progress, log=ctx.log)
     (ctx.out / "metrics.json").write_text(json.dumps(ev.metrics, indent=2) + "\n")
     cols = {k: [None if isinstance(x, float) and not np.isfinite(x) else x for x in v] for k, v in ev.per_view.items()}
     write_table(ctx.out / "per_view.parquet", cols, view_schema(cols))

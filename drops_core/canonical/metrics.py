@@ -8,14 +8,13 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from drops_core.metrics import image as image_metrics
+
 
 def masked_psnr(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray) -> float:
-    """PSNR (dB, peak 1) over the pixels of ``mask`` [H, W] (all 3 channels) of images [H, W, 3] in [0, 1]."""
-    m = np.asarray(mask, bool)
-    if not m.any():
-        return float("nan")
-    mse = float(np.mean((np.asarray(pred, np.float64)[m] - np.asarray(gt, np.float64)[m]) ** 2))
-    return float(10 * np.log10(1.0 / max(mse, 1e-12)))
+    """PSNR (dB, peak 1) over the pixels of ``mask`` [H, W] (all 3 channels) of images [H, W, 3] in [0, 1]:
+    :func:`drops_core.metrics.image.psnr` with this stage's arithmetic (numpy, MSE floor 1e-12)."""
+    return image_metrics.psnr(pred, gt, mask, arithmetic="numpy", mse_floor=image_metrics.PSNR_MSE_FLOOR)
 
 
 def overhang(alpha: np.ndarray, mask: np.ndarray, threshold: float = 0.5) -> float:

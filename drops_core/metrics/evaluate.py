@@ -1,11 +1,12 @@
-"""Evaluate a fitted DynamicModel on a scene: novel-view quality on the test cameras and 3D tracking vs GT tracks.
+"""Evaluate a fitted DynamicModel on a scene: novel-view quality on the views of a split (the test cameras) and 3D
+tracking vs GT tracks. Params: :class:`drops_core.params.evaluate.Params`.
 
-Per test view (rendered at its frame over the scene background, black if the scene has none):
+Per view (rendered at its frame over the scene background, black if the scene has none):
 ``psnr`` / ``ssim`` = masked PSNR / SSIM with the view's GT mask (see :mod:`drops_core.metrics.image`), ``psnr_full``
 / ``ssim_full`` on the full image, ``lpips`` masked LPIPS and ``clip`` CLIP score when their checkpoints are
 configured (:mod:`drops_core.metrics.learned`). Scene values are means over views (NaN views, e.g. an empty mask,
 excluded). Tracking: :mod:`drops_core.metrics.tracking`, candidates = Gaussians with ``fg >= track_fg_threshold``.
-A metric that cannot be computed (no checkpoint, no test views, no GT tracks, no visibility) is the string
+A metric that cannot be computed (no checkpoint, no views, no GT tracks, no visibility) is the string
 ``"unavailable"``: never a number.
 """
 
@@ -22,9 +23,7 @@ from drops_core.metrics.image import masked_psnr, masked_ssim, psnr, ssim_map
 from drops_core.metrics.learned import UNAVAILABLE, load_learned
 from drops_core.metrics.tracking import tracking_metrics
 from drops_core.novel_view import render_model
-
-DEFAULTS = {"split": "test", "lpips_checkpoint": None, "clip_checkpoint": None, "track_fg_threshold": 0.5,
-            "num_previews": 6, "backend": "auto", "ceilings": True}
+from drops_core.params.evaluate import Params
 
 DEFINITIONS = {
     "psnr": "masked PSNR (dB): 10 log10(1/MSE), MSE over GT-mask pixels x channels, images in [0,1]; mean over views",
@@ -122,7 +121,7 @@ def _tracking(model: DynamicModel, gt_tracks, fg_threshold: float):
     return m, res.per_frame
 
 
-def _ceilings(model: DynamicModel, views, bg, gt_tracks, p, cols, per_frame, progress=None) -> dict:
+def _ceilings(model: DynamicModel, views, bg, gt_tracks, cfg: Params, cols, per_frame, progress=None) -> dict:
     """Metrics of the reference models (:mod:`drops_core.metrics.ceilings`); their per-view PSNR is added to
     ``cols`` as ``psnr_<name>`` and their per-frame EPE to ``per_frame`` as ``epe_all_<name>`` (in place)."""
     refs = {"static": static_model(model)}
@@ -130,9 +129,9 @@ def _ceilings(model: DynamicModel, views, bg, gt_tracks, p, cols, per_frame, pro
         refs["motion_oracle"] = motion_oracle_model(model, gt_tracks[0])
     out = {}
     for name, ref in refs.items():
-        ref_cols, _ = _view_rows(ref, views, bg, p["backend"], progress=progress, desc=f"evaluate ({name})")
+        ref_cols, _ = _view_rows(ref, views, bg, cfg.backend, progress=progress, desc=f"evaluate ({name})")
         out[name] = {k: _mean(ref_cols[k]) for k in ("psnr", "ssim", "psnr_full", "ssim_full")}
-        track_m, track_pf = _tracking(ref, gt_tracks, float(p["track_fg_threshold"]))
+        track_m, track_pf = _tracking(ref, gt_tracks, cfg.track_fg_threshold)
         out[name].update({k: track_m[k] for k in TRACK_KEYS})
         cols[f"psnr_{name}"] = ref_cols["psnr"]
         if per_frame is not None and track_pf is not None:
@@ -140,31 +139,29 @@ def _ceilings(model: DynamicModel, views, bg, gt_tracks, p, cols, per_frame, pro
     return out
 
 
-def evaluate_model(model: DynamicModel, scene, params: dict | None = None, device="cpu", progress=None,
-                   log=None) -> Evaluation:
-    """Every metric of the module docstring for ``model`` on ``scene``'s ``split`` views (and GT tracks); with
-    ``ceilings`` the same for the static and motion-oracle references (``metrics["ceilings"]``)."""
-    p = dict(DEFAULTS, **(params or {}))
-    learned = load_learned(p["lpips_checkpoint"], p["clip_checkpoint"], device)
-    views = [v for v in scene.split(p["split"]) if v.frame < model.num_frames]
-    skipped = len(scene.split(p["split"])) - len(views)
+def evaluate_model(model: DynamicModel, scene, cfg: Params, device="cpu", progress=None, log=None) -> Evaluation:
+    """Every metric of the module docstring for ``model`` on ``scene``'s ``cfg.split`` views (and GT tracks); with
+    ``cfg.ceilings`` the same for the static and motion-oracle references (``metrics["ceilings"]``)."""
+    learned = load_learned(cfg.lpips_checkpoint, cfg.clip_checkpoint, device)
+    views = [v for v in scene.split(cfg.split) if v.frame < model.num_frames]
+    skipped = len(scene.split(cfg.split)) - len(views)
     if skipped and log:
-        log.warning("evaluate: %d %s view(s) lie beyond the model's %d frames; skipped", skipped, p["split"],
+        log.warning("evaluate: %d %s view(s) lie beyond the model's %d frames; skipped", skipped, cfg.split,
                     model.num_frames)
     bg = scene.background if scene.background is not None else (0.0, 0.0, 0.0)
-    n_prev = int(p["num_previews"])
+    n_prev = cfg.num_previews
     pick = set(np.linspace(0, len(views) - 1, min(n_prev, len(views))).round().astype(int).tolist()) if views else set()
-    cols, previews = _view_rows(model, views, bg, p["backend"], learned, progress, keep_previews=frozenset(pick))
+    cols, previews = _view_rows(model, views, bg, cfg.backend, learned, progress, keep_previews=frozenset(pick))
 
-    m = {"scene": scene.name, "split": p["split"], "num_views": len(views)}
+    m = {"scene": scene.name, "split": cfg.split, "num_views": len(views)}
     for k in ("psnr", "ssim", "psnr_full", "ssim_full"):
         m[k] = _mean(cols[k])
     m["lpips"] = _mean(cols["lpips"]) if learned[0] is not None else UNAVAILABLE
     m["clip"] = _mean(cols["clip"]) if learned[1] is not None else UNAVAILABLE
     gt_tracks = scene.load_gt_tracks()
-    track_m, per_frame = _tracking(model, gt_tracks, float(p["track_fg_threshold"]))
+    track_m, per_frame = _tracking(model, gt_tracks, cfg.track_fg_threshold)
     m.update(track_m)
-    if p["ceilings"]:
-        m["ceilings"] = _ceilings(model, views, bg, gt_tracks, p, cols, per_frame, progress)
+    if cfg.ceilings:
+        m["ceilings"] = _ceilings(model, views, bg, gt_tracks, cfg, cols, per_frame, progress)
     m["definitions"] = DEFINITIONS
     return Evaluation(json_ready(m), cols, per_frame, previews)

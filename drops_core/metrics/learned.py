@@ -165,8 +165,9 @@ class ClipScorer:
         return float((e[0] * e[1]).sum())
 
 
-def load_learned(lpips_checkpoint=None, clip_checkpoint=None, device="cpu"):
-    """(LPIPS or None, ClipScorer or None) from the configured checkpoint params."""
+def load_learned(lpips_checkpoint, clip_checkpoint, device="cpu"):
+    """(LPIPS or None, ClipScorer or None) from the evaluate params ``lpips_checkpoint`` / ``clip_checkpoint``
+    (None or empty: not configured; :func:`resolve_checkpoint`)."""
     lp = resolve_checkpoint(lpips_checkpoint, "lpips_checkpoint")
     cp = resolve_checkpoint(clip_checkpoint, "clip_checkpoint")
     return (None if lp is None else LPIPS.from_checkpoint(lp, device),

@@ -9,19 +9,16 @@ from __future__ import annotations
 import numpy as np
 
 from drops_core.gaussians import GaussianSet
+from drops_core.metrics import image as image_metrics
 from drops_core.prescan.trainer import render_views
 from drops_core.prescan.views import PrescanView
 
 
 def psnr(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = None) -> float:
-    """PSNR (dB) of [H, W, 3] images in [0, 1], optionally over the pixels where ``mask`` [H, W] is true."""
-    d = (pred.astype(np.float64) - gt.astype(np.float64)) ** 2
-    if mask is not None:
-        if not mask.any():
-            return float("nan")
-        d = d[mask]
-    mse = max(float(d.mean()), 1e-12)
-    return -10.0 * np.log10(mse)
+    """PSNR (dB) of [H, W, 3] images in [0, 1], optionally over the pixels where ``mask`` [H, W] is true:
+    :func:`drops_core.metrics.image.psnr` with this stage's arithmetic (numpy, MSE floor 1e-12, −10 log10 MSE)."""
+    return image_metrics.psnr(pred, gt, mask, arithmetic="numpy", mse_floor=image_metrics.PSNR_MSE_FLOOR,
+                              negated_log=True)
 
 
 def evaluate(g: GaussianSet, views: list[PrescanView], background, backend="auto", device="cpu") -> dict:

@@ -41,9 +41,10 @@ def _subset_data(data, keep: np.ndarray):
     return replace(data, model=DynamicModel(m.canonical.subset(k), m.means[:, k], m.quats[:, k]))
 
 
-def write_recording(data, path, max_mb: float = 64.0, options: SceneOptions | None = None) -> tuple[Path, int]:
-    """Write ``viewer.html`` (the 4D recording) to ``path``; returns (path, Gaussians kept). Needs a loopback port
-    for viser's serialiser (an ephemeral one on 127.0.0.1, closed again before returning)."""
+def write_recording(data, path, max_mb: float, options: SceneOptions | None = None) -> tuple[Path, int]:
+    """Write ``viewer.html`` (the 4D recording, at most ``max_mb`` MB of splat buffers: :func:`recording_subset`)
+    to ``path``; returns (path, Gaussians kept). Needs a loopback port for viser's serialiser (an ephemeral one on
+    127.0.0.1, closed again before returning)."""
     import viser
 
     from drops_core.viewer.scene import START_FOV_DEG

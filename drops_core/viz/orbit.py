@@ -58,8 +58,9 @@ def reference_cameras(scene) -> list[Camera]:
     return [v.camera for v in views]
 
 
-def render_orbit(model, scene, num: int | None = None, background=None, backend: str = "auto", progress=None):
-    """RGB frames [H, W, 3] float32 of the orbit video: camera i at model frame ``orbit_frames(...)[i]``."""
+def render_orbit(model, scene, num: int | None, background, backend: str, progress=None):
+    """RGB frames [H, W, 3] float32 of the orbit video: ``num`` cameras (None: max(2 × the model's frames, 60)),
+    camera i at model frame ``orbit_frames(...)[i]``, over ``background`` (None: the scene's, else white)."""
     from drops_core.novel_view import render_model
 
     num = int(num or max(2 * model.num_frames, 60))

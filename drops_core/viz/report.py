@@ -111,6 +111,55 @@ def _viewer_section(viewer: str | None, folder: Path) -> str:
     return f"<h2>4D viewer</h2><p>Live viewer with time slider, track and camera controls: {cmd}.</p>"
 
 
+def _metrics_section(metrics: dict | None) -> list[str]:
+    """The metrics table (METRIC_ROWS that ``metrics`` has), the references table and the definitions."""
+    out = ["<h2>Metrics</h2>"]
+    if metrics is None:
+        out.append("<p>Not evaluated (run <code>drops run SEQ</code> to compute metrics).</p>")
+        return out
+    out.append("<table><tr><th>metric</th><th>value</th></tr>")
+    for k, label, unit in METRIC_ROWS:
+        if k in metrics:
+            out.append(f"<tr><td>{html.escape(label)}</td><td>{_fmt(metrics[k], unit)}</td></tr>")
+    out.append("</table>")
+    out.append(_ceilings_table(metrics))
+    defs = metrics.get("definitions")
+    if defs:
+        out.append("<details><summary>definitions</summary><ul>" + "".join(
+            f"<li><b>{html.escape(k)}</b>: {html.escape(str(v))}</li>" for k, v in defs.items()) + "</ul></details>")
+    return out
+
+
+def _run_section(extra: dict) -> str:
+    """The "Run" table: one row per ``extra`` item (non-string values as JSON)."""
+    return "<h2>Run</h2><table>" + "".join(
+        f"<tr><td>{html.escape(str(k))}</td><td>{html.escape(json.dumps(v) if not isinstance(v, str) else v)}"
+        f"</td></tr>" for k, v in extra.items()) + "</table>"
+
+
+def _previews_section(previews) -> list[str]:
+    """One figure per (caption, render, gt): render and ground truth side by side."""
+    out = ["<h2>Test views: render | ground truth</h2><div class='grid'>"]
+    for cap, render, gt in previews:
+        pair = np.concatenate([np.asarray(render, np.float32), np.asarray(gt, np.float32)], axis=1)
+        out.append(f"<figure><img src='{png_data_uri(pair)}' alt='{html.escape(cap)}' "
+                   f"style='width:{2 * max(256, pair.shape[0]) }px'>"
+                   f"<figcaption>{html.escape(cap)}</figcaption></figure>")
+    out.append("</div>")
+    return out
+
+
+def _videos_section(vids: list[tuple[str, str]]) -> list[str]:
+    """One looping ``<video>`` per (caption, file name beside the report)."""
+    out = ["<h2>Videos</h2><div class='grid'>"]
+    for cap, f in vids:
+        out.append(f"<figure><video src='{html.escape(f)}' controls loop muted autoplay width='384'></video>"
+                   f"<figcaption>{html.escape(cap)} (<a href='{html.escape(f)}'>{html.escape(f)}</a>)"
+                   f"</figcaption></figure>")
+    out.append("</div>")
+    return out
+
+
 def write_report(path, title: str, metrics: dict | None, previews=(), loss_curve: str | None = None,
                  tracks_png=None, videos: dict | None = None, extra: dict | None = None, per_frame=None,
                  viewer: str | None = None) -> Path:
@@ -124,48 +173,22 @@ def write_report(path, title: str, metrics: dict | None, previews=(), loss_curve
     path = Path(path)
     out = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
            f"<style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>"]
-    out.append("<h2>Metrics</h2>")
-    if metrics is None:
-        out.append("<p>Not evaluated (run <code>drops run SEQ</code> to compute metrics).</p>")
-    else:
-        out.append("<table><tr><th>metric</th><th>value</th></tr>")
-        for k, label, unit in METRIC_ROWS:
-            if k in metrics:
-                out.append(f"<tr><td>{html.escape(label)}</td><td>{_fmt(metrics[k], unit)}</td></tr>")
-        out.append("</table>")
-        out.append(_ceilings_table(metrics))
-        defs = metrics.get("definitions")
-        if defs:
-            out.append("<details><summary>definitions</summary><ul>" + "".join(
-                f"<li><b>{html.escape(k)}</b>: {html.escape(str(v))}</li>" for k, v in defs.items()) + "</ul></details>")
+    out += _metrics_section(metrics)
     if extra:
-        out.append("<h2>Run</h2><table>" + "".join(
-            f"<tr><td>{html.escape(str(k))}</td><td>{html.escape(json.dumps(v) if not isinstance(v, str) else v)}"
-            f"</td></tr>" for k, v in extra.items()) + "</table>")
+        out.append(_run_section(extra))
     out.append(_viewer_section(viewer, path.parent))
     if per_frame is not None:
         out.append(_per_frame_section(per_frame))
     if loss_curve:
         out.append(f"<h2>Loss curves</h2><img src='{loss_curve}' alt='loss curves'>")
     if previews:
-        out.append("<h2>Test views: render | ground truth</h2><div class='grid'>")
-        for cap, render, gt in previews:
-            pair = np.concatenate([np.asarray(render, np.float32), np.asarray(gt, np.float32)], axis=1)
-            out.append(f"<figure><img src='{png_data_uri(pair)}' alt='{html.escape(cap)}' "
-                       f"style='width:{2 * max(256, pair.shape[0]) }px'>"
-                       f"<figcaption>{html.escape(cap)}</figcaption></figure>")
-        out.append("</div>")
+        out += _previews_section(previews)
     if tracks_png is not None:
         src = file_data_uri(tracks_png) if isinstance(tracks_png, (str, Path)) else png_data_uri(tracks_png)
         out.append(f"<h2>3D tracks</h2><img src='{src}' alt='3D tracks' style='width:512px'>")
     vids = [(c, f) for c, f in (videos or {}).items() if (path.parent / f).is_file()]
     if vids:
-        out.append("<h2>Videos</h2><div class='grid'>")
-        for cap, f in vids:
-            out.append(f"<figure><video src='{html.escape(f)}' controls loop muted autoplay width='384'></video>"
-                       f"<figcaption>{html.escape(cap)} (<a href='{html.escape(f)}'>{html.escape(f)}</a>)"
-                       f"</figcaption></figure>")
-        out.append("</div>")
+        out += _videos_section(vids)
     out.append("</body></html>\n")
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(out), encoding="utf-8")

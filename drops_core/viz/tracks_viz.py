@@ -10,8 +10,9 @@ import numpy as np
 from drops_core.cameras import Camera, project
 
 
-def select_tracks(model, num: int = 200, fg_threshold: float = 0.5, seed: int = 0) -> np.ndarray:
-    """[M] Gaussian indices: farthest-point sample of the foreground Gaussians at frame 0 (spread over the object)."""
+def select_tracks(model, num: int, fg_threshold: float = 0.5, seed: int = 0) -> np.ndarray:
+    """[M ≤ num] Gaussian indices: farthest-point sample of the foreground Gaussians (``fg >= fg_threshold``; all
+    Gaussians if none is) at frame 0, spread over the object; the first one drawn with ``seed``."""
     m = model.means[0].detach().cpu().numpy().astype(np.float64)
     cand = np.nonzero(model.canonical.fg.detach().cpu().numpy() >= fg_threshold)[0]
     if len(cand) == 0:
@@ -58,10 +59,11 @@ def draw_tracks(image, camera: Camera, paths: np.ndarray, colours: np.ndarray, u
     return img
 
 
-def track_visualisation(model, camera: Camera, num_tracks: int = 200, background=(1.0, 1.0, 1.0),
-                        backend: str = "auto", tail: int | None = None, upscale: int = 1, progress=None):
+def track_visualisation(model, camera: Camera, num_tracks: int, background, backend: str, tail: int | None,
+                        upscale: int, progress=None):
     """(still [H, W, 3] uint8: all trajectories over the last frame's render, video frames [T × [H, W, 3] uint8]:
-    the render at t with each trajectory up to t). ``upscale`` renders at a larger size for thinner lines."""
+    the render at t with each trajectory up to t, its last ``tail`` frames only if given). ``upscale`` renders at a
+    larger size for thinner lines."""
     from drops_core.novel_view import render_model
 
     cam = camera if upscale == 1 else camera.scaled(upscale)
