@@ -22,7 +22,9 @@ import numpy as np
 from drops_core.dynamic import DynamicModel, write_trajectories
 from drops_core.params.export import Params
 
+
 def _previews_from_eval(eval_dir: Path):
+    """[(stem, render, gt)] of the evaluate artifact's ``previews/<stem>_{render,gt}.png`` pairs, in [0, 1]."""
     from drops_core.io import read_image
 
     out = []
@@ -34,6 +36,8 @@ def _previews_from_eval(eval_dir: Path):
 
 
 def _render_previews(model, scene, num, backend):
+    """[(stem, render, gt)] of ``num`` test views (evenly spread) rendered here over the scene background (black
+    if none)."""
     from drops_core.novel_view import render_model
 
     views = [v for v in scene.split("test") if v.frame < model.num_frames]
@@ -47,6 +51,8 @@ def _render_previews(model, scene, num, backend):
 
 
 def _loss_curve(dmp_dir: Path | None):
+    """The loss-curve figure as a data URI: the dmp_fit artifact's ``loss_curves.png``, else one plotted from its
+    ``losses.parquet``; None without either."""
     from drops_core.viz.report import file_data_uri, loss_curve_png
 
     if dmp_dir is None:
@@ -80,8 +86,6 @@ def _per_frame_figure(eval_dir: Path | None, out: Path, title: str, references: 
 
 def _reference_series(per_view: dict, tracking: dict | None) -> dict:
     """Per-frame PSNR / EPE of the evaluate stage's reference models (``psnr_<name>``, ``epe_all_<name>``)."""
-    import numpy as np
-
     from drops_core.viz.per_frame import frame_means
 
     refs = {}
@@ -183,7 +187,7 @@ def _metrics_and_previews(model: DynamicModel, scene, out: Path, eval_dir: Path 
     return None, _render_previews(model, scene, cfg.num_previews, cfg.backend)
 
 
-# -- the 4D viewer's inputs and recording (issue 16) -----------------------------------------------------------------
+# -- the 4D viewer's inputs and recording ----------------------------------------------------------------------------
 PLY_BYTES_PER_GAUSSIAN = 17 * 4  # the 3DGS PLY layout of GaussianSet.save_ply
 
 

@@ -10,8 +10,9 @@ import torch
 
 from drops_core.errors import MissingCheckpointError
 from drops_core.io import read_table
-from drops_core.metrics.evaluate import DEFAULTS
 from drops_core.pipeline import StageContext
+from drops_core.pipeline.config import stage_config
+from drops_core.pipeline.params import to_dict
 from drops_core.scene import load_scene
 from stages import evaluate as evaluate_stage
 from toy_dynamic import make_toy_scene, toy_model
@@ -29,7 +30,8 @@ def toy(tmp_path_factory):
 def _ctx(root, scene, name, **params):
     out = root / name
     out.mkdir()
-    return StageContext(stage="evaluate", scene=scene, params=dict(DEFAULTS, **params), out=out,
+    config = stage_config("evaluate", **params)
+    return StageContext(stage="evaluate", scene=scene, params=to_dict(config), config=config, out=out,
                         outputs_dir=root / "outputs", device="cpu", inputs={"dmp_fit": root / "dmp_fit"},
                         log=logging.getLogger("drops"), show_progress=False)
 

@@ -27,7 +27,7 @@ def test_npz_round_trip_is_exact(tmp_path):
 def test_export_tracks_match_the_model_and_the_gt(tmp_path):
     model = toy_model()
     scene = load_scene(make_toy_scene(tmp_path / "toy", model))
-    tr = tapvid3d_tracks(model, scene)
+    tr = tapvid3d_tracks(model, scene, fg_threshold=0.5, backend="auto")
     path = write_tapvid3d(tmp_path / "tracks_tapvid3d.npz", **tr)
     data = load_tapvid3d(path)
     T = scene.num_frames
@@ -56,10 +56,23 @@ def test_export_tracks_match_the_model_and_the_gt(tmp_path):
 
 def test_export_all_writes_the_npz(tmp_path):
     from drops_core.export import export_all
+    from drops_core.pipeline.config import stage_config
 
     model = toy_model()
     scene = load_scene(make_toy_scene(tmp_path / "toy", model))
-    written = export_all(model, scene, tmp_path / "out", {"orbit_frames": 2, "num_tracks": 5})
+    written = export_all(model, scene, tmp_path / "out", stage_config("export", orbit_frames=2, num_tracks=5))
     assert tmp_path / "out" / "tracks_tapvid3d.npz" in written
     d = load_tapvid3d(tmp_path / "out" / "tracks_tapvid3d.npz")
     assert d["tracks_XYZ"].shape == (scene.num_frames, 20, 3) and d["visibility"].dtype == bool
+
+
+def test_export_without_tapvid3d_writes_no_npz(tmp_path):
+    from drops_core.export import export_all
+    from drops_core.pipeline.config import stage_config
+
+    model = toy_model()
+    scene = load_scene(make_toy_scene(tmp_path / "toy", model))
+    cfg = stage_config("export", orbit_frames=2, num_tracks=5, tapvid3d=False, recording=False)
+    written = export_all(model, scene, tmp_path / "out", cfg)
+    assert not (tmp_path / "out" / "tracks_tapvid3d.npz").exists() and not (tmp_path / "out" / "viewer.html").exists()
+    assert tmp_path / "out" / "report.html" in written

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from skimage.metrics import peak_signal_noise_ratio, structural_similarity
 
-from drops_core.metrics.image import SSIM_RADIUS, masked_psnr, masked_ssim, psnr, ssim, ssim_map
+from drops_core.metrics.image import PSNR_MSE_FLOOR, SSIM_RADIUS, masked_psnr, masked_ssim, psnr, ssim, ssim_map
 
 
 @pytest.fixture
@@ -55,6 +55,25 @@ def test_masked_psnr_matches_skimage_on_mask_pixels(pair):
     mask[5:20, 8:30] = True
     ref = peak_signal_noise_ratio(gt[mask], pred[mask], data_range=1.0)
     assert masked_psnr(pred, gt, mask) == pytest.approx(ref, abs=1e-9)
+
+
+def test_psnr_arithmetic_variants_are_the_stages_formulas_bit_for_bit(pair):
+    """The one PSNR reproduces the pre-scan and canonical stages' float64 arithmetic exactly (their numbers in
+    metrics.json must not move), and the variants agree to rounding."""
+    pred, gt = pair
+    mask = np.zeros(gt.shape[:2], bool)
+    mask[3:30, 2:25] = True
+    d = (pred.astype(np.float64) - gt.astype(np.float64)) ** 2
+    prescan = -10.0 * np.log10(max(float(d[mask].mean()), 1e-12))
+    canonical = float(10 * np.log10(1.0 / max(float(np.mean((pred[mask] - gt[mask]) ** 2)), 1e-12)))
+    assert psnr(pred, gt, mask, arithmetic="numpy", mse_floor=PSNR_MSE_FLOOR, negated_log=True) == prescan
+    assert psnr(pred, gt, mask, arithmetic="numpy", mse_floor=PSNR_MSE_FLOOR) == canonical
+    assert psnr(pred, gt, mask) == pytest.approx(canonical, abs=1e-9) == masked_psnr(pred, gt, mask)
+    # the floor: identical images give 120 dB instead of inf; an empty mask stays nan
+    assert psnr(gt, gt, arithmetic="numpy", mse_floor=PSNR_MSE_FLOOR) == pytest.approx(120.0)
+    assert math.isnan(psnr(pred, gt, np.zeros_like(mask), arithmetic="numpy", mse_floor=PSNR_MSE_FLOOR))
+    with pytest.raises(ValueError, match="arithmetic"):
+        psnr(pred, gt, arithmetic="float32")
 
 
 def test_ssim_matches_skimage(pair):

@@ -157,7 +157,7 @@ def test_four_d_scene_on_a_viser_server(results):
 
 def test_recording_is_a_self_contained_page(results, tmp_path):
     out, _, _ = results
-    path, kept = write_recording(load_results(out), tmp_path / "viewer.html")
+    path, kept = write_recording(load_results(out), tmp_path / "viewer.html", max_mb=64.0)
     html = path.read_text()
     assert kept == 400 and "window.__VISER_EMBED_DATA__=" in html and "<script src=" not in html
     assert recording_subset(1000, 10, max_mb=1000 * 10 * 32 / 1e6).tolist() == list(range(1000))
@@ -167,10 +167,10 @@ def test_recording_is_a_self_contained_page(results, tmp_path):
 
 def test_per_frame_ply_auto_has_a_size_limit():
     m = toy_model()  # 400 Gaussians x 4 frames x 68 bytes = 0.1 MB
-    assert per_frame_ply_wanted({"per_frame_ply": "auto", "per_frame_ply_max_mb": 1}, m)
-    assert not per_frame_ply_wanted({"per_frame_ply": "auto", "per_frame_ply_max_mb": 0.05}, m)
-    assert per_frame_ply_wanted({"per_frame_ply": True, "per_frame_ply_max_mb": 0}, m)
-    assert not per_frame_ply_wanted({"per_frame_ply": False, "per_frame_ply_max_mb": 1e9}, m)
+    assert per_frame_ply_wanted("auto", 1, m)
+    assert not per_frame_ply_wanted("auto", 0.05, m)
+    assert per_frame_ply_wanted(True, 0, m)
+    assert not per_frame_ply_wanted(False, 1e9, m)
 
 
 def test_missing_model_names_the_command(tmp_path):

@@ -31,6 +31,7 @@ def driver():
 @pytest.fixture(scope="module")
 def results(tmp_path_factory):
     from drops_core.export import export_all
+    from drops_core.pipeline.config import stage_config
     from drops_core.scene import load_scene
     from toy_dynamic import make_toy_scene, toy_model
 
@@ -38,7 +39,7 @@ def results(tmp_path_factory):
     model = toy_model()
     scene = load_scene(make_toy_scene(root / "scene", model, size=24))
     out = root / "outputs" / "toy"
-    export_all(model, scene, out, {"orbit_frames": 4, "num_tracks": 20, "num_previews": 1})
+    export_all(model, scene, out, stage_config("export", orbit_frames=4, num_tracks=20, num_previews=1))
     return out
 
 

@@ -15,13 +15,13 @@ class Params:
     fps: float | None  # frame rate of orbit.mp4 and tracks.mp4 (none: the scene's)
     num_tracks: int  # trajectories drawn in tracks.png / tracks.mp4 (farthest-point sample of the foreground)
     track_upscale: int = 1  # tracks.png / tracks.mp4 are rendered at this multiple of the camera size (thinner lines)
-    track_tail: int | None = None  # tracks.mp4 draws the last this many frames of each trajectory (none: all)
+    track_tail: int | None = None  # tracks.mp4 draws each trajectory over its last this many frames (none: all)
     num_previews: int = 6  # without an evaluate artifact: test views rendered for the report
     backend: str = "auto"  # rasteriser: auto | cpp | torch | gsplat
     per_frame_ply_max_mb: float = 256.0  # per_frame_ply auto: write the PLY sequence only up to this size, MB
     recording: bool = True  # write viewer.html, the offline 4D recording
     recording_max_mb: float = 64.0  # viewer.html shows a subset of the Gaussians above this size, MB
     tapvid3d: bool = True  # write tracks_tapvid3d.npz (the predicted tracks in the TAP-Vid-3D layout)
-    # tracks_tapvid3d.npz: Gaussians with foreground probability >= this are matched to the GT tracks (by default
-    # the evaluate stage's track_fg_threshold default, so both match the same Gaussians)
+    # tracks_tapvid3d.npz: Gaussians with foreground probability >= this are matched to the GT tracks (default: the
+    # evaluate stage's default, so both match the same Gaussians)
     track_fg_threshold: float = EvaluateParams.track_fg_threshold

@@ -44,7 +44,7 @@ def track_paths(model, num: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]
     (paths [T, M, 3], colours [M, 3] uint8, by canonical position as in tracks.png)."""
     from drops_core.viz.tracks_viz import select_tracks, track_colours
 
-    idx = select_tracks(model, max(1, int(num)))
+    idx = select_tracks(model, max(1, int(num)), seed=seed)
     paths = model.means[:, idx].numpy().astype(np.float64)
     return paths, track_colours(paths[0])
 
