@@ -96,9 +96,10 @@ def test_drops_export_cli(ran, tmp_path):
     pipe, scene, _ = ran
     out = tmp_path / "exported"
     res = CliRunner().invoke(cli, ["export", str(scene), "--out", str(out), "--pipeline", str(pipe),
-                                   "--set", "export.per_frame_ply=false", "--set", "export.orbit_frames=6"])
+                                   "--no-per-frame-ply", "--set", "export.orbit_frames=6"])
     assert res.exit_code == 0, res.output
-    # --set changes export params only: dmp_fit and evaluate are still cached, so metrics are in the report
+    # the flag overrides the pipeline's per_frame_ply (true in the toy pipeline) and --set reaches the export params;
+    # both change export params only: dmp_fit and evaluate are still cached, so metrics are in the report
     _check_exports(out, frames=4, orbit_frames=6, per_frame=False)
     assert json.loads((out / "metrics.json").read_text())["num_views"] == 8
 
