@@ -6,10 +6,10 @@ import pytest
 import torch
 
 from drops_core.motion import (CanonicalGrids, DeepMotionPrior, MaskedBatchNorm2d, PartialConv2d,
-                               build_motion_model, quat_multiply, quat_normalize,
-                               quat_rotate, quat_to_matrix, time_encoding)
+                               build_motion_model, time_encoding)
 from drops_core.motion.deform import deform
 from drops_core.motion.factory import MOTION_KINDS
+from drops_core.quaternion import quat_multiply, quat_normalize, quat_rotate, quat_to_matrix
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tiny tensors (tests/conftest.py)

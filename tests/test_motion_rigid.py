@@ -11,9 +11,9 @@ from drops_core.dynamic import DynamicModel
 from drops_core.gaussians import GaussianSet
 from drops_core.metrics.ceilings import motion_oracle_model, static_model
 from drops_core.motion import CanonicalGrids, FrameData, build_motion_model
-from drops_core.motion.deform import quat_from_matrix, quat_normalize, quat_to_matrix
 from drops_core.motion.rigid import motion_from_tracks, weighted_procrustes
 from drops_core.motion.warm_start import distill, lift_tracks, warm_start_motion
+from drops_core.quaternion import quat_from_matrix, quat_normalize, quat_to_matrix
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from drops_core.dynamic import DynamicModel
-from drops_core.motion.deform import quat_from_matrix, quat_multiply, quat_normalize
+from drops_core.quaternion import quat_from_matrix, quat_multiply, quat_normalize
 from drops_core.motion.rigid import motion_from_tracks
 
 ORACLE_K = 8                 # GT tracks per Gaussian

@@ -10,9 +10,8 @@ import importlib
 
 _EXPORTS = {
     "base": ("DMPMotion", "MotionModel"),
-    # (the function ``deform`` shares its submodule's name: import it as drops_core.motion.deform.deform)
-    "deform": ("identity_quats", "quat_conjugate", "quat_multiply", "quat_normalize", "quat_rotate",
-               "quat_to_matrix"),
+    # (the function ``deform`` shares its submodule's name: import it as drops_core.motion.deform.deform;
+    # the quaternion helpers are in drops_core.quaternion)
     "direct": ("DirectMotion",),
     "encoding": ("positional_encoding", "time_encoding"),
     "factory": ("MOTION_KINDS", "build_motion_model"),

@@ -12,7 +12,9 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from .deform import deform, identity_quats
+from drops_core.quaternion import identity_quats
+
+from .deform import deform
 from .grids import CanonicalGrids
 from .unet import DeepMotionPrior
 

@@ -1,85 +1,10 @@
-"""Quaternion utilities and the per-Gaussian rigid deformation.
-
-Conventions: quaternions are (w, x, y, z), Hamilton product, ``q ⊗ p`` applies ``p``
-first; rotating a point is ``v' = q v q*``.  All functions broadcast over leading dims.
-"""
+"""The per-Gaussian rigid deformation (quaternions follow :mod:`drops_core.quaternion`'s conventions)."""
 
 from __future__ import annotations
 
-import torch
 from torch import Tensor
 
-
-def quat_normalize(q: Tensor, eps: float = 1e-12) -> Tensor:
-    """q [..., 4] -> unit quaternion [..., 4]."""
-    return q / q.norm(dim=-1, keepdim=True).clamp(min=eps)
-
-
-def quat_multiply(a: Tensor, b: Tensor) -> Tensor:
-    """Hamilton product a ⊗ b, [..., 4] x [..., 4] -> [..., 4] (rotation b, then a)."""
-    aw, ax, ay, az = a.unbind(-1)
-    bw, bx, by, bz = b.unbind(-1)
-    return torch.stack([
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    ], dim=-1)
-
-
-def quat_conjugate(q: Tensor) -> Tensor:
-    """q* [..., 4] (the inverse of a unit quaternion)."""
-    return q * q.new_tensor([1.0, -1.0, -1.0, -1.0])
-
-
-def quat_to_matrix(q: Tensor) -> Tensor:
-    """Unit quaternion [..., 4] -> rotation matrix [..., 3, 3] (normalises first)."""
-    w, x, y, z = quat_normalize(q).unbind(-1)
-    return torch.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    ], dim=-1).reshape(q.shape[:-1] + (3, 3))
-
-
-def quat_from_matrix(rot: Tensor) -> Tensor:
-    """Rotation matrices [..., 3, 3] -> unit quaternions [..., 4] (w, x, y, z) with w >= 0.
-
-    Shepperd's method: of the four candidate formulas the one with the largest pivot (4w^2, 4x^2, 4y^2 or 4z^2)
-    is used, so the result is accurate for every rotation, 180-degree turns included.
-    """
-    m = rot
-    m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
-    pivots = torch.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1)
-    d21, d02, d10 = m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]
-    s21, s02, s10 = m[..., 2, 1] + m[..., 1, 2], m[..., 0, 2] + m[..., 2, 0], m[..., 1, 0] + m[..., 0, 1]
-    candidates = torch.stack([
-        torch.stack([pivots[..., 0], d21, d02, d10], -1),
-        torch.stack([d21, pivots[..., 1], s10, s02], -1),
-        torch.stack([d02, s10, pivots[..., 2], s21], -1),
-        torch.stack([d10, s02, s21, pivots[..., 3]], -1),
-    ], -2)                                                               # [..., 4 candidates, 4]
-    best = pivots.argmax(-1)
-    q = torch.gather(candidates, -2, best[..., None, None].expand(*best.shape, 1, 4))[..., 0, :]
-    q = quat_normalize(q)
-    return torch.where(q[..., :1] < 0, -q, q)
-
-
-def quat_rotate(q: Tensor, v: Tensor) -> Tensor:
-    """Rotate points v [..., 3] by unit quaternions q [..., 4] -> [..., 3].
-
-    Uses v' = v + 2w (u × v) + 2 u × (u × v), u = (x, y, z); q must be unit length.
-    """
-    w, u = q[..., :1], q[..., 1:]
-    uv = torch.cross(u, v, dim=-1)
-    return v + 2.0 * (w * uv + torch.cross(u, uv, dim=-1))
-
-
-def identity_quats(n: int, device=None, dtype=torch.float32) -> Tensor:
-    """[n, 4] identity quaternions (1, 0, 0, 0)."""
-    q = torch.zeros(n, 4, device=device, dtype=dtype)
-    q[:, 0] = 1.0
-    return q
+from drops_core.quaternion import quat_multiply, quat_rotate
 
 
 def deform(means: Tensor, quats_canon: Tensor, dq: Tensor, dt: Tensor,

@@ -17,7 +17,7 @@ import torch
 from scipy.spatial import cKDTree
 from torch import Tensor
 
-from .deform import quat_from_matrix
+from drops_core.quaternion import quat_from_matrix
 
 
 def weighted_procrustes(src: Tensor, dst: Tensor, weight: Tensor, prior: float = 1e-3) -> tuple[Tensor, Tensor]:

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import torch
 
+from drops_core.quaternion import unit_quat_to_matrix as quat_to_rotmat
+
 # parameter names and their meaning: means [N,3] metres, log_scales [N,3] log-std metres, quats [N,4] wxyz,
 # opacity_logits [N], colors [N,3] (SH DC), fg_logits [N]
 PARAM_NAMES = ("means", "log_scales", "quats", "opacity_logits", "colors", "fg_logits")
@@ -123,15 +125,6 @@ class DensityController:
                 if st:
                     st["exp_avg"].zero_()
                     st["exp_avg_sq"].zero_()
-
-
-def quat_to_rotmat(q: torch.Tensor) -> torch.Tensor:
-    """[..., 4] unit (w, x, y, z) → [..., 3, 3]."""
-    w, x, y, z = q.unbind(-1)
-    return torch.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1).reshape(*q.shape[:-1], 3, 3)
 
 
 def _swap(opt: torch.optim.Optimizer, name: str, params: dict, new_tensor: torch.Tensor, state_fn):

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from drops_core.quaternion import quat_to_matrix
+
 from .conventions import GSPLAT_PIXEL_OFFSET
 
 EXTENT_SIGMAS = 3.33
@@ -32,21 +34,9 @@ class Projected:
     covars2d: Tensor  # [C, N, 2, 2] 2D covariance incl. eps2d
 
 
-def quat_to_rotmat(quats: Tensor) -> Tensor:
-    """(w, x, y, z) quaternions [N, 4], not necessarily normalised -> rotations [N, 3, 3]."""
-    q = quats / quats.norm(dim=-1, keepdim=True)
-    w, x, y, z = q.unbind(-1)
-    R = torch.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    ], dim=-1)
-    return R.reshape(q.shape[:-1] + (3, 3))
-
-
 def covariance_3d(quats: Tensor, scales: Tensor) -> Tensor:
     """World covariance R S S^T R^T [N, 3, 3] from quats [N, 4] and std-devs [N, 3]."""
-    M = quat_to_rotmat(quats) * scales[:, None, :]  # [N, 3, 3]
+    M = quat_to_matrix(quats, eps=None) * scales[:, None, :]  # [N, 3, 3]
     return M @ M.transpose(-1, -2)
 
 
@@ -63,7 +53,7 @@ def project_gaussians(
     far_plane: float = FAR_PLANE,
 ) -> Projected:
     # Written component-wise (no batched 3x3 matmuls): much faster on CPU for large N.
-    R = quat_to_rotmat(quats)                               # [N, 3, 3]
+    R = quat_to_matrix(quats, eps=None)                             # [N, 3, 3]
     M = [[R[:, i, k] * scales[:, k] for k in range(3)] for i in range(3)]  # M = R S, [N] each
     Rc = w2c[:, :3, :3]                                     # [C, 3, 3]
     tc = w2c[:, :3, 3]                                      # [C, 3]
