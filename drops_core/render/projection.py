@@ -52,7 +52,9 @@ def project_gaussians(
     near_plane: float = NEAR_PLANE,
     far_plane: float = FAR_PLANE,
 ) -> Projected:
-    # Written component-wise (no batched 3x3 matmuls): much faster on CPU for large N.
+    """Project N Gaussians into C cameras: 2D means, conics, depths and integer radii (0 = culled).
+
+    Written component-wise (no batched 3x3 matmuls): much faster on CPU for large N."""
     R = quat_to_matrix(quats, eps=None)                             # [N, 3, 3]
     M = [[R[:, i, k] * scales[:, k] for k in range(3)] for i in range(3)]  # M = R S, [N] each
     Rc = w2c[:, :3, :3]                                     # [C, 3, 3]
@@ -64,6 +66,21 @@ def project_gaussians(
 
     fx, fy = K[:, 0, 0, None], K[:, 1, 1, None]             # [C, 1]
     cx, cy = K[:, 0, 2, None], K[:, 1, 2, None]
+    rz = 1.0 / zs
+    ux, uy = _clamped_tangents(x, y, rz, fx, fy, cx, cy, width, height)
+    a, b, d = _ewa_covariance_2d(Rc, M, fx, fy, rz, ux, uy, eps2d)
+    det_raw = a * d - b * b
+    det = det_raw.clamp(min=1e-10)
+    conics = torch.stack([d / det, -b / det, a / det], dim=-1)  # [C, N, 3]
+    cov2d = torch.stack([a, b, b, d], dim=-1).reshape(a.shape + (2, 2))
+
+    means2d = torch.stack([fx * x * rz + cx, fy * y * rz + cy], dim=-1)  # [C, N, 2]
+    radii = _radii(a, d, det, det_raw, means2d, valid_z, width, height)
+    return Projected(means2d=means2d, conics=conics, depths=z, radii=radii, covars2d=cov2d)
+
+
+def _clamped_tangents(x, y, rz, fx, fy, cx, cy, width: int, height: int) -> tuple[Tensor, Tensor]:
+    """x/z and y/z [C, N] clamped to the frustum plus a 0.3 tan(fov) margin (where the Jacobian is evaluated)."""
     # gsplat's clamp limits are written for its own principal point (+0.5 px).
     cxg, cyg = cx + GSPLAT_PIXEL_OFFSET, cy + GSPLAT_PIXEL_OFFSET
     tan_fovx, tan_fovy = 0.5 * width / fx, 0.5 * height / fy
@@ -71,12 +88,16 @@ def project_gaussians(
     lim_x_neg = cxg / fx + 0.3 * tan_fovx
     lim_y_pos = (height - cyg) / fy + 0.3 * tan_fovy
     lim_y_neg = cyg / fy + 0.3 * tan_fovy
-    rz = 1.0 / zs
     ux = torch.maximum(torch.minimum(x * rz, lim_x_pos), -lim_x_neg)  # clamped x/z
     uy = torch.maximum(torch.minimum(y * rz, lim_y_pos), -lim_y_neg)
+    return ux, uy
 
-    # EWA: cov2d = J Rc Sigma Rc^T J^T = A A^T with A = J Rc M (2 x 3 per Gaussian and camera),
-    # J = [[fx/z, 0, -fx ux/z], [0, fy/z, -fy uy/z]].
+
+def _ewa_covariance_2d(Rc, M, fx, fy, rz, ux, uy, eps2d: float) -> tuple[Tensor, Tensor, Tensor]:
+    """The 2D covariance entries (a, b, d) [C, N] of [[a, b], [b, d]], each diagonal blurred by ``eps2d`` px^2.
+
+    cov2d = J Rc Sigma Rc^T J^T = A A^T with A = J Rc M (2 x 3 per Gaussian and camera), M = R S given as
+    nested lists of [N] columns, J = [[fx/z, 0, -fx ux/z], [0, fy/z, -fy uy/z]]."""
     Rcc = [[Rc[:, i, l, None] for l in range(3)] for i in range(3)]  # [C, 1] each
     T0 = [fx * rz * (Rcc[0][l] - ux * Rcc[2][l]) for l in range(3)]  # [C, N] each
     T1 = [fy * rz * (Rcc[1][l] - uy * Rcc[2][l]) for l in range(3)]
@@ -85,24 +106,22 @@ def project_gaussians(
     a = A0[0] * A0[0] + A0[1] * A0[1] + A0[2] * A0[2] + eps2d
     b = A0[0] * A1[0] + A0[1] * A1[1] + A0[2] * A1[2]
     d = A1[0] * A1[0] + A1[1] * A1[1] + A1[2] * A1[2] + eps2d
-    det_raw = a * d - b * b
-    det = det_raw.clamp(min=1e-10)
-    conics = torch.stack([d / det, -b / det, a / det], dim=-1)  # [C, N, 3]
-    cov2d = torch.stack([a, b, b, d], dim=-1).reshape(a.shape + (2, 2))
+    return a, b, d
 
-    means2d = torch.stack([fx * x * rz + cx, fy * y * rz + cy], dim=-1)  # [C, N, 2]
 
-    with torch.no_grad():
-        half = 0.5 * (a + d)
-        v1 = half + torch.sqrt((half * half - det).clamp(min=0.01))
-        r1 = EXTENT_SIGMAS * torch.sqrt(v1)
-        rx = torch.ceil(torch.minimum(EXTENT_SIGMAS * torch.sqrt(a), r1))
-        ry = torch.ceil(torch.minimum(EXTENT_SIGMAS * torch.sqrt(d), r1))
-        mxg = means2d[..., 0] + GSPLAT_PIXEL_OFFSET
-        myg = means2d[..., 1] + GSPLAT_PIXEL_OFFSET
-        inside = (mxg + rx > 0) & (mxg - rx < width) & (myg + ry > 0) & (myg - ry < height)
-        keep = valid_z & (det_raw > 0) & inside & torch.isfinite(rx) & torch.isfinite(ry)
-        radii = torch.stack([rx, ry], dim=-1)
-        radii = torch.where(keep[..., None], radii.clamp(max=2**30), torch.zeros_like(radii))
-        radii = radii.to(torch.int32)
-    return Projected(means2d=means2d, conics=conics, depths=z, radii=radii, covars2d=cov2d)
+@torch.no_grad()
+def _radii(a, d, det, det_raw, means2d, valid_z, width: int, height: int) -> Tensor:
+    """int32 half-extents [C, N, 2] in px (ceil of 3.33 sigma per axis); 0 for splats that are behind the camera,
+    degenerate, non-finite or entirely off the image."""
+    half = 0.5 * (a + d)
+    v1 = half + torch.sqrt((half * half - det).clamp(min=0.01))
+    r1 = EXTENT_SIGMAS * torch.sqrt(v1)
+    rx = torch.ceil(torch.minimum(EXTENT_SIGMAS * torch.sqrt(a), r1))
+    ry = torch.ceil(torch.minimum(EXTENT_SIGMAS * torch.sqrt(d), r1))
+    mxg = means2d[..., 0] + GSPLAT_PIXEL_OFFSET
+    myg = means2d[..., 1] + GSPLAT_PIXEL_OFFSET
+    inside = (mxg + rx > 0) & (mxg - rx < width) & (myg + ry > 0) & (myg - ry < height)
+    keep = valid_z & (det_raw > 0) & inside & torch.isfinite(rx) & torch.isfinite(ry)
+    radii = torch.stack([rx, ry], dim=-1)
+    radii = torch.where(keep[..., None], radii.clamp(max=2**30), torch.zeros_like(radii))
+    return radii.to(torch.int32)

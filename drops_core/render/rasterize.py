@@ -54,6 +54,7 @@ class RasterOutput:
 
 
 def resolve_backend(backend: str, device: torch.device) -> str:
+    """The backend that ``backend`` names on ``device`` ("auto" picks as the module docstring says)."""
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; expected one of {BACKENDS}")
     if backend != "auto":
@@ -86,14 +87,30 @@ def rasterize(
     ``out.meta["means2d"].retain_grad()`` before ``backward()`` to read the view-space
     positional gradient used by 3DGS densification (the gradient is the same in any pixel
     convention; the *values* are scene coords on CPU, gsplat's +0.5 coords on gsplat);
-    ``means2d_scene`` [C,N,2] detached values in scene coords (all backends), ``depths`` [C,N] camera z, ``radii`` [C,N,2] int32 (0 = culled),
-    ``conics`` [C,N,3], ``backend``, ``n_isects`` (CPU backends).
+    ``means2d_scene`` [C,N,2] detached values in scene coords (all backends), ``depths`` [C,N] camera z,
+    ``radii`` [C,N,2] int32 (0 = culled), ``conics`` [C,N,3], ``backend``, ``pixel_convention`` of the
+    ``means2d`` values ("scene" or "gsplat"), ``n_isects`` (CPU backends).
     ``tile_size`` (CPU backends) only affects speed, never the result.
     """
-    if K.dim() == 2:
-        K = K[None]
-    if w2c.dim() == 2:
-        w2c = w2c[None]
+    K = K[None] if K.dim() == 2 else K
+    w2c = w2c[None] if w2c.dim() == 2 else w2c
+    _check_shapes(means, quats, scales, opacities, features, K, w2c, background)
+    width, height = int(width), int(height)
+    dt = means.dtype
+    K, w2c = K.to(dt), w2c.to(dt)
+
+    name = resolve_backend(backend, means.device)
+    if name == "gsplat":
+        feats, depth, alpha, meta = gsplat_backend.rasterize_gsplat(
+            means, quats, scales, opacities, features, K, w2c, width, height, background)
+        meta["backend"] = "gsplat"
+        return RasterOutput(feats, depth, alpha, meta)
+    return _rasterize_cpu(name, means, quats, scales, opacities, features, K, w2c, width, height, background,
+                          tile_size)
+
+
+def _check_shapes(means, quats, scales, opacities, features, K, w2c, background) -> None:
+    """Raise ValueError naming the first argument whose shape does not fit N Gaussians, C cameras, D features."""
     N = means.shape[0]
     if features.dim() != 2 or features.shape[0] != N or features.shape[1] < 1:
         raise ValueError(f"features must be [N, D>=1], got {tuple(features.shape)}")
@@ -105,19 +122,15 @@ def rasterize(
     if tuple(K.shape) != (C, 3, 3) or tuple(w2c.shape) != (C, 4, 4):
         raise ValueError(f"K must be [C,3,3] and w2c [C,4,4], got {tuple(K.shape)}, {tuple(w2c.shape)}")
     D = features.shape[1]
-    width, height = int(width), int(height)
-    dt = means.dtype
-    K, w2c = K.to(dt), w2c.to(dt)
     if background is not None and tuple(background.shape) != (D,):
         raise ValueError(f"background must be [D]={D}, got {tuple(background.shape)}")
 
-    name = resolve_backend(backend, means.device)
-    if name == "gsplat":
-        feats, depth, alpha, meta = gsplat_backend.rasterize_gsplat(
-            means, quats, scales, opacities, features, K, w2c, width, height, background)
-        meta["backend"] = "gsplat"
-        return RasterOutput(feats, depth, alpha, meta)
 
+def _rasterize_cpu(name: str, means, quats, scales, opacities, features, K, w2c, width: int, height: int,
+                   background, tile_size: int | None) -> RasterOutput:
+    """Project with :func:`project_gaussians`, then composite with the ``name`` ("cpp" or "torch") kernel."""
+    N, D, C = means.shape[0], features.shape[1], K.shape[0]
+    dt = means.dtype
     proj = project_gaussians(means, quats, scales, K, w2c, width, height)
     opac_c = opacities.to(dt)[None].expand(C, N)
     feat_c = features.to(dt)[None].expand(C, N, D)
@@ -134,7 +147,7 @@ def rasterize(
     alpha = 1 - T
     feats = acc if background is None else acc + T * background.to(dt)
     depth = torch.where(alpha > 0, accd[..., None] / alpha.clamp(min=1e-10), torch.zeros_like(alpha))
-    meta = {"means2d": proj.means2d, "means2d_scene": proj.means2d.detach(), "depths": proj.depths, "radii": proj.radii,
-            "conics": proj.conics, "backend": name, "n_isects": n_isects,
+    meta = {"means2d": proj.means2d, "means2d_scene": proj.means2d.detach(), "depths": proj.depths,
+            "radii": proj.radii, "conics": proj.conics, "backend": name, "n_isects": n_isects,
             "pixel_convention": "scene"}
     return RasterOutput(feats, depth, alpha, meta)

@@ -49,7 +49,9 @@ def _chunk(xy, conic, opac, feat, depth, ids, pad, pxy, T_in, Traw_in):
 def composite_torch(means2d: Tensor, conics: Tensor, opac: Tensor, feat: Tensor, depths: Tensor,
                     radii: Tensor, width: int, height: int, tile_size: int = 16,
                     chunk: int = 64, budget: int = 1 << 20):
-    """Returns (accum [C,H,W,D], depth_acc [C,H,W], T_final [C,H,W], n_isects)."""
+    """Returns (accum [C,H,W,D], depth_acc [C,H,W], T_final [C,H,W], n_isects).
+
+    Tiles are processed longest list first, ``budget // (tile_size² · chunk)`` tiles at a time."""
     C, N, D = feat.shape
     dev, dt = feat.device, feat.dtype
     ts = tile_size
@@ -60,17 +62,9 @@ def composite_torch(means2d: Tensor, conics: Tensor, opac: Tensor, feat: Tensor,
     lens = offsets[1:] - offsets[:-1]                          # [C*ntiles]
     jobs = torch.argsort(lens, descending=True)
     jobs = jobs[lens[jobs] > 0]
-    xy = means2d.reshape(C * N, 2)
-    cn = conics.reshape(C * N, 3)
-    op = opac.reshape(C * N)
-    ft = feat.reshape(C * N, D)
-    dp = depths.reshape(C * N)
-    # pixel centres of every tile (scene convention), [ntiles, P, 2] and validity
-    iy, ix = torch.meshgrid(torch.arange(ts, device=dev), torch.arange(ts, device=dev), indexing="ij")
-    ty, tx = torch.div(torch.arange(ntiles, device=dev), ntx, rounding_mode="floor"), torch.arange(ntiles, device=dev) % ntx
-    pix_x = tx[:, None] * ts + ix.reshape(1, P)                 # [ntiles, P]
-    pix_y = ty[:, None] * ts + iy.reshape(1, P)
-    pix_ok = (pix_x < width) & (pix_y < height)
+    flat = (means2d.reshape(C * N, 2), conics.reshape(C * N, 3), opac.reshape(C * N), feat.reshape(C * N, D),
+            depths.reshape(C * N))                             # xy, conic, opacity, feature, depth per (camera, i)
+    pix_x, pix_y, pix_ok = _tile_pixels(width, height, ts, ntx, ntiles, dev)
     out_acc = torch.zeros(C * height * width, D, dtype=dt, device=dev)
     out_d = torch.zeros(C * height * width, dtype=dt, device=dev)
     out_T = torch.ones(C * height * width, dtype=dt, device=dev)
@@ -82,26 +76,8 @@ def composite_torch(means2d: Tensor, conics: Tensor, opac: Tensor, feat: Tensor,
         jb = jobs[g0:g0 + G]                                   # [G]
         cam = torch.div(jb, ntiles, rounding_mode="floor")
         tile = jb % ntiles
-        Lmax = int(lens[jb[0]])
         pxy = torch.stack([pix_x[tile], pix_y[tile]], dim=-1).to(dt)  # [G,P,2]
-        T = torch.ones(jb.numel(), P, dtype=dt, device=dev)
-        Traw = T.clone()
-        acc = torch.zeros(jb.numel(), P, D, dtype=dt, device=dev)
-        accd = torch.zeros(jb.numel(), P, dtype=dt, device=dev)
-        for k0 in range(0, Lmax, chunk):
-            if bool((Traw <= T_MIN).all()):
-                break
-            kk = k0 + torch.arange(chunk, device=dev)
-            pad = kk[None, :] < lens[jb][:, None]              # [G,K]
-            pos = (offsets[jb][:, None] + kk[None, :]).clamp(max=max(isect.numel() - 1, 0))
-            ids = torch.where(pad, isect[pos].long() + cam[:, None] * N, torch.zeros_like(pos))
-            args = (xy, cn, op, ft, dp, ids, pad, pxy, T, Traw)
-            if need_grad:
-                a, ad, T, Traw = checkpoint(_chunk, *args, use_reentrant=False)
-            else:
-                a, ad, T, Traw = _chunk(*args)
-            acc = acc + a
-            accd = accd + ad
+        acc, accd, T = _composite_tiles(flat, jb, cam, N, lens, offsets, isect, pxy, chunk, need_grad)
         ok = pix_ok[tile]                                      # [G,P]
         dest = (cam[:, None] * height + pix_y[tile]) * width + pix_x[tile]
         accs.append(acc[ok]); accds.append(accd[ok]); Ts.append(T[ok]); dests.append(dest[ok])
@@ -112,3 +88,42 @@ def composite_torch(means2d: Tensor, conics: Tensor, opac: Tensor, feat: Tensor,
         out_T = out_T.index_copy(0, dest, torch.cat(Ts))
     return (out_acc.reshape(C, height, width, D), out_d.reshape(C, height, width),
             out_T.reshape(C, height, width), int(isect.numel()))
+
+
+def _tile_pixels(width: int, height: int, ts: int, ntx: int, ntiles: int, dev):
+    """Pixel centres of every tile (scene convention): x, y [ntiles, ts*ts] and whether each is in the image."""
+    P = ts * ts
+    iy, ix = torch.meshgrid(torch.arange(ts, device=dev), torch.arange(ts, device=dev), indexing="ij")
+    ty = torch.div(torch.arange(ntiles, device=dev), ntx, rounding_mode="floor")
+    tx = torch.arange(ntiles, device=dev) % ntx
+    pix_x = tx[:, None] * ts + ix.reshape(1, P)                 # [ntiles, P]
+    pix_y = ty[:, None] * ts + iy.reshape(1, P)
+    pix_ok = (pix_x < width) & (pix_y < height)
+    return pix_x, pix_y, pix_ok
+
+
+def _composite_tiles(flat, jb, cam, N: int, lens, offsets, isect, pxy, chunk: int, need_grad: bool):
+    """Composite a group of G tiles (flat tile indices ``jb``, sorted by list length, longest first) chunk by
+    chunk until every pixel's transmittance is <= T_MIN; returns (acc [G,P,D], accd [G,P], T [G,P])."""
+    dev, dt = pxy.device, pxy.dtype
+    P, D = pxy.shape[1], flat[3].shape[1]
+    Lmax = int(lens[jb[0]])
+    T = torch.ones(jb.numel(), P, dtype=dt, device=dev)
+    Traw = T.clone()
+    acc = torch.zeros(jb.numel(), P, D, dtype=dt, device=dev)
+    accd = torch.zeros(jb.numel(), P, dtype=dt, device=dev)
+    for k0 in range(0, Lmax, chunk):
+        if bool((Traw <= T_MIN).all()):
+            break
+        kk = k0 + torch.arange(chunk, device=dev)
+        pad = kk[None, :] < lens[jb][:, None]              # [G,K]
+        pos = (offsets[jb][:, None] + kk[None, :]).clamp(max=max(isect.numel() - 1, 0))
+        ids = torch.where(pad, isect[pos].long() + cam[:, None] * N, torch.zeros_like(pos))
+        args = (*flat, ids, pad, pxy, T, Traw)
+        if need_grad:
+            a, ad, T, Traw = checkpoint(_chunk, *args, use_reentrant=False)
+        else:
+            a, ad, T, Traw = _chunk(*args)
+        acc = acc + a
+        accd = accd + ad
+    return acc, accd, T
