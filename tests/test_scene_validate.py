@@ -407,6 +407,29 @@ def test_jpeg_image_accepted_and_size_checked(scene):
     _only(validate_scene(scene), "row 1", f"is {W + 2}×{H} pixels")
 
 
+def test_jpeg_truncated(scene):
+    cv2.imwrite(str(scene / "video/f1_v0.jpg"), np.random.default_rng(0).integers(0, 255, (H, W, 3), np.uint8))
+    data = (scene / "video/f1_v0.jpg").read_bytes()
+    (scene / "video/f1_v0.jpg").write_bytes(data[:-40])  # header intact, end-of-image marker cut off
+    _edit_row(scene, 2, image="video/f1_v0.jpg")
+    _only(validate_scene(scene), "row 2", "truncated JPEG")
+
+
+def test_image_other_format_named_png(scene):
+    cv2.imwrite(str(scene / "video/f1_v0.tiff"), np.zeros((H, W, 3), np.uint8))
+    (scene / "video/f1_v0.png").write_bytes((scene / "video/f1_v0.tiff").read_bytes())
+    problem = _only(validate_scene(scene), "row 2", "cannot be decoded", "not a PNG or JPEG file", "tiff")
+    assert "\n" not in problem
+
+
+def test_palette_and_grey_png_images_accepted(scene):
+    from PIL import Image
+
+    Image.fromarray(np.zeros((H, W), np.uint8)).convert("P").save(scene / "video/f1_v0.png")
+    cv2.imwrite(str(scene / "video/f0_v0.png"), np.zeros((H, W), np.uint8))
+    assert validate_scene(scene) == []
+
+
 def test_mask_wrong_size(scene):
     write_png(scene / "video/f1_v0_mask.png", np.zeros((H, W + 1), bool))
     _only(validate_scene(scene), "row 2", "mask 'video/f1_v0_mask.png'", f"is {W + 1}×{H} pixels")

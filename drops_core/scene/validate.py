@@ -2,15 +2,15 @@
 
 Checks scene.json (exact v1 keys and types), cameras.parquet (columns, types, values, duplicates, paths that
 stay inside the scene, files that exist and decode with the declared size) and gt_tracks.parquet when present.
-Image and mask files are checked from their headers (PNG/JPEG signature, size, bit depth, intact end marker);
-depth EXRs are decoded in full because their values are checked (float, finite, >= 0).
+Image and mask files are checked without decoding their pixels (OpenImageIO reads the PNG/JPEG spec: size, bit
+depth, channels; the file must end with its format's end marker); depth EXRs are decoded in full because their
+values are checked (float, finite, >= 0).
 """
 
 from __future__ import annotations
 
 import json
 import math
-import struct
 from pathlib import Path
 
 import numpy as np
@@ -150,14 +150,44 @@ def _read_or_report(path: Path, where: str, problems: list[str]):
 
 
 def _check_cameras(root: Path, num_frames: int | None, check_files: bool, problems: list[str]) -> None:
+    """Validate cameras.parquet: columns and types, then every row's values, then the table as a whole (unique
+    keys, prescan and video rows, frame coverage), then the files the rows name."""
     where = "cameras.parquet"
+    table = _read_cameras(root, where, problems)
+    if table is None:
+        return
+    usable = _usable_camera_columns(table, where, problems)
+    n = table.num_rows
+    if n == 0:
+        problems.append(f"{where}: has no rows (expected at least one prescan and one video row)")
+        return
+    if n > MAX_CAMERA_ROWS:
+        problems.append(f"{where}: has {n} rows, more than the {MAX_CAMERA_ROWS} a scene may have")
+        return
+    cols = {c: table.column(c).to_pylist() for c in usable}
+    known_before_rows = len(problems)
+    row_label = _row_labeller(cols, where)
+    _check_nulls(cols, row_label, problems)
+    _check_keys(cols, num_frames, n, row_label, problems)
+    _check_intrinsics(cols, row_label, problems)
+    _check_poses(cols, row_label, problems)
+    _check_unique_keys(cols, usable, row_label, problems)
+    _check_splits_present(cols, num_frames, where, known_before_rows, problems)
+    _check_camera_files(root, cols, n, check_files, row_label, problems)
+
+
+def _read_cameras(root: Path, where: str, problems: list[str]):
+    """The cameras table, or None with the reason (missing, unreadable) appended to ``problems``."""
     path = root / where
     if not path.is_file():
         problems.append(f"{where}: missing (expected one row per image, see docs/scene-format.md)")
-        return
-    table = _read_or_report(path, where, problems)
-    if table is None:
-        return
+        return None
+    return _read_or_report(path, where, problems)
+
+
+def _usable_camera_columns(table: pa.Table, where: str, problems: list[str]) -> set[str]:
+    """Report missing required columns and columns of the wrong type; return the columns present with the
+    expected type (only those are checked row by row)."""
     names = set(table.column_names)
     for col in _REQUIRED_CAMERA_COLUMNS:
         if col not in names:
@@ -170,27 +200,29 @@ def _check_cameras(root: Path, num_frames: int | None, check_files: bool, proble
                 usable.add(col)
             else:
                 problems.append(f"{where}: column '{col}' has type {typ}, expected {desc}")
-    n = table.num_rows
-    if n == 0:
-        problems.append(f"{where}: has no rows (expected at least one prescan and one video row)")
-        return
-    if n > MAX_CAMERA_ROWS:
-        problems.append(f"{where}: has {n} rows, more than the {MAX_CAMERA_ROWS} a scene may have")
-        return
-    cols = {c: table.column(c).to_pylist() for c in usable}
-    known_before_rows = len(problems)
+    return usable
 
+
+def _row_labeller(cols: dict, where: str):
+    """``row_label(i)``: 'cameras.parquet row i (split=…, frame=…, view=…)' with the key columns that exist."""
     def row_label(i: int) -> str:
         parts = [f"{k}={cols[k][i]}" for k in ("split", "frame", "view") if k in cols]
         return f"{where} row {i} ({', '.join(parts)})" if parts else f"{where} row {i}"
+    return row_label
 
-    # Per-row values.
-    for col in usable:
+
+def _check_nulls(cols: dict, row_label, problems: list[str]) -> None:
+    """Nulls in every column except the optional mask/depth paths."""
+    for col in cols:
         if col in _OPTIONAL_PATH_COLUMNS:
             continue
         for i, v in enumerate(cols[col]):
             if v is None:
                 problems.append(f"{row_label(i)}: '{col}' is null, expected {_EXPECTED[col][1]}")
+
+
+def _check_keys(cols: dict, num_frames: int | None, n: int, row_label, problems: list[str]) -> None:
+    """split is a known split, frame in 0..num_frames-1 (0 for prescan rows), view >= 0."""
     if "split" in cols:
         for i, s in enumerate(cols["split"]):
             if s is not None and s not in SPLITS:
@@ -210,6 +242,10 @@ def _check_cameras(root: Path, num_frames: int | None, check_files: bool, proble
         for i, v in enumerate(cols["view"]):
             if v is not None and v < 0:
                 problems.append(f"{row_label(i)}: view {v} is negative")
+
+
+def _check_intrinsics(cols: dict, row_label, problems: list[str]) -> None:
+    """width/height in 1..MAX_IMAGE_SIDE; fx, fy, cx, cy finite, focal lengths > 0."""
     for col in ("width", "height"):
         for i, v in enumerate(cols.get(col, [])):
             if v is not None and not 0 < v <= MAX_IMAGE_SIDE:
@@ -222,13 +258,19 @@ def _check_cameras(root: Path, num_frames: int | None, check_files: bool, proble
                 problems.append(f"{row_label(i)}: {col} is {v}, expected a finite number")
             elif col in ("fx", "fy") and v <= 0:
                 problems.append(f"{row_label(i)}: {col} is {v}, expected > 0 (focal length in pixels)")
+
+
+def _check_poses(cols: dict, row_label, problems: list[str]) -> None:
+    """Each w2c is a rigid row-major 4×4 (see :func:`_matrix_problems`)."""
     if "w2c" in cols:
         for i, m in enumerate(cols["w2c"]):
             if m is not None:
                 for msg in _matrix_problems(m):
                     problems.append(f"{row_label(i)}: w2c {msg}")
 
-    # Table-level structure.
+
+def _check_unique_keys(cols: dict, usable: set[str], row_label, problems: list[str]) -> None:
+    """No two rows share (split, frame, view)."""
     if {"split", "frame", "view"} <= usable:
         seen: dict[tuple, int] = {}
         for i, key in enumerate(zip(cols["split"], cols["frame"], cols["view"])):
@@ -238,15 +280,24 @@ def _check_cameras(root: Path, num_frames: int | None, check_files: bool, proble
                 problems.append(f"{row_label(i)}: duplicate of row {seen[key]} (split, frame, view must be unique)")
             else:
                 seen[key] = i
+
+
+def _check_splits_present(cols: dict, num_frames: int | None, where: str, known_before_rows: int,
+                          problems: list[str]) -> None:
+    """At least one prescan and one video row, and a video row for every frame (checked only when no row
+    problem was found, so that a bad row is not reported twice)."""
     if "split" in cols:
         present = set(cols["split"])
         for need in ("prescan", "video"):
             if need not in present:
                 problems.append(f"{where}: no '{need}' rows (a scene needs at least one prescan and one video row)")
         if "video" in present and "frame" in cols and num_frames is not None and len(problems) == known_before_rows:
-            problems.extend(_frame_coverage(cols, num_frames, where))  # (a bad row would be reported twice)
+            problems.extend(_frame_coverage(cols, num_frames, where))
 
-    # Files.
+
+def _check_camera_files(root: Path, cols: dict, n: int, check_files: bool, row_label, problems: list[str]) -> None:
+    """Every image/mask/depth path stays inside the scene and exists; with ``check_files`` (and a valid row
+    size) its header or, for depth, its pixels are checked too."""
     root_real = root.resolve()
     for col in ("image", "mask", "depth"):
         if col not in cols:
@@ -336,75 +387,42 @@ def _inside(root: Path, root_real: Path, rel: str, label: str, problems: list[st
 
 # ------------------------------------------------------------------------------------------------------- files
 
-_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-_PNG_CHANNELS = {0: 1, 2: 3, 3: 3, 4: 2, 6: 4}   # colour type → channels (palette decodes to RGB)
-
-
-def _png_header(data_head: bytes, tail: bytes):
-    """(width, height, bit depth, channels) of a PNG from its first 33 bytes; None if not a PNG. Raises
-    ValueError for a corrupt/truncated PNG."""
-    if not data_head.startswith(_PNG_SIGNATURE):
-        return None
-    if len(data_head) < 33 or data_head[12:16] != b"IHDR":
-        raise ValueError("corrupt PNG (no IHDR chunk)")
-    w, h, depth, ctype = struct.unpack(">IIBB", data_head[16:26])
-    if not tail.endswith(b"IEND\xaeB`\x82"):
-        raise ValueError("truncated PNG (no IEND chunk at the end)")
-    return w, h, depth, _PNG_CHANNELS.get(ctype, 0)
-
-
-def _jpeg_header(f, first: bytes, tail: bytes):
-    """(width, height, bit depth, channels) of a JPEG by scanning to its SOF marker; None if not a JPEG."""
-    if not first.startswith(b"\xff\xd8"):
-        return None
-    if b"\xff\xd9" not in tail:
-        raise ValueError("truncated JPEG (no end-of-image marker)")
-    f.seek(2)
-    while True:
-        b = f.read(1)
-        while b and b != b"\xff":
-            b = f.read(1)
-        while b == b"\xff":
-            b = f.read(1)
-        if not b:
-            raise ValueError("corrupt JPEG (no frame header)")
-        marker = b[0]
-        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
-            continue
-        seg = f.read(2)
-        if len(seg) < 2:
-            raise ValueError("corrupt JPEG (truncated segment)")
-        length = struct.unpack(">H", seg)[0]
-        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
-            sof = f.read(6)
-            if len(sof) < 6:
-                raise ValueError("corrupt JPEG (truncated frame header)")
-            depth, h, w, nc = struct.unpack(">BHHB", sof)
-            return w, h, depth, nc
-        f.seek(length - 2, 1)
+_TAIL_BYTES = 32  # how much of a file's end is searched for its end marker
 
 
 def _image_header(path: Path):
-    """(width, height, bit depth, channels) read from a PNG/JPEG header without decoding pixels."""
+    """(width, height, bit depth, channels) of a PNG/JPEG from OpenImageIO's spec (no pixels are decoded), after
+    checking that the file ends with its format's end marker. Raises ValueError if it is not a PNG/JPEG or
+    truncated."""
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        reason = " ".join(oiio.geterror().split())  # (one line: a problem is one line)
+        raise ValueError(f"not a PNG or JPEG file ({reason})" if reason else "not a PNG or JPEG file")
+    try:
+        spec = inp.spec()
+        file_format = inp.format_name()
+    finally:
+        inp.close()
+    if file_format not in ("png", "jpeg"):
+        raise ValueError(f"not a PNG or JPEG file (OpenImageIO reads it as {file_format})")
     with open(path, "rb") as f:
-        head = f.read(64)
         f.seek(0, 2)
-        size = f.tell()
-        f.seek(max(0, size - 32))
+        f.seek(max(0, f.tell() - _TAIL_BYTES))
         tail = f.read()
-        info = _png_header(head, tail)
-        if info is None:
-            info = _jpeg_header(f, head, tail)
-    if info is None:
-        raise ValueError("not a PNG or JPEG file")
-    return info
+    if file_format == "png" and not tail.endswith(b"IEND\xaeB`\x82"):  # the IEND chunk and its CRC
+        raise ValueError("truncated PNG (no IEND chunk at the end)")
+    if file_format == "jpeg" and b"\xff\xd9" not in tail:  # end-of-image, possibly followed by padding
+        raise ValueError("truncated JPEG (no end-of-image marker)")
+    return spec.width, spec.height, spec.format.size() * 8, spec.nchannels
 
 
 def _image_problems(path: Path, width, height, mask: bool) -> list[str]:
     what = "8-bit PNG mask (>127 = object)" if mask else "8-bit RGB PNG/JPEG"
     try:
         w, h, depth, channels = _image_header(path)
-    except (OSError, ValueError, struct.error) as e:
+    except (OSError, ValueError) as e:
         return [f"cannot be decoded as an {what}: {e}"]
     out = []
     if depth != 8:
