@@ -54,6 +54,7 @@ def scale_from_depth(video_depth: np.ndarray, video_mask: np.ndarray | None, ren
 
 
 def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
+    """Intersection over union of two bool masks (0 when both are empty)."""
     u = (a | b).sum()
     return float((a & b).sum() / u) if u else 0.0
 
@@ -89,6 +90,8 @@ class Alignment:
 
 
 def _pnp_on(render_cam: Camera, depth, matches, K, guess, cfg: AlignConfig):
+    """Lift the render-side matches to 3D with the render's depth and solve PnP from ``guess`` →
+    (PnPResult or None, number of matches with valid depth)."""
     X, valid = lift_to_3d(matches.b, depth, render_cam)
     res = solve_pnp(X[valid], matches.a[valid], K, guess, cfg.ransac_px)
     return res, int(valid.sum())
@@ -116,12 +119,25 @@ def align_mesh(renderer: MeshRenderer, video_img: np.ndarray, video_mask: np.nda
     depth [H, W], camera ``video_cam``). Raises :class:`AlignmentError` when the result is unreliable."""
     log = log or (lambda msg: None)
     cv2.setRNGSeed(0)                                          # deterministic RANSAC
-    K = video_cam.K
     report = {"matcher": getattr(matcher, "name", type(matcher).__name__), "config": {
         k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()}}
+    frame0 = (video_img, video_mask, video_cam, matcher)
+    best, best_res, first_round = _choose_hypothesis(renderer, frame0, cfg, report, log)
+    pose, last = _refine_pose(renderer, frame0, best, best_res, first_round, cfg, report, log)
+    s, iou = _measure_scale(renderer, video_cam, video_mask, video_depth, pose, cfg, report)
 
-    # 1) view selection: candidates ranked by their score; the best few become pose hypotheses (their PnP pose),
-    #    each refined once at its estimate; the hypothesis with the most inliers after that round wins
+    S = invert_rigid(video_cam.w2c) @ np.diag([s, s, s, 1.0]) @ pose
+    R, t, s = decompose_similarity(S)
+    report["similarity"] = {"R": R.tolist(), "t": t.tolist(), "s": s, "mesh_to_world": S.tolist()}
+    _require_reliable(last, iou, cfg, report)
+    return Alignment(S, R, t, s, pose, report)
+
+
+def _choose_hypothesis(renderer, frame0, cfg: AlignConfig, report: dict, log):
+    """View selection: candidates ranked by their score; the best few become pose hypotheses (their PnP pose),
+    each refined once at its estimate; the hypothesis with the most inliers after that round wins →
+    (its candidate, its PnP result, its first refinement round (PnPResult or None, matches, lifted count))."""
+    video_img, video_mask, video_cam, matcher = frame0
     cands = score_candidates(renderer, video_img, video_mask, video_cam, matcher, cfg.candidates, cfg.hemisphere,
                              cfg.up, score_by=cfg.score_by, pnp_px=cfg.ransac_px)
     report["candidates"] = [{"index": c.index, "direction": c.direction.round(4).tolist(), "f_inliers": c.f_inliers,
@@ -147,11 +163,18 @@ def align_mesh(renderer: MeshRenderer, video_img: np.ndarray, video_mask: np.nda
     _, best, best_res, res1, n_m, n_valid = max(hyps, key=lambda h: h[0])
     report["chosen_view"] = {"index": best.index, "direction": best.direction.round(4).tolist(),
                              "f_inliers": best.f_inliers, "pnp_inliers": best_res.num_inliers}
+    return best, best_res, (res1, n_m, n_valid)
+
+
+def _refine_pose(renderer, frame0, best, best_res, first_round, cfg: AlignConfig, report: dict, log):
+    """Refinement: render at the estimate in the video camera, re-match, re-solve (round 1 is ``first_round``,
+    done during view selection), until a round turns the pose by less than ``converged_deg`` or loses half the
+    inliers → (pose, its PnPResult); the rounds and the final reprojection error go to ``report``."""
+    video_img, video_mask, video_cam, matcher = frame0
+    res1, n_m, n_valid = first_round
     rounds = [{"round": 0, "view": best.index, "matches": len(best.matches), "inliers": best_res.num_inliers,
                "rms_px": round(best_res.rms_px, 4), "median_px": round(best_res.median_px, 4)}]
     pose, last = best_res.pose, best_res
-
-    # 2) refinement: render at the estimate in the video camera, re-match, re-solve (round 1 was done above)
     for k in range(1, cfg.rounds + 1):
         if k > 1:
             res1, n_m, n_valid = _refine_round(renderer, pose, video_img, video_mask, video_cam, matcher, cfg)
@@ -175,8 +198,13 @@ def align_mesh(renderer: MeshRenderer, video_img: np.ndarray, video_mask: np.nda
     report["inliers"] = last.num_inliers
     report["reprojection_rms_px"] = round(last.rms_px, 4)
     report["reprojection_median_px"] = round(last.median_px, 4)
+    return pose, last
 
-    # 3) scale from depth (or given)
+
+def _measure_scale(renderer, video_cam: Camera, video_mask, video_depth, pose, cfg: AlignConfig,
+                   report: dict) -> tuple[float, float | None]:
+    """The scale (given in ``cfg.scale``, else from depth, see :func:`scale_from_depth`) and the silhouette IoU
+    of the mesh rendered at ``pose`` with frame 0's mask (None without a mask)."""
     _, rdepth, rmask = renderer.render(_posed_camera(video_cam, pose))
     iou = mask_iou(rmask, video_mask) if video_mask is not None else None
     report["mask_iou"] = None if iou is None else round(iou, 4)
@@ -193,11 +221,12 @@ def align_mesh(renderer: MeshRenderer, video_img: np.ndarray, video_mask: np.nda
             raise AlignmentError("mesh alignment failed: the aligned mesh does not overlap the frame-0 depth, so "
                                  "no scale can be measured", report)
     report["scale"] = {"s": s, "pixels": n_px, "relative_spread": spread}
+    return s, iou
 
-    S = invert_rigid(video_cam.w2c) @ np.diag([s, s, s, 1.0]) @ pose
-    R, t, s = decompose_similarity(S)
-    report["similarity"] = {"R": R.tolist(), "t": t.tolist(), "s": s, "mesh_to_world": S.tolist()}
 
+def _require_reliable(last, iou: float | None, cfg: AlignConfig, report: dict) -> None:
+    """Raise :class:`AlignmentError` when the final PnP has too few inliers or too large an error, or the
+    silhouette overlaps frame 0's mask too little; sets ``report["ok"]``."""
     problems = []
     if last.num_inliers < cfg.min_inliers:
         problems.append(f"{last.num_inliers} PnP inliers < min_inliers {cfg.min_inliers}")
@@ -211,4 +240,3 @@ def align_mesh(renderer: MeshRenderer, video_img: np.ndarray, video_mask: np.nda
         raise AlignmentError("mesh alignment is unreliable, refusing to write a pre-scan from it: "
                              + "; ".join(problems) + ". Use a mesh textured like the object, a larger video "
                              "resolution, or lower the threshold knowingly.", report)
-    return Alignment(S, R, t, s, pose, report)

@@ -49,6 +49,7 @@ def default_out(scene_root: Path) -> Path:
 
 
 def _json(obj):
+    """``obj`` with numpy arrays and scalars turned into lists and Python numbers (for json.dumps)."""
     if isinstance(obj, dict):
         return {k: _json(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
@@ -65,7 +66,7 @@ def prepare_mesh_prescan(mesh, scene, out=None, views: int = 64, matcher: str = 
     """Align ``mesh`` (a mesh file) to frame 0 of ``scene`` (name or folder) and write the new scene to ``out``
     (default ``<scene>_meshprescan`` beside it). ``up``: the pre-scan sphere's up axis — ``camera`` (frame 0's
     image-up) or a world axis ``x | y | z``. Returns (scene folder, alignment)."""
-    from drops_core.datasets.common import SceneBuilder, link_or_copy
+    from drops_core.datasets.common import SceneBuilder
 
     log = log or (lambda msg: None)
     cfg = cfg or AlignConfig()
@@ -78,56 +79,18 @@ def prepare_mesh_prescan(mesh, scene, out=None, views: int = 64, matcher: str = 
         raise InputError(f"--out {out} is the input scene; mesh-prescan never modifies its input, choose another")
     parts = load_mesh_parts(mesh)
     v0 = sc.video_frame(0)
-    img, vmask, vdepth = v0.load_image(), v0.load_mask(), v0.load_depth()
+    frame0 = (v0.load_image(), v0.load_mask(), v0.load_depth())
     m = make_matcher(matcher, checkpoint)
 
     with MeshRenderer(parts) as renderer:
-        try:
-            al = align_mesh(renderer, img, vmask, vdepth, v0.camera, m, cfg, log=log)
-        except AlignmentError as e:
-            e.report.update(mesh=str(mesh), scene=str(root))
-            fail = out.parent / f"{out.name}.failed_alignment_report.json"
-            fail.parent.mkdir(parents=True, exist_ok=True)
-            fail.write_text(json.dumps(_json(e.report), indent=2) + "\n")
-            raise AlignmentError(f"{e} (report: {fail})", e.report) from None
-
+        al = _align_or_write_failure(renderer, frame0, v0.camera, m, cfg, mesh, root, out, log)
         centre = al.mesh_to_world[:3, :3] @ renderer.centre + al.mesh_to_world[:3, 3]   # [3] world
         radius = al.s * renderer.radius
-        if up == "camera":
-            up_vec = -v0.camera.c2w[:3, 1]                       # frame 0's image-up in the world
-        elif up in ("x", "y", "z"):
-            up_vec = np.eye(3)["xyz".index(up)]
-        else:
-            raise InputError(f"up must be 'camera', 'x', 'y' or 'z', got {up!r}")
-        cams = prescan_cameras(v0.camera, centre, radius, views, up_vec,
+        cams = prescan_cameras(v0.camera, centre, radius, views, _sphere_up(up, v0.camera),
                                distance=float(np.linalg.norm(v0.camera.center - centre)))
-        bg = np.asarray(sc.background if sc.background is not None else (1.0, 1.0, 1.0))
-        bg8 = np.round(bg * 255).astype(np.uint8)
         with SceneBuilder(out) as b:
-            for i, cam in enumerate(cams):
-                rgb, depth, mask = renderer.render(cam, al.mesh_to_world)
-                rgb[~mask] = bg8
-                b.add("prescan", 0, i, cam, rgb=rgb, mask=mask, depth=depth)
-            taken = {r["image"] for r in b.rows} | {r["mask"] for r in b.rows} | {r["depth"] for r in b.rows}
-            for v in sc.views:
-                if v.split == "prescan":
-                    continue
-                row = dict(split=v.split, frame=v.frame, view=v.view, image=None, mask=None, depth=None,
-                           width=v.camera.width, height=v.camera.height, fx=v.camera.fx, fy=v.camera.fy,
-                           cx=v.camera.cx, cy=v.camera.cy, w2c=v.camera.w2c)
-                for col in ("image", "mask", "depth"):
-                    src = getattr(v, col)
-                    if src is None:
-                        continue
-                    rel = src.relative_to(root).as_posix()
-                    if rel in taken:
-                        raise InputError(f"{root}: {v.split} row (frame {v.frame}, view {v.view}) uses {rel}, "
-                                         f"which collides with a generated pre-scan file")
-                    link_or_copy(src, b.tmp / rel)
-                    row[col] = rel
-                b.rows.append(row)
-            if sc.gt_tracks_path is not None:
-                link_or_copy(sc.gt_tracks_path, b.tmp / "gt_tracks.parquet")
+            _add_prescan_renders(b, renderer, cams, al, sc.background)
+            _link_other_rows(b, sc, root)
             report = dict(al.report, mesh=str(mesh), scene=str(root), prescan_views=views,
                           prescan_distance=float(np.linalg.norm(cams[0].center - centre)))
             (b.tmp / REPORT_NAME).write_text(json.dumps(_json(report), indent=2) + "\n")
@@ -141,3 +104,63 @@ def prepare_mesh_prescan(mesh, scene, out=None, views: int = 64, matcher: str = 
         f"{al.report['reprojection_rms_px']:.2f} px RMS, scale {al.s:.4f})")
     return path, al
 
+
+def _align_or_write_failure(renderer, frame0, camera: Camera, matcher, cfg: AlignConfig, mesh, root: Path, out: Path,
+                            log) -> Alignment:
+    """:func:`align_mesh` on video frame 0 (``frame0`` = image, mask, depth); on failure write
+    ``<out>.failed_alignment_report.json`` and re-raise the AlignmentError naming it."""
+    img, vmask, vdepth = frame0
+    try:
+        return align_mesh(renderer, img, vmask, vdepth, camera, matcher, cfg, log=log)
+    except AlignmentError as e:
+        e.report.update(mesh=str(mesh), scene=str(root))
+        fail = out.parent / f"{out.name}.failed_alignment_report.json"
+        fail.parent.mkdir(parents=True, exist_ok=True)
+        fail.write_text(json.dumps(_json(e.report), indent=2) + "\n")
+        raise AlignmentError(f"{e} (report: {fail})", e.report) from None
+
+
+def _sphere_up(up: str, camera: Camera) -> np.ndarray:
+    """The pre-scan sphere's up axis [3] (world): frame 0's image-up for ``camera``, else the named world axis."""
+    if up == "camera":
+        return -camera.c2w[:3, 1]                       # frame 0's image-up in the world
+    if up in ("x", "y", "z"):
+        return np.eye(3)["xyz".index(up)]
+    raise InputError(f"up must be 'camera', 'x', 'y' or 'z', got {up!r}")
+
+
+def _add_prescan_renders(builder, renderer, cams: list[Camera], al: Alignment, background) -> None:
+    """One pre-scan row per camera: the aligned mesh's render on the scene background, its mask and depth."""
+    bg = np.asarray(background if background is not None else (1.0, 1.0, 1.0))
+    bg8 = np.round(bg * 255).astype(np.uint8)
+    for i, cam in enumerate(cams):
+        rgb, depth, mask = renderer.render(cam, al.mesh_to_world)
+        rgb[~mask] = bg8
+        builder.add("prescan", 0, i, cam, rgb=rgb, mask=mask, depth=depth)
+
+
+def _link_other_rows(builder, sc, root: Path) -> None:
+    """The input's video and test rows with their files hard-linked or copied at the same relative paths (a path
+    that collides with a generated pre-scan file is an error), and its GT tracks."""
+    from drops_core.datasets.common import link_or_copy
+
+    taken = {r["image"] for r in builder.rows} | {r["mask"] for r in builder.rows} | {r["depth"] for r in builder.rows}
+    for v in sc.views:
+        if v.split == "prescan":
+            continue
+        row = dict(split=v.split, frame=v.frame, view=v.view, image=None, mask=None, depth=None,
+                   width=v.camera.width, height=v.camera.height, fx=v.camera.fx, fy=v.camera.fy,
+                   cx=v.camera.cx, cy=v.camera.cy, w2c=v.camera.w2c)
+        for col in ("image", "mask", "depth"):
+            src = getattr(v, col)
+            if src is None:
+                continue
+            rel = src.relative_to(root).as_posix()
+            if rel in taken:
+                raise InputError(f"{root}: {v.split} row (frame {v.frame}, view {v.view}) uses {rel}, "
+                                 f"which collides with a generated pre-scan file")
+            link_or_copy(src, builder.tmp / rel)
+            row[col] = rel
+        builder.rows.append(row)
+    if sc.gt_tracks_path is not None:
+        link_or_copy(sc.gt_tracks_path, builder.tmp / "gt_tracks.parquet")
