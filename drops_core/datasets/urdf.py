@@ -65,6 +65,7 @@ def joint_value(spec: dict, t: float, revolute: bool) -> float:
 
 
 def _pose(pos, quat, p) -> np.ndarray:
+    """[4, 4] rigid transform from a pybullet position and (x, y, z, w) quaternion."""
     T = np.eye(4)
     T[:3, :3] = np.asarray(p.getMatrixFromQuaternion(quat), dtype=np.float64).reshape(3, 3)
     T[:3, 3] = pos
@@ -144,7 +145,7 @@ def prepare_urdf(urdf, motion, out, res: int = 256, prescan_views: int = 150, fr
                  fps: float | None = None, num_tracks: int = 2000, fov_deg: float = 40.0, seed: int = 0,
                  name: str | None = None, progress: bool = False) -> Path:
     """Render URDF ``urdf`` moved by the motion spec file ``motion`` into the scene folder ``out``."""
-    from drops_core.scene._pybullet import TinyRenderer, p
+    from drops_core.scene._pybullet import TinyRenderer
 
     urdf = Path(urdf)
     if not urdf.is_file():
@@ -161,29 +162,7 @@ def prepare_urdf(urdf, motion, out, res: int = 256, prescan_views: int = 150, fr
         if unknown:
             raise InputError(f"motion spec {motion}: joint(s) {', '.join(unknown)} not in {urdf.name} "
                              f"(joints: {', '.join(art.joints) or 'none'})")
-
-        def values(t):
-            return {j: joint_value(s, t / fps, art.joints[j][1] == p.JOINT_REVOLUTE)
-                    for j, s in spec["joints"].items()}
-
-        meshes, links = art.visual_meshes()
-        if not meshes:
-            raise InputError(f"{urdf}: no visual geometry to render")
-        merged = trimesh.util.concatenate(meshes)
-        link_of_face = np.concatenate([np.full(len(m.faces), li) for m, li in zip(meshes, links)])
-        pts, face = trimesh.sample.sample_surface(merged, num_tracks, seed=seed)
-        pt_link = link_of_face[face]
-        pts = np.asarray(pts, dtype=np.float64)
-
-        def tracks_at(t):
-            art.set(values(t))
-            poses = art.link_poses()
-            out_pts = np.empty_like(pts)
-            for li, P in poses.items():
-                sel = pt_link == li
-                out_pts[sel] = pts[sel] @ P[:3, :3].T + P[:3, 3]
-            return out_pts
-
+        tracks_at = _SurfaceTracks(art, spec, fps, urdf, num_tracks, seed)
         world = np.stack([tracks_at(t) for t in range(T)])            # [T, K, 3] for framing
         verts = world.reshape(-1, 3)
         lo, hi = verts.min(0), verts.max(0)
@@ -194,7 +173,7 @@ def prepare_urdf(urdf, motion, out, res: int = 256, prescan_views: int = 150, fr
         r.near, r.far = max(1e-3, 0.05 * dist), 10.0 * dist + radius
 
         def set_frame(t):
-            art.set(values(t))
+            art.set(tracks_at.joint_values(t))
             return [art.body]
 
         bar = None
@@ -212,3 +191,34 @@ def prepare_urdf(urdf, motion, out, res: int = 256, prescan_views: int = 150, fr
                                 "radius": radius, "tracks": f"{num_tracks} link surface samples"}})
     finally:
         r.close()
+
+
+class _SurfaceTracks:
+    """GT track points: ``num_tracks`` samples of the links' visual surfaces (seeded), each moved with its link;
+    called with frame ``t`` it poses the articulation and returns the points [K, 3] in the world."""
+
+    def __init__(self, art: Articulation, spec: dict, fps: float, urdf: Path, num_tracks: int, seed: int):
+        self.art, self.spec, self.fps = art, spec, fps
+        meshes, links = art.visual_meshes()
+        if not meshes:
+            raise InputError(f"{urdf}: no visual geometry to render")
+        merged = trimesh.util.concatenate(meshes)
+        link_of_face = np.concatenate([np.full(len(m.faces), li) for m, li in zip(meshes, links)])
+        pts, face = trimesh.sample.sample_surface(merged, num_tracks, seed=seed)
+        self.pt_link = link_of_face[face]
+        self.pts = np.asarray(pts, dtype=np.float64)
+
+    def joint_values(self, t: int) -> dict:
+        """{joint name: position} at frame ``t`` (radians for revolute joints, metres else)."""
+        p = self.art.p
+        return {j: joint_value(s, t / self.fps, self.art.joints[j][1] == p.JOINT_REVOLUTE)
+                for j, s in self.spec["joints"].items()}
+
+    def __call__(self, t: int) -> np.ndarray:
+        self.art.set(self.joint_values(t))
+        poses = self.art.link_poses()
+        out_pts = np.empty_like(self.pts)
+        for li, P in poses.items():
+            sel = self.pt_link == li
+            out_pts[sel] = self.pts[sel] @ P[:3, :3].T + P[:3, 3]
+        return out_pts

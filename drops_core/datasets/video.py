@@ -27,6 +27,7 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 
 
 def _natural(p: Path):
+    """Sort key: the name with its digit runs compared as numbers (frame2 < frame10)."""
     return [int(s) if s.isdigit() else s for s in re.split(r"(\d+)", p.name)]
 
 
@@ -83,6 +84,8 @@ def colmap_cameras(images: dict, intrinsics: tuple, ignore: dict, threads: int =
 
 
 def _first_mask(frame0: np.ndarray, mask, box) -> np.ndarray | None:
+    """Frame 0's object mask [H, W] bool: the ``mask`` image (> 127, or > 0 for a 0/1 mask), GrabCut inside
+    ``box`` (x0, y0, x1, y1), or None when neither is given."""
     from drops_core.preprocess.masks import mask_from_box
 
     if mask is not None:
@@ -110,24 +113,8 @@ def prepare_video(video, out, prescan=None, split_frame: int | None = None, foca
     ``camera_provider(images {name: RGB}, (fx, fy, cx, cy), ignore {name: [H, W] bool}) -> {name: w2c}`` replaces
     COLMAP (tests inject known cameras); names are ``prescan_<i:04d>`` and ``video_<t:04d>``."""
     frames, video_fps = read_frames(video, every=max(1, int(every)))
-    if prescan is not None and split_frame is not None:
-        raise InputError("give either --prescan DIR or --split-frame N, not both")
-    if prescan is not None:
-        pre, _ = read_image_folder(prescan)
-        dyn = frames
-    elif split_frame is not None:
-        if not 0 < split_frame < len(frames) - 1:
-            raise InputError(f"--split-frame {split_frame}: must be within 1..{len(frames) - 2} "
-                             f"({len(frames)} frames)")
-        pre, dyn = frames[:split_frame], frames[split_frame:]
-    else:
-        raise InputError("a casual capture needs its static walk-around: pass --prescan DIR (images) or "
-                         "--split-frame N (the first N frames of the video)")
-    H, W = dyn[0].shape[:2]
-    for i, im in enumerate(pre + dyn):
-        if im.shape[:2] != (H, W):
-            what = f"pre-scan image {i}" if i < len(pre) else f"video frame {i - len(pre)}"
-            raise InputError(f"{what} is {im.shape[1]}×{im.shape[0]}, expected {W}×{H} (one camera for all)")
+    pre, dyn = _split_capture(frames, prescan, split_frame)
+    H, W = _common_size(pre, dyn)
     if focal is None:
         focal = 1.2 * max(W, H)
         log.warning("video: no --focal given, guessing %.1f px (1.2 · max(W, H)); SfM holds it fixed", focal)
@@ -142,23 +129,8 @@ def prepare_video(video, out, prescan=None, split_frame: int | None = None, foca
     else:
         log.warning("video: no --mask/--box: no video masks, and SfM cannot mask out the moving object")
 
-    images = {f"prescan_{i:04d}": im for i, im in enumerate(pre)}
-    images.update({f"video_{t:04d}": im for t, im in enumerate(dyn)})
-    ignore = {} if masks is None else {f"video_{t:04d}": m for t, m in enumerate(masks)}
     provider = camera_provider or (lambda im, k, ig: colmap_cameras(im, k, ig, threads=threads, upsample=upsample))
-    w2c = provider(images, intr, ignore)
-    missing = [t for t in range(len(dyn)) if f"video_{t:04d}" not in w2c]
-    if missing:
-        raise InputError(f"structure from motion did not register video frame(s) {missing[:10]}"
-                         f"{' ...' if len(missing) > 10 else ''} of {len(dyn)}; try a sharper / slower capture, "
-                         f"the real --focal, --upsample 2 for small images, or --box so the moving object is "
-                         f"masked out")
-    kept = [i for i in range(len(pre)) if f"prescan_{i:04d}" in w2c]
-    if not kept:
-        raise InputError("structure from motion registered no pre-scan image; the walk-around must overlap the "
-                         "video's view of the static scene")
-    if len(kept) < len(pre):
-        log.warning("video: %d of %d pre-scan images not registered by SfM, dropped", len(pre) - len(kept), len(pre))
+    w2c, kept = _register(pre, dyn, masks, intr, provider)
 
     def cam(key):
         T = np.asarray(w2c[key], dtype=np.float64).copy()
@@ -177,3 +149,52 @@ def prepare_video(video, out, prescan=None, split_frame: int | None = None, foca
             "colmap", "similarity": "user scale" if scale is not None else "unknown",
             "masks": "flow+grabcut from first-frame " + ("mask" if mask is not None else "box")
             if first is not None else None, "prescan_dropped": len(pre) - len(kept)}})
+
+
+def _split_capture(frames: list, prescan, split_frame: int | None) -> tuple[list, list]:
+    """(pre-scan images, video frames): the ``prescan`` folder and all of ``frames``, or ``frames`` cut at
+    ``split_frame``; exactly one of the two must be given."""
+    if prescan is not None and split_frame is not None:
+        raise InputError("give either --prescan DIR or --split-frame N, not both")
+    if prescan is not None:
+        pre, _ = read_image_folder(prescan)
+        return pre, frames
+    if split_frame is not None:
+        if not 0 < split_frame < len(frames) - 1:
+            raise InputError(f"--split-frame {split_frame}: must be within 1..{len(frames) - 2} "
+                             f"({len(frames)} frames)")
+        return frames[:split_frame], frames[split_frame:]
+    raise InputError("a casual capture needs its static walk-around: pass --prescan DIR (images) or "
+                     "--split-frame N (the first N frames of the video)")
+
+
+def _common_size(pre: list, dyn: list) -> tuple[int, int]:
+    """(H, W) shared by every pre-scan image and video frame (one camera for all), else InputError."""
+    H, W = dyn[0].shape[:2]
+    for i, im in enumerate(pre + dyn):
+        if im.shape[:2] != (H, W):
+            what = f"pre-scan image {i}" if i < len(pre) else f"video frame {i - len(pre)}"
+            raise InputError(f"{what} is {im.shape[1]}×{im.shape[0]}, expected {W}×{H} (one camera for all)")
+    return H, W
+
+
+def _register(pre: list, dyn: list, masks, intr: tuple, provider) -> tuple[dict, list[int]]:
+    """Cameras for every image from ``provider`` (the video masks are ignored by SfM) → ({name: w2c}, indices of
+    the registered pre-scan images). Every video frame and at least one pre-scan image must be registered."""
+    images = {f"prescan_{i:04d}": im for i, im in enumerate(pre)}
+    images.update({f"video_{t:04d}": im for t, im in enumerate(dyn)})
+    ignore = {} if masks is None else {f"video_{t:04d}": m for t, m in enumerate(masks)}
+    w2c = provider(images, intr, ignore)
+    missing = [t for t in range(len(dyn)) if f"video_{t:04d}" not in w2c]
+    if missing:
+        raise InputError(f"structure from motion did not register video frame(s) {missing[:10]}"
+                         f"{' ...' if len(missing) > 10 else ''} of {len(dyn)}; try a sharper / slower capture, "
+                         f"the real --focal, --upsample 2 for small images, or --box so the moving object is "
+                         f"masked out")
+    kept = [i for i in range(len(pre)) if f"prescan_{i:04d}" in w2c]
+    if not kept:
+        raise InputError("structure from motion registered no pre-scan image; the walk-around must overlap the "
+                         "video's view of the static scene")
+    if len(kept) < len(pre):
+        log.warning("video: %d of %d pre-scan images not registered by SfM, dropped", len(pre) - len(kept), len(pre))
+    return w2c, kept

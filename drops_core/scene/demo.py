@@ -257,46 +257,17 @@ def generate_demo(out, res: int = 128, frames: int = 30, seed: int = 0, backgrou
     out = Path(out)
     rngs = _seeds(seed)
     motion = Motion.sample(rngs["motion"])
-    track_part, track_local = _sample_tracks(rngs["tracks"], NUM_TRACKS)
+    tracks = _sample_tracks(rngs["tracks"], NUM_TRACKS)
     layout = camera_layout(res, frames, prescan_views, background)
-    bg = np.asarray(PLAIN_BACKGROUND)
 
     tmp = _prepare_destination(out)
     try:
-        rows, track_cols = [], {"track": [], "frame": [], "x": [], "y": [], "z": [], "visible": []}
         with TinyRenderer() as renderer, tempfile.TemporaryDirectory() as texdir:
             creature = Creature(renderer.client, rngs["texture"], Path(texdir))
             if background == "textured":
                 _add_room(renderer.client, rngs["room"], Path(texdir))
-            posed_frame = -1
-            poses = None
             bar = tqdm(layout, desc=f"demo scene {out.name}", unit="img", disable=not progress)
-            for split, t, view, cam in bar:
-                if t != posed_frame:
-                    creature.set_pose(*motion.at(t, frames))
-                    poses = creature.part_poses()
-                    posed_frame = t
-                rgb, depth, seg = renderer.render(
-                    cam, supersample=SUPERSAMPLE,
-                    background_rgb=np.round(bg * 255).astype(np.uint8) if background == "plain" else None)
-                mask = segmentation_body(seg) == creature.body          # [H, W] object only
-                depth = np.where(mask, depth, 0.0).astype(np.float32)   # [H, W] metres, 0 = background
-                stem = f"{split}/{{}}/f{t:03d}_v{view:03d}"
-                write_png(tmp / (stem.format("rgb") + ".png"), rgb)
-                write_png(tmp / (stem.format("mask") + ".png"), mask)
-                write_exr(tmp / (stem.format("depth") + ".exr"), depth)
-                rows.append(dict(split=split, frame=t, view=view, image=stem.format("rgb") + ".png",
-                                 mask=stem.format("mask") + ".png", depth=stem.format("depth") + ".exr",
-                                 width=cam.width, height=cam.height, fx=cam.fx, fy=cam.fy, cx=cam.cx, cy=cam.cy,
-                                 w2c=cam.w2c))
-                if split == "video":
-                    world = transform(poses, track_part, track_local)   # [K, 3]
-                    vis = track_visibility(world, cam, depth, mask)
-                    track_cols["track"] += list(range(len(world)))
-                    track_cols["frame"] += [t] * len(world)
-                    for k, col in enumerate("xyz"):
-                        track_cols[col] += world[:, k].tolist()
-                    track_cols["visible"] += vis.tolist()
+            rows, track_cols = _render_layout(tmp, renderer, creature, motion, frames, bar, background, tracks)
             bar.close()
         write_scene(tmp, name=out.name, fps=FPS, num_frames=frames,
                     background=PLAIN_BACKGROUND if background == "plain" else None,
@@ -307,6 +278,47 @@ def generate_demo(out, res: int = 128, frames: int = 30, seed: int = 0, backgrou
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return out
+
+
+def _render_layout(tmp: Path, renderer, creature, motion: Motion, frames: int, layout, background: str, tracks):
+    """Render every (split, frame, view, camera) of ``layout`` into ``tmp`` (RGB, mask, depth), posing the
+    creature once per frame → (cameras.parquet rows, gt_tracks columns from the video views)."""
+    track_part, track_local = tracks
+    bg = np.asarray(PLAIN_BACKGROUND)
+    rows, track_cols = [], {"track": [], "frame": [], "x": [], "y": [], "z": [], "visible": []}
+    posed_frame = -1
+    poses = None
+    for split, t, view, cam in layout:
+        if t != posed_frame:
+            creature.set_pose(*motion.at(t, frames))
+            poses = creature.part_poses()
+            posed_frame = t
+        rgb, depth, seg = renderer.render(
+            cam, supersample=SUPERSAMPLE,
+            background_rgb=np.round(bg * 255).astype(np.uint8) if background == "plain" else None)
+        mask = segmentation_body(seg) == creature.body          # [H, W] object only
+        depth = np.where(mask, depth, 0.0).astype(np.float32)   # [H, W] metres, 0 = background
+        rows.append(_write_view(tmp, split, t, view, cam, rgb, mask, depth))
+        if split == "video":
+            world = transform(poses, track_part, track_local)   # [K, 3]
+            vis = track_visibility(world, cam, depth, mask)
+            track_cols["track"] += list(range(len(world)))
+            track_cols["frame"] += [t] * len(world)
+            for k, col in enumerate("xyz"):
+                track_cols[col] += world[:, k].tolist()
+            track_cols["visible"] += vis.tolist()
+    return rows, track_cols
+
+
+def _write_view(tmp: Path, split: str, t: int, view: int, cam: Camera, rgb, mask, depth) -> dict:
+    """Write one view's ``<split>/{rgb,mask,depth}/f<t>_v<view>`` files → its cameras.parquet row."""
+    stem = f"{split}/{{}}/f{t:03d}_v{view:03d}"
+    write_png(tmp / (stem.format("rgb") + ".png"), rgb)
+    write_png(tmp / (stem.format("mask") + ".png"), mask)
+    write_exr(tmp / (stem.format("depth") + ".exr"), depth)
+    return dict(split=split, frame=t, view=view, image=stem.format("rgb") + ".png",
+                mask=stem.format("mask") + ".png", depth=stem.format("depth") + ".exr",
+                width=cam.width, height=cam.height, fx=cam.fx, fy=cam.fy, cx=cam.cx, cy=cam.cy, w2c=cam.w2c)
 
 
 def _description(res, frames, seed, background, prescan_views, motion: Motion) -> dict:
