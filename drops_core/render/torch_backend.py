@@ -21,8 +21,11 @@ T_MIN = 1e-4
 
 
 def _chunk(xy, conic, opac, feat, depth, ids, pad, pxy, T_in, Traw_in):
-    # xy [M,2] conic [M,3] opac [M] feat [M,D] depth [M] (M = C*N, flattened per camera)
-    # ids [G,K] flat indices, pad [G,K] bool (True = real entry), pxy [G,P,2], T_in/Traw_in [G,P]
+    """Composite K more splats of G tiles' lists → (colour [G,P,D], depth [G,P], T_out, Traw_out [G,P]).
+
+    xy [M,2] conic [M,3] opac [M] feat [M,D] depth [M] (M = C*N, flattened per camera); ids [G,K] flat indices,
+    pad [G,K] bool (True = real entry), pxy [G,P,2] pixel centres, T_in [G,P] transmittance (of the included
+    splats) and Traw_in [G,P] the running transmittance that decides the stop rule."""
     g_xy = xy[ids]                                            # [G,K,2]
     g_cn = conic[ids]                                         # [G,K,3]
     dx = g_xy[:, None, :, 0] - pxy[:, :, None, 0]             # [G,P,K]

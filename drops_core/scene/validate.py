@@ -119,6 +119,7 @@ def _check_scene_json(root: Path, problems: list[str]) -> dict:
 # ------------------------------------------------------------------------------------------------ cameras.parquet
 
 def _kind_ok(typ: pa.DataType, kind: str) -> bool:
+    """Whether an Arrow column type is acceptable for ``kind`` (int, float, string, path, matrix)."""
     if pa.types.is_null(typ):
         return kind == "path"  # an all-null optional column
     if kind == "int":
@@ -419,6 +420,8 @@ def _image_header(path: Path):
 
 
 def _image_problems(path: Path, width, height, mask: bool) -> list[str]:
+    """Problems of an image (or, with ``mask``, a mask) file: not a PNG/JPEG or truncated, not 8-bit, or a size
+    other than the row's ``width`` × ``height``."""
     what = "8-bit PNG mask (>127 = object)" if mask else "8-bit RGB PNG/JPEG"
     try:
         w, h, depth, channels = _image_header(path)
@@ -435,6 +438,8 @@ def _image_problems(path: Path, width, height, mask: bool) -> list[str]:
 
 
 def _depth_problems(path: Path, width, height) -> list[str]:
+    """Problems of a depth file: not a one-channel float OpenEXR of the row's size, or values that are not
+    finite or negative (the pixels are decoded, after the size check)."""
     import OpenImageIO as oiio
 
     inp = oiio.ImageInput.open(str(path))
@@ -472,6 +477,8 @@ def _depth_problems(path: Path, width, height) -> list[str]:
 # --------------------------------------------------------------------------------------------- gt_tracks.parquet
 
 def _check_gt_tracks(root: Path, num_frames: int | None, problems: list[str]) -> None:
+    """Validate gt_tracks.parquet when present: columns and types, no nulls, finite x/y/z, frames in range,
+    unique (track, frame)."""
     where = "gt_tracks.parquet"
     path = root / where
     if not path.exists():
