@@ -418,7 +418,14 @@ def test_jpeg_truncated(scene):
 def test_image_other_format_named_png(scene):
     cv2.imwrite(str(scene / "video/f1_v0.tiff"), np.zeros((H, W, 3), np.uint8))
     (scene / "video/f1_v0.png").write_bytes((scene / "video/f1_v0.tiff").read_bytes())
-    problem = _only(validate_scene(scene), "row 2", "cannot be decoded", "not a PNG or JPEG file", "tiff")
+    _only(validate_scene(scene), "row 2", "cannot be decoded", "not a PNG or JPEG file")
+
+
+def test_png_with_a_corrupt_header(scene):
+    data = bytearray((scene / "video/f1_v0.png").read_bytes())
+    data[12:16] = b"XXXX"  # the IHDR chunk's type
+    (scene / "video/f1_v0.png").write_bytes(bytes(data))
+    problem = _only(validate_scene(scene), "row 2", "cannot be decoded", "corrupt PNG (")
     assert "\n" not in problem
 
 

@@ -147,7 +147,9 @@ def test_huge_image_headers_are_refused_before_decoding(tmp_path, project, monke
     _png_header_only(scene / "video" / "0000_00.png", 60000, 60000)
     monkeypatch.setattr(cv2, "imread", lambda *a, **k: pytest.fail("an image was decoded"))
     problems = validate_scene(scene)
-    assert len(problems) == 1 and "is 60000×60000 pixels but the row says width=16, height=16" in problems[0]
+    # (OpenImageIO refuses the header outright: 60000×60000 pixels cannot come from a 65-byte file)
+    assert len(problems) == 1 and "video/0000_00.png': cannot be decoded" in problems[0], problems
+    assert "corrupt PNG" in problems[0] and "malicious header" in problems[0], problems
     _set_row(scene, 2, width=60000, height=60000)  # a row that agrees with the header is out of bounds instead
     problems = validate_scene(scene)
     assert any("width 60000 must be > 0 (and at most 16384)" in p for p in problems), problems

@@ -2,9 +2,9 @@
 
 Checks scene.json (exact v1 keys and types), cameras.parquet (columns, types, values, duplicates, paths that
 stay inside the scene, files that exist and decode with the declared size) and gt_tracks.parquet when present.
-Image and mask files are checked without decoding their pixels (OpenImageIO reads the PNG/JPEG spec: size, bit
-depth, channels; the file must end with its format's end marker); depth EXRs are decoded in full because their
-values are checked (float, finite, >= 0).
+Image and mask files are checked without decoding their pixels (PNG/JPEG signature and intact end marker, then
+OpenImageIO reads the header: size, bit depth, channels); depth EXRs are decoded in full because their values are
+checked (float, finite, >= 0).
 """
 
 from __future__ import annotations
@@ -388,34 +388,36 @@ def _inside(root: Path, root_real: Path, rel: str, label: str, problems: list[st
 
 # ------------------------------------------------------------------------------------------------------- files
 
+_SIGNATURES = {"PNG": b"\x89PNG\r\n\x1a\n", "JPEG": b"\xff\xd8"}  # how each file starts
 _TAIL_BYTES = 32  # how much of a file's end is searched for its end marker
 
 
 def _image_header(path: Path):
-    """(width, height, bit depth, channels) of a PNG/JPEG from OpenImageIO's spec (no pixels are decoded), after
-    checking that the file ends with its format's end marker. Raises ValueError if it is not a PNG/JPEG or
-    truncated."""
+    """(width, height, bit depth, channels) of a PNG/JPEG without decoding its pixels: the file's first bytes say
+    which of the two it is, its last bytes must hold the format's end marker (else it is truncated), and
+    OpenImageIO reads the header. Raises ValueError naming what is wrong."""
     import OpenImageIO as oiio
 
-    inp = oiio.ImageInput.open(str(path))
-    if inp is None:
-        reason = " ".join(oiio.geterror().split())  # (one line: a problem is one line)
-        raise ValueError(f"not a PNG or JPEG file ({reason})" if reason else "not a PNG or JPEG file")
-    try:
-        spec = inp.spec()
-        file_format = inp.format_name()
-    finally:
-        inp.close()
-    if file_format not in ("png", "jpeg"):
-        raise ValueError(f"not a PNG or JPEG file (OpenImageIO reads it as {file_format})")
     with open(path, "rb") as f:
+        head = f.read(8)
         f.seek(0, 2)
         f.seek(max(0, f.tell() - _TAIL_BYTES))
         tail = f.read()
-    if file_format == "png" and not tail.endswith(b"IEND\xaeB`\x82"):  # the IEND chunk and its CRC
+    kind = next((name for name, signature in _SIGNATURES.items() if head.startswith(signature)), None)
+    if kind is None:
+        raise ValueError("not a PNG or JPEG file")
+    if kind == "PNG" and not tail.endswith(b"IEND\xaeB`\x82"):  # the IEND chunk and its CRC
         raise ValueError("truncated PNG (no IEND chunk at the end)")
-    if file_format == "jpeg" and b"\xff\xd9" not in tail:  # end-of-image, possibly followed by padding
+    if kind == "JPEG" and b"\xff\xd9" not in tail:  # end-of-image, possibly followed by padding
         raise ValueError("truncated JPEG (no end-of-image marker)")
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        reason = " ".join(oiio.geterror().split())  # (one line: a problem is one line)
+        raise ValueError(f"corrupt {kind} ({reason})")
+    try:
+        spec = inp.spec()
+    finally:
+        inp.close()
     return spec.width, spec.height, spec.format.size() * 8, spec.nchannels
 
 
