@@ -4,8 +4,16 @@ replaced (motion/deform.py, render/projection.py, prescan/densify.py), whose for
 import pytest
 import torch
 
-from drops_core.quaternion import (identity_quats, quat_conjugate, quat_from_matrix, quat_multiply, quat_normalize,
-                                   quat_rotate, quat_to_matrix, unit_quat_to_matrix)
+from drops_core.quaternion import (
+    identity_quats,
+    quat_conjugate,
+    quat_from_matrix,
+    quat_multiply,
+    quat_normalize,
+    quat_rotate,
+    quat_to_matrix,
+    unit_quat_to_matrix,
+)
 from drops_core.render.projection import covariance_3d
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")

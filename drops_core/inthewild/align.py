@@ -21,8 +21,8 @@ import numpy as np
 
 from drops_core.cameras import Camera, invert_rigid
 from drops_core.errors import InputError
-from drops_core.inthewild.render_mesh import MeshRenderer, decompose_similarity
 from drops_core.inthewild.pnp import lift_to_3d, solve_pnp
+from drops_core.inthewild.render_mesh import MeshRenderer, decompose_similarity
 from drops_core.inthewild.select_view import score_candidates
 
 

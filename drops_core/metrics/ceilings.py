@@ -13,8 +13,8 @@ import numpy as np
 import torch
 
 from drops_core.dynamic import DynamicModel
-from drops_core.quaternion import quat_from_matrix, quat_multiply, quat_normalize
 from drops_core.motion.rigid import motion_from_tracks
+from drops_core.quaternion import quat_from_matrix, quat_multiply, quat_normalize
 
 ORACLE_K = 8                 # GT tracks per Gaussian
 ORACLE_ROBUST_FRACTION = 0.01  # robust residual scale, in units of the canonical bbox diagonal
