@@ -12,10 +12,11 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from drops_core.params.dmp_fit import DMPOptions
-
-from .deform import deform, identity_quats
 from drops_core.formats.grids import CanonicalGrids
+from drops_core.params.dmp_fit import DMPOptions
+from drops_core.quaternion import identity_quats
+
+from .deform import deform
 from .unet import DeepMotionPrior
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import torch
 
 from drops_core.params.prescan_3dgs import Params
+from drops_core.quaternion import unit_quat_to_matrix
 
 # parameter names and their meaning: means [N,3] metres, log_scales [N,3] log-std metres, quats [N,4] wxyz,
 # opacity_logits [N], colors [N,3] (SH DC), fg_logits [N]
@@ -75,7 +76,7 @@ class DensityController:
         if split.any():
             s = params["log_scales"][split].exp()                        # [S, 3]
             q = torch.nn.functional.normalize(params["quats"][split], dim=-1)
-            R = quat_to_rotmat(q)                                          # [S, 3, 3]
+            R = unit_quat_to_matrix(q)                                          # [S, 3, 3]
             samples = torch.randn(k, *s.shape, device=s.device) * s        # [k, S, 3]
             offs = torch.einsum("sij,ksj->ksi", R, samples)
             sp = {name: params[name][split].repeat(k, *([1] * (params[name].dim() - 1))) for name in PARAM_NAMES}
@@ -114,15 +115,6 @@ class DensityController:
                 if st:
                     st["exp_avg"].zero_()
                     st["exp_avg_sq"].zero_()
-
-
-def quat_to_rotmat(q: torch.Tensor) -> torch.Tensor:
-    """[..., 4] unit (w, x, y, z) → [..., 3, 3]."""
-    w, x, y, z = q.unbind(-1)
-    return torch.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1).reshape(*q.shape[:-1], 3, 3)
 
 
 def _swap(opt: torch.optim.Optimizer, name: str, params: dict, new_tensor: torch.Tensor, state_fn):
