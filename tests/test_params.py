@@ -120,10 +120,10 @@ def test_params_cli(toy):
 
 
 def test_stage_config_overlays_values(toy):
-    cfg = stage_config("toy", path=toy, lr=0.5, weights={"track": 1.0})
+    cfg = stage_config("toy", pipeline_path=toy, lr=0.5, weights={"track": 1.0})
     assert cfg.lr == 0.5 and cfg.weights.track == 1.0 and cfg.weights.photo == 1.0 and cfg.iterations == 5
     with pytest.raises(DropsError, match="unknown param 'lrr'"):
-        stage_config("toy", path=toy, lrr=1)
+        stage_config("toy", pipeline_path=toy, lrr=1)
 
 
 def test_registry_names_and_errors():

@@ -5,7 +5,6 @@ projection."""
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import logging
 
@@ -95,12 +94,11 @@ def test_foreground_from_masks_is_the_fraction_of_views_inside():
 
 def _ctx(stage, scene, params, out, inputs):
     """A hand-made context of ``stage``: its Params from pipeline.yaml with ``params`` overlaid (a stage without
-    Params gets ``params`` as they are). ``path`` is set afterwards: stage_config's own ``path`` is pipeline.yaml's."""
+    Params gets ``params`` as they are)."""
     out.mkdir(parents=True)
     config = None
     if load_pipeline().stages[stage].params_class is not None:
-        config = stage_config(stage, **{k: v for k, v in params.items() if k != "path"})
-        config = dataclasses.replace(config, **{k: v for k, v in params.items() if k == "path"})
+        config = stage_config(stage, **params)
     return StageContext(stage, scene, params if config is None else to_dict(config), out, out.parent / "outputs",
                         "cpu", inputs, log=logging.getLogger("drops"), show_progress=False, config=config)
 

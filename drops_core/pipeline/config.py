@@ -198,10 +198,10 @@ def load_pipeline(path=None, profile: str = "cpu", overrides=None) -> PipelineCo
     return PipelineConfig(path=path, profile=profile, device=str(prof.get("device", "auto")), stages=stages)
 
 
-def stage_config(name: str, profile: str = "cpu", path=None, **values):
+def stage_config(name: str, profile: str = "cpu", pipeline_path=None, **values):
     """The ``Params`` instance of stage ``name`` as pipeline.yaml and ``profile`` resolve it, with ``values``
     (top-level params or whole groups as dicts) overlaid: what a test or a bench script runs a stage with."""
-    spec = load_pipeline(path, profile).stages[name]
+    spec = load_pipeline(pipeline_path, profile).stages[name]
     if spec.params_class is None:
         raise DropsError(f"stage '{name}' ({spec.module}) has no Params dataclass")
     params = copy.deepcopy(spec.params)
