@@ -38,7 +38,7 @@ import numpy as np
 import torch
 
 from drops_core.cameras import Camera
-from drops_core.canonical.grids import OPACITY
+from drops_core.canonical.splats import OPACITY
 from drops_core.canonical.render import isotropic, render
 
 

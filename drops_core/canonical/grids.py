@@ -17,10 +17,8 @@ import numpy as np
 import torch
 
 from drops_core.cameras import Camera, invert_rigid, pixel_rays
+from drops_core.canonical.splats import OPACITY, SCALE_FACTOR
 from drops_core.formats.grids import CanonicalGrids, depth_of
-
-SCALE_FACTOR = 0.95   # s = depth / f · 0.95
-OPACITY = 0.98
 
 
 # -- geometry -----------------------------------------------------------------------------------------------------

@@ -19,7 +19,8 @@ import numpy as np
 import torch
 
 from drops_core.cameras import Camera
-from drops_core.canonical.grids import OPACITY, SCALE_FACTOR, world_rays
+from drops_core.canonical.grids import world_rays
+from drops_core.canonical.splats import OPACITY, SCALE_FACTOR
 from drops_core.canonical.render import camera_tensors, isotropic
 from drops_core.canonical.tv import masked_tv
 from drops_core.params.canonical_refine import Params

@@ -7,6 +7,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+from drops_core.canonical.splats import OPACITY
+
 
 @dataclass(frozen=True, kw_only=True)
 class LossWeights:
@@ -100,7 +102,7 @@ class Params:
     coarse_min_k: int = 1  # at least this many neighbours
     track_scale: float | Literal["image"] = 1.0  # track errors in pixels / this (1: the paper); image: max(H, W)
     reference_refresh: int = 10  # steps between recomputing the detached frame-0 pose of the track losses
-    opacity: float = 0.98  # the fixed canonical opacity (paper) where the grids carry none of their own
+    opacity: float = OPACITY  # the fixed canonical opacity (paper: 0.98) where the grids carry none of their own
     fit_splats: Literal["canonical", "nominal"] = "canonical"  # splats the fit renders: as refined | D/f·0.95, 0.98
     export_dedup_set: int = 0  # the fixed de-duplication set of the exports and the evaluation
     backend: str = "auto"  # rasteriser: auto (CUDA: gsplat; CPU: cpp where built, else torch) | cpp | torch | gsplat
