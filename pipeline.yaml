@@ -28,16 +28,14 @@ stages:
     module: stages.cameras
     description: intrinsics and poses of the pre-scan and video images (scene, or pycolmap SfM)
     needs: []
-    params: {provider: auto, upsample: 1, threads: 2, max_features: 4096, mapper: global, min_inliers: 20,
-             scale_from: depth, scale: null, align_to_scene: false}
+    params: {provider: auto, upsample: 1, threads: 2, scale: null}
     outs: [cameras.parquet]
     publish: []
   masks:
     module: stages.masks
     description: foreground masks, pre-scan and video (scene, flow propagation + GrabCut, or SAM2)
     needs: []
-    params: {provider: auto, splits: [prescan, video], first_box: null, flow_method: dis, refine: true,
-             sam2_checkpoint: null, sam2_config: null}
+    params: {provider: auto, first_box: null, sam2_checkpoint: null}
     outs: [masks.parquet]
     publish: []
   depth:
@@ -51,10 +49,7 @@ stages:
     module: stages.tracks
     description: 2D tracks of K frame-0 foreground queries through the video (opencv flow, learned, or oracle)
     needs: [masks, depth]
-    params: {provider: opencv, num_queries: 1024, seed: 0, flow_method: dis, fb_abs: 1.0, fb_rel: 0.05,
-             refind: true, use_masks: true, use_depth: true, checkpoint: null,
-             depth_tracker: {window: 5, depth_tol: 3.0, position_sigma: 0.7, agree_fp: 6.0, long_neighbours: 16,
-                            reacquire_trust: true}}
+    params: {provider: opencv, num_queries: 1024, checkpoint: null}
     outs: [tracks.parquet, queries.parquet]
     publish: []
   prescan_3dgs:

@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 
+from drops_core.pipeline.config import stage_config
 from drops_core.preprocess import metrics as M
 from drops_core.preprocess.masks import propagate_masks
 from drops_core.preprocess.tracks import track_points, track_points_depth
@@ -33,9 +34,10 @@ def tracks_figures(scene, use_depth=True):
     t0 = time.time()
     if use_depth:
         r = track_points_depth(frames, q, [v.load_depth() for v in video],
-                               [(v.camera.fx, v.camera.fy, v.camera.cx, v.camera.cy) for v in video], masks=masks)
+                               [(v.camera.fx, v.camera.fy, v.camera.cx, v.camera.cy) for v in video], stage_config("tracks"),
+                               masks=masks)
     else:
-        r = track_points(frames, q, masks=masks)
+        r = track_points(frames, q, stage_config("tracks"), masks=masks)
     out = M.track_metrics(r.xy, r.visible, gt[:, sel], vis[:, sel])
     # where visibility goes wrong (frames 1…, as the accuracy): predicted visible but GT occluded, and vice versa
     pv, gv = r.visible[1:].astype(bool), vis[1:, sel].astype(bool)

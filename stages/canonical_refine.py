@@ -42,7 +42,7 @@ from drops_core.canonical.refine import GridModel, RefineConfig, refine, render_
 from drops_core.canonical.render import render
 from drops_core.gaussians import GaussianSet
 from drops_core.io import write_png
-from drops_core.upstream import read_cameras
+from drops_core.formats.cameras import read_cameras
 
 
 def read_holdout(folder, num_prescan: int) -> list[int]:

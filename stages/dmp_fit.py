@@ -26,7 +26,10 @@ from drops_core.motion.fit import CHECKPOINT, build_frames, export_dynamic, fit
 from drops_core.motion.trainer import MotionTrainer
 from drops_core.motion.warm_start import distill, warm_start_motion
 from drops_core.render import rasterize
-from drops_core.upstream import read_cameras, read_depth, read_masks, read_tracks
+from drops_core.formats.cameras import read_cameras
+from drops_core.formats.depth import read_depth
+from drops_core.formats.masks import read_masks
+from drops_core.formats.tracks import read_tracks
 from drops_core.viz.curves import plot_loss_curves
 
 

@@ -26,7 +26,8 @@ from drops_core.prescan.evaluate import evaluate, preview_sheet
 from drops_core.prescan.init import initialise
 from drops_core.prescan.trainer import TrainConfig, fit
 from drops_core.prescan.views import PrescanView, camera_extent, split_holdout
-from drops_core.upstream import read_cameras, read_masks
+from drops_core.formats.cameras import read_cameras
+from drops_core.formats.masks import read_masks
 
 
 def load_views(ctx) -> list[PrescanView]:

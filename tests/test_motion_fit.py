@@ -10,7 +10,7 @@ from drops_core.motion.fit import build_frames, export_dynamic, fit
 from drops_core.motion.grids import CanonicalGrids
 from drops_core.motion.trainer import MotionTrainer
 from drops_core.render import rasterize
-from drops_core.upstream import Tracks2D
+from drops_core.formats.tracks import Tracks2D
 
 
 @pytest.fixture(autouse=True)

@@ -5,7 +5,8 @@ import numpy as np
 
 from drops_core.preprocess import flow as F
 from drops_core.preprocess.masks import iou, propagate_masks
-from drops_core.preprocess.tracks import TrackerOptions, sample_queries, track_points
+from drops_core.pipeline.config import stage_config
+from drops_core.preprocess.tracks import sample_queries, track_points
 
 
 def _texture(h, w, seed=0):
@@ -53,8 +54,8 @@ def test_compose_translations():
 
 def test_chained_tracks_follow_known_motion():
     frames, masks, affs = _moving_disc()
-    q = sample_queries(masks[0], 64, erode=3)
-    res = track_points(frames, q, masks=masks)
+    q = sample_queries(masks[0], 64, seed=0, erode=3)
+    res = track_points(frames, q, stage_config("tracks"), masks=masks)
     errs = []
     for t, A in enumerate(affs):
         gt = q @ A[:, :2].T + A[:, 2]
@@ -75,9 +76,9 @@ def test_forward_backward_marks_occlusion_and_refinds():
         f[20:70, x0:x0 + 12] = (30, 200, 30)
         frames[t] = f
         occl.append((x0, x0 + 12))
-    q = sample_queries(masks[0], 128, erode=3)
+    q = sample_queries(masks[0], 128, seed=0, erode=3)
     q = q[(q[:, 0] < 5) | (q[:, 0] > 5 + 12)]  # visible in frame 0
-    res = track_points(frames, q)
+    res = track_points(frames, q, stage_config("tracks"))
     covered = np.zeros_like(res.visible)
     for t, (a, b) in enumerate(occl):
         covered[t] = (q[:, 0] >= a - 1) & (q[:, 0] <= b) & (q[:, 1] >= 20) & (q[:, 1] < 70)
@@ -92,7 +93,7 @@ def test_forward_backward_marks_occlusion_and_refinds():
 
 def test_sample_queries_spread_over_mask():
     m = np.zeros((50, 50), bool); m[10:40, 5:45] = True
-    q = sample_queries(m, 100)
+    q = sample_queries(m, 100, seed=0)
     assert len(q) == 100 and m[q[:, 1].astype(int), q[:, 0].astype(int)].all()
     # coverage: every mask pixel is within a few pixels of a query
     ys, xs = np.nonzero(m)

@@ -10,7 +10,10 @@ from drops_core.pipeline.config import load_pipeline
 from drops_core.pipeline.runner import Runner
 from drops_core.pipeline.store import ArtifactStore
 from drops_core.scene.format import load_scene
-from drops_core.upstream import read_cameras, read_depth, read_masks, read_tracks
+from drops_core.formats.cameras import read_cameras
+from drops_core.formats.depth import read_depth
+from drops_core.formats.masks import read_masks
+from drops_core.formats.tracks import read_tracks
 
 
 @pytest.fixture(scope="module")

@@ -3,11 +3,13 @@ motion and depth: a textured disc (with a sweeping occluder) and an analytically
 
 import numpy as np
 
+from drops_core.pipeline.config import stage_config
 from drops_core.preprocess import tracks as TR
 from drops_core.preprocess.tracks import sample_queries, track_points_depth
 from tests.test_preprocess_flow import _moving_disc
 
 K = (80.0, 80.0, 47.5, 47.5)
+CFG = stage_config("tracks")  # the tracker options the demo runs with
 
 
 def _scene(T=10, occluder=True):
@@ -36,8 +38,8 @@ def _gt(q, affs):
 
 def test_depth_tracker_follows_known_motion():
     frames, masks, depths, affs, _ = _scene(occluder=False)
-    q = sample_queries(masks[0], 64, erode=3)
-    res = track_points_depth(frames, q, depths, K, masks=masks)
+    q = sample_queries(masks[0], 64, seed=0, erode=3)
+    res = track_points_depth(frames, q, depths, K, CFG, masks=masks)
     e = np.linalg.norm(res.xy - _gt(q, affs), axis=2)
     assert np.median(e[res.visible]) < 0.5
     assert res.visible.mean() > 0.9
@@ -49,8 +51,8 @@ def test_depth_test_marks_occlusion_and_refinds():
     """Points behind the nearer occluder fail the depth test, move with their neighbours, and come back; flow
     dragged along by the fast occluder does not drag the points next to it."""
     frames, masks, depths, affs, spans = _scene()
-    q = sample_queries(masks[0], 128, erode=3)
-    res = track_points_depth(frames, q, depths, [K] * len(frames), masks=masks)
+    q = sample_queries(masks[0], 128, seed=0, erode=3)
+    res = track_points_depth(frames, q, depths, [K] * len(frames), CFG, masks=masks)
     gt = _gt(q, affs)
     covered = np.zeros_like(res.visible)
     far = np.zeros_like(res.visible)
@@ -72,18 +74,18 @@ def test_own_flow_must_land_at_the_expected_depth():
     fast occluder (1 m nearer) would carry the points next to it away; the depth-agreement check (``agree_fp``)
     refuses a flow vector that lands that far off the point's expected depth."""
     frames, masks, depths, affs, spans = _scene()
-    q = sample_queries(masks[0], 128, erode=3)
+    q = sample_queries(masks[0], 128, seed=0, erode=3)
     gt = _gt(q, affs)
     far = np.zeros((len(frames), len(q)), bool)
     for t, (a, b) in enumerate(spans):
         far[t] = (gt[t, :, 0] < a - 4) | (gt[t, :, 0] > b + 4)
     errs = {}
-    for agree_fp in (TR.TrackerOptions().agree_fp, np.inf):
-        res = track_points_depth(frames, q, depths, K, masks=masks,
-                                 options=TR.TrackerOptions(min_samples=10**6, agree_fp=agree_fp))
+    for agree_fp in (CFG.depth_tracker.agree_fp, np.inf):
+        cfg = stage_config("tracks", depth_tracker={"min_samples": 10**6, "agree_fp": agree_fp})
+        res = track_points_depth(frames, q, depths, K, cfg, masks=masks)
         errs[agree_fp] = np.linalg.norm(res.xy - gt, axis=2)[far]
     assert errs[np.inf].max() > 8  # without the check some points ride off on the occluder
-    assert errs[TR.TrackerOptions().agree_fp].max() < 6
+    assert errs[CFG.depth_tracker.agree_fp].max() < 6
 
 
 def test_reacquired_points_are_trusted_as_much_as_they_still_look_alike():
@@ -91,7 +93,7 @@ def test_reacquired_points_are_trusted_as_much_as_they_still_look_alike():
     when last seen, and get a low one when the surface they come back on looks different (here: its texture
     inverted wherever the occluder has passed)."""
     frames, masks, depths, affs, spans = _scene()
-    q = sample_queries(masks[0], 128, erode=3)
+    q = sample_queries(masks[0], 128, seed=0, erode=3)
     gt = _gt(q, affs)
     changed = [f.copy() for f in frames]
     for t, (a, b) in enumerate(spans):
@@ -100,7 +102,7 @@ def test_reacquired_points_are_trusted_as_much_as_they_still_look_alike():
         changed[t][m] = 255 - changed[t][m]
     conf = {}
     for name, fr in (("same", frames), ("changed", changed)):
-        res = track_points_depth(fr, q, depths, K, masks=masks)
+        res = track_points_depth(fr, q, depths, K, CFG, masks=masks)
         covered = np.zeros_like(res.visible)
         for t, (a, b) in enumerate(spans):
             covered[t] = (gt[t, :, 0] >= a - 0.5) & (gt[t, :, 0] <= b - 0.5) & (gt[t, :, 1] >= 20) & (gt[t, :, 1] < 75)
@@ -169,9 +171,9 @@ def test_spinning_sphere_tracks_turn_away_and_return():
     """Points carried behind the sphere's fixed silhouette are marked occluded (flow there follows the outline),
     the facing ones stay accurate, and those that turned away are found again when the sphere turns back."""
     frames, depths, masks, Kc, gt = _spinning_sphere()
-    q = sample_queries(masks[0], 150, erode=2)
+    q = sample_queries(masks[0], 150, seed=0, erode=2)
     xy, cos = gt(q)
-    res = track_points_depth(frames, q, depths, Kc, masks=masks)
+    res = track_points_depth(frames, q, depths, Kc, CFG, masks=masks)
     err = np.linalg.norm(res.xy - xy, axis=2)
     front, back = cos > 0.3, cos < -0.2
     assert np.median(err[1:][front[1:]]) < 0.5
@@ -185,9 +187,9 @@ def test_spinning_sphere_tracks_turn_away_and_return():
 
 def test_depth_tracker_degenerate_inputs():
     frames, masks, depths, _, _ = _scene(T=3, occluder=False)
-    res = track_points_depth(frames, np.zeros((0, 2), np.float32), depths, K, masks=masks)
+    res = track_points_depth(frames, np.zeros((0, 2), np.float32), depths, K, CFG, masks=masks)
     assert res.xy.shape == (3, 0, 2) and res.visible.shape == (3, 0)
-    one = track_points_depth(frames[:1], np.array([[40.0, 40.0]], np.float32), depths[:1], K)
+    one = track_points_depth(frames[:1], np.array([[40.0, 40.0]], np.float32), depths[:1], K, CFG)
     assert one.visible.all() and np.allclose(one.xy[0], [40, 40])
 
 

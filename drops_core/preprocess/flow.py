@@ -30,7 +30,7 @@ class FlowEstimator:
     DIS on the second image warped by the current estimate and adds the residual flow, which removes most of DIS's
     motion underestimation (≈8% → ≈4% on the demo; chained tracks drift correspondingly less)."""
 
-    def __init__(self, method: str = "dis", patch_size: int = 4, patch_stride: int = 1, iterations: int = 1):
+    def __init__(self, method: str, patch_size: int = 4, patch_stride: int = 1, iterations: int = 1):
         if method not in METHODS:
             raise ValueError(f"unknown flow method '{method}' (known: {', '.join(METHODS)})")
         self.method = method

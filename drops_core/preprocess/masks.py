@@ -1,5 +1,6 @@
-"""Foreground masks without a learned model: flow propagation from a first mask (or box) refined by GrabCut, and
-background-colour keying for views of a known plain background.
+"""Foreground masks: the ``masks`` stage's video providers (:data:`MASKS`) and its pre-scan masks; without a
+learned model, flow propagation from a first mask (or box) refined by GrabCut, and background-colour keying for
+views of a known plain background.
 
 Masks are [H, W] float32 in [0, 1] (1 = object); images [H, W, 3] uint8 RGB; boxes (x0, y0, x1, y1) pixels.
 """
@@ -9,7 +10,12 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from drops_core.errors import InputError
+from drops_core.params.masks import Params as MasksParams
 from drops_core.preprocess import flow as F
+from drops_core.registry import Registry
+
+MASKS = Registry("masks")
 
 
 def iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -71,13 +77,14 @@ def mask_from_background(image: np.ndarray, background, tol: float = 0.08, refin
     return grabcut_refine(image, m.astype(np.float32)) if refine else m > 0
 
 
-def propagate_masks(frames, first_mask: np.ndarray, method: str = "dis", refine: bool = True, band: int = 3,
-                    progress=None):
+def propagate_masks(frames, first_mask: np.ndarray, method: str = MasksParams.flow_method,
+                    refine: bool = MasksParams.refine, band: int = 3, progress=None):
     """Propagate ``first_mask`` ([H, W], frame 0) through ``frames`` (T [H, W, 3] uint8).
 
     Each frame's prior is the previous mask backward-warped with the flow t→t−1; GrabCut (``refine``) snaps it to
     the image. Confidence per frame is the IoU between the flow prior and the refined mask times the fraction of
     the prior's pixels whose flow is forward–backward consistent (1 = flow and colour agree everywhere).
+    ``method``: the dense flow (drops_core.preprocess.flow); its and ``refine``'s defaults are the masks stage's.
     Returns (masks [T, H, W] float32 in {0, 1}, confidence [T] float32)."""
     flow = F.FlowEstimator(method)
     T = len(frames)
@@ -104,3 +111,73 @@ def propagate_masks(frames, first_mask: np.ndarray, method: str = "dis", refine:
         out[t] = m
         conf[t] = iou(m, prior) * fb
     return out, conf
+
+
+# --- the masks stage: video providers (views, Params, device, log, progress) → (masks, confidence [T], source) ----
+def _scene_masks(views):
+    return [v.load_mask().astype(np.float32) for v in views], np.ones(len(views), np.float32), "scene"
+
+
+def first_mask(view0, cfg: MasksParams):
+    """Frame 0's mask to propagate: GrabCut inside ``first_box`` when given, else the scene's → (mask, source)."""
+    if cfg.first_box is not None:
+        return mask_from_box(view0.load_image(), cfg.first_box).astype(np.float32), "box"
+    if view0.mask is None:
+        raise InputError(f"masks provider '{cfg.provider}' needs frame 0's video mask (scene row "
+                         f"video/{view0.frame}/{view0.view} has none) or a box: --set masks.first_box=[x0,y0,x1,y1]")
+    return view0.load_mask().astype(np.float32), "scene"
+
+
+@MASKS.register("scene")
+def scene_video_masks(views, cfg: MasksParams, device, log, progress):
+    """The scene's masks (every video frame must have one)."""
+    if not all(v.mask is not None for v in views):
+        raise InputError("masks provider 'scene': the scene lacks video masks; use provider auto/flow/sam2")
+    return _scene_masks(views)
+
+
+@MASKS.register("flow")
+def flow_video_masks(views, cfg: MasksParams, device, log, progress):
+    """Frame 0's mask (:func:`first_mask`) propagated by :func:`propagate_masks`."""
+    frames = [v.load_image() for v in views]
+    first, src = first_mask(views[0], cfg)
+    out, conf = propagate_masks(frames, first, method=cfg.flow_method, refine=cfg.refine, progress=progress)
+    return list(out), conf, f"flow (first mask from {src})"
+
+
+@MASKS.register("sam2")
+def sam2_masks(views, cfg: MasksParams, device, log, progress):
+    """The SAM2 video predictor from ``sam2_checkpoint``, prompted with frame 0's mask (:func:`first_mask`)."""
+    from drops_core.preprocess import adapters
+
+    frames = [v.load_image() for v in views]
+    first, _ = first_mask(views[0], cfg)
+    out = adapters.sam2_video_masks(frames, first, cfg.sam2_checkpoint, cfg.sam2_config, device)
+    return list(out), np.ones(len(views), np.float32), "sam2"
+
+
+@MASKS.register("auto")
+def auto_video_masks(views, cfg: MasksParams, device, log, progress):
+    """The scene's masks when every video frame has one, else ``flow`` (with a warning)."""
+    if all(v.mask is not None for v in views):
+        return _scene_masks(views)
+    log.warning("masks: the scene has no masks for every video frame; propagating frame 0's mask by "
+                "optical flow (provider flow)")
+    return flow_video_masks(views, cfg, device, log, progress)
+
+
+def prescan_masks(views, background, scene_only: bool, log, progress):
+    """Pre-scan masks: the scene's when every view has one; otherwise (unless ``scene_only``: an error) the plain
+    ``background`` colour keyed out of the views without one → (masks, confidence, source)."""
+    if all(v.mask is not None for v in views):
+        return _scene_masks(views)
+    if scene_only:
+        raise InputError("masks provider 'scene': the scene lacks pre-scan masks; use provider auto/flow")
+    if background is None:
+        raise InputError("masks: the scene has no pre-scan masks and no plain background colour to key out; add "
+                         "masks to cameras.parquet or use provider sam2")
+    log.warning("masks: no pre-scan masks in the scene; keying out the plain background %s", background)
+    out = [v.load_mask().astype(np.float32) if v.mask is not None
+           else mask_from_background(v.load_image(), background).astype(np.float32)
+           for v in progress(views, desc="masks prescan")]
+    return out, np.ones(len(views), np.float32), "background key"

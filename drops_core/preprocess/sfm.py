@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from drops_core.errors import DropsError
+from drops_core.params.cameras import Params as CamerasParams
 
 log = logging.getLogger("drops")
 
@@ -30,9 +31,9 @@ class SfMResult:
     num_images: int = 0
 
 
-def run_sfm(images: dict, intrinsics, ignore_masks: dict | None = None, workdir=None, upsample: int = 1,
-            num_threads: int = 2, max_features: int = 4096, seed: int = 0, min_inliers: int = 20,
-            mapper: str = "global") -> SfMResult:
+def run_sfm(images: dict, intrinsics, ignore_masks: dict | None = None, workdir=None, *, upsample: int,
+            num_threads: int, max_features: int = CamerasParams.max_features, seed: int = 0,
+            min_inliers: int = CamerasParams.min_inliers, mapper: str = CamerasParams.mapper) -> SfMResult:
     """Reconstruct ``images`` ({name: RGB}) taken by pinholes with ``intrinsics`` ({name: (fx, fy, cx, cy)} in
     pixels of the given images, or one shared tuple). ``upsample`` enlarges images (and intrinsics) before
     extraction, which helps SIFT on tiny images (keypoints are mapped back to the given pixels). ``min_inliers``:
@@ -40,7 +41,8 @@ def run_sfm(images: dict, intrinsics, ignore_masks: dict | None = None, workdir=
     largest reconstruction. ``mapper``: "global" (GLOMAP: rotation averaging, then global
     positioning and bundle adjustment; falls back to incremental when it reconstructs nothing) or "incremental"
     (COLMAP); intrinsics are held fixed in both. On small images the incremental mapper can register a few views
-    consistently wrong (a bent branch of the model) that global averaging does not."""
+    consistently wrong (a bent branch of the model) that global averaging does not. The defaults of
+    ``max_features``, ``min_inliers`` and ``mapper`` are the cameras stage's (drops_core.params.cameras)."""
     import pycolmap
 
     if mapper not in ("global", "incremental"):
@@ -83,8 +85,8 @@ def run_sfm(images: dict, intrinsics, ignore_masks: dict | None = None, workdir=
     return res
 
 
-def extract_and_match(images: dict, intrinsics, root, ignore_masks: dict | None = None, upsample: int = 1,
-                      num_threads: int = 2, max_features: int = 4096) -> tuple[Path, Path]:
+def extract_and_match(images: dict, intrinsics, root, ignore_masks: dict | None = None, *, upsample: int,
+                      num_threads: int, max_features: int) -> tuple[Path, Path]:
     """Write ``images`` ({name: RGB}) as ``root/images/<name>.png`` (``upsample``-times enlarged) with their
     ignore-masks, extract SIFT features (one PINHOLE COLMAP camera per distinct ``intrinsics`` — OpenCV (fx, fy,
     cx, cy) of the given images, or one shared tuple — held as given) and match every pair exhaustively.
