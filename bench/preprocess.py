@@ -31,13 +31,13 @@ def tracks_figures(scene, use_depth=True):
     sel = vis[0] & np.isfinite(gt[0]).all(-1)
     masks = [v.load_mask() for v in video]
     frames, q = [v.load_image() for v in video], gt[0, sel].astype(np.float32)
+    cfg = stage_config("tracks")  # the tracker options of the tracks stage
     t0 = time.time()
     if use_depth:
         r = track_points_depth(frames, q, [v.load_depth() for v in video],
-                               [(v.camera.fx, v.camera.fy, v.camera.cx, v.camera.cy) for v in video], stage_config("tracks"),
-                               masks=masks)
+                               [(v.camera.fx, v.camera.fy, v.camera.cx, v.camera.cy) for v in video], cfg, masks=masks)
     else:
-        r = track_points(frames, q, stage_config("tracks"), masks=masks)
+        r = track_points(frames, q, cfg, masks=masks)
     out = M.track_metrics(r.xy, r.visible, gt[:, sel], vis[:, sel])
     # where visibility goes wrong (frames 1…, as the accuracy): predicted visible but GT occluded, and vice versa
     pv, gv = r.visible[1:].astype(bool), vis[1:, sel].astype(bool)

@@ -102,12 +102,15 @@ def test_stage_with_a_ply(tiny_scene, tmp_path, caplog):
     from stages import cameras, masks, prescan_3dgs
 
     scene = load_scene(tiny_scene)
-    base = dict(provider="auto")
+    from drops_core.pipeline.config import stage_config
+    from drops_core.pipeline.params import to_dict
+
     cam_dir, mask_dir = tmp_path / "cameras", tmp_path / "masks"
-    cameras.run(_ctx(scene, dict(base, upsample=1, threads=1, max_features=1024, mapper="global", min_inliers=20,
-                                 scale_from="depth", scale=None, align_to_scene=False), cam_dir, {}))
-    masks.run(_ctx(scene, dict(base, splits=["prescan", "video"], first_box=None, flow_method="dis", refine=False,
-                               sam2_checkpoint=None, sam2_config=None), mask_dir, {}))
+    for stage, folder, cfg in ((cameras, cam_dir, stage_config("cameras", provider="auto", threads=1)),
+                               (masks, mask_dir, stage_config("masks", provider="auto", refine=False))):
+        ctx = _ctx(scene, to_dict(cfg), folder, {})
+        ctx.config = cfg
+        stage.run(ctx)
     a = _inria_ply(tmp_path / "pc.ply", n=30, degree=3)
     params = {"provider": "ply", "path": str(tmp_path / "pc.ply"), "holdout_every": 2, "backend": "auto"}
     out = tmp_path / "pre"

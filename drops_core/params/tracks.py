@@ -15,8 +15,8 @@ class DepthTracker:
     window: int = 5
     interior_px: float = 2.0  # pixels closer than this to the silhouette or a depth edge are no motion samples
     edge_fp: float = 4.0  # a depth jump over this many footprints between neighbouring pixels is a depth edge
-    surface_fp: float = 3.0  # a sample is on the point's surface within surface_fp + surface_slope · offset (px)
-    surface_slope: float = 3.0  # see surface_fp
+    surface_fp: float = 3.0  # a sample is on the point's surface: depth within surface_fp + surface_slope · offset (px)
+    surface_slope: float = 3.0  # see surface_fp (footprints per pixel of offset)
     min_samples: int = 6  # samples a point needs to move by their rigid fit
     long_neighbours: int = 16  # points without enough samples move with this many nearest (3D, frame 0) points
     depth_tol: float = 3.0  # the visibility test's depth tolerance, footprints
