@@ -231,6 +231,18 @@ def _flow_ok(err, disp, moved, size, mask_dist, cfg: TracksParams):
 
 
 # --- 2D tracker ---------------------------------------------------------------------------------------------------
+@dataclass
+class _FlowVideo:
+    """The 2D tracker's inputs: the frames, their grey levels, the flow estimator, the image size (w, h) and the
+    tracks Params."""
+
+    frames: list
+    grays: list
+    flow: F.FlowEstimator
+    size: tuple[int, int]
+    cfg: TracksParams
+
+
 def track_points(frames, queries: np.ndarray, cfg: TracksParams, masks=None, progress=None) -> TrackResult:
     """Track ``queries`` ([K, 2] pixels at frame 0) through ``frames`` (list of T [H, W, 3] uint8 images).
 
@@ -240,26 +252,25 @@ def track_points(frames, queries: np.ndarray, cfg: TracksParams, masks=None, pro
     (``refind``) are re-found when the long-range flow from their last visible frame is consistent again.
     ``progress`` wraps an iterable (e.g. ``ctx.progress``)."""
     flow = F.FlowEstimator(cfg.flow_method, iterations=cfg.flow_iterations)
-    num_frames = len(frames)
-    res, q = _start_tracks(queries, num_frames)
     h, w = frames[0].shape[:2]
+    video = _FlowVideo(frames, [F.to_gray(f) for f in frames], flow, (w, h), cfg)
+    res, q = _start_tracks(queries, len(frames))
     last_frame = np.zeros(len(q), np.int64)  # frame where each point was last visible
     last_xy = q.copy()
     order = _image_neighbours(q, cfg.neighbours)
-    grays = [F.to_gray(f) for f in frames]
     flows_to_now: dict[int, np.ndarray] = {}  # last-visible frame a → flow a→t, warm start for long-range flow
-    for t in _steps(num_frames, progress):
+    for t in _steps(len(frames), progress):
         f_fw = flow(frames[t], frames[t + 1])
         f_bw = flow(frames[t + 1], frames[t])
         mask_dist = _mask_distance(None if masks is None else masks[t + 1])
-        nxt, ok, conf = _chain_step(res, t, f_fw, f_bw, grays, (w, h), mask_dist, order, cfg)
+        nxt, ok, conf = _chain_step(video, res, t, f_fw, f_bw, mask_dist, order)
         flows_from = {t: f_fw}
         if cfg.refind and (~res.visible[t]).any():
             lost = ~res.visible[t]
             for a in np.unique(last_frame[lost]):
                 idx = np.nonzero(lost & (last_frame == a))[0]
-                flows_from[int(a)] = _refind(frames, grays, a, t, idx, last_xy, flows_to_now, f_fw, flow,
-                                             (w, h), mask_dist, cfg, nxt, ok, conf)
+                warm = F.compose(flows_to_now[a], f_fw) if a in flows_to_now else None
+                flows_from[int(a)] = _refind(video, a, t, last_xy[idx], warm, mask_dist, (idx, nxt, ok, conf))
         res.xy[t + 1], res.visible[t + 1], res.confidence[t + 1] = nxt, ok, conf
         last_frame = np.where(ok, t + 1, last_frame)
         last_xy = np.where(ok[:, None], nxt, last_xy)
@@ -276,14 +287,15 @@ def _image_neighbours(q, neighbours: int):
     return None
 
 
-def _chain_step(res, t, f_fw, f_bw, grays, size, mask_dist, order, cfg: TracksParams):
+def _chain_step(video: _FlowVideo, res: TrackResult, t: int, f_fw, f_bw, mask_dist, order):
     """One step t → t+1 of the 2D tracker: points visible at t whose flow passes :func:`_flow_ok` and the patch
     test move along it; the others (occluded now or before) move with the median motion of their nearest visible
     neighbours. Returns (positions [K, 2], visible [K], confidence [K]: exp(−round-trip error / fb_abs))."""
+    cfg = video.cfg
     cur, was = res.xy[t], res.visible[t]
     moved, err, disp = F.forward_backward_error(cur, f_fw, f_bw)
-    ok = was & _flow_ok(err, disp, moved, size, mask_dist, cfg)
-    ok[ok] &= _photo_ok(grays[t], cur[ok], grays[t + 1], moved[ok], cfg.photo_tol)
+    ok = was & _flow_ok(err, disp, moved, video.size, mask_dist, cfg)
+    ok[ok] &= _photo_ok(video.grays[t], cur[ok], video.grays[t + 1], moved[ok], cfg.photo_tol)
     nxt = moved.copy()
     lost = ~ok
     if lost.any() and order is not None and ok.any():
@@ -296,18 +308,18 @@ def _chain_step(res, t, f_fw, f_bw, grays, size, mask_dist, order, cfg: TracksPa
     return nxt, ok, conf
 
 
-def _refind(frames, grays, a, t, idx, last_xy, flows_to_now, f_fw, flow, size, mask_dist, cfg: TracksParams,
-            nxt, ok, conf):
-    """Re-find points ``idx`` (occluded at t, last visible at frame ``a``) at t+1 by long-range flow a → t+1,
-    warm-started with the composed flow a→t→t+1 when ``flows_to_now`` holds a→t. Points whose flow passes
-    :func:`_flow_ok` and the patch test are visible again: ``nxt``, ``ok`` and ``conf`` are updated in place.
-    Returns the flow a → t+1."""
-    init = F.compose(flows_to_now[a], f_fw) if a in flows_to_now else None
-    f_a = flow(frames[a], frames[t + 1], init=init)
-    f_b = flow(frames[t + 1], frames[a])
-    moved, err, disp = F.forward_backward_error(last_xy[idx], f_a, f_b)
-    good = _flow_ok(err, disp, moved, size, mask_dist, cfg)
-    good[good] &= _photo_ok(grays[a], last_xy[idx[good]], grays[t + 1], moved[good], cfg.photo_tol)
+def _refind(video: _FlowVideo, a, t: int, seen_xy, warm, mask_dist, step):
+    """Re-find points last visible at frame ``a`` (there at ``seen_xy``) at t+1 by long-range flow a → t+1,
+    warm-started with ``warm`` (the composed flow a→t→t+1, or None). ``step`` = (their indices, and this step's
+    positions, visibility and confidence, updated in place where the flow passes :func:`_flow_ok` and the patch
+    test). Returns the flow a → t+1."""
+    idx, nxt, ok, conf = step
+    cfg = video.cfg
+    f_a = video.flow(video.frames[a], video.frames[t + 1], init=warm)
+    f_b = video.flow(video.frames[t + 1], video.frames[a])
+    moved, err, disp = F.forward_backward_error(seen_xy, f_a, f_b)
+    good = _flow_ok(err, disp, moved, video.size, mask_dist, cfg)
+    good[good] &= _photo_ok(video.grays[a], seen_xy[good], video.grays[t + 1], moved[good], cfg.photo_tol)
     ok[idx[good]] = True
     nxt[idx[good]] = moved[good]
     conf[idx[good]] = np.exp(-err[good] / max(cfg.fb_abs, 1e-6))
