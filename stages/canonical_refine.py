@@ -44,8 +44,8 @@ from drops_core.formats.holdout import read_holdout
 from drops_core.formats.views import load_virtual_views
 from drops_core.gaussians import GaussianSet
 from drops_core.io import write_png
+from drops_core.formats.cameras import read_cameras
 from drops_core.params.canonical_refine import Params
-from drops_core.upstream import read_cameras
 
 
 def run(ctx):

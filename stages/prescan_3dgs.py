@@ -25,9 +25,10 @@ from drops_core.formats.holdout import write_holdout
 from drops_core.io import write_png, write_table
 from drops_core.params.prescan_3dgs import Params
 from drops_core.prescan.evaluate import evaluate, preview_sheet
+from drops_core.formats.cameras import read_cameras
+from drops_core.formats.masks import read_masks
 from drops_core.prescan.providers import PRESCAN, PrescanInputs, PrescanModel
 from drops_core.prescan.views import PrescanView, split_holdout
-from drops_core.upstream import read_cameras, read_masks
 
 PROVIDERS = PRESCAN
 HISTORY_COLUMNS = ("it", "loss", "l1", "fg_bce", "n")

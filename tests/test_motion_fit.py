@@ -11,7 +11,7 @@ from drops_core.formats.grids import CanonicalGrids
 from drops_core.motion.trainer import MotionTrainer
 from drops_core.pipeline.config import stage_config
 from drops_core.render import rasterize
-from drops_core.upstream import Tracks2D
+from drops_core.formats.tracks import Tracks2D
 
 
 @pytest.fixture(autouse=True)
