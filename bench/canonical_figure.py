@@ -20,9 +20,10 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from scene_artifacts import stage_artifact  # noqa: E402  (puts the repository on sys.path)
+
 from drops_core.canonical.grids import to_gaussian_set  # noqa: E402
-from drops_core.formats.grids import load_canonical  # noqa: E402
 from drops_core.canonical.render import render  # noqa: E402
+from drops_core.formats.grids import load_canonical  # noqa: E402
 from drops_core.gaussians import GaussianSet  # noqa: E402
 from drops_core.io import write_png  # noqa: E402
 from drops_core.pipeline import Runner, load_pipeline  # noqa: E402

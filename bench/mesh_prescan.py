@@ -30,11 +30,14 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from drops_core.errors import InputError  # noqa: E402
-from drops_core.inthewild.demo_mesh import (demo_frame0_parts, export_parts, random_similarity,  # noqa: E402
-                                            transformed_parts)
+from drops_core.inthewild.demo_mesh import demo_frame0_parts, export_parts, random_similarity, transformed_parts  # noqa: E402
 from drops_core.inthewild.prescan import prepare_mesh_prescan  # noqa: E402
-from drops_core.inthewild.render_mesh import load_mesh_parts  # noqa: E402
-from drops_core.inthewild.render_mesh import MeshRenderer, decompose_similarity, parts_bounds  # noqa: E402
+from drops_core.inthewild.render_mesh import (  # noqa: E402
+    MeshRenderer,
+    decompose_similarity,
+    load_mesh_parts,  # noqa: E402
+    parts_bounds,
+)
 from drops_core.scene import load_scene  # noqa: E402
 from drops_core.scene.validate import validate_scene  # noqa: E402
 

@@ -32,10 +32,10 @@ import torch  # noqa: E402
 
 from drops_core.metrics.ceilings import ORACLE_K, ORACLE_ROBUST_FRACTION  # noqa: E402
 from drops_core.metrics.evaluate import evaluate_model  # noqa: E402
-from drops_core.params.evaluate import Params as EvaluateParams  # noqa: E402
+from drops_core.motion.fit import export_dynamic, fit  # noqa: E402
 from drops_core.motion.rigid import motion_from_tracks  # noqa: E402
 from drops_core.motion.warm_start import distill  # noqa: E402
-from drops_core.motion.fit import export_dynamic, fit  # noqa: E402
+from drops_core.params.evaluate import Params as EvaluateParams  # noqa: E402
 from drops_core.pipeline import Runner, load_pipeline  # noqa: E402
 from drops_core.pipeline.context import StageContext  # noqa: E402
 from drops_core.pipeline.params import to_dict  # noqa: E402

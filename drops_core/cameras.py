@@ -32,7 +32,7 @@ class Camera:
     def center(self) -> np.ndarray:  # [3] camera centre in world coordinates
         return self.c2w[:3, 3]
 
-    def scaled(self, factor: float) -> "Camera":
+    def scaled(self, factor: float) -> Camera:
         """The same camera for an image resized by ``factor`` (pixel-centre convention kept)."""
         w, h = int(round(self.width * factor)), int(round(self.height * factor))
         sx, sy = w / self.width, h / self.height

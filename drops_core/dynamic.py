@@ -45,7 +45,7 @@ class DynamicModel:
         return folder
 
     @classmethod
-    def load(cls, folder, device="cpu") -> "DynamicModel":
+    def load(cls, folder, device="cpu") -> DynamicModel:
         folder = Path(folder)
         canonical = GaussianSet.load(folder / "canonical_gaussians.parquet", device=device)
         means, quats = read_trajectories(folder / "trajectories.parquet", len(canonical))

@@ -34,13 +34,13 @@ class GaussianSet:
     def __len__(self):
         return int(self.means.shape[0])
 
-    def subset(self, keep: torch.Tensor) -> "GaussianSet":
+    def subset(self, keep: torch.Tensor) -> GaussianSet:
         return GaussianSet(**{f.name: getattr(self, f.name)[keep] for f in fields(self)})
 
-    def to(self, device) -> "GaussianSet":
+    def to(self, device) -> GaussianSet:
         return GaussianSet(**{f.name: getattr(self, f.name).to(device) for f in fields(self)})
 
-    def detach(self) -> "GaussianSet":
+    def detach(self) -> GaussianSet:
         return GaussianSet(**{f.name: getattr(self, f.name).detach() for f in fields(self)})
 
     # -- Parquet --------------------------------------------------------------------------------------------------
@@ -51,7 +51,7 @@ class GaussianSet:
         return write_table(path, {n: cols[:, i] for i, n in enumerate(GAUSSIAN_SCHEMA.names)}, GAUSSIAN_SCHEMA)
 
     @classmethod
-    def load(cls, path, device="cpu") -> "GaussianSet":
+    def load(cls, path, device="cpu") -> GaussianSet:
         t = read_table(path)
         a = np.stack([t.column(n).to_numpy() for n in GAUSSIAN_SCHEMA.names], 1).astype(np.float32)
         a = torch.from_numpy(a).to(device)
@@ -85,7 +85,7 @@ class GaussianSet:
         return path
 
     @classmethod
-    def load_ply(cls, path, device="cpu") -> "GaussianSet":
+    def load_ply(cls, path, device="cpu") -> GaussianSet:
         """Read a 3DGS PLY (degree-0 colour; higher SH bands are ignored). fg is 1 for every Gaussian."""
         from plyfile import PlyData
 

@@ -9,10 +9,9 @@ Rows are checked before anything is rendered: ``split`` must be a safe slug (it 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
-
-import math
 
 import numpy as np
 import torch

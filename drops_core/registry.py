@@ -12,7 +12,7 @@ provider with the decorator::
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 from drops_core.errors import DropsError
 

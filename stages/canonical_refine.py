@@ -35,16 +35,23 @@ from drops_core.canonical.dedup import view_tau
 from drops_core.canonical.grids import to_gaussian_set
 from drops_core.canonical.prescan_views import load_prescan_views, scene_surface_points
 from drops_core.canonical.preview import contact_sheet
-from drops_core.canonical.report import (CanonicalReport, dedup_figures, gaussian_set_renderer, geometry_figures,
-                                         model_renderer, refined_splat_figures, silhouette_figures)
+from drops_core.canonical.report import (
+    CanonicalReport,
+    dedup_figures,
+    gaussian_set_renderer,
+    geometry_figures,
+    model_renderer,
+    refined_splat_figures,
+    silhouette_figures,
+)
 from drops_core.canonical.steps import StereoViews, fit_canonical_grids, oracle_model
 from drops_core.formats.bbox import read_bbox
+from drops_core.formats.cameras import read_cameras
 from drops_core.formats.grids import save_canonical
 from drops_core.formats.holdout import read_holdout
 from drops_core.formats.views import load_virtual_views
 from drops_core.gaussians import GaussianSet
 from drops_core.io import write_png
-from drops_core.formats.cameras import read_cameras
 from drops_core.params.canonical_refine import Params
 
 

@@ -14,15 +14,19 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 import torch
 
 from drops_core.canonical.grids import nominal_splats
 from drops_core.errors import DropsError
+from drops_core.formats.cameras import read_cameras
+from drops_core.formats.depth import read_depth
 from drops_core.formats.grids import load_canonical
+from drops_core.formats.masks import read_masks
+from drops_core.formats.tracks import read_tracks
 from drops_core.io import write_table
 from drops_core.motion.factory import MOTION_MODELS, build_motion_model
 from drops_core.motion.fit import CHECKPOINT, build_frames, export_dynamic, fit
@@ -30,10 +34,6 @@ from drops_core.motion.trainer import MotionTrainer
 from drops_core.motion.warm_start import distill, warm_start_motion
 from drops_core.params.dmp_fit import Params
 from drops_core.render import rasterize
-from drops_core.formats.cameras import read_cameras
-from drops_core.formats.depth import read_depth
-from drops_core.formats.masks import read_masks
-from drops_core.formats.tracks import read_tracks
 from drops_core.viz.curves import plot_loss_curves
 
 PROVIDERS = MOTION_MODELS  # the motion variants (param ``motion``)

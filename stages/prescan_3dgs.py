@@ -21,12 +21,12 @@ import time
 import numpy as np
 
 from drops_core.errors import InputError
+from drops_core.formats.cameras import read_cameras
 from drops_core.formats.holdout import write_holdout
+from drops_core.formats.masks import read_masks
 from drops_core.io import write_png, write_table
 from drops_core.params.prescan_3dgs import Params
 from drops_core.prescan.evaluate import evaluate, preview_sheet
-from drops_core.formats.cameras import read_cameras
-from drops_core.formats.masks import read_masks
 from drops_core.prescan.providers import PRESCAN, PrescanInputs, PrescanModel
 from drops_core.prescan.views import PrescanView, split_holdout
 

@@ -11,8 +11,14 @@ import textwrap
 import pytest
 
 from drops_core.batch import BatchJob, BatchOptions, job_specs, load_batch_suite, run_job
-from drops_core.batch.executors import (check_options, local_parameters, node_resources, parse_slurm_args,
-                                        signal_delay_s, slurm_parameters)
+from drops_core.batch.executors import (
+    check_options,
+    local_parameters,
+    node_resources,
+    parse_slurm_args,
+    signal_delay_s,
+    slurm_parameters,
+)
 from drops_core.batch.monitor import Monitor
 from drops_core.batch.plan import SHARED, Task, plan_tasks, shared_targets
 from drops_core.batch.results import write_batch_results
@@ -317,9 +323,8 @@ def test_plan_tasks_shared_job_first_variants_depend_on_it(toy_suite):
 
 
 def test_job_out_of_requeues_is_a_timeout_row(toy_suite, monkeypatch):
-    from submitit.core.utils import UncompletedJobError
-
     import plantoy.stage
+    from submitit.core.utils import UncompletedJobError
 
     def timed_out(ctx):
         raise UncompletedJobError("Job not requeued because: timed-out too many times.")

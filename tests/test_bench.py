@@ -6,11 +6,11 @@ from __future__ import annotations
 import textwrap
 
 from click.testing import CliRunner
+from toy_dynamic import make_toy_project
 
 from drops_core.bench import load_suite
 from drops_core.cli import cli
 from drops_core.io import read_table
-from toy_dynamic import make_toy_project
 
 
 def test_bench_suite(tmp_path, monkeypatch):

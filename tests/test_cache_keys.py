@@ -15,8 +15,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from drops_core.pipeline import ArtifactStore, Runner, load_pipeline
-from drops_core.pipeline import hashing
+from drops_core.pipeline import ArtifactStore, Runner, hashing, load_pipeline
 from drops_core.pipeline.hashing import code_digest, source_digest
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -61,8 +61,8 @@ def test_empty_rule_and_order():
 
 
 def test_view_tau_pixel_footprints():
-    from drops_core.canonical.dedup import view_tau
     from drops_core.cameras import Camera
+    from drops_core.canonical.dedup import view_tau
 
     c = Camera(200.0, 200.0, 63.5, 63.5, np.eye(4), 128, 128)
     assert view_tau(c, 0.01, None) == 0.01                                   # relative (paper) form
@@ -71,8 +71,8 @@ def test_view_tau_pixel_footprints():
 
 def test_refine_with_dedup_renders_only_kept_gaussians():
     """A de-duplication set restricts both the rendered Gaussians and the gradients to its kept pixels."""
-    from drops_core.canonical.refine import GridModel, refine, render_model
     from drops_core.cameras import Camera, look_at
+    from drops_core.canonical.refine import GridModel, refine, render_model
 
     cams = [Camera(20.0, 20.0, 5.5, 5.5, look_at([0, 0, 2.0 * s], [0, 0, 0], [0, 1, 0]), 12, 12) for s in (1, -1)]
     depth = np.full((2, 12, 12), 2.0, np.float32)

@@ -6,9 +6,9 @@ import torch
 
 from drops_core.cameras import Camera, look_at
 from drops_core.canonical.grids import grids_from_depth
-from drops_core.canonical.splats import OPACITY, SCALE_FACTOR
 from drops_core.canonical.metrics import overhang
 from drops_core.canonical.refine import GridModel, mask_border, refine, render_alpha, render_model
+from drops_core.canonical.splats import OPACITY, SCALE_FACTOR
 from drops_core.formats.grids import load_canonical, save_canonical
 from drops_core.pipeline.config import stage_config
 

@@ -7,8 +7,8 @@ import shutil
 import numpy as np
 import torch
 
-from drops_core.formats.grids import load_canonical
 from drops_core.formats.bbox import read_bbox
+from drops_core.formats.grids import load_canonical
 from drops_core.gaussians import GaussianSet
 from drops_core.pipeline.config import stage_config
 from drops_core.pipeline.context import StageContext

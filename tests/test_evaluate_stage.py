@@ -7,6 +7,7 @@ import logging
 
 import pytest
 import torch
+from toy_dynamic import make_toy_scene, toy_model
 
 from drops_core.errors import MissingCheckpointError
 from drops_core.io import read_table
@@ -15,7 +16,6 @@ from drops_core.pipeline.config import stage_config
 from drops_core.pipeline.params import to_dict
 from drops_core.scene import load_scene
 from stages import evaluate as evaluate_stage
-from toy_dynamic import make_toy_scene, toy_model
 
 
 @pytest.fixture(scope="module")

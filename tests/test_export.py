@@ -11,11 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from toy_dynamic import make_toy_project, toy_model
 
 from drops_core.cli import cli
 from drops_core.formats.trajectories import read_trajectories
 from drops_core.gaussians import GaussianSet
-from toy_dynamic import make_toy_project, toy_model
 
 FILES = ["canonical.ply", "trajectories.parquet", "orbit.mp4", "tracks.png", "tracks.mp4", "metrics.json",
          "report.html", "per_frame.png", "cameras.parquet", "scene_info.json", "gt_tracks.parquet", "viewer.html"]
@@ -45,8 +45,8 @@ def ran(tmp_path, monkeypatch):
 
 
 def _check_exports(out: Path, frames: int, orbit_frames: int, per_frame: bool):
-    from plyfile import PlyData
     import trimesh
+    from plyfile import PlyData
 
     from drops_core.viz.video import count_frames
 

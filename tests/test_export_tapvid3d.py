@@ -5,12 +5,12 @@ trajectories of the Gaussians the evaluation matches to the GT tracks."""
 from __future__ import annotations
 
 import numpy as np
+from toy_dynamic import make_toy_scene, toy_model
 
 from drops_core.cameras import project
 from drops_core.datasets.tapvid3d import load_tapvid3d, tapvid3d_gt_tracks, write_tapvid3d
 from drops_core.export import tapvid3d_tracks
 from drops_core.scene import load_scene
-from toy_dynamic import make_toy_scene, toy_model
 
 
 def test_npz_round_trip_is_exact(tmp_path):

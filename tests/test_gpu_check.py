@@ -11,8 +11,7 @@ import pytest
 import torch
 
 from drops_core.render import _cpu_ext
-from drops_core.render.compare import (TOLERANCES, case_scene, compare_renders, failures, render_with_grads,
-                                       renderer)
+from drops_core.render.compare import TOLERANCES, case_scene, compare_renders, failures, render_with_grads, renderer
 
 BENCH = Path(__file__).resolve().parents[1] / "bench"
 CPU = "cpp" if _cpu_ext.available() else "torch"

@@ -5,13 +5,13 @@ import pytest
 import torch
 
 from drops_core.cameras import Camera, look_at
+from drops_core.formats.grids import CanonicalGrids
+from drops_core.formats.tracks import Tracks2D
 from drops_core.motion.factory import build_motion_model
 from drops_core.motion.fit import build_frames, export_dynamic, fit
-from drops_core.formats.grids import CanonicalGrids
 from drops_core.motion.trainer import MotionTrainer
 from drops_core.pipeline.config import stage_config
 from drops_core.render import rasterize
-from drops_core.formats.tracks import Tracks2D
 
 
 @pytest.fixture(autouse=True)

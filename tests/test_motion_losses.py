@@ -4,13 +4,24 @@ import numpy as np
 import pytest
 import torch
 
-from drops_core.motion import (build_coarse_neighbours, build_dense_neighbours,
-                               build_neighbours, coarse_isometry_loss, dense_isometry_loss, neighbour_distances,
-                               depth_loss, photometric_loss, predicted_tracks,
-                               render_track_features, reprojected_depth_loss,
-                               rigidity_loss, sample_depth, ssim, track_loss)
+from drops_core.motion import (
+    build_coarse_neighbours,
+    build_dense_neighbours,
+    build_neighbours,
+    coarse_isometry_loss,
+    dense_isometry_loss,
+    depth_loss,
+    neighbour_distances,
+    photometric_loss,
+    predicted_tracks,
+    render_track_features,
+    reprojected_depth_loss,
+    rigidity_loss,
+    sample_depth,
+    ssim,
+    track_loss,
+)
 from drops_core.quaternion import quat_normalize, quat_rotate
-
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tiny tensors (tests/conftest.py)
 

@@ -13,7 +13,6 @@ from drops_core.motion.factory import MOTION_MODELS
 from drops_core.params.dmp_fit import DMPOptions, ModelOptions
 from drops_core.quaternion import quat_multiply, quat_normalize, quat_rotate, quat_to_matrix
 
-
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tiny tensors (tests/conftest.py)
 
 

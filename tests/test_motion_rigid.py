@@ -6,11 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from drops_core.cameras import Camera
 from drops_core.dynamic import DynamicModel
+from drops_core.formats.grids import CanonicalGrids
 from drops_core.gaussians import GaussianSet
 from drops_core.metrics.ceilings import motion_oracle_model, static_model
-from drops_core.formats.grids import CanonicalGrids
 from drops_core.motion import FrameData, build_motion_model
 from drops_core.motion.rigid import motion_from_tracks, weighted_procrustes
 from drops_core.motion.warm_start import distill, lift_tracks, warm_start_motion

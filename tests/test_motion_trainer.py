@@ -3,7 +3,6 @@
 import io
 
 import numpy as np
-
 import pytest
 import torch
 
@@ -12,7 +11,6 @@ from drops_core.formats.grids import CanonicalGrids
 from drops_core.motion import FrameData, MotionTrainer, build_motion_model
 from drops_core.motion.trainer import track_scale_pixels
 from drops_core.pipeline.config import stage_config
-
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tiny tensors (tests/conftest.py)
 

@@ -1,7 +1,6 @@
 """Typed stage params (drops_core.pipeline.params): defaults in one dataclass, pipeline.yaml / profile / --set
 layered on top, loud errors, `drops params`; and the provider registry."""
 
-import textwrap
 
 import pytest
 from click.testing import CliRunner

@@ -7,7 +7,6 @@ import os
 import subprocess
 import sys
 import textwrap
-from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
@@ -269,7 +268,6 @@ def test_a_cpu_stage_re_run_on_the_same_inputs_gives_the_same_gradients(toy):
     """A stage whose result depends on an indexed gather's backward (repeated indices, 2 threads), re-run through
     the runner, records the same gradient every time (without deterministic algorithms it accumulates in thread
     order and differs from run to run)."""
-    import torch
 
     (toy.pkg / "b.py").write_text(textwrap.dedent(STAGE_B).replace(
         "def run(ctx):\n", "def run(ctx):\n    import torch\n"

@@ -6,13 +6,13 @@ import pytest
 
 from drops_core.cameras import look_at
 from drops_core.errors import DropsError
+from drops_core.formats.cameras import read_cameras
 from drops_core.pipeline.config import load_pipeline
 from drops_core.pipeline.runner import Runner
 from drops_core.pipeline.store import ArtifactStore
 from drops_core.preprocess import metrics as M
 from drops_core.preprocess.sfm import SfMResult, run_sfm, scale_from_depth, scale_w2c
 from drops_core.scene.format import load_scene
-from drops_core.formats.cameras import read_cameras
 
 
 def _name(v):

@@ -4,7 +4,6 @@ unknown names with the known ones, and their Params hold every default."""
 import logging
 
 import numpy as np
-import pyarrow as pa
 import pytest
 
 from drops_core.errors import DropsError

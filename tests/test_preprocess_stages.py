@@ -5,15 +5,15 @@ import pyarrow as pa
 import pytest
 
 from drops_core.errors import MissingCheckpointError
+from drops_core.formats.cameras import read_cameras
+from drops_core.formats.depth import read_depth
+from drops_core.formats.masks import read_masks
+from drops_core.formats.tracks import read_tracks
 from drops_core.io import read_table
 from drops_core.pipeline.config import load_pipeline
 from drops_core.pipeline.runner import Runner
 from drops_core.pipeline.store import ArtifactStore
 from drops_core.scene.format import load_scene
-from drops_core.formats.cameras import read_cameras
-from drops_core.formats.depth import read_depth
-from drops_core.formats.masks import read_masks
-from drops_core.formats.tracks import read_tracks
 
 
 @pytest.fixture(scope="module")

@@ -5,8 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from drops_core.render import rasterize, resolve_backend
-from drops_core.render import _cpu_ext, gsplat_backend
+from drops_core.render import _cpu_ext, gsplat_backend, rasterize, resolve_backend
 from drops_core.render.binning import bin_cpp, bin_torch
 from drops_core.render.projection import project_gaussians
 from drops_core.render.reference import rasterize_reference

@@ -6,13 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from toy_dynamic import BG, make_toy_project, toy_model
 
 from drops_core.cli import cli
 from drops_core.io import read_exr, read_table, write_table
 from drops_core.novel_view import read_camera_table, render_model
 from drops_core.pipeline import Runner, load_pipeline
 from drops_core.scene import load_scene
-from toy_dynamic import BG, make_toy_project, toy_model
 
 
 @pytest.fixture

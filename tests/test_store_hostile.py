@@ -11,8 +11,8 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
-
 from conftest import make_tiny_scene
+
 from drops_core.cli import cli
 from drops_core.io import read_table, write_table
 from drops_core.scene.validate import validate_scene
@@ -159,8 +159,9 @@ def test_huge_image_headers_are_refused_before_decoding(tmp_path, project, monke
 # -- drops render ------------------------------------------------------------------------------------------------
 @pytest.fixture
 def fitted(tmp_path, monkeypatch):
-    from drops_core.pipeline import Runner, load_pipeline
     from toy_dynamic import make_toy_project
+
+    from drops_core.pipeline import Runner, load_pipeline
 
     pipe, scene = make_toy_project(tmp_path / "toyroot", monkeypatch)
     Runner(load_pipeline(pipe), scene, show_progress=False).run(until="dmp_fit")

@@ -11,6 +11,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 from click.testing import CliRunner
+from toy_dynamic import make_toy_scene, toy_model
 
 from drops_core.cli import cli
 from drops_core.errors import InputError, MissingArtifactError
@@ -19,7 +20,6 @@ from drops_core.scene import load_scene
 from drops_core.viewer import geometry as geo
 from drops_core.viewer.data import load_results, resolve_results
 from drops_core.viewer.recording import recording_subset, write_recording
-from toy_dynamic import make_toy_scene, toy_model
 
 
 @pytest.fixture(scope="module")

@@ -30,10 +30,11 @@ def driver():
 
 @pytest.fixture(scope="module")
 def results(tmp_path_factory):
+    from toy_dynamic import make_toy_scene, toy_model
+
     from drops_core.export import export_all
     from drops_core.pipeline.config import stage_config
     from drops_core.scene import load_scene
-    from toy_dynamic import make_toy_scene, toy_model
 
     root = tmp_path_factory.mktemp("browser")
     model = toy_model()

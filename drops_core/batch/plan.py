@@ -26,7 +26,7 @@ class Task:
 
     spec: dict
     row: int | None
-    after: "Task | None" = None        # the shared-stages job this one waits for
+    after: Task | None = None        # the shared-stages job this one waits for
     job: object = None                 # the submitit job
     job_id: str | None = None
     state: str | None = None           # the scheduler's last / final state

@@ -38,8 +38,8 @@ import numpy as np
 import torch
 
 from drops_core.cameras import Camera
-from drops_core.canonical.splats import OPACITY
 from drops_core.canonical.render import isotropic, render
+from drops_core.canonical.splats import OPACITY
 
 
 def view_order(start: int, num_views: int) -> list[int]:

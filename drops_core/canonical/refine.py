@@ -20,8 +20,8 @@ import torch
 
 from drops_core.cameras import Camera
 from drops_core.canonical.grids import world_rays
-from drops_core.canonical.splats import OPACITY, SCALE_FACTOR
 from drops_core.canonical.render import camera_tensors, isotropic
+from drops_core.canonical.splats import OPACITY, SCALE_FACTOR
 from drops_core.canonical.tv import masked_tv
 from drops_core.params.canonical_refine import Params
 from drops_core.render import rasterize

@@ -42,7 +42,7 @@ class BBox:
     def diagonal(self) -> float:
         return float(np.linalg.norm(self.hi - self.lo))
 
-    def expanded(self, fraction: float) -> "BBox":
+    def expanded(self, fraction: float) -> BBox:
         """The box grown by ``fraction`` × diagonal on every side."""
         d = fraction * self.diagonal
         return BBox(tuple(self.lo - d), tuple(self.hi + d))

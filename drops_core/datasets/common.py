@@ -37,7 +37,7 @@ class SceneBuilder:
         self.tmp = _prepare_destination(self.out)
         self.rows: list[dict] = []
 
-    def __enter__(self) -> "SceneBuilder":
+    def __enter__(self) -> SceneBuilder:
         return self
 
     def __exit__(self, exc_type, *exc) -> None:

@@ -32,7 +32,7 @@ class Matches:
     def __len__(self) -> int:
         return len(self.a)
 
-    def subset(self, keep: np.ndarray) -> "Matches":
+    def subset(self, keep: np.ndarray) -> Matches:
         return Matches(self.a[keep], self.b[keep], self.score[keep])
 
 

@@ -103,7 +103,7 @@ class MeshRenderer:
     def close(self) -> None:
         self._r.close()
 
-    def __enter__(self) -> "MeshRenderer":
+    def __enter__(self) -> MeshRenderer:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -76,7 +76,7 @@ class LPIPS(nn.Module):
         self.register_buffer("scale", torch.tensor([0.458, 0.448, 0.450]).view(1, 3, 1, 1))
 
     @classmethod
-    def from_checkpoint(cls, path, device="cpu") -> "LPIPS":
+    def from_checkpoint(cls, path, device="cpu") -> LPIPS:
         sd = _load_state(Path(path))
         mine = {}
         for k, v in sd.items():
@@ -136,7 +136,7 @@ class ClipScorer:
         self.std = torch.tensor(_CLIP_STD, device=device).view(1, 3, 1, 1)
 
     @classmethod
-    def from_checkpoint(cls, path, device="cpu") -> "ClipScorer":
+    def from_checkpoint(cls, path, device="cpu") -> ClipScorer:
         try:
             model = torch.jit.load(str(path), map_location=device).eval()
         except RuntimeError as e:

@@ -8,12 +8,12 @@ from __future__ import annotations
 
 from torch import Tensor
 
+from drops_core.formats.grids import CanonicalGrids
 from drops_core.params.dmp_fit import DirectOptions, DMPOptions, MLPOptions, ModelOptions
 from drops_core.registry import Registry
 
 from .base import DMPMotion, MotionModel
 from .direct import DirectMotion
-from drops_core.formats.grids import CanonicalGrids
 from .mlp import MotionMLP
 
 MOTION_MODELS = Registry("motion model")

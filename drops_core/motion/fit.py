@@ -10,16 +10,16 @@ from __future__ import annotations
 import logging
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import torch
 
 from drops_core.checkpoints import safe_torch_load
 from drops_core.dynamic import DynamicModel
-from drops_core.gaussians import GaussianSet
 from drops_core.formats.grids import CanonicalGrids
+from drops_core.gaussians import GaussianSet
 from drops_core.motion.trainer import FrameData, MotionTrainer
 
 log = logging.getLogger("drops")

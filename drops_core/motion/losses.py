@@ -13,8 +13,10 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from .neighbours import Neighbours
 from drops_core.ssim import ssim
+
+from .neighbours import Neighbours
+
 
 def _masked_mean(x: Tensor, w: Tensor) -> Tensor:
     return (x * w).sum() / w.sum().clamp(min=1e-12)

@@ -24,7 +24,7 @@ class Neighbours:
     def k(self) -> int:
         return self.index.shape[1]
 
-    def to(self, device) -> "Neighbours":
+    def to(self, device) -> Neighbours:
         return Neighbours(self.anchors.to(device), self.index.to(device), self.weight.to(device),
                           self.length_scale)
 

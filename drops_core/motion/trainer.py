@@ -9,20 +9,30 @@ frame sampling), and can be saved/restored exactly. Its settings are the stage's
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from typing import Callable
 
 import torch
 from torch import Tensor
 
+from drops_core.formats.grids import CanonicalGrids
 from drops_core.params.dmp_fit import Params
 from drops_core.ssim import ssim
 
 from .base import MotionModel
 from .deform import deform
-from drops_core.formats.grids import CanonicalGrids
-from .losses import (anchor_loss, coarse_isometry_loss, dense_isometry_loss, depth_loss, neighbour_distances,
-                     photometric_loss, reprojected_depth_loss, rigidity_loss, sample_map, track_loss)
+from .losses import (
+    anchor_loss,
+    coarse_isometry_loss,
+    dense_isometry_loss,
+    depth_loss,
+    neighbour_distances,
+    photometric_loss,
+    reprojected_depth_loss,
+    rigidity_loss,
+    sample_map,
+    track_loss,
+)
 from .neighbours import build_coarse_neighbours, build_dense_neighbours
 from .tracks import predicted_tracks, render_track_features
 

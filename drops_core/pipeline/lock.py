@@ -46,7 +46,7 @@ class SceneLock:
         self.what = what
         self._fd: int | None = None
 
-    def acquire(self, wait: bool = False, poll_s: float = 0.2) -> "SceneLock":
+    def acquire(self, wait: bool = False, poll_s: float = 0.2) -> SceneLock:
         self.scene_dir.mkdir(parents=True, exist_ok=True)
         fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
         announced = False

@@ -18,7 +18,7 @@ import io
 import tokenize
 import types
 import typing
-from functools import lru_cache
+from functools import cache
 
 from drops_core.errors import DropsError
 
@@ -144,13 +144,13 @@ def _copy(value):
     return list(value) if isinstance(value, (list, tuple)) else value
 
 
-@lru_cache(maxsize=None)
+@cache
 def _hints(cls) -> dict:
     return typing.get_type_hints(cls)
 
 
 # -- the one line of meaning per field (its source comment) ------------------------------------------------------
-@lru_cache(maxsize=None)
+@cache
 def field_help(cls) -> dict[str, str]:
     """Field name → its comment in the class source: the trailing ``# ...`` on the field's line, else the comment
     lines directly above it."""

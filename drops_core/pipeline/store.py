@@ -153,7 +153,7 @@ class ArtifactStore:
         shutil.rmtree(tmp, ignore_errors=True)
 
     # -- garbage collection --------------------------------------------------------------------------------------
-    def gc(self, keep: set[tuple[str, str, str]] = frozenset(), dry_run: bool = False) -> "GcReport":
+    def gc(self, keep: set[tuple[str, str, str]] = frozenset(), dry_run: bool = False) -> GcReport:
         """Remove, per scene, the artifact folders no profile's last run used (``refs.json``) and not in ``keep``
         ((scene, stage, key) triples), plus leftover temporary, scratch and quarantined folders. A scene whose lock a
         live run holds is skipped whole (its temp and scratch folders are in use); the others are locked while

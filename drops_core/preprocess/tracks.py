@@ -14,8 +14,8 @@ frame on which the K queries are defined. Outputs are ``xy [T, K, 2]`` float32, 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import cv2
 import numpy as np

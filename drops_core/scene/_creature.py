@@ -132,7 +132,7 @@ class Motion:
     root: np.ndarray        # [2, 3]: rows (bob, yaw), columns (amplitude, cycles, phase)
 
     @staticmethod
-    def sample(rng: np.random.Generator) -> "Motion":
+    def sample(rng: np.random.Generator) -> Motion:
         joints = PARTS[1:]
         amp = np.array([np.deg2rad(rng.uniform(*j.amplitude_deg)) for j in joints])
         cyc = rng.uniform(0.5, 0.8, len(joints))

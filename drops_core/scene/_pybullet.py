@@ -96,7 +96,7 @@ class TinyRenderer:
             p.disconnect(physicsClientId=self.client)
             self.client = None
 
-    def __enter__(self) -> "TinyRenderer":
+    def __enter__(self) -> TinyRenderer:
         return self
 
     def __exit__(self, *exc) -> None:

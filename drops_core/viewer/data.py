@@ -46,7 +46,7 @@ class ViewerData:
     name: str
     fps: float
     background: tuple[float, float, float] | None
-    model: "DynamicModel"  # on the CPU; canonical from canonical.ply (fg = 1: the PLY has no foreground)
+    model: DynamicModel  # on the CPU; canonical from canonical.ply (fg = 1: the PLY has no foreground)
     cameras: list[CameraRow]
     gt_tracks: np.ndarray | None  # [T, K, 3] world metres, NaN where a track misses a frame
     notes: list[str]  # what is missing from the folder (shown by `drops view`)

@@ -15,7 +15,6 @@ import time
 from drops_core.errors import DropsError
 from drops_core.viewer.scene import START_FOV_DEG, FourDScene, SceneOptions
 
-
 MAX_TRACKS = 2000  # upper end of the "Tracks shown" slider
 
 
