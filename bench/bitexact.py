@@ -39,7 +39,9 @@ def _sha(path: Path) -> str:
 
 
 def _files(folder: Path) -> dict[str, Path]:
-    return {str(p.relative_to(folder)): p for p in sorted(folder.rglob("*")) if p.is_file() and p.name != "manifest.json"}
+    return {
+        str(p.relative_to(folder)): p for p in sorted(folder.rglob("*")) if p.is_file() and p.name != "manifest.json"
+    }
 
 
 def _json_diff(a, b, prefix=""):
@@ -115,10 +117,19 @@ def cmd_replay(args) -> bool:
         out, outputs_dir, scratch = (Path(tmp) / n for n in ("out", "outputs", "scratch"))
         for d in (out, outputs_dir, scratch):
             d.mkdir()
-        ctx = StageContext(stage=args.stage, scene=scene, params=spec.params, config=spec.typed_params(), out=out,
-                           outputs_dir=outputs_dir,
-                           device="cpu", inputs=inputs, profile=manifest.get("profile", "cpu"), scratch=scratch,
-                           show_progress=False)
+        ctx = StageContext(
+            stage=args.stage,
+            scene=scene,
+            params=spec.params,
+            config=spec.typed_params(),
+            out=out,
+            outputs_dir=outputs_dir,
+            device="cpu",
+            inputs=inputs,
+            profile=manifest.get("profile", "cpu"),
+            scratch=scratch,
+            show_progress=False,
+        )
         with _torch_state_for_stage(deterministic=True):
             module.run(ctx)
         return compare_folders(ref_art, out, args.stage)

@@ -51,8 +51,13 @@ def export_capture(scene, root: Path) -> dict:
         link_or_copy(v.mask, root / "masks" / f"{t:05d}.png")
     write_colmap_model(list(zip(names, [v.camera for v in pre])), root / "sparse" / "0")
     write_transforms(root / "transforms.json", [(f"images/{n}", v.camera) for n, v in zip(names, pre)])
-    return {"sparse": root / "sparse" / "0", "images": root / "images", "video": root / "video",
-            "masks": root / "masks", "transforms": root / "transforms.json"}
+    return {
+        "sparse": root / "sparse" / "0",
+        "images": root / "images",
+        "video": root / "video",
+        "masks": root / "masks",
+        "transforms": root / "transforms.json",
+    }
 
 
 def camera_errors(src, new) -> dict:
@@ -63,11 +68,16 @@ def camera_errors(src, new) -> dict:
         dc.append(float(np.linalg.norm(a.center - b.center)))
         R = a.w2c[:3, :3] @ b.w2c[:3, :3].T
         dr.append(float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))))
-    pre = max(float(np.abs(a.camera.w2c - b.camera.w2c).max()) for a, b in zip(src.split("prescan"),
-                                                                                  new.split("prescan")))
-    return {"centre_err_m_mean": float(np.mean(dc)), "centre_err_m_max": float(np.max(dc)),
-            "rot_err_deg_mean": float(np.mean(dr)), "rot_err_deg_max": float(np.max(dr)),
-            "prescan_w2c_max_abs_diff": pre}
+    pre = max(
+        float(np.abs(a.camera.w2c - b.camera.w2c).max()) for a, b in zip(src.split("prescan"), new.split("prescan"))
+    )
+    return {
+        "centre_err_m_mean": float(np.mean(dc)),
+        "centre_err_m_max": float(np.max(dc)),
+        "rot_err_deg_mean": float(np.mean(dr)),
+        "rot_err_deg_max": float(np.max(dr)),
+        "prescan_w2c_max_abs_diff": pre,
+    }
 
 
 def graft(src, dst: Path) -> None:
@@ -80,20 +90,45 @@ def graft(src, dst: Path) -> None:
                 r["depth"] = f"video/depth/f{r['frame']:04d}_v000.exr"
                 link_or_copy(v.depth, dst / r["depth"])
     for v in src.split("test"):
-        rel = {k: f"test/{k}/f{v.frame:04d}_v{v.view:03d}{p.suffix}" for k, p in
-               (("rgb", v.image), ("mask", v.mask), ("depth", v.depth)) if p is not None}
+        rel = {
+            k: f"test/{k}/f{v.frame:04d}_v{v.view:03d}{p.suffix}"
+            for k, p in (("rgb", v.image), ("mask", v.mask), ("depth", v.depth))
+            if p is not None
+        }
         for k, p in (("rgb", v.image), ("mask", v.mask), ("depth", v.depth)):
             if p is not None:
                 link_or_copy(p, dst / rel[k])
         c = v.camera
-        rows.append(dict(split="test", frame=v.frame, view=v.view, image=rel["rgb"], mask=rel.get("mask"),
-                         depth=rel.get("depth"), width=c.width, height=c.height, fx=c.fx, fy=c.fy, cx=c.cx,
-                         cy=c.cy, w2c=c.w2c))
+        rows.append(
+            dict(
+                split="test",
+                frame=v.frame,
+                view=v.view,
+                image=rel["rgb"],
+                mask=rel.get("mask"),
+                depth=rel.get("depth"),
+                width=c.width,
+                height=c.height,
+                fx=c.fx,
+                fy=c.fy,
+                cx=c.cx,
+                cy=c.cy,
+                w2c=c.w2c,
+            )
+        )
     meta = json.loads((dst / "scene.json").read_text())
     meta["generator"]["grafted_from"] = str(src.root)
     gt = read_table(src.gt_tracks_path).to_pydict() if src.gt_tracks_path else None
-    write_scene(dst, meta["name"], meta["fps"], meta["num_frames"], src.background, rows, gt_tracks=gt,
-                extra_meta={"generator": meta["generator"]})
+    write_scene(
+        dst,
+        meta["name"],
+        meta["fps"],
+        meta["num_frames"],
+        src.background,
+        rows,
+        gt_tracks=gt,
+        extra_meta={"generator": meta["generator"]},
+    )
     problems = validate_scene(dst)
     if problems:
         raise SystemExit(f"grafted scene {dst} is invalid: {problems}")
@@ -113,8 +148,16 @@ def add_prescan_depth(src, dst: Path) -> None:
     meta = json.loads((dst / "scene.json").read_text())
     meta["generator"]["prescan_depth_from"] = str(src.root)
     gt = read_table(dst / "gt_tracks.parquet").to_pydict() if (dst / "gt_tracks.parquet").is_file() else None
-    write_scene(dst, meta["name"], meta["fps"], meta["num_frames"], meta["background"], rows, gt_tracks=gt,
-                extra_meta={"generator": meta["generator"]})
+    write_scene(
+        dst,
+        meta["name"],
+        meta["fps"],
+        meta["num_frames"],
+        meta["background"],
+        rows,
+        gt_tracks=gt,
+        extra_meta={"generator": meta["generator"]},
+    )
     problems = validate_scene(dst)
     if problems:
         raise SystemExit(f"scene {dst} is invalid after adding pre-scan depth: {problems}")
@@ -123,8 +166,9 @@ def add_prescan_depth(src, dst: Path) -> None:
 def prepare(kind: str, cap: dict, out: Path) -> None:
     drops = [sys.executable, "-m", "drops_core.cli", "prepare", kind]
     args = [str(cap["sparse"]), str(cap["images"])] if kind == "colmap" else [str(cap["transforms"])]
-    subprocess.run(drops + args + ["--video", str(cap["video"]), "--masks", str(cap["masks"]), "--out", str(out)],
-                   check=True)
+    subprocess.run(
+        drops + args + ["--video", str(cap["video"]), "--masks", str(cap["masks"]), "--out", str(out)], check=True
+    )
 
 
 def compare(scene: Path, outputs: Path) -> None:
@@ -143,8 +187,13 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("scene", type=Path)
     ap.add_argument("--graft", action="store_true", help="add the source's test views, GT tracks, video depth")
-    ap.add_argument("--prescan-depth", nargs="*", default=[], choices=["colmap", "nerfstudio"],
-                    help="also give these scenes the source's pre-scan depth (with --graft)")
+    ap.add_argument(
+        "--prescan-depth",
+        nargs="*",
+        default=[],
+        choices=["colmap", "nerfstudio"],
+        help="also give these scenes the source's pre-scan depth (with --graft)",
+    )
     ap.add_argument("--compare", action="store_true", help="only print the three scenes' metrics")
     ap.add_argument("--outputs", type=Path, default=Path("outputs"))
     a = ap.parse_args(argv)

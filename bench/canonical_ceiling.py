@@ -50,8 +50,10 @@ def main(argv=None):
     ap.add_argument("--sigma", type=float, nargs="+", default=[0.45, float(np.sqrt(EPS2D)), 0.67, 0.86])
     a = ap.parse_args(argv)
     scene = load_scene(a.scene)
-    print(f"{a.scene}: held-out masked PSNR of the GT blurred by sigma (the rasteriser's filter alone: "
-          f"sigma = sqrt({EPS2D}) = {np.sqrt(EPS2D):.2f} px)")
+    print(
+        f"{a.scene}: held-out masked PSNR of the GT blurred by sigma (the rasteriser's filter alone: "
+        f"sigma = sqrt({EPS2D}) = {np.sqrt(EPS2D):.2f} px)"
+    )
     for s, p in blur_ceiling(scene, a.sigma, a.every).items():
         print(f"  sigma {s:.2f} px  {p:6.2f} dB")
 

@@ -23,19 +23,29 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from scene_artifacts import stage_artifact  # noqa: E402
 
-HEAD = ("| scene | masked 3DGS | masked grids | gap (dB) | full 3DGS | full grids | gap (dB) | overhang 3DGS / grids "
-        "| geometry (% diag) | coverage | max dedup overlap | refine s |")
+HEAD = (
+    "| scene | masked 3DGS | masked grids | gap (dB) | full 3DGS | full grids | gap (dB) | overhang 3DGS / grids "
+    "| geometry (% diag) | coverage | max dedup overlap | refine s |"
+)
 
 
 def scene_row(scene: str, overrides: list[str], run: bool) -> dict:
     r, folder = stage_artifact(scene, overrides, run, "canonical_refine")
     m = json.loads((folder / "metrics.json").read_text())
     pm, pf, over = m["psnr_masked"], m["psnr_full"], m.get("overhang", {})
-    return {"scene": r.scene.name, "masked_3dgs": pm["prescan_3dgs"], "masked": pm["grids_after"],
-            "full_3dgs": pf["prescan_3dgs"], "full": pf["grids_after"], "overhang_3dgs": over.get("prescan_3dgs"),
-            "overhang": over.get("grids_after"), "geometry": m.get("geometry_after", {}).get("median_dist_rel"),
-            "coverage": m.get("geometry_after", {}).get("coverage"), "overlap": m["dedup"]["max_overlap"],
-            "seconds": m["refine_seconds"]}
+    return {
+        "scene": r.scene.name,
+        "masked_3dgs": pm["prescan_3dgs"],
+        "masked": pm["grids_after"],
+        "full_3dgs": pf["prescan_3dgs"],
+        "full": pf["grids_after"],
+        "overhang_3dgs": over.get("prescan_3dgs"),
+        "overhang": over.get("grids_after"),
+        "geometry": m.get("geometry_after", {}).get("median_dist_rel"),
+        "coverage": m.get("geometry_after", {}).get("coverage"),
+        "overlap": m["dedup"]["max_overlap"],
+        "seconds": m["refine_seconds"],
+    }
 
 
 def _f(v, fmt):
@@ -50,7 +60,8 @@ def markdown(rows: list[dict]) -> str:
             f"| {r['full_3dgs']:.2f} | {r['full']:.2f} | {r['full_3dgs'] - r['full']:.2f} "
             f"| {_f(r['overhang_3dgs'], '.3f')} / {_f(r['overhang'], '.3f')} "
             f"| {_f(r['geometry'] and 100 * r['geometry'], '.2f')} | {_f(r['coverage'], '.3f')} "
-            f"| {100 * r['overlap']:.2f} % | {r['seconds']:.0f} |")
+            f"| {100 * r['overlap']:.2f} % | {r['seconds']:.0f} |"
+        )
     return "\n".join(lines)
 
 
@@ -58,8 +69,10 @@ def summary(rows: list[dict]) -> str:
     """Mean and worst of the two gaps to the 3DGS."""
     masked = [r["masked_3dgs"] - r["masked"] for r in rows]
     full = [r["full_3dgs"] - r["full"] for r in rows]
-    return (f"gap to the 3DGS, mean / worst: masked {np.mean(masked):.2f} / {max(masked):.2f} dB, full image "
-            f"{np.mean(full):.2f} / {max(full):.2f} dB")
+    return (
+        f"gap to the 3DGS, mean / worst: masked {np.mean(masked):.2f} / {max(masked):.2f} dB, full image "
+        f"{np.mean(full):.2f} / {max(full):.2f} dB"
+    )
 
 
 def main(argv=None):

@@ -37,11 +37,21 @@ PART_TIMEOUT = {"env": 60, "cuda_tests": 90, "compare": 90, "timings": 90, "demo
 TIMING_SIZES = "20000:128,100000:256,1000000:512"
 # The paper profile at a budget that fits the device check (the Appendix's 30k / 5k / 50k iterations do not);
 # virtual_stereo's FoundationStereo needs a checkpoint drops cannot download: the render provider stands in.
-DEMO_SET = ["dmp_fit.iterations=2000", "prescan_3dgs.iterations=2500", "canonical_refine.iterations=1000",
-            "virtual_stereo.provider=render"]
-DEMO_SET_DRY = ["dmp_fit.iterations=5", "dmp_fit.warm_iterations=5", "prescan_3dgs.iterations=20",
-                "prescan_3dgs.init_points=20000", "canonical_refine.iterations=5", "virtual_stereo.provider=render",
-                "virtual_stereo.resolution=128"]
+DEMO_SET = [
+    "dmp_fit.iterations=2000",
+    "prescan_3dgs.iterations=2500",
+    "canonical_refine.iterations=1000",
+    "virtual_stereo.provider=render",
+]
+DEMO_SET_DRY = [
+    "dmp_fit.iterations=5",
+    "dmp_fit.warm_iterations=5",
+    "prescan_3dgs.iterations=20",
+    "prescan_3dgs.init_points=20000",
+    "canonical_refine.iterations=5",
+    "virtual_stereo.provider=render",
+    "virtual_stereo.resolution=128",
+]
 NO_CUDA = "no CUDA device"
 
 
@@ -120,14 +130,24 @@ def part_cuda_tests(args, rec: Recorder) -> None:
         return
     runs = {"pytest -m cuda": ["-m", "cuda"], "tests/test_gsplat_backend.py": ["tests/test_gsplat_backend.py"]}
     for name, extra in runs.items():
-        cmd = [sys.executable, "-m", "pytest", "-q", "-rs", "-p", "no:cacheprovider", "--continue-on-collection-errors",
-               *extra]
+        cmd = [
+            sys.executable,
+            "-m",
+            "pytest",
+            "-q",
+            "-rs",
+            "-p",
+            "no:cacheprovider",
+            "--continue-on-collection-errors",
+            *extra,
+        ]
         say(f"cuda_tests: {' '.join(cmd[2:])}")
         proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
         lines = proc.stdout.strip().splitlines()
         print("\n".join(lines[-15:]), flush=True)
-        rec.set(name, {"rc": proc.returncode, "summary": lines[-1] if lines else proc.stderr[-300:],
-                       "tail": lines[-15:]})
+        rec.set(
+            name, {"rc": proc.returncode, "summary": lines[-1] if lines else proc.stderr[-300:], "tail": lines[-15:]}
+        )
     bad = [n for n, r in rec.data.items() if r["rc"] not in (0, 5)]  # 5: nothing collected
     if bad:
         raise RuntimeError(f"tests failed: {', '.join(bad)}")
@@ -159,11 +179,22 @@ def part_compare(args, rec: Recorder) -> None:
             got = compare.render_with_grads(compare.renderer(cand), s, b, device=cdev)
             err = compare.compare_renders(got, ref)
             bad = compare.failures(err)
-            rows.append({"case": case, "D": d, "n": int(s["means"].shape[0]), "candidate": f"{cand} ({cdev})",
-                         "baseline": f"{base} ({bdev})", "errors": err, "failures": bad})
+            rows.append(
+                {
+                    "case": case,
+                    "D": d,
+                    "n": int(s["means"].shape[0]),
+                    "candidate": f"{cand} ({cdev})",
+                    "baseline": f"{base} ({bdev})",
+                    "errors": err,
+                    "failures": bad,
+                }
+            )
             worst = max(err["grads"].items(), key=lambda kv: kv[1]["rel_l2"])
-            say(f"compare {cand} vs {base} {case} D={d}: colour max {err['features']['max_abs']:.2e}, "
-                f"worst grad {worst[0]} {worst[1]['rel_l2']:.2e} -> {'ok' if not bad else '; '.join(bad)}")
+            say(
+                f"compare {cand} vs {base} {case} D={d}: colour max {err['features']['max_abs']:.2e}, "
+                f"worst grad {worst[0]} {worst[1]['rel_l2']:.2e} -> {'ok' if not bad else '; '.join(bad)}"
+            )
             rec.set("rows", rows)
     rec.set("tolerances", compare.TOLERANCES)
     n_bad = sum(1 for r in rows if r["failures"])
@@ -180,8 +211,17 @@ def part_timings(args, rec: Recorder) -> None:
     for backend in ["cpp"] if broken else ["gsplat", "cpp"]:  # gsplat first: it is quick
         for n, size in sizes:
             reps = args.reps if backend == "gsplat" or n * size * size <= 1e11 else 1  # cpp at 1M @ 512²: 1
-            cmd = [sys.executable, str(ROOT / "bench" / "rasterizer.py"), "--one", str(n), str(size), backend, "1",
-                   "--reps", str(reps)]
+            cmd = [
+                sys.executable,
+                str(ROOT / "bench" / "rasterizer.py"),
+                "--one",
+                str(n),
+                str(size),
+                backend,
+                "1",
+                "--reps",
+                str(reps),
+            ]
             say(f"timings: {backend} N={n} {size}x{size} (reps {reps})")
             proc = subprocess.run(cmd, capture_output=True, text=True)
             if proc.returncode != 0:
@@ -200,8 +240,12 @@ def part_demo(args, rec: Recorder) -> None:
         return
     overrides = args.demo_set or (DEMO_SET_DRY if args.dry_run else DEMO_SET)
     work = Path(args.work).resolve()
-    env = dict(os.environ, DROPS_ARTIFACTS=str(work / "artifacts"), DROPS_OUTPUTS=str(work / "outputs"),
-               PYTHONPATH=f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}")
+    env = dict(
+        os.environ,
+        DROPS_ARTIFACTS=str(work / "artifacts"),
+        DROPS_OUTPUTS=str(work / "outputs"),
+        PYTHONPATH=f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}",
+    )
     scenes = Path(env.get("DROPS_SCENES", ROOT / "scenes"))
     env["DROPS_SCENES"] = str(scenes.resolve())
     drops = [sys.executable, "-m", "drops_core.cli"]
@@ -259,8 +303,13 @@ def _stream(cmd, env, on_line=None) -> int:
     return proc.wait()
 
 
-PART_FUNCS = {"env": part_env, "cuda_tests": part_cuda_tests, "compare": part_compare, "timings": part_timings,
-              "demo": part_demo}
+PART_FUNCS = {
+    "env": part_env,
+    "cuda_tests": part_cuda_tests,
+    "compare": part_compare,
+    "timings": part_timings,
+    "demo": part_demo,
+}
 
 
 # ------------------------------------------------------------------------------------------------ orchestration
@@ -268,8 +317,22 @@ def run_part(name: str, args, timeout: float) -> dict:
     """Run one part in a child process (own timeout); returns {status, seconds, result, error?}."""
     result = Path(args.work) / f"part_{name}.json"
     result.unlink(missing_ok=True)
-    cmd = [sys.executable, __file__, "--part", name, "--result", str(result), "--out", args.out, "--work", args.work,
-           "--timing-sizes", args.timing_sizes, "--reps", str(args.reps)] + (["--dry-run"] if args.dry_run else [])
+    cmd = [
+        sys.executable,
+        __file__,
+        "--part",
+        name,
+        "--result",
+        str(result),
+        "--out",
+        args.out,
+        "--work",
+        args.work,
+        "--timing-sizes",
+        args.timing_sizes,
+        "--reps",
+        str(args.reps),
+    ] + (["--dry-run"] if args.dry_run else [])
     cmd += [a for o in (args.demo_set or []) for a in ("--demo-set", o)]
     say(f"part {name}: start (timeout {timeout:.0f} s)")
     t0 = time.time()
@@ -328,8 +391,11 @@ def main(argv=None) -> int:
     if not args.dry_run and not cuda_ready():
         say(f"{NO_CUDA}: dry run (CPU-side parts only)")
         args.dry_run = True
-    report = {"started": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-              "dry_run": args.dry_run, "parts": {}}
+    report = {
+        "started": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "dry_run": args.dry_run,
+        "parts": {},
+    }
     deadline = args.deadline or (time.time() + sum(PART_TIMEOUT.values()))
     for name in [p for p in args.parts.split(",") if p]:
         left = deadline - time.time()

@@ -17,8 +17,10 @@ def _env_lines(env: dict) -> list[str]:
     lines = [f"- {k}: {_f(env.get(k), '{}')}" for k in keys if k in env]
     build = env.get("gsplat_build")
     if isinstance(build, dict):
-        lines.append(f"- gsplat CUDA build: {'ok' if build.get('ok') else 'FAILED'} in {_f(build.get('seconds'))} s "
-                     f"(arch {build.get('arch', '-')}){'; ' + build['message'] if build.get('message') else ''}")
+        lines.append(
+            f"- gsplat CUDA build: {'ok' if build.get('ok') else 'FAILED'} in {_f(build.get('seconds'))} s "
+            f"(arch {build.get('arch', '-')}){'; ' + build['message'] if build.get('message') else ''}"
+        )
     elif build:
         lines.append(f"- gsplat CUDA build: {build}")
     return lines
@@ -28,17 +30,23 @@ def _compare_lines(res: dict) -> list[str]:
     rows = res.get("rows") or []
     if not rows:
         return []
-    out = [f"Tolerances: {json.dumps(res.get('tolerances', {}))}", "",
-           "| case | D | N | candidate | baseline | colour max abs | alpha max abs | depth·α max abs | depth max abs "
-           "| worst grad rel L2 | verdict |", "|" + "---|" * 11]
+    out = [
+        f"Tolerances: {json.dumps(res.get('tolerances', {}))}",
+        "",
+        "| case | D | N | candidate | baseline | colour max abs | alpha max abs | depth·α max abs | depth max abs "
+        "| worst grad rel L2 | verdict |",
+        "|" + "---|" * 11,
+    ]
     for r in rows:
         e = r["errors"]
         name, g = max(e["grads"].items(), key=lambda kv: kv[1]["rel_l2"]) if e["grads"] else ("-", {})
         verdict = "ok" if not r["failures"] else "FAIL: " + "; ".join(r["failures"])
-        out.append(f"| {r['case']} | {r['D']} | {r['n']} | {r['candidate']} | {r['baseline']} "
-                   f"| {_f(e['features']['max_abs'])} | {_f(e['alpha']['max_abs'])} "
-                   f"| {_f(e['depth_x_alpha']['max_abs'])} | {_f(e['depth']['max_abs'])} "
-                   f"| {_f(g.get('rel_l2'))} ({name}) | {verdict} |")
+        out.append(
+            f"| {r['case']} | {r['D']} | {r['n']} | {r['candidate']} | {r['baseline']} "
+            f"| {_f(e['features']['max_abs'])} | {_f(e['alpha']['max_abs'])} "
+            f"| {_f(e['depth_x_alpha']['max_abs'])} | {_f(e['depth']['max_abs'])} "
+            f"| {_f(g.get('rel_l2'))} ({name}) | {verdict} |"
+        )
     return out
 
 
@@ -51,14 +59,19 @@ def _timing_lines(res: dict) -> list[str]:
         if "error" in r:
             out.append(f"| {r['n']} | {r['size']}² | {r['backend']} | error: {r['error'].splitlines()[-1]} | | | |")
             continue
-        out.append(f"| {r['n']} | {r['size']}² | {r['backend']} | {_f(r.get('fwd'), '{:.4f}')} "
-                   f"| {_f(r.get('fwdbwd'), '{:.4f}')} | {r.get('reps', '-')} | {_f(r.get('peak_mib'), '{:.0f}')} |")
+        out.append(
+            f"| {r['n']} | {r['size']}² | {r['backend']} | {_f(r.get('fwd'), '{:.4f}')} "
+            f"| {_f(r.get('fwdbwd'), '{:.4f}')} | {r.get('reps', '-')} | {_f(r.get('peak_mib'), '{:.0f}')} |"
+        )
     return out
 
 
 def _demo_lines(res: dict) -> list[str]:
-    out = [f"`{res['command']}`" + (" (dry-run budget)" if res.get("dry_run_budget") else ""), ""] \
-        if res.get("command") else []
+    out = (
+        [f"`{res['command']}`" + (" (dry-run budget)" if res.get("dry_run_budget") else ""), ""]
+        if res.get("command")
+        else []
+    )
     stages = res.get("stage_seconds") or {}
     if stages:
         out += ["| stage | seconds |", "|---|---|"] + [f"| {k} | {_f(v, '{:.1f}')} |" for k, v in stages.items()]
@@ -73,16 +86,26 @@ def _tests_lines(res: dict) -> list[str]:
     return [f"- `{name}`: {r.get('summary')} (exit {r.get('rc')})" for name, r in res.items() if isinstance(r, dict)]
 
 
-SECTIONS = {"env": ("Environment", _env_lines), "cuda_tests": ("cuda tests", _tests_lines),
-            "compare": ("gsplat against the CPU kernel", _compare_lines),
-            "timings": ("Rasteriser timings", _timing_lines), "demo": ("Paper profile, demo scene", _demo_lines)}
+SECTIONS = {
+    "env": ("Environment", _env_lines),
+    "cuda_tests": ("cuda tests", _tests_lines),
+    "compare": ("gsplat against the CPU kernel", _compare_lines),
+    "timings": ("Rasteriser timings", _timing_lines),
+    "demo": ("Paper profile, demo scene", _demo_lines),
+}
 
 
 def report_markdown(report: dict) -> str:
     parts = report.get("parts", {})
-    lines = ["# drops GPU check", "", f"Started {report.get('started', '-')}, finished {report.get('finished', '-')}"
-             + ("; DRY RUN (no CUDA device: install skipped, CPU-side parts only)" if report.get("dry_run") else ""),
-             "", "| part | status | seconds |", "|---|---|---|"]
+    lines = [
+        "# drops GPU check",
+        "",
+        f"Started {report.get('started', '-')}, finished {report.get('finished', '-')}"
+        + ("; DRY RUN (no CUDA device: install skipped, CPU-side parts only)" if report.get("dry_run") else ""),
+        "",
+        "| part | status | seconds |",
+        "|---|---|---|",
+    ]
     lines += [f"| {n} | {p.get('status')} | {_f(p.get('seconds'), '{}')} |" for n, p in parts.items()]
     for name, p in parts.items():
         title, fmt = SECTIONS.get(name, (name, lambda r: []))

@@ -50,7 +50,7 @@ def errors(S_est: np.ndarray, perturbation: np.ndarray, centre_gt: np.ndarray, e
     Re, _, se = decompose_similarity(S_est)
     Rt, _, st = decompose_similarity(S_true)
     rot = np.degrees(np.arccos(np.clip((np.trace(Re @ Rt.T) - 1) / 2, -1, 1)))
-    c = perturbation[:3, :3] @ centre_gt + perturbation[:3, 3]          # perturbed mesh's centre
+    c = perturbation[:3, :3] @ centre_gt + perturbation[:3, 3]  # perturbed mesh's centre
     trans = np.linalg.norm((S_est[:3, :3] @ c + S_est[:3, 3]) - centre_gt) / extent * 100
     return {"rot_deg": float(rot), "trans_pct": float(trans), "scale_pct": float(abs(se / st - 1) * 100)}
 
@@ -62,7 +62,7 @@ def prescan_psnr(parts, S: np.ndarray, scene) -> float:
         for v in scene.split("prescan"):
             rgb, _, _ = r.render(v.camera, S)
             mse = np.mean((rgb.astype(np.float64) - v.load_image()) ** 2)
-            vals.append(10 * np.log10(255.0 ** 2 / max(mse, 1e-12)))
+            vals.append(10 * np.log10(255.0**2 / max(mse, 1e-12)))
     return float(np.mean(vals))
 
 
@@ -91,8 +91,10 @@ def main(argv=None) -> int:
     rows = []
     print(f"scene {scene_dir} ({sc.video_frame(0).camera.width} px), object extent {extent:.3f} m, work {work}")
     print(f"GT mesh from the captured pre-scan cameras: {prescan_psnr(gt, np.eye(4), sc):.2f} dB (renderer parity)")
-    print(f"{'seed':>4} | {'rot err °':>9} | {'trans err % ext':>15} | {'scale err %':>11} | {'inliers':>7} | "
-          f"{'reproj px':>9} | {'prescan PSNR':>12} | {'time s':>6} | ok")
+    print(
+        f"{'seed':>4} | {'rot err °':>9} | {'trans err % ext':>15} | {'scale err %':>11} | {'inliers':>7} | "
+        f"{'reproj px':>9} | {'prescan PSNR':>12} | {'time s':>6} | ok"
+    )
     for k in range(args.first_seed, args.first_seed + args.seeds):
         P = random_similarity(np.random.default_rng(1000 + k), extent)
         mesh = export_parts(transformed_parts(gt, P), work / f"seed{k}" / "mesh.glb")
@@ -100,24 +102,33 @@ def main(argv=None) -> int:
         row = {"seed": k, "scale_true": float(np.cbrt(np.linalg.det(P[:3, :3])) ** -1)}
         try:
             out, al = prepare_mesh_prescan(mesh, scene_dir, work / f"seed{k}" / "scene", views=args.views)
-            row.update(errors(al.mesh_to_world, P, centre, extent), inliers=al.report["inliers"],
-                       reproj_px=al.report["reprojection_rms_px"], valid=not validate_scene(out))
+            row.update(
+                errors(al.mesh_to_world, P, centre, extent),
+                inliers=al.report["inliers"],
+                reproj_px=al.report["reprojection_rms_px"],
+                valid=not validate_scene(out),
+            )
             row["ok"] = row["valid"] and all(row[key] <= lim for key, lim in LIMITS.items())
             t1 = time.time()
             row["prescan_psnr"] = prescan_psnr(load_mesh_parts(mesh), al.mesh_to_world, sc)
-            t0 += time.time() - t1                                            # not part of the alignment time
+            t0 += time.time() - t1  # not part of the alignment time
         except InputError as e:
             rep = getattr(e, "report", {})
             row.update(ok=False, failure=str(e), inliers=rep.get("inliers"), reproj_px=rep.get("reprojection_rms_px"))
         row["time_s"] = time.time() - t0
         rows.append(row)
         f = lambda key, fmt: format(row[key], fmt) if row.get(key) is not None else "—"  # noqa: E731
-        print(f"{k:>4} | {f('rot_deg', '9.3f')} | {f('trans_pct', '15.3f')} | {f('scale_pct', '11.3f')} | "
-              f"{f('inliers', '>7')} | {f('reproj_px', '9.3f')} | {f('prescan_psnr', '12.2f')} | {row['time_s']:6.1f} | "
-              f"{'yes' if row['ok'] else 'NO: ' + row.get('failure', 'error above limit')}", flush=True)
+        print(
+            f"{k:>4} | {f('rot_deg', '9.3f')} | {f('trans_pct', '15.3f')} | {f('scale_pct', '11.3f')} | "
+            f"{f('inliers', '>7')} | {f('reproj_px', '9.3f')} | {f('prescan_psnr', '12.2f')} | {row['time_s']:6.1f} | "
+            f"{'yes' if row['ok'] else 'NO: ' + row.get('failure', 'error above limit')}",
+            flush=True,
+        )
     n_ok = sum(r["ok"] for r in rows)
-    print(f"succeeded {n_ok}/{len(rows)} (limits: rot ≤ {LIMITS['rot_deg']}°, trans ≤ {LIMITS['trans_pct']}% of "
-          f"extent, scale ≤ {LIMITS['scale_pct']}%)")
+    print(
+        f"succeeded {n_ok}/{len(rows)} (limits: rot ≤ {LIMITS['rot_deg']}°, trans ≤ {LIMITS['trans_pct']}% of "
+        f"extent, scale ≤ {LIMITS['scale_pct']}%)"
+    )
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")
     if not args.out:

@@ -48,9 +48,17 @@ def stage_context(runner: Runner, name: str, out: Path, **changes) -> StageConte
     """A context for stage ``name`` on the runner's artifacts, its params with ``changes`` (field=value) applied."""
     spec = runner.config.stages[name]
     config = replace(spec.typed_params(), **changes)
-    return StageContext(stage=name, scene=runner.scene, params=to_dict(config), config=config, out=out,
-                        outputs_dir=out, device="cpu", inputs={d: runner.artifact(d) for d in spec.needs},
-                        show_progress=False)
+    return StageContext(
+        stage=name,
+        scene=runner.scene,
+        params=to_dict(config),
+        config=config,
+        out=out,
+        outputs_dir=out,
+        device="cpu",
+        inputs={d: runner.artifact(d) for d in spec.needs},
+        show_progress=False,
+    )
 
 
 def evaluate(trainer, grids, scene, eval_params, dedup_set: int, ceilings=False) -> dict:
@@ -65,16 +73,28 @@ def start_from_gt(setup, scene) -> None:
     xyz = torch.as_tensor(scene.load_gt_tracks()[0][: setup.trainer.model.num_frames])
     defined = torch.isfinite(xyz).all(-1).double()
     model = setup.trainer.model
-    motion = motion_from_tracks(model.canon_means, torch.nan_to_num(xyz), defined, k=ORACLE_K,
-                                robust_scale=ORACLE_ROBUST_FRACTION * setup.trainer.length_scale)
+    motion = motion_from_tracks(
+        model.canon_means,
+        torch.nan_to_num(xyz),
+        defined,
+        k=ORACLE_K,
+        robust_scale=ORACLE_ROBUST_FRACTION * setup.trainer.length_scale,
+    )
     distill(model, motion, 300, 5e-3, setup.trainer.length_scale, seed=0)
 
 
-def run_variant(runner: Runner, variant: str, at: list[int], eval_params: EvaluateParams, log,
-                start: str = "stage") -> tuple[list[dict], dict]:
+def run_variant(
+    runner: Runner, variant: str, at: list[int], eval_params: EvaluateParams, log, start: str = "stage"
+) -> tuple[list[dict], dict]:
     with tempfile.TemporaryDirectory() as tmp:
-        ctx = stage_context(runner, "dmp_fit", Path(tmp), motion=variant, iterations=max(at),
-                            **({"warm_start": False} if start == "gt" else {}))
+        ctx = stage_context(
+            runner,
+            "dmp_fit",
+            Path(tmp),
+            motion=variant,
+            iterations=max(at),
+            **({"warm_start": False} if start == "gt" else {}),
+        )
         t0 = time.perf_counter()
         setup = setup_fit(ctx)
         if start == "gt":
@@ -88,16 +108,25 @@ def run_variant(runner: Runner, variant: str, at: list[int], eval_params: Evalua
                 return
             clock["fit"] += time.perf_counter() - clock["since"]
             m = evaluate(trainer, setup.grids, runner.scene, eval_params, ctx.config.export_dedup_set)
-            rows.append({"variant": variant, "iterations": step, "fit_seconds": clock["fit"],
-                         **{k: m[k] for k in METRICS}})
-            log.info("%s %5d its %7.1f s: PSNR %.2f EPE %.4f d0.05 %.3f", variant, step, clock["fit"], m["psnr"],
-                     m["epe"], m["delta_0.05"])
+            rows.append(
+                {"variant": variant, "iterations": step, "fit_seconds": clock["fit"], **{k: m[k] for k in METRICS}}
+            )
+            log.info(
+                "%s %5d its %7.1f s: PSNR %.2f EPE %.4f d0.05 %.3f",
+                variant,
+                step,
+                clock["fit"],
+                m["psnr"],
+                m["epe"],
+                m["delta_0.05"],
+            )
             clock["since"] = time.perf_counter()
 
         snapshot(setup.trainer)
         fit(setup.trainer, setup.frames, max(at), setup.render_fn, on_step=snapshot)
-        refs = evaluate(setup.trainer, setup.grids, runner.scene, eval_params, ctx.config.export_dedup_set,
-                        ceilings=True)["ceilings"]
+        refs = evaluate(
+            setup.trainer, setup.grids, runner.scene, eval_params, ctx.config.export_dedup_set, ceilings=True
+        )["ceilings"]
         return rows, refs
 
 
@@ -108,7 +137,7 @@ def profile_step(runner: Runner, steps: int) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         ctx = stage_context(runner, "dmp_fit", Path(tmp))
         setup = setup_fit(ctx)
-        fit(setup.trainer, setup.frames, 3, setup.render_fn)      # warm-up
+        fit(setup.trainer, setup.frames, 3, setup.render_fn)  # warm-up
         with profile(activities=[ProfilerActivity.CPU]) as prof:
             fit(setup.trainer, setup.frames, 3 + steps, setup.render_fn)
         print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=25))
@@ -147,8 +176,12 @@ def main(argv=None):
     ap.add_argument("--set", dest="overrides", action="append", default=[])
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--profile-steps", type=int, default=0)
-    ap.add_argument("--start", choices=["stage", "gt"], default="stage",
-                    help="gt: a diagnostic start from the GT motion (does the fit stay there?)")
+    ap.add_argument(
+        "--start",
+        choices=["stage", "gt"],
+        default="stage",
+        help="gt: a diagnostic start from the GT motion (does the fit stay there?)",
+    )
     ap.add_argument("--json", type=Path)
     ap.add_argument("--plot", type=Path)
     ap.add_argument("--plot-from", nargs="+", type=Path, help="draw --plot from these --json files; no fitting")
@@ -174,8 +207,10 @@ def main(argv=None):
         rows += r
     print("| variant | iterations | fit s | PSNR | EPE (cm) | δ0.05 |\n| --- | --- | --- | --- | --- | --- |")
     for r in rows:
-        print(f"| {r['variant']} | {r['iterations']} | {r['fit_seconds']:.0f} | {r['psnr']:.2f} | "
-              f"{100 * r['epe']:.2f} | {r['delta_0.05']:.3f} |")
+        print(
+            f"| {r['variant']} | {r['iterations']} | {r['fit_seconds']:.0f} | {r['psnr']:.2f} | "
+            f"{100 * r['epe']:.2f} | {r['delta_0.05']:.3f} |"
+        )
     for name, ref in refs.items():
         print(f"| {name} | - | - | {ref['psnr']:.2f} | {100 * ref['epe']:.2f} | {ref['delta_0.05']:.3f} |")
     if a.json:

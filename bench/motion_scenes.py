@@ -20,8 +20,10 @@ sys.path.insert(0, str(ROOT))
 
 from drops_core.pipeline import Runner, load_pipeline  # noqa: E402
 
-HEAD = ("| scene | PSNR | oracle | static | gap to oracle (dB) | EPE (cm) | oracle EPE | static EPE | δ0.05 | "
-        "frame-0 shift / footprint (mm) | loss first → last | fit s |")
+HEAD = (
+    "| scene | PSNR | oracle | static | gap to oracle (dB) | EPE (cm) | oracle EPE | static EPE | δ0.05 | "
+    "frame-0 shift / footprint (mm) | loss first → last | fit s |"
+)
 
 
 def scene_row(scene: str, overrides: list[str], run: bool) -> dict:
@@ -30,17 +32,30 @@ def scene_row(scene: str, overrides: list[str], run: bool) -> dict:
         r.run(until="evaluate")
     for stage in ("dmp_fit", "evaluate"):
         if not (r.artifact(stage) / "manifest.json").is_file():
-            raise SystemExit(f"{scene}: no {stage} artifact for the current pipeline ({r.artifact(stage)}); run "
-                             f"`drops run {scene}` first or pass --run")
+            raise SystemExit(
+                f"{scene}: no {stage} artifact for the current pipeline ({r.artifact(stage)}); run "
+                f"`drops run {scene}` first or pass --run"
+            )
     m = json.loads((r.artifact("evaluate") / "metrics.json").read_text())
     fit = json.loads((r.artifact("dmp_fit") / "fit.json").read_text())
     refs = m.get("ceilings", {})
     oracle, static = refs.get("motion_oracle", {}), refs.get("static", {})
-    return {"scene": r.scene.name, "psnr": m["psnr"], "oracle_psnr": oracle.get("psnr"),
-            "static_psnr": static.get("psnr"), "epe": m["epe"], "oracle_epe": oracle.get("epe"),
-            "static_epe": static.get("epe"), "delta_0.05": m["delta_0.05"], "shift": fit["frame0_shift_median"],
-            "footprint": fit["grid_footprint_median"], "loss_first": fit["loss_first"], "loss_last": fit["loss_last"],
-            "diverged": fit["diverged"], "fit_seconds": fit["fit_seconds"] + (fit.get("warm_start_seconds") or 0.0)}
+    return {
+        "scene": r.scene.name,
+        "psnr": m["psnr"],
+        "oracle_psnr": oracle.get("psnr"),
+        "static_psnr": static.get("psnr"),
+        "epe": m["epe"],
+        "oracle_epe": oracle.get("epe"),
+        "static_epe": static.get("epe"),
+        "delta_0.05": m["delta_0.05"],
+        "shift": fit["frame0_shift_median"],
+        "footprint": fit["grid_footprint_median"],
+        "loss_first": fit["loss_first"],
+        "loss_last": fit["loss_last"],
+        "diverged": fit["diverged"],
+        "fit_seconds": fit["fit_seconds"] + (fit.get("warm_start_seconds") or 0.0),
+    }
 
 
 def _f(v, fmt):
@@ -56,7 +71,8 @@ def markdown(rows: list[dict]) -> str:
             f"| {_f(gap, '.2f')} | {_f(100 * r['epe'], '.2f')} | {_f(r['oracle_epe'] and 100 * r['oracle_epe'], '.2f')}"
             f" | {_f(r['static_epe'] and 100 * r['static_epe'], '.2f')} | {_f(r['delta_0.05'], '.3f')} "
             f"| {1000 * r['shift']:.1f} / {1000 * r['footprint']:.1f} | {r['loss_first']:.3g} → {r['loss_last']:.3g} "
-            f"| {r['fit_seconds']:.0f} |")
+            f"| {r['fit_seconds']:.0f} |"
+        )
     return "\n".join(lines)
 
 
@@ -66,9 +82,11 @@ def summary(rows: list[dict]) -> str:
 
     gaps = [r["oracle_psnr"] - r["psnr"] for r in rows if r["oracle_psnr"] is not None]
     psnr, epe, delta = ([r[k] for r in rows] for k in ("psnr", "epe", "delta_0.05"))
-    return (f"mean / worst: PSNR {np.mean(psnr):.2f} / {min(psnr):.2f} dB, gap to oracle {np.mean(gaps):.2f} / "
-            f"{max(gaps):.2f} dB, EPE {100 * np.mean(epe):.2f} / {100 * max(epe):.2f} cm, δ0.05 {np.mean(delta):.3f} "
-            f"/ {min(delta):.3f}; diverged: {sum(r['diverged'] for r in rows)} of {len(rows)}")
+    return (
+        f"mean / worst: PSNR {np.mean(psnr):.2f} / {min(psnr):.2f} dB, gap to oracle {np.mean(gaps):.2f} / "
+        f"{max(gaps):.2f} dB, EPE {100 * np.mean(epe):.2f} / {100 * max(epe):.2f} cm, δ0.05 {np.mean(delta):.3f} "
+        f"/ {min(delta):.3f}; diverged: {sum(r['diverged'] for r in rows)} of {len(rows)}"
+    )
 
 
 def main(argv=None):

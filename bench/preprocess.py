@@ -34,8 +34,14 @@ def tracks_figures(scene, use_depth=True):
     cfg = stage_config("tracks")  # the tracker options of the tracks stage
     t0 = time.time()
     if use_depth:
-        r = track_points_depth(frames, q, [v.load_depth() for v in video],
-                               [(v.camera.fx, v.camera.fy, v.camera.cx, v.camera.cy) for v in video], cfg, masks=masks)
+        r = track_points_depth(
+            frames,
+            q,
+            [v.load_depth() for v in video],
+            [(v.camera.fx, v.camera.fy, v.camera.cx, v.camera.cy) for v in video],
+            cfg,
+            masks=masks,
+        )
     else:
         r = track_points(frames, q, cfg, masks=masks)
     out = M.track_metrics(r.xy, r.visible, gt[:, sel], vis[:, sel])
@@ -63,15 +69,20 @@ def cameras_figures(scene, upsample=1, mapper="global", threads=1):
     views = scene.split("prescan") + scene.split("video")
     name = lambda v: f"{v.split}_{v.frame:04d}_{v.view:02d}"  # noqa: E731
     t0 = time.time()
-    res = run_sfm({name(v): v.load_image() for v in views},
-                  {name(v): (v.camera.fx, v.camera.fy, v.camera.cx, v.camera.cy) for v in views},
-                  {name(v): v.load_mask() for v in views if v.split == "video" and v.mask is not None},
-                  upsample=upsample, mapper=mapper, num_threads=threads)
+    res = run_sfm(
+        {name(v): v.load_image() for v in views},
+        {name(v): (v.camera.fx, v.camera.fy, v.camera.cx, v.camera.cy) for v in views},
+        {name(v): v.load_mask() for v in views if v.split == "video" and v.mask is not None},
+        upsample=upsample,
+        mapper=mapper,
+        num_threads=threads,
+    )
     gt = {name(v): v.camera.w2c for v in views}
     out = {"all": M.camera_metrics(res.w2c, gt)}
     for split in ("prescan", "video"):
-        out[split] = M.camera_metrics(res.w2c, {k: w for k, w in gt.items() if k.startswith(split)},
-                                      extent=out["all"].get("extent"))
+        out[split] = M.camera_metrics(
+            res.w2c, {k: w for k, w in gt.items() if k.startswith(split)}, extent=out["all"].get("extent")
+        )
     out["seconds"] = round(time.time() - t0, 1)
     return out
 
@@ -103,8 +114,10 @@ def main(argv=None):
         res["cameras"] = cameras_figures(load_scene(a.textured, validate=False), a.upsample, a.mapper, a.threads)
         print("cameras:", json.dumps(res["cameras"]))
     t, m = res["tracks"], res["masks"]
-    print(f"\nSUMMARY tracks median {t['median_px']:.2f} px (≤1.5), within 3 px {100 * t['within_3px']:.1f}% (≥85), "
-          f"visibility acc {100 * t['visibility_accuracy']:.1f}% (≥85); masks mean IoU {m['mean_iou']:.3f} (≥0.9)")
+    print(
+        f"\nSUMMARY tracks median {t['median_px']:.2f} px (≤1.5), within 3 px {100 * t['within_3px']:.1f}% (≥85), "
+        f"visibility acc {100 * t['visibility_accuracy']:.1f}% (≥85); masks mean IoU {m['mean_iou']:.3f} (≥0.9)"
+    )
     if "cameras" in res:
         _print_cameras(res["cameras"])
     return res
@@ -112,10 +125,12 @@ def main(argv=None):
 
 def _print_cameras(cams):
     c = cams["all"]
-    print(f"cameras: {c['registered']}/{c['images']} registered, rot err median {c.get('rot_err_median_deg', 'nan')}"
-          f" deg, centre err median {c.get('centre_err_median_rel', 'nan')} of extent, within (1 deg, 2%): "
-          f"{100 * c['fraction_ok']:.1f}% of images (≥90); pre-scan {100 * cams['prescan']['fraction_ok']:.1f}%, "
-          f"video {100 * cams['video']['fraction_ok']:.1f}% (each split aligned on its own)")
+    print(
+        f"cameras: {c['registered']}/{c['images']} registered, rot err median {c.get('rot_err_median_deg', 'nan')}"
+        f" deg, centre err median {c.get('centre_err_median_rel', 'nan')} of extent, within (1 deg, 2%): "
+        f"{100 * c['fraction_ok']:.1f}% of images (≥90); pre-scan {100 * cams['prescan']['fraction_ok']:.1f}%, "
+        f"video {100 * cams['video']['fraction_ok']:.1f}% (each split aligned on its own)"
+    )
 
 
 if __name__ == "__main__":

@@ -66,7 +66,7 @@ def _one(n: int, size: int, backend: str, reps: int, do_bwd: bool) -> dict:
     if dev == "cuda":
         torch.cuda.reset_peak_memory_stats()
     res = {"n": n, "size": size, "backend": backend}
-    for mode in (["fwd", "fwdbwd"] if do_bwd else ["fwd"]):
+    for mode in ["fwd", "fwdbwd"] if do_bwd else ["fwd"]:
         times = []
         for it in range(reps + 1):
             inp = {k: s[k].clone().requires_grad_(mode == "fwdbwd") for k in keys}
@@ -113,8 +113,10 @@ def main() -> None:
 
     sizes = [tuple(int(x) for x in item.split(":")) for item in a.sizes.split(",")]
     backends = [b for b in a.backends.split(",") if b]
-    print(f"# rasterizer bench: torch {torch.__version__}, threads {a.threads or torch.get_num_threads()}, "
-          f"cpus {os.cpu_count()}, reps {a.reps} (median; best in brackets)")
+    print(
+        f"# rasterizer bench: torch {torch.__version__}, threads {a.threads or torch.get_num_threads()}, "
+        f"cpus {os.cpu_count()}, reps {a.reps} (median; best in brackets)"
+    )
     hdr = f"{'N':>7} {'HxW':>8} {'backend':>9} {'fwd s':>16} {'fwd+bwd s':>16} {'peak MiB':>9}"
     print(hdr)
     print("-" * len(hdr))
@@ -124,8 +126,19 @@ def main() -> None:
             runs.append("reference")
         for backend in runs:
             bwd = backend != "reference" or n * size * size <= a.ref_bwd_limit
-            cmd = [sys.executable, __file__, "--one", str(n), str(size), backend, "1" if bwd else "0",
-                   "--reps", str(a.reps), "--threads", str(a.threads)]
+            cmd = [
+                sys.executable,
+                __file__,
+                "--one",
+                str(n),
+                str(size),
+                backend,
+                "1" if bwd else "0",
+                "--reps",
+                str(a.reps),
+                "--threads",
+                str(a.threads),
+            ]
             proc = subprocess.run(cmd, capture_output=True, text=True)
             if proc.returncode != 0:
                 msg = (proc.stderr.strip().splitlines() or ["failed"])[-1]
@@ -133,8 +146,11 @@ def main() -> None:
                 continue
             r = json.loads(proc.stdout.strip().splitlines()[-1])
             fb = f"{r['fwdbwd']:.4f} [{r['fwdbwd_best']:.4f}]" if "fwdbwd" in r else "-"
-            print(f"{n:>7} {size:>4}x{size:<3} {backend:>9} {r['fwd']:.4f} [{r['fwd_best']:.4f}] "
-                  f"{fb:>16} {r['peak_mib']:>9.1f}", flush=True)
+            print(
+                f"{n:>7} {size:>4}x{size:<3} {backend:>9} {r['fwd']:.4f} [{r['fwd_best']:.4f}] "
+                f"{fb:>16} {r['peak_mib']:>9.1f}",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

@@ -21,6 +21,8 @@ def stage_artifact(scene: str, overrides: list[str], run: bool, stage: str) -> t
         r.run(until=stage)
     folder = r.artifact(stage)
     if not (folder / "manifest.json").is_file():
-        raise SystemExit(f"{scene}: no {stage} artifact for {overrides or 'the defaults'} ({folder}); run `drops run "
-                         f"{scene} --until {stage}` with them first, or pass --run")
+        raise SystemExit(
+            f"{scene}: no {stage} artifact for {overrides or 'the defaults'} ({folder}); run `drops run "
+            f"{scene} --until {stage}` with them first, or pass --run"
+        )
     return r, folder

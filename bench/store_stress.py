@@ -29,16 +29,32 @@ def main():
         store, barrier = Path(d) / "store", Path(d) / "barrier"
         barrier.mkdir()
         mode = "same" if a.same_key else "diff"
-        procs = [subprocess.Popen([sys.executable, "-c", COMMITTER, str(store), who, str(a.commits), mode,
-                                   str(barrier)], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, cwd=d)
-                 for who in ("p1", "p2")]
+        procs = [
+            subprocess.Popen(
+                [sys.executable, "-c", COMMITTER, str(store), who, str(a.commits), mode, str(barrier)],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.DEVNULL,
+                text=True,
+                cwd=d,
+            )
+            for who in ("p1", "p2")
+        ]
         failures = [int(p.communicate()[0].split()[-1]) for p in procs]
         sd = store / "sc" / "st"
         leaked = [p for p in sd.iterdir() if p.name.startswith((".tmp-", ".old-")) or ".part" in p.name]
         refs = json.loads((sd / "refs.json").read_text()) if (sd / "refs.json").is_file() else {}
-        print(json.dumps({"store": os.environ.get("PYTHONPATH", "(installed)"), "commits_per_process": a.commits,
-                          "same_key": a.same_key, "failures": failures, "leaked_temp": len(leaked),
-                          "refs_profiles": sorted(refs)}))
+        print(
+            json.dumps(
+                {
+                    "store": os.environ.get("PYTHONPATH", "(installed)"),
+                    "commits_per_process": a.commits,
+                    "same_key": a.same_key,
+                    "failures": failures,
+                    "leaked_temp": len(leaked),
+                    "refs_profiles": sorted(refs),
+                }
+            )
+        )
 
 
 if __name__ == "__main__":

@@ -35,8 +35,10 @@ function tick() {
 requestAnimationFrame(tick);
 """
 # viser's own (hidden) settings come first; the drops GUI's checkboxes have element ids that are UUIDs, Play first
-CLICK_PLAY_JS = ("const b = Array.from(document.querySelectorAll('input[type=checkbox]'))"
-                 ".filter(e => !e.id.startsWith('mantine-')); b[0].click(); return b[0].checked;")
+CLICK_PLAY_JS = (
+    "const b = Array.from(document.querySelectorAll('input[type=checkbox]'))"
+    ".filter(e => !e.id.startsWith('mantine-')); b[0].click(); return b[0].checked;"
+)
 CLOSE_NOTICE_JS = "document.querySelectorAll('button[class*=Notification-close]').forEach(b => b.click()); return 1;"
 
 
@@ -68,16 +70,22 @@ def main():
         mask = browser.object_mask(data.model.means[0].numpy(), eye, target, START_FOV_DEG, *size)
         seconds, share, _ = browser.wait_for_object(driver, mask, 0.5, timeout=120)
         first = None if seconds is None else t_load + seconds
-        print(f"{data.name}: {data.num_gaussians} Gaussians, {data.num_frames} frames at {data.fps:g} fps; "
-              f"window {size[0]}x{size[1]}")
+        print(
+            f"{data.name}: {data.num_gaussians} Gaussians, {data.num_frames} frames at {data.fps:g} fps; "
+            f"window {size[0]}x{size[1]}"
+        )
         print(f"server up (process start to URL): {t_server:.2f} s")
-        print(f"time to first frame (page request to object on screen, share {share:.2f}): "
-              + ("not reached" if first is None else f"{first:.2f} s (page load {t_load:.2f} s)"))
+        print(
+            f"time to first frame (page request to object on screen, share {share:.2f}): "
+            + ("not reached" if first is None else f"{first:.2f} s (page load {t_load:.2f} s)")
+        )
         driver.execute_script(CLICK_PLAY_JS)
         time.sleep(1.0)
         renders, frames, now = driver.execute_async_script(FRAME_RATE_JS, int(a.seconds * 1000))
-        print(f"playing: {renders:.1f} browser renders/s, {frames:.1f} scene frames/s shown "
-              f"(scene fps {data.fps:g}) over {a.seconds:g} s")
+        print(
+            f"playing: {renders:.1f} browser renders/s, {frames:.1f} scene frames/s shown "
+            f"(scene fps {data.fps:g}) over {a.seconds:g} s"
+        )
         html = Path(a.results) / "viewer.html"
         if html.is_file():  # the offline recording, from disk (it starts playing by itself)
             t2 = time.perf_counter()
@@ -86,8 +94,10 @@ def main():
             # it starts playing at once: the object may be at any frame, so its mask is that of all frames
             every = browser.object_mask(data.model.means.numpy().reshape(-1, 3), eye, target, START_FOV_DEG, *size)
             seconds, share, _ = browser.wait_for_object(driver, every, 0.3, timeout=120)
-            print("viewer.html from disk: time to first frame (object over 30 % of its all-frames mask) "
-                  + ("not reached" if seconds is None else f"{t_get + seconds:.2f} s"))
+            print(
+                "viewer.html from disk: time to first frame (object over 30 % of its all-frames mask) "
+                + ("not reached" if seconds is None else f"{t_get + seconds:.2f} s")
+            )
             renders, _, _ = driver.execute_async_script(FRAME_RATE_JS, int(a.seconds * 1000))
             print(f"viewer.html playing: {renders:.1f} browser renders/s over {a.seconds:g} s")
             driver.get(f"http://127.0.0.1:{port}/")

@@ -31,15 +31,34 @@ from drops_core.errors import DropsError, InputError
 
 METRICS = ("psnr", "ssim", "lpips", "clip", "epe", "delta_0.05", "delta_0.1")
 EXTRA_METRICS = ("psnr_full", "ssim_full", "epe_vis", "delta_0.05_vis", "delta_0.1_vis")
-HEADERS = {"psnr": "PSNR ↑", "ssim": "SSIM ↑", "lpips": "LPIPS ↓", "clip": "CLIP ↑", "epe": "EPE ↓",
-           "delta_0.05": "δ0.05 ↑", "delta_0.1": "δ0.1 ↑"}
+HEADERS = {
+    "psnr": "PSNR ↑",
+    "ssim": "SSIM ↑",
+    "lpips": "LPIPS ↓",
+    "clip": "CLIP ↑",
+    "epe": "EPE ↓",
+    "delta_0.05": "δ0.05 ↑",
+    "delta_0.1": "δ0.1 ↑",
+}
 LOWER_IS_BETTER = {"lpips", "epe"}
 
-RESULT_SCHEMA = pa.schema([("suite", pa.string()), ("scene", pa.string()), ("variant", pa.string()),
-                           ("overrides", pa.string()), ("profile", pa.string())]
-                          + [(m, pa.float64()) for m in METRICS + EXTRA_METRICS]
-                          + [("time_s", pa.float64()), ("wall_s", pa.float64()), ("stages_ran", pa.int32()),
-                             ("evaluate_artifact", pa.string()), ("error", pa.string())])
+RESULT_SCHEMA = pa.schema(
+    [
+        ("suite", pa.string()),
+        ("scene", pa.string()),
+        ("variant", pa.string()),
+        ("overrides", pa.string()),
+        ("profile", pa.string()),
+    ]
+    + [(m, pa.float64()) for m in METRICS + EXTRA_METRICS]
+    + [
+        ("time_s", pa.float64()),
+        ("wall_s", pa.float64()),
+        ("stages_ran", pa.int32()),
+        ("evaluate_artifact", pa.string()),
+        ("error", pa.string()),
+    ]
+)
 
 
 @dataclass
@@ -64,7 +83,7 @@ def _overrides(name, v) -> list[str]:
     out = []
     for s in v:
         s = str(s).strip()
-        s = s[len("--set"):].strip() if s.startswith("--set") else s
+        s = s[len("--set") :].strip() if s.startswith("--set") else s
         out.append(s)
     return out
 
@@ -84,24 +103,36 @@ def load_suite(path) -> Suite:
     if not isinstance(variants, dict):
         raise InputError(f"bench suite {path}: 'variants' must be a mapping name -> overrides")
     pipe = d.get("pipeline")
-    return Suite(name=str(d.get("name") or path.stem), scenes=[str(s) for s in scenes],
-                 variants={str(k): _overrides(k, v) for k, v in variants.items()},
-                 profile=str(d.get("profile", "cpu")),
-                 pipeline=None if pipe is None else (path.parent / pipe).resolve(),
-                 until=str(d.get("until", "evaluate")))
+    return Suite(
+        name=str(d.get("name") or path.stem),
+        scenes=[str(s) for s in scenes],
+        variants={str(k): _overrides(k, v) for k, v in variants.items()},
+        profile=str(d.get("profile", "cpu")),
+        pipeline=None if pipe is None else (path.parent / pipe).resolve(),
+        until=str(d.get("until", "evaluate")),
+    )
 
 
 def _num(v):
     return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) else None
 
 
-def run_one(scene: str, variant: str, overrides: list[str], suite: Suite, store=None, show_progress=False,
-            log=None) -> dict:
+def run_one(
+    scene: str, variant: str, overrides: list[str], suite: Suite, store=None, show_progress=False, log=None
+) -> dict:
     """Run one scene × variant up to ``suite.until``; returns a results row (errors are recorded, not raised)."""
     from drops_core.pipeline import Runner, load_pipeline
 
-    row = {"suite": suite.name, "scene": scene, "variant": variant, "overrides": " ".join(overrides),
-           "profile": suite.profile, "error": None, "evaluate_artifact": None, "stages_ran": 0}
+    row = {
+        "suite": suite.name,
+        "scene": scene,
+        "variant": variant,
+        "overrides": " ".join(overrides),
+        "profile": suite.profile,
+        "error": None,
+        "evaluate_artifact": None,
+        "stages_ran": 0,
+    }
     t0 = time.time()
     try:
         cfg = load_pipeline(suite.pipeline, profile=suite.profile, overrides=overrides)
@@ -152,8 +183,7 @@ def _table(rows: list[dict], label_key: str = "variant") -> list[str]:
         vals = [r.get(k) for r in rows if r.get(k) is not None]
         if len(vals) >= 2:
             best[k] = min(vals) if k in LOWER_IS_BETTER else max(vals)
-    out = ["| Method | " + " | ".join(HEADERS.get(c, "time (s)") for c in cols) + " |",
-           "|" + "---|" * (len(cols) + 1)]
+    out = ["| Method | " + " | ".join(HEADERS.get(c, "time (s)") for c in cols) + " |", "|" + "---|" * (len(cols) + 1)]
     for r in rows:
         cells = []
         for c in cols:
@@ -167,10 +197,13 @@ def _table(rows: list[dict], label_key: str = "variant") -> list[str]:
 
 
 def results_markdown(rows: list[dict], suite_name: str) -> str:
-    lines = [f"# Bench: {suite_name}", "",
-             "PSNR/SSIM/LPIPS masked with GT masks (foreground), CLIP on full images; EPE in metres and δ over all "
-             "frames (occluded included). n/a = not computed (no checkpoint / no GT). time = stage compute seconds.",
-             ""]
+    lines = [
+        f"# Bench: {suite_name}",
+        "",
+        "PSNR/SSIM/LPIPS masked with GT masks (foreground), CLIP on full images; EPE in metres and δ over all "
+        "frames (occluded included). n/a = not computed (no checkpoint / no GT). time = stage compute seconds.",
+        "",
+    ]
     scenes = list(dict.fromkeys(r["scene"] for r in rows))
     for s in scenes:
         lines += [f"## {s}", ""] + _table([r for r in rows if r["scene"] == s]) + [""]
@@ -190,8 +223,9 @@ def results_markdown(rows: list[dict], suite_name: str) -> str:
     return "\n".join(lines)
 
 
-def write_results(rows: list[dict], out_dir, suite_name: str, schema: pa.Schema = RESULT_SCHEMA,
-                  markdown=results_markdown) -> tuple[Path, Path]:
+def write_results(
+    rows: list[dict], out_dir, suite_name: str, schema: pa.Schema = RESULT_SCHEMA, markdown=results_markdown
+) -> tuple[Path, Path]:
     """``results.parquet`` (the ``schema`` columns of ``rows``; missing values null) and ``results.md``
     (``markdown(rows, suite_name)``) in ``out_dir``."""
     from drops_core.io import write_table

@@ -36,8 +36,9 @@ class Camera:
         """The same camera for an image resized by ``factor`` (pixel-centre convention kept)."""
         w, h = int(round(self.width * factor)), int(round(self.height * factor))
         sx, sy = w / self.width, h / self.height
-        return Camera(self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5,
-                      self.w2c, w, h)
+        return Camera(
+            self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5, (self.cy + 0.5) * sy - 0.5, self.w2c, w, h
+        )
 
 
 def intrinsics_matrix(fx, fy, cx, cy) -> np.ndarray:

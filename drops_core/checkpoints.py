@@ -20,11 +20,14 @@ def require_checkpoint(path, user: str, what: str, where: str, how: str) -> Path
     if path is None or str(path).strip() == "":
         raise MissingCheckpointError(
             f"{user} needs {what}, and no checkpoint path is set. Download it from {where} and pass {how}; "
-            f"nothing is downloaded automatically")
+            f"nothing is downloaded automatically"
+        )
     p = Path(str(path)).expanduser()
     if not p.exists():
-        raise MissingCheckpointError(f"{user}: checkpoint file not found: {p}. Download {what} from {where} and "
-                                     f"pass {how} pointing at the local file")
+        raise MissingCheckpointError(
+            f"{user}: checkpoint file not found: {p}. Download {what} from {where} and "
+            f"pass {how} pointing at the local file"
+        )
     return p
 
 
@@ -43,6 +46,7 @@ def safe_torch_load(path, map_location="cpu", what: str = "checkpoint"):
         raise MissingCheckpointError(
             f"refusing to load {what} {path}: it holds objects other than tensors and plain containers, which "
             f"torch.load(weights_only=True) will not unpickle (they could run code): {first}. Use a state_dict "
-            f"saved with torch.save(model.state_dict(), ...) or delete the file") from e
+            f"saved with torch.save(model.state_dict(), ...) or delete the file"
+        ) from e
     except Exception as e:  # corrupt / truncated / not a torch file
         raise MissingCheckpointError(f"cannot load {what} {path} with torch.load: {e}") from e

@@ -62,10 +62,20 @@ def cli(debug, verbose):
 
 
 def _pipeline_options(f):
-    f = click.option("--pipeline", "pipeline_path", type=click.Path(dir_okay=False), default=None,
-                     help="pipeline.yaml to use (default: the project's).")(f)
-    f = click.option("--set", "overrides", multiple=True, metavar="STAGE.PARAM=VALUE",
-                     help="Override a param (repeatable); values are YAML.")(f)
+    f = click.option(
+        "--pipeline",
+        "pipeline_path",
+        type=click.Path(dir_okay=False),
+        default=None,
+        help="pipeline.yaml to use (default: the project's).",
+    )(f)
+    f = click.option(
+        "--set",
+        "overrides",
+        multiple=True,
+        metavar="STAGE.PARAM=VALUE",
+        help="Override a param (repeatable); values are YAML.",
+    )(f)
     f = click.option("--profile", default="cpu", show_default=True, help="Params profile from pipeline.yaml.")(f)
     return f
 
@@ -104,8 +114,9 @@ def run(seq, profile, overrides, pipeline_path, until, force, wait):
     t0 = time.time()
     summary = r.run(until=until, force=tuple(force), wait=wait)
     ran = {k: v for k, v in summary.items() if not v["cached"]}
-    click.echo(f"{len(ran)} stage(s) ran, {len(summary) - len(ran)} cached, {time.time() - t0:.1f} s; "
-               f"results in {out_dir}/")
+    click.echo(
+        f"{len(ran)} stage(s) ran, {len(summary) - len(ran)} cached, {time.time() - t0:.1f} s; results in {out_dir}/"
+    )
     for k, v in summary.items():
         took = "cached" if v["cached"] else f"{v['seconds']:.1f} s"
         click.echo(f"  {k:<18} {took:>10}  {v['folder']}")
@@ -142,8 +153,10 @@ def _echo_params(name, profile, overrides, pipeline_path, as_json=False):
         raise DropsError(f"unknown stage '{name}' (known: {', '.join(cfg.stages)})")
     spec = cfg.stages[name]
     if spec.params_class is None:
-        rows = [{"name": k, "value": v, "default": v, "source": "pipeline.yaml", "type": type(v).__name__,
-                 "help": ""} for k, v in spec.params.items()]
+        rows = [
+            {"name": k, "value": v, "default": v, "source": "pipeline.yaml", "type": type(v).__name__, "help": ""}
+            for k, v in spec.params.items()
+        ]
     else:
         rows = describe(spec.params_class, spec.params, spec.param_sources)
     if as_json:
@@ -174,8 +187,11 @@ def params(name, profile, overrides, pipeline_path, as_json):
 @click.argument("seq")
 @_pipeline_options
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
-@click.option("--verify", is_flag=True, help="Re-hash cached artifacts and the scene's files; altered artifacts are "
-              "rebuilt by the next run.")
+@click.option(
+    "--verify",
+    is_flag=True,
+    help="Re-hash cached artifacts and the scene's files; altered artifacts are rebuilt by the next run.",
+)
 def status(seq, profile, overrides, pipeline_path, as_json, verify):
     """Per stage: cached / stale / missing, why, and its artifact folder."""
     r = _runner(seq, profile, overrides, pipeline_path, rehash_scene=verify)
@@ -187,8 +203,9 @@ def status(seq, profile, overrides, pipeline_path, as_json, verify):
         return
     click.echo(f"scene '{r.scene.name}' ({r.scene.root}), profile {profile}, store {r.store.root}")
     for s in st:
-        extra = f"  [{', '.join(f'{k}={v}' for k, v in s.info.items() if k in ('provider', 'oracle'))}]" \
-            if s.info else ""
+        extra = (
+            f"  [{', '.join(f'{k}={v}' for k, v in s.info.items() if k in ('provider', 'oracle'))}]" if s.info else ""
+        )
         click.echo(f"  {s.stage:<18} {s.state:<8} {s.key}{extra}")
         if providers[s.stage]:
             click.echo(f"  {'':<18} providers: {', '.join(providers[s.stage])}")
@@ -258,15 +275,22 @@ def _fitted_model_dir(r, seq) -> Path:
     if "dmp_fit" not in r.config.stages:
         raise MissingArtifactError(f"{r.config.path} has no 'dmp_fit' stage, so there is no fitted model to use")
     if not r.store.is_complete(r.scene.name, "dmp_fit", r.key("dmp_fit")):
-        raise MissingArtifactError(f"no fitted model for scene '{r.scene.name}' with the current params/code "
-                                   f"(profile {r.config.profile}): run `drops run {seq}` first")
+        raise MissingArtifactError(
+            f"no fitted model for scene '{r.scene.name}' with the current params/code "
+            f"(profile {r.config.profile}): run `drops run {seq}` first"
+        )
     return r.artifact("dmp_fit")
 
 
 @cli.command("render")
 @click.argument("seq")
-@click.option("--cameras", "cameras_path", required=True, type=click.Path(dir_okay=False),
-              help="Parquet of scene-format camera rows (frame, fx, fy, cx, cy, w2c, width, height[, split, view]).")
+@click.option(
+    "--cameras",
+    "cameras_path",
+    required=True,
+    type=click.Path(dir_okay=False),
+    help="Parquet of scene-format camera rows (frame, fx, fy, cx, cy, w2c, width, height[, split, view]).",
+)
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
 @_pipeline_options
 def render_cmd(seq, cameras_path, out_dir, profile, overrides, pipeline_path):
@@ -285,10 +309,18 @@ def render_cmd(seq, cameras_path, out_dir, profile, overrides, pipeline_path):
 
 @cli.command("export")
 @click.argument("seq")
-@click.option("--out", "out_dir", default=None, type=click.Path(file_okay=False),
-              help="Output folder (default outputs/<scene name>/).")
-@click.option("--per-frame-ply/--no-per-frame-ply", default=None,
-              help="Write frames/frame_<t>.ply (default: export.per_frame_ply, auto = up to a size limit).")
+@click.option(
+    "--out",
+    "out_dir",
+    default=None,
+    type=click.Path(file_okay=False),
+    help="Output folder (default outputs/<scene name>/).",
+)
+@click.option(
+    "--per-frame-ply/--no-per-frame-ply",
+    default=None,
+    help="Write frames/frame_<t>.ply (default: export.per_frame_ply, auto = up to a size limit).",
+)
 @_pipeline_options
 def export_cmd(seq, out_dir, per_frame_ply, profile, overrides, pipeline_path):
     """Export the fitted model of SEQ: canonical.ply, trajectories.parquet, orbit.mp4, tracks.png/.mp4,
@@ -314,8 +346,9 @@ def export_cmd(seq, out_dir, per_frame_ply, profile, overrides, pipeline_path):
     if "evaluate" in r.config.stages and r.store.is_complete(r.scene.name, "evaluate", r.key("evaluate")):
         ev = r.artifact("evaluate")
     else:
-        log.warning("no cached evaluate artifact for '%s': the report has no metrics (run `drops run %s`)",
-                    r.scene.name, seq)
+        log.warning(
+            "no cached evaluate artifact for '%s': the report has no metrics (run `drops run %s`)", r.scene.name, seq
+        )
     out = Path(out_dir) if out_dir else outputs_root() / r.scene.name
     written = export_all(model, r.scene, out, cfg, eval_dir=ev, dmp_dir=dmp, log=log)
     click.echo(f"wrote {len(written)} file(s) into {out}/ (open {out / 'report.html'})")
@@ -342,8 +375,13 @@ def view_cmd(seq, port, host, num_tracks, tail, paused):
 
 @cli.command("bench")
 @click.argument("suite_path", metavar="SUITE.yaml", type=click.Path(dir_okay=False))
-@click.option("--out", "out_dir", default=None, type=click.Path(file_okay=False),
-              help="Output folder (default outputs/bench/<suite name>/).")
+@click.option(
+    "--out",
+    "out_dir",
+    default=None,
+    type=click.Path(file_okay=False),
+    help="Output folder (default outputs/bench/<suite name>/).",
+)
 def bench_cmd(suite_path, out_dir):
     """Run scenes x variants of SUITE.yaml (cached runs are reused) and write results.parquet + results.md."""
     from drops_core.bench import default_out_dir, load_suite, run_suite, write_results
@@ -367,10 +405,16 @@ def _out_or_default(out, src) -> Path:
 
 @prepare.command("panoptic")
 @click.argument("src", type=click.Path(exists=True, file_okay=False))
-@click.option("--video-cam", required=True, help="Camera id of the monocular video (e.g. 0); the others are test views.")
+@click.option(
+    "--video-cam", required=True, help="Camera id of the monocular video (e.g. 0); the others are test views."
+)
 @click.option("--frames", default=None, metavar="A:B", help="Frame range (B exclusive; default all).")
-@click.option("--tapvid3d", type=click.Path(exists=True, dir_okay=False), default=None,
-              help="TAP-Vid-3D .npz of the video camera → gt_tracks.parquet (world coordinates).")
+@click.option(
+    "--tapvid3d",
+    type=click.Path(exists=True, dir_okay=False),
+    default=None,
+    help="TAP-Vid-3D .npz of the video camera → gt_tracks.parquet (world coordinates).",
+)
 @click.option("--fps", default=30.0, show_default=True)
 @click.option("--out", type=click.Path(file_okay=False), default=None, help="Scene folder (default scenes/<SRC name>).")
 def prepare_panoptic_cmd(src, video_cam, frames, tapvid3d, fps, out):
@@ -387,8 +431,13 @@ def prepare_panoptic_cmd(src, video_cam, frames, tapvid3d, fps, out):
 @click.option("--prescan-views", default=150, show_default=True, help="Fibonacci-sphere pre-scan cameras.")
 @click.option("--frames", default=None, metavar="A:B", help="Mesh range (B exclusive; default all).")
 @click.option("--fps", default=30.0, show_default=True)
-@click.option("--up", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
-              help="Up axis of the meshes (Truebones/GLB exports are usually y).")
+@click.option(
+    "--up",
+    type=click.Choice(["x", "y", "z"]),
+    default="z",
+    show_default=True,
+    help="Up axis of the meshes (Truebones/GLB exports are usually y).",
+)
 @click.option("--fov", "fov_deg", default=40.0, show_default=True, help="Field of view in degrees.")
 @click.option("--max-tracks", default=10000, show_default=True, help="GT tracks: at most this many vertices.")
 @click.option("--seed", default=0, show_default=True)
@@ -397,15 +446,30 @@ def prepare_meshseq_cmd(src, res, prescan_views, frames, fps, up, fov_deg, max_t
     """Per-frame meshes in SRC (OBJ/PLY/GLB, constant topology) rendered with the paper's camera protocol."""
     from drops_core.datasets.meshseq import prepare_meshseq
 
-    path = prepare_meshseq(src, _out_or_default(out, src), res=res, prescan_views=prescan_views, frames=frames,
-                           fps=fps, up=up, fov_deg=fov_deg, max_tracks=max_tracks, seed=seed, progress=True)
+    path = prepare_meshseq(
+        src,
+        _out_or_default(out, src),
+        res=res,
+        prescan_views=prescan_views,
+        frames=frames,
+        fps=fps,
+        up=up,
+        fov_deg=fov_deg,
+        max_tracks=max_tracks,
+        seed=seed,
+        progress=True,
+    )
     click.echo(f"wrote {path}")
 
 
 @prepare.command("urdf")
 @click.argument("urdf", type=click.Path(exists=True, dir_okay=False))
-@click.option("--motion", required=True, type=click.Path(exists=True, dir_okay=False),
-              help="YAML/JSON motion spec: joints: {name: {amplitude, period, phase} | {keyframes: [[t, v], ...]}}.")
+@click.option(
+    "--motion",
+    required=True,
+    type=click.Path(exists=True, dir_okay=False),
+    help="YAML/JSON motion spec: joints: {name: {amplitude, period, phase} | {keyframes: [[t, v], ...]}}.",
+)
 @click.option("--res", default=256, show_default=True)
 @click.option("--prescan-views", default=150, show_default=True)
 @click.option("--frames", type=int, default=None, help="Frames (default: the motion spec's, else 60).")
@@ -413,13 +477,26 @@ def prepare_meshseq_cmd(src, res, prescan_views, frames, fps, up, fov_deg, max_t
 @click.option("--num-tracks", default=2000, show_default=True, help="GT tracks: link surface samples.")
 @click.option("--fov", "fov_deg", default=40.0, show_default=True)
 @click.option("--seed", default=0, show_default=True)
-@click.option("--out", type=click.Path(file_okay=False), default=None, help="Scene folder (default scenes/<URDF stem>).")
+@click.option(
+    "--out", type=click.Path(file_okay=False), default=None, help="Scene folder (default scenes/<URDF stem>)."
+)
 def prepare_urdf_cmd(urdf, motion, res, prescan_views, frames, fps, num_tracks, fov_deg, seed, out):
     """Articulated URDF posed over time by a motion spec, rendered with the paper's camera protocol."""
     from drops_core.datasets.urdf import prepare_urdf
 
-    path = prepare_urdf(urdf, motion, _out_or_default(out, urdf), res=res, prescan_views=prescan_views,
-                        frames=frames, fps=fps, num_tracks=num_tracks, fov_deg=fov_deg, seed=seed, progress=True)
+    path = prepare_urdf(
+        urdf,
+        motion,
+        _out_or_default(out, urdf),
+        res=res,
+        prescan_views=prescan_views,
+        frames=frames,
+        fps=fps,
+        num_tracks=num_tracks,
+        fov_deg=fov_deg,
+        seed=seed,
+        progress=True,
+    )
     click.echo(f"wrote {path}")
 
 
@@ -437,55 +514,123 @@ def _box(value):
 
 @prepare.command("video")
 @click.argument("video", type=click.Path(exists=True))
-@click.option("--prescan", type=click.Path(exists=True, file_okay=False), default=None,
-              help="Folder of walk-around images of the static object.")
+@click.option(
+    "--prescan",
+    type=click.Path(exists=True, file_okay=False),
+    default=None,
+    help="Folder of walk-around images of the static object.",
+)
 @click.option("--split-frame", type=int, default=None, help="Or: the first N frames of VIDEO are the walk-around.")
 @click.option("--focal", type=float, default=None, help="Focal length in pixels (default: a guess, 1.2·max(W, H)).")
-@click.option("--mask", type=click.Path(exists=True, dir_okay=False), default=None,
-              help="Object mask of the first video frame (PNG, >127 = object).")
+@click.option(
+    "--mask",
+    type=click.Path(exists=True, dir_okay=False),
+    default=None,
+    help="Object mask of the first video frame (PNG, >127 = object).",
+)
 @click.option("--box", default=None, metavar="X0,Y0,X1,Y1", help="Or: object box in the first video frame.")
 @click.option("--every", default=1, show_default=True, help="Keep every N-th video frame.")
 @click.option("--fps", type=float, default=None, help="Frame rate (default: the video's, else 30).")
 @click.option("--scale", type=float, default=None, help="Metres per SfM unit (default: unknown similarity).")
 @click.option("--upsample", default=1, show_default=True, help="SfM image upsampling (helps small images).")
 @click.option("--threads", default=2, show_default=True)
-@click.option("--out", type=click.Path(file_okay=False), default=None, help="Scene folder (default scenes/<VIDEO stem>).")
+@click.option(
+    "--out", type=click.Path(file_okay=False), default=None, help="Scene folder (default scenes/<VIDEO stem>)."
+)
 def prepare_video_cmd(video, prescan, split_frame, focal, mask, box, every, fps, scale, upsample, threads, out):
     """A casual capture: walk around the static object, then film it moving (COLMAP cameras, CPU masks)."""
     from drops_core.datasets.video import prepare_video
 
-    path = prepare_video(video, _out_or_default(out, video), prescan=prescan, split_frame=split_frame, focal=focal,
-                         mask=mask, box=_box(box), every=every, fps=fps, scale=scale, threads=threads,
-                         upsample=upsample)
+    path = prepare_video(
+        video,
+        _out_or_default(out, video),
+        prescan=prescan,
+        split_frame=split_frame,
+        focal=focal,
+        mask=mask,
+        box=_box(box),
+        every=every,
+        fps=fps,
+        scale=scale,
+        threads=threads,
+        upsample=upsample,
+    )
     click.echo(f"wrote {path}")
 
 
 @cli.command("batch")
 @click.argument("suite_path", metavar="SUITE.yaml", type=click.Path(dir_okay=False))
-@click.option("--executor", type=click.Choice(["local", "slurm", "inline"]), default="local", show_default=True,
-              help="local: one subprocess per job (submitit); slurm: Slurm jobs; inline: in this process.")
+@click.option(
+    "--executor",
+    type=click.Choice(["local", "slurm", "inline"]),
+    default="local",
+    show_default=True,
+    help="local: one subprocess per job (submitit); slurm: Slurm jobs; inline: in this process.",
+)
 @click.option("--partition", default=None, help="Slurm partition.")
 @click.option("--gpus-per-job", default=0, show_default=True)
-@click.option("--cpus-per-job", type=int, default=None,
-              help="CPUs (threads) per job [default: a node's CPUs / --parallel (slurm), cores / --parallel (local)].")
+@click.option(
+    "--cpus-per-job",
+    type=int,
+    default=None,
+    help="CPUs (threads) per job [default: a node's CPUs / --parallel (slurm), cores / --parallel (local)].",
+)
 @click.option("--mem", default=None, help="Slurm memory per job, e.g. 8G [default: a node's memory / --parallel].")
 @click.option("--account", default=None, help="Slurm account.")
 @click.option("--qos", default=None, help="Slurm quality of service.")
 @click.option("--constraint", default=None, help="Slurm node features (sbatch --constraint).")
-@click.option("--slurm-arg", "slurm_args", multiple=True, metavar="KEY=VALUE",
-              help="Any other sbatch option (repeatable), e.g. --slurm-arg mail-type=END.")
-@click.option("--timeout", "timeout_min", type=float, default=60, show_default=True,
-              help="Per-job time limit in minutes (a job is requeued from its checkpoint when it runs out).")
-@click.option("--max-requeue", default=3, show_default=True,
-              help="Requeues per job after the time-limit / preemption signal.")
-@click.option("--max-wait", "max_wait_min", type=float, default=None,
-              help="Stop waiting after this many minutes: cancel what is left and report it unfinished.")
+@click.option(
+    "--slurm-arg",
+    "slurm_args",
+    multiple=True,
+    metavar="KEY=VALUE",
+    help="Any other sbatch option (repeatable), e.g. --slurm-arg mail-type=END.",
+)
+@click.option(
+    "--timeout",
+    "timeout_min",
+    type=float,
+    default=60,
+    show_default=True,
+    help="Per-job time limit in minutes (a job is requeued from its checkpoint when it runs out).",
+)
+@click.option(
+    "--max-requeue", default=3, show_default=True, help="Requeues per job after the time-limit / preemption signal."
+)
+@click.option(
+    "--max-wait",
+    "max_wait_min",
+    type=float,
+    default=None,
+    help="Stop waiting after this many minutes: cancel what is left and report it unfinished.",
+)
 @click.option("--parallel", default=1, show_default=True, help="Jobs at once (local) / per node and array (slurm).")
 @click.option("--no-skip-cached", is_flag=True, help="Submit every job, even when all its stages are cached.")
-@click.option("--out", "out_dir", default=None, type=click.Path(file_okay=False),
-              help="Output folder (default outputs/batch/<suite name>/).")
-def batch_cmd(suite_path, executor, partition, gpus_per_job, cpus_per_job, mem, account, qos, constraint,
-              slurm_args, timeout_min, max_requeue, max_wait_min, parallel, no_skip_cached, out_dir):
+@click.option(
+    "--out",
+    "out_dir",
+    default=None,
+    type=click.Path(file_okay=False),
+    help="Output folder (default outputs/batch/<suite name>/).",
+)
+def batch_cmd(
+    suite_path,
+    executor,
+    partition,
+    gpus_per_job,
+    cpus_per_job,
+    mem,
+    account,
+    qos,
+    constraint,
+    slurm_args,
+    timeout_min,
+    max_requeue,
+    max_wait_min,
+    parallel,
+    no_skip_cached,
+    out_dir,
+):
     """One job per scene x variant of SUITE.yaml (resumable: cached runs are not resubmitted; per scene, the stages
     no variant changes run once, before the variants); results.parquet + results.md, rewritten as jobs finish,
     with a failure report. Exit 1 if any job failed or was cut off by --max-wait."""
@@ -494,19 +639,33 @@ def batch_cmd(suite_path, executor, partition, gpus_per_job, cpus_per_job, mem, 
 
     suite = load_batch_suite(suite_path)
     out = Path(out_dir) if out_dir else outputs_root() / "batch" / suite.name
-    opts = BatchOptions(executor=executor, partition=partition, gpus_per_job=gpus_per_job, cpus_per_job=cpus_per_job,
-                        mem=mem, account=account, qos=qos, constraint=constraint,
-                        slurm_args=parse_slurm_args(slurm_args), timeout_min=timeout_min, max_requeue=max_requeue,
-                        max_wait_min=max_wait_min, parallel=parallel)
+    opts = BatchOptions(
+        executor=executor,
+        partition=partition,
+        gpus_per_job=gpus_per_job,
+        cpus_per_job=cpus_per_job,
+        mem=mem,
+        account=account,
+        qos=qos,
+        constraint=constraint,
+        slurm_args=parse_slurm_args(slurm_args),
+        timeout_min=timeout_min,
+        max_requeue=max_requeue,
+        max_wait_min=max_wait_min,
+        parallel=parallel,
+    )
     rows = run_batch(suite, opts, out, skip_cached=not no_skip_cached)
     pq, md = out / "results.parquet", out / "results.md"
     click.echo(md.read_text())
     failed = [r for r in rows if r.get("state") == "failed"]
     left = [r for r in rows if r.get("state") == "unfinished"]
     if left:
-        click.echo(f"drops batch: --max-wait {max_wait_min:g} min ran out with {len(left)} job(s) unfinished "
-                   f"({', '.join(str(r.get('job_id') or '-') + ' ' + str(r.get('job_state')) for r in left)}): "
-                   "cancelled; run the same command again to resume them", err=True)
+        click.echo(
+            f"drops batch: --max-wait {max_wait_min:g} min ran out with {len(left)} job(s) unfinished "
+            f"({', '.join(str(r.get('job_id') or '-') + ' ' + str(r.get('job_state')) for r in left)}): "
+            "cancelled; run the same command again to resume them",
+            err=True,
+        )
     click.echo(f"{len(rows)} job(s), {len(failed)} failed; wrote {pq} and {md}")
     if failed or left:
         sys.exit(1)
@@ -516,64 +675,144 @@ def batch_cmd(suite_path, executor, partition, gpus_per_job, cpus_per_job, mem, 
 @prepare.command("mesh-prescan")
 @click.argument("mesh", type=click.Path(exists=True, dir_okay=False))
 @click.argument("video_scene")
-@click.option("--out", type=click.Path(file_okay=False), default=None,
-              help="New scene folder (default <VIDEO_SCENE>_meshprescan beside it; the input is never modified).")
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False),
+    default=None,
+    help="New scene folder (default <VIDEO_SCENE>_meshprescan beside it; the input is never modified).",
+)
 @click.option("--views", default=64, show_default=True, help="Pre-scan views of the aligned mesh (>= 60).")
 @click.option("--candidates", default=96, show_default=True, help="Candidate renders for view selection.")
 @click.option("--hemisphere", is_flag=True, help="Candidates only above the mesh's --mesh-up axis.")
-@click.option("--mesh-up", type=click.Choice(["x", "y", "z"]), default="z", show_default=True,
-              help="The mesh's up axis (used with --hemisphere).")
-@click.option("--score", "score_by", type=click.Choice(["pnp", "fundamental"]), default="pnp", show_default=True,
-              help="Candidate score: PnP-RANSAC or fundamental-matrix RANSAC inliers of the SIFT matches.")
+@click.option(
+    "--mesh-up",
+    type=click.Choice(["x", "y", "z"]),
+    default="z",
+    show_default=True,
+    help="The mesh's up axis (used with --hemisphere).",
+)
+@click.option(
+    "--score",
+    "score_by",
+    type=click.Choice(["pnp", "fundamental"]),
+    default="pnp",
+    show_default=True,
+    help="Candidate score: PnP-RANSAC or fundamental-matrix RANSAC inliers of the SIFT matches.",
+)
 @click.option("--matcher", type=click.Choice(["sift", "mast3r"]), default="sift", show_default=True)
-@click.option("--mast3r-checkpoint", type=click.Path(dir_okay=False), default=None,
-              help="Local MASt3R checkpoint (with --matcher mast3r).")
+@click.option(
+    "--mast3r-checkpoint",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Local MASt3R checkpoint (with --matcher mast3r).",
+)
 @click.option("--rounds", default=5, show_default=True, help="Max re-render-and-rematch refinement rounds.")
-@click.option("--scale", type=float, default=None,
-              help="Mesh units -> metres; required when the video has no depth (else measured from depth).")
+@click.option(
+    "--scale",
+    type=float,
+    default=None,
+    help="Mesh units -> metres; required when the video has no depth (else measured from depth).",
+)
 @click.option("--min-inliers", default=30, show_default=True, help="Fail below this many PnP inliers.")
 @click.option("--max-reproj-px", default=1.5, show_default=True, help="Fail above this RMS reprojection error.")
-@click.option("--up", type=click.Choice(["camera", "x", "y", "z"]), default="camera", show_default=True,
-              help="Up axis of the pre-scan sphere: frame 0's image-up, or a world axis.")
-def prepare_mesh_prescan_cmd(mesh, video_scene, out, views, candidates, hemisphere, mesh_up, score_by, matcher,
-                             mast3r_checkpoint, rounds, scale, min_inliers, max_reproj_px, up):
+@click.option(
+    "--up",
+    type=click.Choice(["camera", "x", "y", "z"]),
+    default="camera",
+    show_default=True,
+    help="Up axis of the pre-scan sphere: frame 0's image-up, or a world axis.",
+)
+def prepare_mesh_prescan_cmd(
+    mesh,
+    video_scene,
+    out,
+    views,
+    candidates,
+    hemisphere,
+    mesh_up,
+    score_by,
+    matcher,
+    mast3r_checkpoint,
+    rounds,
+    scale,
+    min_inliers,
+    max_reproj_px,
+    up,
+):
     """Align MESH (no pre-scan captured: a generated / scanned / CAD mesh) to frame 0 of VIDEO_SCENE and write a
     new scene whose pre-scan is rendered from the aligned mesh, with alignment_report.json."""
     from drops_core.inthewild.align import AlignConfig
     from drops_core.inthewild.prescan import prepare_mesh_prescan
 
-    cfg = AlignConfig(candidates=candidates, hemisphere=hemisphere, up=tuple(float(a == mesh_up) for a in "xyz"),
-                      score_by=score_by, rounds=rounds, min_inliers=min_inliers, max_reproj_px=max_reproj_px,
-                      scale=scale)
-    path, al = prepare_mesh_prescan(mesh, video_scene, out, views=views, matcher=matcher,
-                                    checkpoint=mast3r_checkpoint, cfg=cfg, up=up, log=click.echo)
+    cfg = AlignConfig(
+        candidates=candidates,
+        hemisphere=hemisphere,
+        up=tuple(float(a == mesh_up) for a in "xyz"),
+        score_by=score_by,
+        rounds=rounds,
+        min_inliers=min_inliers,
+        max_reproj_px=max_reproj_px,
+        scale=scale,
+    )
+    path, al = prepare_mesh_prescan(
+        mesh,
+        video_scene,
+        out,
+        views=views,
+        matcher=matcher,
+        checkpoint=mast3r_checkpoint,
+        cfg=cfg,
+        up=up,
+        log=click.echo,
+    )
     r = al.report
-    click.echo(f"wrote {path}: {r['inliers']} inliers, {r['reprojection_rms_px']:.3f} px RMS, scale {al.s:.4f}, "
-               f"mask IoU {r['mask_iou']}; report {path / 'alignment_report.json'}")
+    click.echo(
+        f"wrote {path}: {r['inliers']} inliers, {r['reprojection_rms_px']:.3f} px RMS, scale {al.s:.4f}, "
+        f"mask IoU {r['mask_iou']}; report {path / 'alignment_report.json'}"
+    )
 
 
 # -- your own reconstruction: COLMAP / nerfstudio pre-scans --------------------------------------------------------
 def _posed_options(f):
     """Options shared by `prepare colmap` and `prepare nerfstudio`."""
     opts = [
-        click.option("--video", required=True, type=click.Path(exists=True),
-                     help="Video file or folder of frames of the object moving."),
-        click.option("--masks", "masks_dir", type=click.Path(exists=True, file_okay=False), default=None,
-                     help="Folder of object masks, <image name>.png for every pre-scan image and video frame "
-                          "(a video file's frames are 00000, 00001, ...)."),
-        click.option("--mask", type=click.Path(exists=True, dir_okay=False), default=None,
-                     help="Or: object mask of the first video frame (propagated through the video)."),
+        click.option(
+            "--video",
+            required=True,
+            type=click.Path(exists=True),
+            help="Video file or folder of frames of the object moving.",
+        ),
+        click.option(
+            "--masks",
+            "masks_dir",
+            type=click.Path(exists=True, file_okay=False),
+            default=None,
+            help="Folder of object masks, <image name>.png for every pre-scan image and video frame "
+            "(a video file's frames are 00000, 00001, ...).",
+        ),
+        click.option(
+            "--mask",
+            type=click.Path(exists=True, dir_okay=False),
+            default=None,
+            help="Or: object mask of the first video frame (propagated through the video).",
+        ),
         click.option("--box", default=None, metavar="X0,Y0,X1,Y1", help="Or: object box in the first video frame."),
-        click.option("--focal", type=float, default=None,
-                     help="Video focal length in pixels (default: the model's camera of the video's size)."),
+        click.option(
+            "--focal",
+            type=float,
+            default=None,
+            help="Video focal length in pixels (default: the model's camera of the video's size).",
+        ),
         click.option("--scale", type=float, default=None, help="Metres per model unit (default: unknown)."),
         click.option("--fps", type=float, default=None, help="Frame rate (default: the video's, else 30)."),
-        click.option("--min-inliers", default=15, show_default=True,
-                     help="2D-3D inliers a video frame needs to register."),
+        click.option(
+            "--min-inliers", default=15, show_default=True, help="2D-3D inliers a video frame needs to register."
+        ),
         click.option("--upsample", default=1, show_default=True, help="Feature upsampling (helps small images)."),
         click.option("--threads", default=2, show_default=True),
-        click.option("--out", type=click.Path(file_okay=False), default=None,
-                     help="Scene folder (default scenes/<video name>)."),
+        click.option(
+            "--out", type=click.Path(file_okay=False), default=None, help="Scene folder (default scenes/<video name>)."
+        ),
     ]
     for o in reversed(opts):
         f = o(f)
@@ -581,8 +820,17 @@ def _posed_options(f):
 
 
 def _posed_kwargs(masks_dir, mask, box, focal, scale, fps, min_inliers, upsample, threads) -> dict:
-    return dict(masks_dir=masks_dir, mask=mask, box=_box(box), focal=focal, scale=scale, fps=fps,
-                min_inliers=min_inliers, upsample=upsample, threads=threads)
+    return dict(
+        masks_dir=masks_dir,
+        mask=mask,
+        box=_box(box),
+        focal=focal,
+        scale=scale,
+        fps=fps,
+        min_inliers=min_inliers,
+        upsample=upsample,
+        threads=threads,
+    )
 
 
 @prepare.command("colmap")

@@ -46,9 +46,14 @@ def _render_previews(model, scene, num, backend):
         return []
     pick = np.unique(np.linspace(0, len(views) - 1, min(num, len(views))).round().astype(int))
     bg = scene.background or (0.0, 0.0, 0.0)
-    return [(f"{views[i].split}_{views[i].view:03d}_{views[i].frame:04d}",
-             render_model(model, views[i].camera, views[i].frame, background=bg, backend=backend).rgb,
-             views[i].load_image_float()) for i in pick]
+    return [
+        (
+            f"{views[i].split}_{views[i].view:03d}_{views[i].frame:04d}",
+            render_model(model, views[i].camera, views[i].frame, background=bg, backend=backend).rgb,
+            views[i].load_image_float(),
+        )
+        for i in pick
+    ]
 
 
 def _loss_curve(dmp_dir: Path | None):
@@ -112,8 +117,9 @@ def track_camera(model, scene):
     return orbit_cameras(reference_cameras(scene), object_centre(model), 8)[1]
 
 
-def export_all(model: DynamicModel, scene, out_dir, cfg: Params, eval_dir=None, dmp_dir=None, progress=None,
-               log=None) -> list[Path]:
+def export_all(
+    model: DynamicModel, scene, out_dir, cfg: Params, eval_dir=None, dmp_dir=None, progress=None, log=None
+) -> list[Path]:
     """Write every export of the module docstring into ``out_dir``; returns the paths written."""
     from drops_core.viz.report import write_report
 
@@ -135,18 +141,30 @@ def export_all(model: DynamicModel, scene, out_dir, cfg: Params, eval_dir=None, 
     viewer = _recording(out, cfg, log)
     if viewer is not None:
         written.append(viewer)
-    written.append(write_report(out / "report.html", f"drops: {scene.name}", metrics, previews,
-                                _loss_curve(dmp_dir), still,
-                                {"orbit (360°, time advancing)": "orbit.mp4", "3D tracks": "tracks.mp4"}, info,
-                                per_frame=per_frame, viewer=viewer.name if viewer is not None else None))
+    written.append(
+        write_report(
+            out / "report.html",
+            f"drops: {scene.name}",
+            metrics,
+            previews,
+            _loss_curve(dmp_dir),
+            still,
+            {"orbit (360°, time advancing)": "orbit.mp4", "3D tracks": "tracks.mp4"},
+            info,
+            per_frame=per_frame,
+            viewer=viewer.name if viewer is not None else None,
+        )
+    )
     return written
 
 
 def _model_files(model: DynamicModel, scene, out: Path, cfg: Params, log=None) -> list[Path]:
     """canonical.ply, trajectories.parquet, the viewer's inputs, tracks_tapvid3d.npz (``tapvid3d``) and the
     per-frame PLYs (:func:`per_frame_ply_wanted`)."""
-    written = [model.canonical.save_ply(out / "canonical.ply"),
-               write_trajectories(out / "trajectories.parquet", model.means, model.quats)]
+    written = [
+        model.canonical.save_ply(out / "canonical.ply"),
+        write_trajectories(out / "trajectories.parquet", model.means, model.quats),
+    ]
     written += write_viewer_inputs(model, scene, out)
     if cfg.tapvid3d:
         from drops_core.datasets.tapvid3d import write_tapvid3d
@@ -169,10 +187,12 @@ def _videos(model: DynamicModel, scene, out: Path, cfg: Params, progress=None):
 
     fps = float(cfg.fps or scene.fps)
     bg = scene.background or (1.0, 1.0, 1.0)
-    written = [write_mp4(out / "orbit.mp4", render_orbit(model, scene, cfg.orbit_frames, bg, cfg.backend, progress),
-                         fps=fps)]
-    still, frames = track_visualisation(model, track_camera(model, scene), cfg.num_tracks, bg, cfg.backend,
-                                        cfg.track_tail, cfg.track_upscale, progress)
+    written = [
+        write_mp4(out / "orbit.mp4", render_orbit(model, scene, cfg.orbit_frames, bg, cfg.backend, progress), fps=fps)
+    ]
+    still, frames = track_visualisation(
+        model, track_camera(model, scene), cfg.num_tracks, bg, cfg.backend, cfg.track_tail, cfg.track_upscale, progress
+    )
     written.append(write_png(out / "tracks.png", still))
     written.append(write_mp4(out / "tracks.mp4", frames, fps=fps))
     return written, still
@@ -199,8 +219,9 @@ def per_frame_ply_wanted(mode, max_mb: float, model, log=None) -> bool:
         return bool(mode)
     mb = model.num_frames * len(model.canonical) * PLY_BYTES_PER_GAUSSIAN / 1e6
     if mb > float(max_mb) and log:
-        log.info("export: no frames/*.ply (%.0f MB > per_frame_ply_max_mb %s; --set export.per_frame_ply=true)",
-                 mb, max_mb)
+        log.info(
+            "export: no frames/*.ply (%.0f MB > per_frame_ply_max_mb %s; --set export.per_frame_ply=true)", mb, max_mb
+        )
     return mb <= float(max_mb)
 
 
@@ -214,13 +235,30 @@ def write_viewer_inputs(model, scene, out: Path) -> list[Path]:
     cols = {k: [] for k in ("split", "frame", "view", "width", "height", "fx", "fy", "cx", "cy", "w2c")}
     for v in scene.views:
         c = v.camera
-        for k, val in zip(cols, (v.split, v.frame, v.view, c.width, c.height, c.fx, c.fy, c.cx, c.cy,
-                                 np.asarray(c.w2c, np.float64).reshape(16).tolist())):
+        for k, val in zip(
+            cols,
+            (
+                v.split,
+                v.frame,
+                v.view,
+                c.width,
+                c.height,
+                c.fx,
+                c.fy,
+                c.cx,
+                c.cy,
+                np.asarray(c.w2c, np.float64).reshape(16).tolist(),
+            ),
+        ):
             cols[k].append(val)
     written = [write_table(out / CAMERAS_FILE, cols)]
-    info = {"scene": scene.name, "fps": float(scene.fps), "num_frames": model.num_frames,
-            "background": None if scene.background is None else list(scene.background),
-            "gaussians": len(model.canonical)}
+    info = {
+        "scene": scene.name,
+        "fps": float(scene.fps),
+        "num_frames": model.num_frames,
+        "background": None if scene.background is None else list(scene.background),
+        "gaussians": len(model.canonical),
+    }
     (out / INFO_FILE).write_text(json.dumps(info, indent=2) + "\n")
     written.append(out / INFO_FILE)
     if scene.gt_tracks_path is not None:
@@ -245,8 +283,12 @@ def _recording(out: Path, cfg: Params, log=None) -> Path | None:
             log.warning("export: no viewer.html (viser could not listen on 127.0.0.1: %s)", e)
         return None
     if log and kept < data.num_gaussians:
-        log.info("export: viewer.html shows %d of %d Gaussians (recording_max_mb %s)", kept, data.num_gaussians,
-                 cfg.recording_max_mb)
+        log.info(
+            "export: viewer.html shows %d of %d Gaussians (recording_max_mb %s)",
+            kept,
+            data.num_gaussians,
+            cfg.recording_max_mb,
+        )
     return path
 
 
@@ -263,7 +305,7 @@ def tapvid3d_tracks(model: DynamicModel, scene, fg_threshold: float, backend: st
     from drops_core.metrics.tracking import match_tracks
     from drops_core.novel_view import render_model
 
-    means = model.means.detach().cpu().numpy().astype(np.float64)                      # [T, N, 3]
+    means = model.means.detach().cpu().numpy().astype(np.float64)  # [T, N, 3]
     fg = model.canonical.fg.detach().cpu().numpy() >= fg_threshold
     gt = scene.load_gt_tracks()
     if gt is not None:
@@ -278,17 +320,23 @@ def tapvid3d_tracks(model: DynamicModel, scene, fg_threshold: float, backend: st
     T = min(model.num_frames, scene.num_frames)
     sizes = model.canonical.scales.detach().cpu().numpy().max(1)[ids]
     cams = [scene.video_frame(t).camera for t in range(T)]
-    xyz = world_to_camera(means[:T, ids], np.stack([c.w2c for c in cams]))             # [T, M, 3]
+    xyz = world_to_camera(means[:T, ids], np.stack([c.w2c for c in cams]))  # [T, M, 3]
     vis = np.zeros(xyz.shape[:2], dtype=bool)
     for t, cam in enumerate(cams):
         r = render_model(model, cam, t, backend=backend)
         vis[t] = visible_in_render(xyz[t], sizes, cam, r.depth, r.alpha)
     c0 = cams[0]
-    q = xyz[qt, np.arange(len(ids))]                                                    # [M, 3] camera frame
+    q = xyz[qt, np.arange(len(ids))]  # [M, 3] camera frame
     with np.errstate(divide="ignore", invalid="ignore"):
         qxy = np.stack([c0.fx * q[:, 0] / q[:, 2] + c0.cx, c0.fy * q[:, 1] / q[:, 2] + c0.cy], 1)
-    return {"queries_xyt": np.concatenate([qxy, qt[:, None]], 1), "tracks_xyz": xyz, "visibility": vis,
-            "fx_fy_cx_cy": (c0.fx, c0.fy, c0.cx, c0.cy), "gaussian_ids": ids.astype(np.int64), **extra}
+    return {
+        "queries_xyt": np.concatenate([qxy, qt[:, None]], 1),
+        "tracks_xyz": xyz,
+        "visibility": vis,
+        "fx_fy_cx_cy": (c0.fx, c0.fy, c0.cx, c0.cy),
+        "gaussian_ids": ids.astype(np.int64),
+        **extra,
+    }
 
 
 def visible_in_render(xyz_cam: np.ndarray, sizes: np.ndarray, camera, depth: np.ndarray, alpha: np.ndarray):

@@ -18,8 +18,12 @@ from drops_core.io import read_table, write_table
 
 SH_C0 = 0.28209479177387814  # Y_0^0; 3DGS stores colour as f_dc = (rgb - 0.5) / SH_C0
 
-GAUSSIAN_SCHEMA = pa.schema([(n, pa.float32()) for n in (
-    "x", "y", "z", "qw", "qx", "qy", "qz", "sx", "sy", "sz", "opacity", "r", "g", "b", "fg")])
+GAUSSIAN_SCHEMA = pa.schema(
+    [
+        (n, pa.float32())
+        for n in ("x", "y", "z", "qw", "qx", "qy", "qz", "sx", "sy", "sz", "opacity", "r", "g", "b", "fg")
+    ]
+)
 
 
 @dataclass
@@ -55,8 +59,9 @@ class GaussianSet:
         t = read_table(path)
         a = np.stack([t.column(n).to_numpy() for n in GAUSSIAN_SCHEMA.names], 1).astype(np.float32)
         a = torch.from_numpy(a).to(device)
-        return cls(means=a[:, 0:3], quats=a[:, 3:7], scales=a[:, 7:10], opacities=a[:, 10], colors=a[:, 11:14],
-                   fg=a[:, 14])
+        return cls(
+            means=a[:, 0:3], quats=a[:, 3:7], scales=a[:, 7:10], opacities=a[:, 10], colors=a[:, 11:14], fg=a[:, 14]
+        )
 
     # -- PLY (the layout common 3DGS viewers open) ----------------------------------------------------------------
     def save_ply(self, path) -> Path:
@@ -65,8 +70,25 @@ class GaussianSet:
 
         g = self.detach().to("cpu")
         n = len(g)
-        names = ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2", "opacity",
-                 "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]
+        names = [
+            "x",
+            "y",
+            "z",
+            "nx",
+            "ny",
+            "nz",
+            "f_dc_0",
+            "f_dc_1",
+            "f_dc_2",
+            "opacity",
+            "scale_0",
+            "scale_1",
+            "scale_2",
+            "rot_0",
+            "rot_1",
+            "rot_2",
+            "rot_3",
+        ]
         arr = np.zeros(n, dtype=[(k, "f4") for k in names])
         m = g.means.numpy()
         arr["x"], arr["y"], arr["z"] = m[:, 0], m[:, 1], m[:, 2]

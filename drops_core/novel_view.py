@@ -52,11 +52,23 @@ def render_model(model: DynamicModel, camera: Camera, frame: int, background=Non
     w2c = torch.as_tensor(np.asarray(camera.w2c), dtype=dt, device=dev)
     bg = None if background is None else torch.as_tensor(np.asarray(background, np.float64), dtype=dt, device=dev)
     with torch.no_grad():
-        out = rasterize(g.means, g.quats, g.scales, g.opacities, g.colors, K, w2c, camera.width, camera.height,
-                        background=bg, backend=backend)
+        out = rasterize(
+            g.means,
+            g.quats,
+            g.scales,
+            g.opacities,
+            g.colors,
+            K,
+            w2c,
+            camera.width,
+            camera.height,
+            background=bg,
+            backend=backend,
+        )
     f = lambda t: t[0].detach().float().cpu().numpy()  # noqa: E731
-    return Render(rgb=np.clip(f(out.features), 0, 1), alpha=np.clip(f(out.alpha)[..., 0], 0, 1),
-                  depth=f(out.depth)[..., 0])
+    return Render(
+        rgb=np.clip(f(out.features), 0, 1), alpha=np.clip(f(out.alpha)[..., 0], 0, 1), depth=f(out.depth)[..., 0]
+    )
 
 
 def rasterize(*a, **kw):  # imported lazily so modules that only read cameras stay light
@@ -77,8 +89,9 @@ def read_camera_table(path) -> list[CameraRow]:
         raise InputError(f"camera table {path} has no rows")
     missing = [c for c in CAMERA_COLUMNS if c not in rows[0]]
     if missing:
-        raise InputError(f"camera table {path} lacks column(s) {', '.join(missing)} "
-                         f"(needs {', '.join(CAMERA_COLUMNS)})")
+        raise InputError(
+            f"camera table {path} lacks column(s) {', '.join(missing)} (needs {', '.join(CAMERA_COLUMNS)})"
+        )
     return [_camera_row(r, i, f"camera table {path} row {i}") for i, r in enumerate(rows)]
 
 
@@ -99,13 +112,17 @@ def _camera_row(r: dict, i: int, where: str) -> CameraRow:
     if w2c.size != 16:
         raise InputError(f"{where}: w2c has {w2c.size} values, expected 16 (row-major 4×4)")
     if not (all(math.isfinite(v) for v in (fx, fy, cx, cy)) and np.isfinite(w2c).all()):
-        raise InputError(f"{where}: non-finite camera values (fx={fx}, fy={fy}, cx={cx}, cy={cy}, w2c finite: "
-                         f"{bool(np.isfinite(w2c).all())}); every intrinsic and w2c entry must be a finite number")
+        raise InputError(
+            f"{where}: non-finite camera values (fx={fx}, fy={fy}, cx={cx}, cy={cy}, w2c finite: "
+            f"{bool(np.isfinite(w2c).all())}); every intrinsic and w2c entry must be a finite number"
+        )
     if fx <= 0 or fy <= 0:
         raise InputError(f"{where}: focal lengths fx={fx}, fy={fy} must be > 0 (pixels)")
     if not (0 < width <= MAX_IMAGE_SIDE and 0 < height <= MAX_IMAGE_SIDE) or frame < 0 or view < 0:
-        raise InputError(f"{where}: width={width}, height={height} must be in 1..{MAX_IMAGE_SIDE} and frame={frame}, "
-                         f"view={view} >= 0")
+        raise InputError(
+            f"{where}: width={width}, height={height} must be in 1..{MAX_IMAGE_SIDE} and frame={frame}, "
+            f"view={view} >= 0"
+        )
     cam = Camera(fx, fy, cx, cy, w2c.reshape(4, 4), width, height)
     return CameraRow(str(split), view, frame, cam)
 
@@ -117,8 +134,9 @@ def straight_rgba(r: Render) -> np.ndarray:
     return np.concatenate([np.clip(rgb, 0, 1), a], -1).astype(np.float32)
 
 
-def render_camera_rows(model: DynamicModel, rows: list[CameraRow], out_dir, backend: str = "auto",
-                       progress=None) -> list[Path]:
+def render_camera_rows(
+    model: DynamicModel, rows: list[CameraRow], out_dir, backend: str = "auto", progress=None
+) -> list[Path]:
     """One RGBA PNG ``<split>_<view:03d>_<frame:04d>.png`` per row (straight alpha = rendered alpha) and the float32
     depth EXR ``<stem>_depth.exr`` beside it. Returns the PNG paths."""
     from drops_core.io import write_exr, write_png

@@ -26,12 +26,15 @@ def quat_multiply(a: Tensor, b: Tensor) -> Tensor:
     """Hamilton product a ⊗ b, [..., 4] x [..., 4] -> [..., 4] (rotation b, then a)."""
     aw, ax, ay, az = a.unbind(-1)
     bw, bx, by, bz = b.unbind(-1)
-    return torch.stack([
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    ], dim=-1)
+    return torch.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        dim=-1,
+    )
 
 
 def quat_conjugate(q: Tensor) -> Tensor:
@@ -42,11 +45,20 @@ def quat_conjugate(q: Tensor) -> Tensor:
 def unit_quat_to_matrix(q: Tensor) -> Tensor:
     """Unit quaternion [..., 4] -> rotation matrix [..., 3, 3]; ``q`` is used as given (not normalised)."""
     w, x, y, z = q.unbind(-1)
-    return torch.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    ], dim=-1).reshape(q.shape[:-1] + (3, 3))
+    return torch.stack(
+        [
+            1 - 2 * (y * y + z * z),
+            2 * (x * y - w * z),
+            2 * (x * z + w * y),
+            2 * (x * y + w * z),
+            1 - 2 * (x * x + z * z),
+            2 * (y * z - w * x),
+            2 * (x * z - w * y),
+            2 * (y * z + w * x),
+            1 - 2 * (x * x + y * y),
+        ],
+        dim=-1,
+    ).reshape(q.shape[:-1] + (3, 3))
 
 
 def quat_to_matrix(q: Tensor, eps: float | None = NORM_EPS) -> Tensor:
@@ -66,12 +78,15 @@ def quat_from_matrix(rot: Tensor) -> Tensor:
     pivots = torch.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1)
     d21, d02, d10 = m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]
     s21, s02, s10 = m[..., 2, 1] + m[..., 1, 2], m[..., 0, 2] + m[..., 2, 0], m[..., 1, 0] + m[..., 0, 1]
-    candidates = torch.stack([
-        torch.stack([pivots[..., 0], d21, d02, d10], -1),
-        torch.stack([d21, pivots[..., 1], s10, s02], -1),
-        torch.stack([d02, s10, pivots[..., 2], s21], -1),
-        torch.stack([d10, s02, s21, pivots[..., 3]], -1),
-    ], -2)                                                               # [..., 4 candidates, 4]
+    candidates = torch.stack(
+        [
+            torch.stack([pivots[..., 0], d21, d02, d10], -1),
+            torch.stack([d21, pivots[..., 1], s10, s02], -1),
+            torch.stack([d02, s10, pivots[..., 2], s21], -1),
+            torch.stack([d10, s02, s21, pivots[..., 3]], -1),
+        ],
+        -2,
+    )  # [..., 4 candidates, 4]
     best = pivots.argmax(-1)
     q = torch.gather(candidates, -2, best[..., None, None].expand(*best.shape, 1, 4))[..., 0, :]
     q = quat_normalize(q)

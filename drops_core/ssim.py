@@ -18,7 +18,7 @@ from torch import Tensor
 def gaussian_kernel1d(size: int = 11, sigma: float = 1.5, device=None, dtype=torch.float32) -> Tensor:
     """[size] normalised 1D Gaussian; the 2D window is its outer product (separable)."""
     x = torch.arange(size, device=device, dtype=dtype) - (size - 1) / 2
-    g = torch.exp(-(x ** 2) / (2 * sigma ** 2))
+    g = torch.exp(-(x**2) / (2 * sigma**2))
     return g / g.sum()
 
 
@@ -35,13 +35,19 @@ def _blur(z: Tensor, g: Tensor, pad: int) -> Tensor:
     return F.conv2d(z, g.view(1, 1, -1, 1).expand(k, 1, -1, 1), padding=(pad, 0), groups=k)
 
 
-def ssim_map(img1: Tensor, img2: Tensor, window_size: int = 11, sigma: float = 1.5,
-             data_range: float = 1.0, padding: str = "zeros") -> Tensor:
+def ssim_map(
+    img1: Tensor,
+    img2: Tensor,
+    window_size: int = 11,
+    sigma: float = 1.5,
+    data_range: float = 1.0,
+    padding: str = "zeros",
+) -> Tensor:
     """Per-pixel SSIM of images [H,W,C] (or [B,C,H,W]) -> [H',W',C] (or [B,C,H',W'])."""
     if padding not in ("zeros", "valid"):
         raise ValueError(f"padding must be 'zeros' or 'valid', got {padding!r}")
     hwc = img1.dim() == 3
-    x = img1.permute(2, 0, 1)[None] if hwc else img1                  # [B, C, H, W]
+    x = img1.permute(2, 0, 1)[None] if hwc else img1  # [B, C, H, W]
     y = img2.permute(2, 0, 1)[None] if hwc else img2
     C = x.shape[1]
     g = gaussian_kernel1d(window_size, sigma, x.device, x.dtype)
@@ -57,7 +63,7 @@ def ssim_map(img1: Tensor, img2: Tensor, window_size: int = 11, sigma: float = 1
 def ssim(img1: Tensor, img2: Tensor, mask: Tensor | None = None, **kw) -> Tensor:
     """Mean SSIM of [H,W,C] images or [B,C,H,W] batches (scalar); ``mask`` [H,W] (for [H,W,C] input) averages the
     map over the mask only (with ``padding="zeros"``)."""
-    s = ssim_map(img1, img2, **kw)                                    # [H', W', C]
+    s = ssim_map(img1, img2, **kw)  # [H', W', C]
     if mask is None:
         return s.mean()
     m = mask.to(s.dtype)[..., None].expand_as(s)

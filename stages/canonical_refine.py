@@ -75,15 +75,17 @@ def run(ctx):
     report.add_psnr("prescan_3dgs", gaussian_set_renderer(prescan_3dgs, prescan.background))
 
     # -- refinement, de-duplication masks, colours ----------------------------------------------------------------
-    fit = fit_canonical_grids(StereoViews(cams, colors, masks, depths, feats), prescan, cfg, report,
-                              progress=ctx.progress, log=ctx.log)
+    fit = fit_canonical_grids(
+        StereoViews(cams, colors, masks, depths, feats), prescan, cfg, report, progress=ctx.progress, log=ctx.log
+    )
     grids, dedup = fit.grids, fit.grids.dedup_masks
     report.metrics.update(silhouette_figures(prescan_3dgs, fit.model, dedup[0], prescan))
     if fit.model.learn_scale or fit.model.learn_opacity:
         report.metrics["refined_scale_factor"] = refined_splat_figures(fit.model)
     if held and cfg.oracle_iterations > 0:
-        report.add_psnr("grids_after_oracle", model_renderer(oracle_model(fit, cams, prescan, cfg), prescan.background,
-                                                             dedup[0]))
+        report.add_psnr(
+            "grids_after_oracle", model_renderer(oracle_model(fit, cams, prescan, cfg), prescan.background, dedup[0])
+        )
     report.metrics["dedup_depth_tau_rel"] = [view_tau(c, cfg.dedup_depth_tau, cfg.dedup_depth_tau_px) for c in cams]
 
     # -- geometry / dedup figures ----------------------------------------------------------------------------------
@@ -98,9 +100,19 @@ def run(ctx):
     write_png(ctx.out / "grids.png", contact_sheet(fit.colors, grids.mask.numpy(), fit.depth))
     (ctx.out / "metrics.json").write_text(json.dumps(report.metrics, indent=2) + "\n")
     pm = report.metrics["psnr_masked"]
-    ctx.log.info("canonical_refine: held-out masked PSNR (dedup set 0) 3DGS %.2f, grids before %.2f, after %.2f dB; "
-                 "dedup max overlap %.3f", pm["prescan_3dgs"], pm["grids_before"], pm["grids_after"],
-                 report.metrics["dedup"]["max_overlap"])
-    ctx.record(provider=ctx.input_info("virtual_stereo").get("provider", "?"), gaussians=int(grids.mask.sum()),
-               psnr_after=pm["grids_after"], psnr_before=pm["grids_before"], dedup_sets=int(dedup.shape[0]),
-               cameras_from="cameras stage")
+    ctx.log.info(
+        "canonical_refine: held-out masked PSNR (dedup set 0) 3DGS %.2f, grids before %.2f, after %.2f dB; "
+        "dedup max overlap %.3f",
+        pm["prescan_3dgs"],
+        pm["grids_before"],
+        pm["grids_after"],
+        report.metrics["dedup"]["max_overlap"],
+    )
+    ctx.record(
+        provider=ctx.input_info("virtual_stereo").get("provider", "?"),
+        gaussians=int(grids.mask.sum()),
+        psnr_after=pm["grids_after"],
+        psnr_before=pm["grids_before"],
+        dedup_sets=int(dedup.shape[0]),
+        cameras_from="cameras stage",
+    )

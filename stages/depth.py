@@ -28,5 +28,8 @@ def run(ctx):
     else:
         maps = ((t, depth_of(t)) for t in ctx.progress(range(num_frames), total=num_frames, desc="depth"))
     valid = write_depth(ctx.out, maps)
-    ctx.record(provider=used, depth_losses="disabled" if used == "none" else "enabled",
-               valid_fraction_mean=float(np.mean(valid)))
+    ctx.record(
+        provider=used,
+        depth_losses="disabled" if used == "none" else "enabled",
+        valid_fraction_mean=float(np.mean(valid)),
+    )

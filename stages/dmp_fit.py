@@ -47,7 +47,7 @@ class FitSetup:
     frames: list
     grids: object
     render_fn: Callable
-    info: dict            # depth / tracks providers, for fit.json
+    info: dict  # depth / tracks providers, for fit.json
 
 
 def load_frames(ctx, cfg: Params, device) -> tuple[list, dict]:
@@ -62,18 +62,31 @@ def load_frames(ctx, cfg: Params, device) -> tuple[list, dict]:
     depth = read_depth(ctx.input("depth"))
     depth_provider = ctx.input_info("depth").get("provider", "unknown")
     if not depth:
-        ctx.log.warning("dmp_fit: no video depth (depth provider %r): the depth and reprojected-depth losses are "
-                        "DISABLED", depth_provider)
+        ctx.log.warning(
+            "dmp_fit: no video depth (depth provider %r): the depth and reprojected-depth losses are DISABLED",
+            depth_provider,
+        )
     tracks_info = ctx.input_info("tracks")
     tracks = read_tracks(ctx.input("tracks"), T)
     if tracks_info.get("oracle"):
         ctx.log.warning("dmp_fit: using ORACLE 2D tracks (projected ground truth) - for ablations only")
     images = [v.load_image_float() for v in video]
     edges = cfg.depth_edge_footprints
-    frames = build_frames(images, mask_list, depth, cameras, tracks, background=scene.background, device=device,
-                          depth_edge_footprints=None if edges is None else float(edges))
-    info = {"depth_provider": depth_provider, "tracks_provider": tracks_info.get("provider"),
-            "oracle_tracks": bool(tracks_info.get("oracle"))}
+    frames = build_frames(
+        images,
+        mask_list,
+        depth,
+        cameras,
+        tracks,
+        background=scene.background,
+        device=device,
+        depth_edge_footprints=None if edges is None else float(edges),
+    )
+    info = {
+        "depth_provider": depth_provider,
+        "tracks_provider": tracks_info.get("provider"),
+        "oracle_tracks": bool(tracks_info.get("oracle")),
+    }
     return frames, info
 
 
@@ -81,8 +94,10 @@ def build_trainer(cfg: Params, grids, num_frames: int, image_size: tuple[int, in
     """The motion model ``cfg.motion`` (with its ``cfg.model`` options) and its trainer."""
     model = build_motion_model(cfg.motion, grids, num_frames, cfg.model).to(device)
     if cfg.checkpoint_every % cfg.reference_refresh:
-        raise DropsError(f"dmp_fit.checkpoint_every ({cfg.checkpoint_every}) must be a multiple of "
-                         f"dmp_fit.reference_refresh ({cfg.reference_refresh}) so a resumed fit is exact")
+        raise DropsError(
+            f"dmp_fit.checkpoint_every ({cfg.checkpoint_every}) must be a multiple of "
+            f"dmp_fit.reference_refresh ({cfg.reference_refresh}) so a resumed fit is exact"
+        )
     return MotionTrainer(model, grids, cfg, image_size)
 
 
@@ -99,12 +114,11 @@ def setup_fit(ctx) -> FitSetup:
     trainer = build_trainer(cfg, fit_grids, ctx.scene.num_frames, tuple(frames[0].image.shape[:2]), device)
     info["warm_start"] = cfg.warm_start or False
     if cfg.warm_start and not (ctx.scratch is not None and (ctx.scratch / CHECKPOINT).is_file()):
-        info.update(_warm_start(ctx, cfg, trainer, frames))   # a resumed fit has it in its checkpoint
+        info.update(_warm_start(ctx, cfg, trainer, frames))  # a resumed fit has it in its checkpoint
     backend = cfg.backend
 
     def render_fn(means, quats, scales, opacities, colors, K, w2c, W, H, background=None):
-        return rasterize(means, quats, scales, opacities, colors, K, w2c, W, H, background=background,
-                         backend=backend)
+        return rasterize(means, quats, scales, opacities, colors, K, w2c, W, H, background=background, backend=backend)
 
     return FitSetup(trainer, frames, grids, render_fn, info)
 
@@ -113,12 +127,26 @@ def run(ctx):
     cfg: Params = ctx.config
     setup = setup_fit(ctx)
     trainer, grids = setup.trainer, setup.grids
-    ctx.log.info("dmp_fit: %s motion over %d Gaussians (%d views %dx%d), %d frames, %d iterations",
-                 cfg.motion, grids.num_gaussians, grids.num_views, grids.height, grids.width, len(setup.frames),
-                 cfg.iterations)
+    ctx.log.info(
+        "dmp_fit: %s motion over %d Gaussians (%d views %dx%d), %d frames, %d iterations",
+        cfg.motion,
+        grids.num_gaussians,
+        grids.num_views,
+        grids.height,
+        grids.width,
+        len(setup.frames),
+        cfg.iterations,
+    )
     t0 = time.time()
-    history = fit(trainer, setup.frames, cfg.iterations, setup.render_fn, checkpoint_dir=ctx.scratch,
-                  checkpoint_every=cfg.checkpoint_every, progress=ctx.progress)
+    history = fit(
+        trainer,
+        setup.frames,
+        cfg.iterations,
+        setup.render_fn,
+        checkpoint_dir=ctx.scratch,
+        checkpoint_every=cfg.checkpoint_every,
+        progress=ctx.progress,
+    )
     seconds = time.time() - t0
     dyn = export_dynamic(trainer, grids, dedup_set=cfg.export_dedup_set, splats=grids)  # the canonical splats
     dyn.save(ctx.out)
@@ -126,11 +154,18 @@ def run(ctx):
     cols = _write_losses(ctx, cfg, history)
     n_iter_here = max(1, len(history))
     keys = [k for k in cols if k not in ("iteration", "frame")]
-    summary = {"motion": cfg.motion, "iterations": cfg.iterations, "num_gaussians": grids.num_gaussians,
-               "exported_gaussians": len(dyn.canonical), "frames": len(setup.frames), "fit_seconds": seconds,
-               "seconds_per_iteration": seconds / n_iter_here, **setup.info,
-               "final_losses": {k: float(np.nanmean(cols[k][-50:])) for k in keys},
-               **_health(ctx, dyn, cols, trainer.weights)}
+    summary = {
+        "motion": cfg.motion,
+        "iterations": cfg.iterations,
+        "num_gaussians": grids.num_gaussians,
+        "exported_gaussians": len(dyn.canonical),
+        "frames": len(setup.frames),
+        "fit_seconds": seconds,
+        "seconds_per_iteration": seconds / n_iter_here,
+        **setup.info,
+        "final_losses": {k: float(np.nanmean(cols[k][-50:])) for k in keys},
+        **_health(ctx, dyn, cols, trainer.weights),
+    }
     (ctx.out / "fit.json").write_text(json.dumps(summary, indent=2))
     ctx.record(provider=cfg.motion, oracle=setup.info["oracle_tracks"], seconds=seconds, gaussians=len(dyn.canonical))
 
@@ -154,29 +189,41 @@ def _health(ctx, dyn, cols: dict, weights: dict) -> dict:
     footprint = grid_spacing(dyn.canonical.means.detach().cpu().numpy())
     n_steps = len(cols.get("iteration", ()))
     total = np.zeros(n_steps)
-    for term, weight in weights.items():   # a term logged only on some steps (the anchor) counts 0 elsewhere
+    for term, weight in weights.items():  # a term logged only on some steps (the anchor) counts 0 elsewhere
         if term in cols:
             total += weight * np.nan_to_num(np.asarray(cols[term], np.float64))
     n = max(1, len(total) // 10)
     first, last = (float(np.nanmean(total[:n])), float(np.nanmean(total[-n:]))) if len(total) else (0.0, 0.0)
-    health = {"frame0_shift_median": shift, "grid_footprint_median": footprint, "loss_first": first,
-              "loss_last": last, "diverged": bool(shift > footprint or last > first)}
+    health = {
+        "frame0_shift_median": shift,
+        "grid_footprint_median": footprint,
+        "loss_first": first,
+        "loss_last": last,
+        "diverged": bool(shift > footprint or last > first),
+    }
     if health["diverged"]:
-        ctx.log.warning("dmp_fit: the fit looks DIVERGED: frame-0 pose %.3f m off the canonical model (one grid "
-                        "footprint: %.3f m), total loss %.4g -> %.4g", shift, footprint, first, last)
+        ctx.log.warning(
+            "dmp_fit: the fit looks DIVERGED: frame-0 pose %.3f m off the canonical model (one grid "
+            "footprint: %.3f m), total loss %.4g -> %.4g",
+            shift,
+            footprint,
+            first,
+            last,
+        )
     return health
 
 
 def _write_losses(ctx, cfg: Params, history: list[dict]) -> dict:
     """losses.parquet and loss_curves.png from the loss log; returns the columns."""
     keys = sorted({k for h in history for k in h} - {"iteration", "frame"})
-    cols = {"iteration": np.array([h["iteration"] for h in history], np.int32),
-            "frame": np.array([h["frame"] for h in history], np.int32)}
+    cols = {
+        "iteration": np.array([h["iteration"] for h in history], np.int32),
+        "frame": np.array([h["frame"] for h in history], np.int32),
+    }
     for k in keys:
         cols[k] = np.array([h.get(k, np.nan) for h in history], np.float32)
     write_table(ctx.out / "losses.parquet", cols)
-    plot_loss_curves(cols, ctx.out / "loss_curves.png",
-                     title=f"{ctx.scene.name}: {cfg.motion} motion fit")
+    plot_loss_curves(cols, ctx.out / "loss_curves.png", title=f"{ctx.scene.name}: {cfg.motion} motion fit")
     return cols
 
 
@@ -188,10 +235,25 @@ def _warm_start(ctx, cfg: Params, trainer, frames) -> dict:
     if motion is None:
         ctx.log.warning("dmp_fit: warm start skipped: it needs 2D tracks and video depth for every frame")
         return {"warm_start": False, "warm_start_skipped": "no tracks or no depth"}
-    history = distill(trainer.model, motion, cfg.warm_iterations, cfg.warm_lr, trainer.length_scale, seed=cfg.seed,
-                      progress=ctx.progress)
+    history = distill(
+        trainer.model,
+        motion,
+        cfg.warm_iterations,
+        cfg.warm_lr,
+        trainer.length_scale,
+        seed=cfg.seed,
+        progress=ctx.progress,
+    )
     seconds = time.time() - t0
-    ctx.log.info("dmp_fit: warm start from lifted tracks in %.1f s (%d regression steps%s)", seconds, len(history),
-                 f", loss {history[0]:.4f} -> {history[-1]:.4f}" if history else ", set exactly")
-    return {"warm_start": cfg.warm_start, "warm_start_seconds": seconds, "warm_start_steps": len(history),
-            "warm_start_loss": [history[0], history[-1]] if history else None}
+    ctx.log.info(
+        "dmp_fit: warm start from lifted tracks in %.1f s (%d regression steps%s)",
+        seconds,
+        len(history),
+        f", loss {history[0]:.4f} -> {history[-1]:.4f}" if history else ", set exactly",
+    )
+    return {
+        "warm_start": cfg.warm_start,
+        "warm_start_seconds": seconds,
+        "warm_start_steps": len(history),
+        "warm_start_loss": [history[0], history[-1]] if history else None,
+    }

@@ -21,7 +21,8 @@ from drops_core.metrics.evaluate import evaluate_model
 from drops_core.params.evaluate import Params
 
 VIEW_FIELDS = [("split", pa.string()), ("view", pa.int32()), ("frame", pa.int32())] + [
-    (c, pa.float64()) for c in ("psnr", "ssim", "psnr_full", "ssim_full", "lpips", "clip", "mask_fraction")]
+    (c, pa.float64()) for c in ("psnr", "ssim", "psnr_full", "ssim_full", "lpips", "clip", "mask_fraction")
+]
 
 
 def view_schema(columns) -> pa.Schema:
@@ -43,10 +44,23 @@ def run(ctx):
         write_png(ctx.out / "previews" / f"{stem}_render.png", render)
         write_png(ctx.out / "previews" / f"{stem}_gt.png", gt)
     m = ev.metrics
-    ctx.record(provider="drops", views=m["num_views"], psnr=m["psnr"], ssim=m["ssim"], epe=m["epe"],
-               lpips="available" if m["lpips"] != "unavailable" else "unavailable",
-               clip="available" if m["clip"] != "unavailable" else "unavailable")
-    ctx.log.info("[evaluate] %d views: PSNR %s SSIM %s LPIPS %s CLIP %s EPE %s", m["num_views"], m["psnr"], m["ssim"],
-                 m["lpips"], m["clip"], m["epe"])
+    ctx.record(
+        provider="drops",
+        views=m["num_views"],
+        psnr=m["psnr"],
+        ssim=m["ssim"],
+        epe=m["epe"],
+        lpips="available" if m["lpips"] != "unavailable" else "unavailable",
+        clip="available" if m["clip"] != "unavailable" else "unavailable",
+    )
+    ctx.log.info(
+        "[evaluate] %d views: PSNR %s SSIM %s LPIPS %s CLIP %s EPE %s",
+        m["num_views"],
+        m["psnr"],
+        m["ssim"],
+        m["lpips"],
+        m["clip"],
+        m["epe"],
+    )
     for name, ref in m.get("ceilings", {}).items():
         ctx.log.info("[evaluate] %s reference: PSNR %s EPE %s", name, ref["psnr"], ref["epe"])

@@ -12,6 +12,14 @@ from drops_core.params.export import Params
 def run(ctx):
     cfg: Params = ctx.config
     model = DynamicModel.load(ctx.input("dmp_fit"), device=ctx.device)
-    written = export_all(model, ctx.scene, ctx.out, cfg, eval_dir=ctx.input("evaluate"),
-                         dmp_dir=ctx.input("dmp_fit"), progress=ctx.progress, log=ctx.log)
+    written = export_all(
+        model,
+        ctx.scene,
+        ctx.out,
+        cfg,
+        eval_dir=ctx.input("evaluate"),
+        dmp_dir=ctx.input("dmp_fit"),
+        progress=ctx.progress,
+        log=ctx.log,
+    )
     ctx.record(provider="drops", files=len(written), gaussians=len(model.canonical), frames=model.num_frames)

@@ -25,13 +25,18 @@ def run(ctx):
         if split not in cfg.splits or not views:
             continue
         if split == "prescan":
-            masks, conf, used[split] = prescan_masks(views, scene.background, cfg.provider == "scene", ctx.log,
-                                                     ctx.progress)
+            masks, conf, used[split] = prescan_masks(
+                views, scene.background, cfg.provider == "scene", ctx.log, ctx.progress
+            )
         else:
             masks, conf, used[split] = PROVIDERS.get(cfg.provider)(views, cfg, ctx.device, ctx.log, ctx.progress)
             video_conf = [float(c) for c in conf]
         rows += [(split, v.frame, v.view, m, c) for v, m, c in zip(views, masks, conf)]
     write_masks(ctx.out, rows)
-    ctx.record(provider=used.get("video", used.get("prescan")), prescan_provider=used.get("prescan"),
-               video_provider=used.get("video"), rows=len(rows),
-               video_confidence_min=float(min(video_conf)) if video_conf else None)
+    ctx.record(
+        provider=used.get("video", used.get("prescan")),
+        prescan_provider=used.get("prescan"),
+        video_provider=used.get("video"),
+        rows=len(rows),
+        video_confidence_min=float(min(video_conf)) if video_conf else None,
+    )

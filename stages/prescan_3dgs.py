@@ -46,8 +46,10 @@ def load_views(ctx) -> list[PrescanView]:
             skipped.append(key)
             continue
         if key not in masks:
-            raise InputError(f"prescan_3dgs: the masks artifact has no mask for pre-scan row {key}; re-run masks "
-                             f"with splits including 'prescan'")
+            raise InputError(
+                f"prescan_3dgs: the masks artifact has no mask for pre-scan row {key}; re-run masks "
+                f"with splits including 'prescan'"
+            )
         views.append(PrescanView(cams[key], v.load_image_float(), masks[key].astype(np.float32), v.load_depth(), key))
     if skipped:
         ctx.log.warning("prescan_3dgs: %d pre-scan rows have no camera (not registered), skipped", len(skipped))
@@ -64,22 +66,41 @@ def run(ctx):
     train, held, held_idx = split_holdout(views, cfg.holdout_every)
     ctx.log.info("prescan_3dgs: %d train / %d held-out views, provider %s", len(train), len(held), cfg.provider)
     bg = tuple(ctx.scene.background) if ctx.scene.background is not None else (0.0, 0.0, 0.0)
-    model = provide(cfg, PrescanInputs(
-        views, train, bg, plain_background=ctx.scene.background is not None,
-        scale=float((ctx.scene.meta.get("generator") or {}).get("scale") or 1.0), device=ctx.device,
-        progress=lambda it: ctx.progress(it, total=cfg.iterations, desc="prescan_3dgs"), log=ctx.log))
+    model = provide(
+        cfg,
+        PrescanInputs(
+            views,
+            train,
+            bg,
+            plain_background=ctx.scene.background is not None,
+            scale=float((ctx.scene.meta.get("generator") or {}).get("scale") or 1.0),
+            device=ctx.device,
+            progress=lambda it: ctx.progress(it, total=cfg.iterations, desc="prescan_3dgs"),
+            log=ctx.log,
+        ),
+    )
     ev_held, ev_train = (evaluate(model.gaussians, vs, bg, cfg.backend, ctx.device) for vs in (held, train))
     metrics = metrics_of(model, ev_held, ev_train, len(train), len(held), t0)
     if ev_held["renders"] is not None:
         _write(ctx, cfg, model, metrics, held, held_idx, held, ev_held["renders"])
     else:  # nothing held out: preview the first training views
         _write(ctx, cfg, model, metrics, held, held_idx, train, ev_train["renders"])
-    ctx.log.info("prescan_3dgs: held-out masked PSNR %.2f dB, train PSNR %.2f dB, %d Gaussians (%.0f%% fg), %.0f s",
-                 metrics["heldout_masked_psnr"], metrics["train_psnr"], metrics["num_gaussians"],
-                 100 * metrics["fg_fraction"], metrics["runtime_s"])
-    ctx.record(provider=cfg.provider, heldout_masked_psnr=round(metrics["heldout_masked_psnr"], 3),
-               train_psnr=round(metrics["train_psnr"], 3), gaussians=metrics["num_gaussians"],
-               fg_fraction=round(metrics["fg_fraction"], 4), **model.record)
+    ctx.log.info(
+        "prescan_3dgs: held-out masked PSNR %.2f dB, train PSNR %.2f dB, %d Gaussians (%.0f%% fg), %.0f s",
+        metrics["heldout_masked_psnr"],
+        metrics["train_psnr"],
+        metrics["num_gaussians"],
+        100 * metrics["fg_fraction"],
+        metrics["runtime_s"],
+    )
+    ctx.record(
+        provider=cfg.provider,
+        heldout_masked_psnr=round(metrics["heldout_masked_psnr"], 3),
+        train_psnr=round(metrics["train_psnr"], 3),
+        gaussians=metrics["num_gaussians"],
+        fg_fraction=round(metrics["fg_fraction"], 4),
+        **model.record,
+    )
 
 
 def metrics_of(model: PrescanModel, ev_held: dict, ev_train: dict, num_train: int, num_held: int, t0: float) -> dict:
@@ -88,12 +109,22 @@ def metrics_of(model: PrescanModel, ev_held: dict, ev_train: dict, num_train: in
     g = model.gaussians
     fg = g.fg > 0.5
     return {
-        "heldout_masked_psnr": ev_held["masked_psnr"], "heldout_psnr": ev_held["psnr"],
-        "heldout_fg_iou": ev_held["fg_iou"], "train_masked_psnr": ev_train["masked_psnr"],
-        "train_psnr": ev_train["psnr"], "train_fg_iou": ev_train["fg_iou"],
-        "num_gaussians": len(g), "num_fg": int(fg.sum()), "fg_fraction": float(fg.float().mean()),
-        **model.facts, "num_train_views": num_train, "num_heldout_views": num_held, "runtime_s": time.time() - t0,
-        "sh_degree": 0, "heldout_per_view": ev_held["per_view"]}
+        "heldout_masked_psnr": ev_held["masked_psnr"],
+        "heldout_psnr": ev_held["psnr"],
+        "heldout_fg_iou": ev_held["fg_iou"],
+        "train_masked_psnr": ev_train["masked_psnr"],
+        "train_psnr": ev_train["psnr"],
+        "train_fg_iou": ev_train["fg_iou"],
+        "num_gaussians": len(g),
+        "num_fg": int(fg.sum()),
+        "fg_fraction": float(fg.float().mean()),
+        **model.facts,
+        "num_train_views": num_train,
+        "num_heldout_views": num_held,
+        "runtime_s": time.time() - t0,
+        "sh_degree": 0,
+        "heldout_per_view": ev_held["per_view"],
+    }
 
 
 def _write(ctx, cfg: Params, model: PrescanModel, metrics: dict, held, held_idx, preview_views, renders) -> None:

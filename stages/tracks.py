@@ -30,10 +30,22 @@ def run(ctx):
     num_frames = ctx.scene.num_frames
     video = [ctx.scene.video_frame(t) for t in range(num_frames)]
     masks = read_masks(ctx.input("masks"), split="video")
-    inp = TrackingInput(ctx.scene, [masks.get(("video", v.frame, v.view)) for v in video],
-                        lambda: read_depth(ctx.input("depth")), ctx.device, ctx.log, ctx.progress)
+    inp = TrackingInput(
+        ctx.scene,
+        [masks.get(("video", v.frame, v.view)) for v in video],
+        lambda: read_depth(ctx.input("depth")),
+        ctx.device,
+        ctx.log,
+        ctx.progress,
+    )
     tracked = PROVIDERS.get(cfg.provider)(inp, cfg)
     write_tracks(ctx.out, tracked.xy, tracked.visible, tracked.confidence)
     write_queries(ctx.out, tracked.queries)
-    ctx.record(provider=cfg.provider, mode=tracked.mode, oracle=tracked.oracle, num_queries=int(len(tracked.queries)),
-               frames=num_frames, visible_fraction=float(tracked.visible.mean()))
+    ctx.record(
+        provider=cfg.provider,
+        mode=tracked.mode,
+        oracle=tracked.oracle,
+        num_queries=int(len(tracked.queries)),
+        frames=num_frames,
+        visible_fraction=float(tracked.visible.mean()),
+    )

@@ -30,12 +30,20 @@ def run(ctx):
     torch.set_num_threads(cfg.torch_threads or torch.get_num_threads())  # 1: no spin-wait on shared cores
     gs = GaussianSet.load(ctx.input("prescan_3dgs") / "gaussians.parquet")
     vv = build_virtual_views(gs, cfg, background=ctx.scene.background, device=ctx.device, log=ctx.log)
-    feats = dino_features(vv.colors, vv.masks, cfg.dino_checkpoint, cfg.dino_hub_dir, cfg.feature_dim,
-                          device=ctx.device, log=ctx.log)
+    feats = dino_features(
+        vv.colors, vv.masks, cfg.dino_checkpoint, cfg.dino_hub_dir, cfg.feature_dim, device=ctx.device, log=ctx.log
+    )
     write_views(ctx.out / "views.parquet", vv.cams, vv.baseline)
     write_view_images(ctx.out, vv.colors, vv.masks, vv.depths, feats)
     write_bbox(ctx.out / "bbox.json", vv.box, vv.box.expanded(cfg.margin))
     write_png(ctx.out / "views.png", contact_sheet(vv.colors, vv.masks, vv.depths))
-    ctx.record(provider=cfg.provider, num_views=len(vv.cams), placement=cfg.placement,
-               baseline_m=vv.baseline, fg_pixels=vv.info["fg_pixels"], features=feats is not None,
-               valid_fraction=[round(v, 4) for v in vv.info["valid_fraction"]], diagonal=vv.box.diagonal)
+    ctx.record(
+        provider=cfg.provider,
+        num_views=len(vv.cams),
+        placement=cfg.placement,
+        baseline_m=vv.baseline,
+        fg_pixels=vv.info["fg_pixels"],
+        features=feats is not None,
+        valid_fraction=[round(v, 4) for v in vv.info["valid_fraction"]],
+        diagonal=vv.box.diagonal,
+    )

@@ -33,8 +33,13 @@ def ensure_browser(install: bool = True) -> str | None:
             return "chromium / chromedriver not installed and no root apt-get to install them"
         env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
         subprocess.run(["apt-get", "update", "-qq"], capture_output=True, timeout=600, env=env)
-        r = subprocess.run(["apt-get", "install", "-y", "-qq", "-o", "DPkg::Lock::Timeout=600", "chromium",
-                            "chromium-driver"], capture_output=True, text=True, timeout=1200, env=env)
+        r = subprocess.run(
+            ["apt-get", "install", "-y", "-qq", "-o", "DPkg::Lock::Timeout=600", "chromium", "chromium-driver"],
+            capture_output=True,
+            text=True,
+            timeout=1200,
+            env=env,
+        )
         if r.returncode != 0:
             return f"apt-get install chromium chromium-driver failed: {r.stderr.strip()[-300:]}"
     if _which_chromium() is None or shutil.which("chromedriver") is None:
@@ -54,9 +59,16 @@ def start_driver(width: int = 1280, height: int = 800):
 
     opts = webdriver.ChromeOptions()
     opts.binary_location = _which_chromium()
-    for a in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--use-angle=swiftshader",
-              "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist", f"--window-size={width},{height}",
-              "--hide-scrollbars"):
+    for a in (
+        "--headless=new",
+        "--no-sandbox",
+        "--disable-dev-shm-usage",
+        "--use-angle=swiftshader",
+        "--enable-unsafe-swiftshader",
+        "--ignore-gpu-blocklist",
+        f"--window-size={width},{height}",
+        "--hide-scrollbars",
+    ):
         opts.add_argument(a)
     return webdriver.Chrome(service=Service(shutil.which("chromedriver")), options=opts)
 
@@ -78,7 +90,10 @@ def object_mask(points, eye, target, fov_deg: float, width: int, height: int, gr
     mask[uv[ok, 1], uv[ok, 0]] = True
     for _ in range(grow):  # 4-neighbour dilation
         m = mask.copy()
-        m[1:] |= mask[:-1]; m[:-1] |= mask[1:]; m[:, 1:] |= mask[:, :-1]; m[:, :-1] |= mask[:, 1:]  # noqa: E702
+        m[1:] |= mask[:-1]
+        m[:-1] |= mask[1:]
+        m[:, 1:] |= mask[:, :-1]
+        m[:, :-1] |= mask[:, 1:]  # noqa: E702
         mask = m
     return mask
 
@@ -117,8 +132,13 @@ def start_view_cli(results, port: int, *extra: str):
     env = dict(os.environ)
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     env["PYTHONPATH"] = root + os.pathsep + env.get("PYTHONPATH", "")
-    proc = subprocess.Popen([sys.executable, "-m", "drops_core.cli", "view", str(results), "--port", str(port),
-                             *extra], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "drops_core.cli", "view", str(results), "--port", str(port), *extra],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=env,
+    )
     line = proc.stdout.readline()
     return proc, line
 

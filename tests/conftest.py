@@ -15,22 +15,39 @@ def make_tiny_scene(root, size=16, frames=3, prescan=2, name="tiny"):
     rng = np.random.default_rng(0)
     rows = []
     f = float(size)
-    specs = [("prescan", 0, v) for v in range(prescan)] + [("video", t, 0) for t in range(frames)] + \
-            [("test", t, 0) for t in range(frames)]
+    specs = (
+        [("prescan", 0, v) for v in range(prescan)]
+        + [("video", t, 0) for t in range(frames)]
+        + [("test", t, 0) for t in range(frames)]
+    )
     for split, frame, view in specs:
         ang = 0.3 * view + 0.1 * frame + (1.0 if split == "test" else 0.0)
         w2c = look_at([2.0 * np.cos(ang), 2.0 * np.sin(ang), 0.5], [0, 0, 0])
         stem = f"{split}/{frame:04d}_{view:02d}"
         img = rng.integers(0, 255, size=(size, size, 3), dtype=np.uint8)
         mask = np.zeros((size, size), dtype=bool)
-        mask[size // 4: 3 * size // 4, size // 4: 3 * size // 4] = True
+        mask[size // 4 : 3 * size // 4, size // 4 : 3 * size // 4] = True
         depth = np.where(mask, 2.0, 0.0).astype(np.float32)
         write_png(root / f"{stem}.png", img)
         write_png(root / f"{stem}_mask.png", mask)
         write_exr(root / f"{stem}_depth.exr", depth)
-        rows.append(dict(split=split, frame=frame, view=view, image=f"{stem}.png", mask=f"{stem}_mask.png",
-                         depth=f"{stem}_depth.exr", width=size, height=size, fx=f, fy=f, cx=size / 2 - 0.5,
-                         cy=size / 2 - 0.5, w2c=w2c))
+        rows.append(
+            dict(
+                split=split,
+                frame=frame,
+                view=view,
+                image=f"{stem}.png",
+                mask=f"{stem}_mask.png",
+                depth=f"{stem}_depth.exr",
+                width=size,
+                height=size,
+                fx=f,
+                fy=f,
+                cx=size / 2 - 0.5,
+                cy=size / 2 - 0.5,
+                w2c=w2c,
+            )
+        )
     write_scene(root, name=name, fps=10.0, num_frames=frames, background=[1.0, 1.0, 1.0], rows=rows)
     return root
 

@@ -12,8 +12,9 @@ from drops_core.prescan.views import PrescanView
 from drops_core.render import rasterize
 
 
-def orbit_cameras(n: int, size: int, distance: float = 3.0, elevations=(20.0,), fov_deg: float = 45.0,
-                  target=(0.0, 0.0, 0.0)) -> list[Camera]:
+def orbit_cameras(
+    n: int, size: int, distance: float = 3.0, elevations=(20.0,), fov_deg: float = 45.0, target=(0.0, 0.0, 0.0)
+) -> list[Camera]:
     f = 0.5 * size / np.tan(np.deg2rad(fov_deg) / 2)
     cams = []
     for el in elevations:
@@ -51,13 +52,24 @@ def render_gt_views(gt: GaussianSet, cams: list[Camera], background=(0.0, 0.0, 0
     feats = torch.cat([gt.colors, gt.fg[:, None]], 1)
     bg = torch.tensor([*background, 0.0])
     for i, c in enumerate(cams):
-        out = rasterize(gt.means, gt.quats, gt.scales, gt.opacities, feats, torch.tensor(c.K, dtype=torch.float32),
-                        torch.tensor(c.w2c, dtype=torch.float32), c.width, c.height, background=bg)
+        out = rasterize(
+            gt.means,
+            gt.quats,
+            gt.scales,
+            gt.opacities,
+            feats,
+            torch.tensor(c.K, dtype=torch.float32),
+            torch.tensor(c.w2c, dtype=torch.float32),
+            c.width,
+            c.height,
+            background=bg,
+        )
         img = out.features[0, ..., :3].clamp(0, 1).numpy()
         mask = (out.features[0, ..., 3] > 0.5).float().numpy()
         depth = torch.where(out.alpha[0, ..., 0] > 0.5, out.depth[0, ..., 0], 0).numpy()
-        views.append(PrescanView(c, img.astype(np.float32), mask.astype(np.float32), depth.astype(np.float32),
-                                 ("prescan", 0, i)))
+        views.append(
+            PrescanView(c, img.astype(np.float32), mask.astype(np.float32), depth.astype(np.float32), ("prescan", 0, i))
+        )
     return views
 
 
@@ -79,6 +91,7 @@ def sphere_views(cams: list[Camera], centre, radius: float) -> list[PrescanView]
         hit = disc > 0
         t = np.where(hit, (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a), 0.0)  # t = camera z (rays have z = 1)
         img = np.full((c.height, c.width, 3), 0.5, np.float32)
-        views.append(PrescanView(c, img, hit.astype(np.float32), np.where(hit, t, 0).astype(np.float32),
-                                 ("prescan", 0, i)))
+        views.append(
+            PrescanView(c, img, hit.astype(np.float32), np.where(hit, t, 0).astype(np.float32), ("prescan", 0, i))
+        )
     return views

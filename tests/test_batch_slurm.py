@@ -57,14 +57,16 @@ def slurm():
 
 
 def sacct(*ids: str, fields="JobID,State") -> dict[str, list[str]]:
-    out = subprocess.run(["sacct", "-X", "-P", "-n", "-o", fields, "-j", ",".join(ids)], capture_output=True,
-                         text=True, check=True).stdout
+    out = subprocess.run(
+        ["sacct", "-X", "-P", "-n", "-o", fields, "-j", ",".join(ids)], capture_output=True, text=True, check=True
+    ).stdout
     return {ln.split("|")[0]: ln.split("|")[1:] for ln in out.splitlines() if ln.strip()}
 
 
 def jobs_since(t0: str) -> set[str]:
-    out = subprocess.run(["sacct", "-X", "-P", "-n", "-o", "JobID", "-S", t0], capture_output=True, text=True,
-                         check=True).stdout
+    out = subprocess.run(
+        ["sacct", "-X", "-P", "-n", "-o", "JobID", "-S", t0], capture_output=True, text=True, check=True
+    ).stdout
     return {ln.strip() for ln in out.splitlines() if ln.strip()}
 
 
@@ -91,9 +93,17 @@ def _batch(args) -> tuple[int, str]:
 def test_suite_2x2_shared_stages_once_then_rerun_submits_nothing(work):
     root, scenes = work
     suite = root / "suite.yaml"
-    suite.write_text(json.dumps({"name": "tiny2x2", "profile": "cpu", "until": "tracks",
-                                 "scenes": [str(s) for s in scenes],
-                                 "variants": {"q64": ["tracks.num_queries=64"], "q128": ["tracks.num_queries=128"]}}))
+    suite.write_text(
+        json.dumps(
+            {
+                "name": "tiny2x2",
+                "profile": "cpu",
+                "until": "tracks",
+                "scenes": [str(s) for s in scenes],
+                "variants": {"q64": ["tracks.num_queries=64"], "q128": ["tracks.num_queries=128"]},
+            }
+        )
+    )
     out = root / "res"
     code, text = _batch([str(suite), "--parallel", "2", "--out", str(out)])
     assert code == 0, text
@@ -101,7 +111,7 @@ def test_suite_2x2_shared_stages_once_then_rerun_submits_nothing(work):
     assert [(r["state"], r["job_state"], r["stages_ran"]) for r in rows] == [("ok", "COMPLETED", 1)] * 4
     shared = sorted({r["shared_job"] for r in rows})
     variant_jobs = [r["job_id"] for r in rows]
-    assert len(shared) == 2 and all(shared)                 # one shared-stages job per scene
+    assert len(shared) == 2 and all(shared)  # one shared-stages job per scene
     acct = sacct(*shared, *variant_jobs, fields="JobID,State,AllocCPUS,ReqMem")
     assert {j: a[0] for j, a in acct.items()} == {j: "COMPLETED" for j in shared + variant_jobs}
     nodes = subprocess.run(["sinfo", "-h", "-o", "%c|%m"], capture_output=True, text=True).stdout.split()[0]
@@ -110,7 +120,7 @@ def test_suite_2x2_shared_stages_once_then_rerun_submits_nothing(work):
     for scene in scenes:  # masks and depth ran once, in the scene's shared job, before its variant jobs
         scene_rows = [r for r in rows if r["scene"] == str(scene)]
         logs = {p: p.read_text() for p in (out / "jobs").glob("*_log.err")}
-        base_log = (out / "jobs" / f"{scene_rows[0]['shared_job']}_0_log.err")
+        base_log = out / "jobs" / f"{scene_rows[0]['shared_job']}_0_log.err"
         for stage in ("masks", "depth"):
             ran = [p for p, t in logs.items() if f"[{stage}] start" in t and str(scene) in t]
             assert ran == [base_log], (stage, ran)
@@ -125,7 +135,7 @@ def test_suite_2x2_shared_stages_once_then_rerun_submits_nothing(work):
     assert code == 0, text
     rows = read_table(out / "results.parquet").to_pylist()
     assert [r["state"] for r in rows] == ["cached"] * 4 and not any(r["job_id"] for r in rows)
-    assert jobs_since(t0) == set()                          # nothing submitted
+    assert jobs_since(t0) == set()  # nothing submitted
 
 
 def test_broken_scene_is_a_failure_row_with_its_traceback_log(work):
@@ -134,13 +144,21 @@ def test_broken_scene_is_a_failure_row_with_its_traceback_log(work):
     shutil.copytree(scenes[0], broken, dirs_exist_ok=True)
     (broken / "cameras.parquet").write_bytes(b"PAR1 this is not a parquet file")
     suite = root / "broken.yaml"
-    suite.write_text(json.dumps({"name": "broken", "until": "tracks", "scenes": [str(broken)],
-                                 "variants": {"q64": ["tracks.num_queries=64"], "q128": ["tracks.num_queries=128"]}}))
+    suite.write_text(
+        json.dumps(
+            {
+                "name": "broken",
+                "until": "tracks",
+                "scenes": [str(broken)],
+                "variants": {"q64": ["tracks.num_queries=64"], "q128": ["tracks.num_queries=128"]},
+            }
+        )
+    )
     code, text = _batch([str(suite), "--parallel", "2", "--out", str(root / "res-broken")])
     assert code == 1, text
     rows = read_table(root / "res-broken" / "results.parquet").to_pylist()
     assert all(r["state"] == "failed" and "cameras.parquet" in r["error"] and r["shared_job"] is None for r in rows)
-    assert {r["job_state"] for r in rows} == {"COMPLETED"}    # the job ran and reported the scene's error
+    assert {r["job_state"] for r in rows} == {"COMPLETED"}  # the job ran and reported the scene's error
     log = Path(rows[0]["log"]).read_text()
     assert "Traceback" in log and "cameras.parquet" in log
 
@@ -168,15 +186,24 @@ def test_cancelled_job_and_timed_out_job_requeued_from_its_checkpoint(work):
     (proj / "slurmtoy").mkdir(parents=True, exist_ok=True)
     (proj / "slurmtoy" / "__init__.py").write_text("")
     (proj / "slurmtoy" / "slow.py").write_text(textwrap.dedent(SLOW))
-    (proj / "pipeline.yaml").write_text(textwrap.dedent('''
+    (proj / "pipeline.yaml").write_text(
+        textwrap.dedent("""
         version: 1
         profiles: {cpu: {device: cpu, params: {}}}
         stages:
           slow: {module: slurmtoy.slow, needs: [], params: {steps: 40, step_s: 1.0}, outs: [metrics.json]}
-    '''))
-    (proj / "suite.yaml").write_text(json.dumps({"name": "slow", "pipeline": "pipeline.yaml",
-                                                 "scenes": [str(scenes[0])],
-                                                 "variants": {"to_cancel": ["slow.steps=900"], "requeued": []}}))
+    """)
+    )
+    (proj / "suite.yaml").write_text(
+        json.dumps(
+            {
+                "name": "slow",
+                "pipeline": "pipeline.yaml",
+                "scenes": [str(scenes[0])],
+                "variants": {"to_cancel": ["slow.steps=900"], "requeued": []},
+            }
+        )
+    )
     suite = load_batch_suite(proj / "suite.yaml")
     out = root / "res-slow"
     opts = BatchOptions(executor="slurm", parallel=2, timeout_min=1, max_requeue=3, max_wait_min=12)
@@ -197,9 +224,9 @@ def test_cancelled_job_and_timed_out_job_requeued_from_its_checkpoint(work):
     cancelled, requeued = box["rows"]
     assert cancelled["state"] == "failed" and cancelled["job_state"] == "CANCELLED"
     assert "CANCELLED" in cancelled["error"] and cancelled["job_id"] == cancel_id
-    assert sacct(cancel_id)[cancel_id][0].startswith("CANCELLED")   # "CANCELLED by 0"
+    assert sacct(cancel_id)[cancel_id][0].startswith("CANCELLED")  # "CANCELLED by 0"
     assert requeued["state"] == "ok" and requeued["job_state"] == "COMPLETED" and requeued["requeues"] >= 1
-    assert requeued["psnr"] > 0                             # the last run resumed from the checkpointed step
+    assert requeued["psnr"] > 0  # the last run resumed from the checkpointed step
     log = Path(requeued["log"]).read_text()
     assert "requeued (1 of at most 3)" in log and re.search(r"slow: resuming at step [1-9]", log)
     assert sacct(requeued["job_id"])[requeued["job_id"]][0] == "COMPLETED"

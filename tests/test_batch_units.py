@@ -45,8 +45,13 @@ def _keep_env_and_cwd(monkeypatch):
 def test_parse_sacct_states_and_array_ranges():
     text = "12_0|COMPLETED\n12_1|CANCELLED by 0\n12_[2-3%2]|PENDING\n12_0.batch|COMPLETED\n13|OUT_OF_MEMORY\n"
     st = parse_sacct(text)
-    assert {k: v.state for k, v in st.items()} == {"12_0": "COMPLETED", "12_1": "CANCELLED", "12_2": "PENDING",
-                                                   "12_3": "PENDING", "13": "OUT_OF_MEMORY"}
+    assert {k: v.state for k, v in st.items()} == {
+        "12_0": "COMPLETED",
+        "12_1": "CANCELLED",
+        "12_2": "PENDING",
+        "12_3": "PENDING",
+        "13": "OUT_OF_MEMORY",
+    }
     assert st["12_1"].terminal and st["13"].terminal and not st["12_2"].terminal
 
 
@@ -87,7 +92,7 @@ def test_states_fall_back_to_squeue_and_scontrol_without_accounting():
     st = slurm.query(["20_0", "20_1", "21"])
     assert slurm.sacct_error == "sacct: error"
     assert st["20_0"].state == "RUNNING" and st["20_1"].reason == "DependencyNeverSatisfied"
-    assert "21" not in st                                   # unknown everywhere: the monitor reports it vanished
+    assert "21" not in st  # unknown everywhere: the monitor reports it vanished
     assert any(c[0] == "scontrol" and c[-1] == "21" for c in fake.calls)
 
 
@@ -95,8 +100,9 @@ def test_states_fall_back_to_squeue_and_scontrol_without_accounting():
 class FakeJob:
     def __init__(self, folder, job_id):
         self.job_id = job_id
-        self.paths = type("P", (), {"result_pickle": folder / f"{job_id}_result.pkl",
-                                    "stderr": folder / f"{job_id}_log.err"})()
+        self.paths = type(
+            "P", (), {"result_pickle": folder / f"{job_id}_result.pkl", "stderr": folder / f"{job_id}_log.err"}
+        )()
 
     def finish(self, outcome, value, log=""):
         from submitit.core.utils import cloudpickle_dump
@@ -141,8 +147,17 @@ def _monitor(tmp_path, tasks, rows, fake, clock, **opts):
         write_batch_results(rows, tmp_path / "out", "s")
         writes.append([r.get("state") for r in rows])
 
-    mon = Monitor(tasks, rows, BatchOptions(executor="slurm", poll_s=1.0, **opts), ex, on_change,
-                  states=SlurmStates(fake), clock=clock, sleep=lambda s: None, vanish_s=30.0)
+    mon = Monitor(
+        tasks,
+        rows,
+        BatchOptions(executor="slurm", poll_s=1.0, **opts),
+        ex,
+        on_change,
+        states=SlurmStates(fake),
+        clock=clock,
+        sleep=lambda s: None,
+        vanish_s=30.0,
+    )
     return mon, ex, writes
 
 
@@ -154,8 +169,16 @@ def _scene_tasks(scene="sc"):
 
 
 def _row(spec, **kw):
-    return {"suite": "s", "scene": spec["scene"], "variant": spec["variant"], "state": "ok", "stages_ran": 1,
-            "error": None, "requeues": 0, **kw}
+    return {
+        "suite": "s",
+        "scene": spec["scene"],
+        "variant": spec["variant"],
+        "state": "ok",
+        "stages_ran": 1,
+        "error": None,
+        "requeues": 0,
+        **kw,
+    }
 
 
 def test_monitor_writes_rows_as_jobs_finish_and_reports_a_vanished_job(tmp_path):
@@ -172,13 +195,13 @@ def test_monitor_writes_rows_as_jobs_finish_and_reports_a_vanished_job(tmp_path)
     ja.finish("success", _row(tasks[1].spec, psnr=21.0))
     fake.states = {base_job.job_id: "COMPLETED", ja.job_id: "COMPLETED", jb.job_id: "RUNNING"}
     mon._poll()
-    table = read_table(tmp_path / "out" / "results.parquet").to_pylist()   # written before b finished
+    table = read_table(tmp_path / "out" / "results.parquet").to_pylist()  # written before b finished
     assert [r["state"] for r in table] == ["ok", "submitted"]
     assert table[0]["job_state"] == "COMPLETED" and table[0]["shared_job"] == base_job.job_id
     assert table[0]["log"] == str(ja.paths.stderr)
-    del fake.states[jb.job_id]                             # b is gone from Slurm and wrote nothing
+    del fake.states[jb.job_id]  # b is gone from Slurm and wrote nothing
     mon._poll()
-    assert not tasks[2].done                               # not yet: Slurm may just be slow to list it
+    assert not tasks[2].done  # not yet: Slurm may just be slow to list it
     clock.t = 31.0
     mon._poll()
     b = read_table(tmp_path / "out" / "results.parquet").to_pylist()[1]
@@ -198,7 +221,7 @@ def test_monitor_failed_shared_job_means_variants_not_run_and_cancelled(tmp_path
     mon._poll()
     assert [r["state"] for r in rows] == ["failed", "failed"]
     assert all(r["job_state"] == "NOT_RUN" and "cameras.parquet: cannot be read" in r["error"] for r in rows)
-    assert rows[0]["log"] == str(base_job.paths.stderr)    # the log with the traceback
+    assert rows[0]["log"] == str(base_job.paths.stderr)  # the log with the traceback
     assert ["scancel", ja.job_id] in fake.calls and ["scancel", jb.job_id] in fake.calls
 
 
@@ -229,7 +252,7 @@ def test_monitor_max_wait_cancels_and_reports_unfinished(tmp_path):
         clock.t += s
 
     mon.sleep = tick
-    mon.run()                                              # returns: no hang on a job that never ends
+    mon.run()  # returns: no hang on a job that never ends
     assert clock.t > 30 and rows[0]["state"] == "unfinished" and rows[0]["job_state"] == "RUNNING"
     assert "--max-wait (0.5 min)" in rows[0]["error"] and ["scancel", "30"] in fake.calls
     md = (tmp_path / "out" / "results.md").read_text()
@@ -243,7 +266,7 @@ def test_local_executor_runs_variants_after_their_shared_job_in_processes(tmp_pa
     ex = FakeExecutor(tmp_path)
     mon = Monitor(tasks, rows, BatchOptions(executor="local", parallel=2), ex, lambda: None, sleep=lambda s: None)
     mon._launch_local()
-    assert [v for _, v, _ in ex.submissions] == [[SHARED]]      # the variants wait for the shared job
+    assert [v for _, v, _ in ex.submissions] == [[SHARED]]  # the variants wait for the shared job
     base_job = ex.submissions[0][2][0]
     base_job.state = "RUNNING"
     mon._poll()
@@ -257,18 +280,18 @@ def test_local_executor_runs_variants_after_their_shared_job_in_processes(tmp_pa
     mon._poll()
     mon._launch_local()
     if base_ok:
-        assert [v for _, v, _ in ex.submissions[1:]] == [["a"], ["b"]]   # then both, --parallel 2
+        assert [v for _, v, _ in ex.submissions[1:]] == [["a"], ["b"]]  # then both, --parallel 2
     else:
         assert len(ex.submissions) == 1 and [r["job_state"] for r in rows] == ["NOT_RUN", "NOT_RUN"]
         assert all("depth failed" in r["error"] for r in rows)
 
 
 # -- shared-stage planning -----------------------------------------------------------------------------------------
-TOY = '''
+TOY = """
 import json
 def run(ctx):
     (ctx.out / "out.json").write_text(json.dumps({"k": ctx.params["k"], "views": len(ctx.scene.views)}))
-'''
+"""
 
 
 @pytest.fixture
@@ -277,7 +300,8 @@ def toy_suite(tmp_path, monkeypatch):
     (proj / "plantoy").mkdir(parents=True)
     (proj / "plantoy" / "__init__.py").write_text("")
     (proj / "plantoy" / "stage.py").write_text(textwrap.dedent(TOY))
-    (proj / "pipeline.yaml").write_text(textwrap.dedent('''
+    (proj / "pipeline.yaml").write_text(
+        textwrap.dedent("""
         version: 1
         profiles: {cpu: {device: cpu, params: {}}}
         stages:
@@ -285,7 +309,8 @@ def toy_suite(tmp_path, monkeypatch):
           mid: {module: plantoy.stage, needs: [base], params: {k: 0}, outs: [out.json]}
           side: {module: plantoy.stage, needs: [], params: {k: 0}, outs: [out.json]}
           top: {module: plantoy.stage, needs: [mid, side], params: {k: 0}, outs: [out.json]}
-    '''))
+    """)
+    )
     monkeypatch.syspath_prepend(str(proj))
     monkeypatch.setenv("DROPS_ARTIFACTS", str(tmp_path / "store"))
     monkeypatch.setenv("DROPS_OUTPUTS", str(tmp_path / "outputs"))
@@ -293,33 +318,45 @@ def toy_suite(tmp_path, monkeypatch):
     broken = tmp_path / "scenes" / "broken"
     broken.mkdir(parents=True)
     (broken / "scene.json").write_text("{not json")
-    (proj / "suite.yaml").write_text(json.dumps({
-        "name": "plan", "pipeline": "pipeline.yaml", "scenes": [str(good), str(broken)],
-        "variants": {"one": ["top.k=1"], "two": ["top.k=2", "side.k=2"]}}))
+    (proj / "suite.yaml").write_text(
+        json.dumps(
+            {
+                "name": "plan",
+                "pipeline": "pipeline.yaml",
+                "scenes": [str(good), str(broken)],
+                "variants": {"one": ["top.k=1"], "two": ["top.k=2", "side.k=2"]},
+            }
+        )
+    )
     return load_batch_suite(proj / "suite.yaml")
 
 
 def test_shared_targets_are_the_uncached_stages_every_variant_shares(toy_suite):
     specs = job_specs(toy_suite)
     good = [s for s in specs if s["scene"].endswith("good")]
-    assert shared_targets(good) == ["mid"]                  # base+mid shared; side and top differ
-    assert shared_targets(good[:1]) == []                   # one variant: nothing to share
-    assert shared_targets([s for s in specs if s["scene"].endswith("broken")]) == []   # the jobs will say why
-    run_job({**good[0], "targets": ["mid"]})                # the shared job ran: nothing left to share
+    assert shared_targets(good) == ["mid"]  # base+mid shared; side and top differ
+    assert shared_targets(good[:1]) == []  # one variant: nothing to share
+    assert shared_targets([s for s in specs if s["scene"].endswith("broken")]) == []  # the jobs will say why
+    run_job({**good[0], "targets": ["mid"]})  # the shared job ran: nothing left to share
     assert shared_targets(good) == []
 
 
 def test_plan_tasks_shared_job_first_variants_depend_on_it(toy_suite):
     specs = job_specs(toy_suite)
     tasks = plan_tasks(specs, list(range(len(specs))))
-    assert [(t.spec["variant"], t.row) for t in tasks] == [(SHARED, None), ("one", 0), ("two", 1), ("one", 2),
-                                                           ("two", 3)]
+    assert [(t.spec["variant"], t.row) for t in tasks] == [
+        (SHARED, None),
+        ("one", 0),
+        ("two", 1),
+        ("one", 2),
+        ("two", 3),
+    ]
     base = tasks[0]
     assert base.spec["targets"] == ["mid"] and base.dependents == tasks[1:3]
     assert all(t.after is base for t in tasks[1:3]) and all(t.after is None for t in tasks[3:])
-    row = run_job(base.spec)                                # the shared job runs exactly base and mid
+    row = run_job(base.spec)  # the shared job runs exactly base and mid
     assert row["state"] == "ok" and row["stages_ran"] == 2
-    assert run_job(tasks[1].spec)["stages_ran"] == 2        # then a variant runs only side and top
+    assert run_job(tasks[1].spec)["stages_ran"] == 2  # then a variant runs only side and top
 
 
 def test_job_out_of_requeues_is_a_timeout_row(toy_suite, monkeypatch):
@@ -348,18 +385,36 @@ def test_checkpoint_requeues_with_a_count_up_to_max():
 def test_slurm_parameters_share_the_node_and_render_into_sbatch(tmp_path):
     from submitit.slurm.slurm import _make_sbatch_string
 
-    opts = BatchOptions(executor="slurm", parallel=2, timeout_min=1, account="acc", qos="short",
-                        constraint="avx2", partition="debug", slurm_args=parse_slurm_args(["mail-type=END"]))
+    opts = BatchOptions(
+        executor="slurm",
+        parallel=2,
+        timeout_min=1,
+        account="acc",
+        qos="short",
+        constraint="avx2",
+        partition="debug",
+        slurm_args=parse_slurm_args(["mail-type=END"]),
+    )
     p = slurm_parameters(opts, node=(2, 16000))
     assert p["cpus_per_task"] == 1 and p["mem"] == "8000M" and p["time"] == 1 and p["array_parallelism"] == 2
     assert p["signal_delay_s"] == 15 and p["additional_parameters"] == {"mail-type": "END"}
     text = _make_sbatch_string(command="run", folder=tmp_path, **p)
-    for line in ("--account=acc", "--qos=short", "--constraint=avx2", "--partition=debug", "--mem=8000M",
-                 "--cpus-per-task=1", "--signal=USR2@15", "--mail-type=END", "--time=1"):
+    for line in (
+        "--account=acc",
+        "--qos=short",
+        "--constraint=avx2",
+        "--partition=debug",
+        "--mem=8000M",
+        "--cpus-per-task=1",
+        "--signal=USR2@15",
+        "--mail-type=END",
+        "--time=1",
+    ):
         assert f"#SBATCH {line}" in text
     assert "export OMP_NUM_THREADS=${SLURM_CPUS_PER_TASK:-1}" in text
-    explicit = slurm_parameters(BatchOptions(executor="slurm", parallel=4, cpus_per_job=3, mem="6G",
-                                             timeout_min=600), node=(64, 256000))
+    explicit = slurm_parameters(
+        BatchOptions(executor="slurm", parallel=4, cpus_per_job=3, mem="6G", timeout_min=600), node=(64, 256000)
+    )
     assert (explicit["cpus_per_task"], explicit["mem"], explicit["signal_delay_s"]) == (3, "6G", 90)
     assert "mem" not in slurm_parameters(BatchOptions(executor="slurm"), node=None)
 
@@ -412,8 +467,7 @@ def test_apply_threads_sets_torch_opencv_and_env(monkeypatch):
     import torch
 
     before = torch.get_num_threads(), cv2.getNumThreads()
-    for k in ("OMP_NUM_THREADS", "DROPS_JOB_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS",
-              "NUMEXPR_NUM_THREADS"):
+    for k in ("OMP_NUM_THREADS", "DROPS_JOB_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS"):
         monkeypatch.delenv(k, raising=False)
     try:
         apply_threads(1)

@@ -16,7 +16,8 @@ from drops_core.io import read_table
 def test_bench_suite(tmp_path, monkeypatch):
     pipe, scene = make_toy_project(tmp_path, monkeypatch)
     suite = tmp_path / "ablation.yaml"
-    suite.write_text(textwrap.dedent(f'''
+    suite.write_text(
+        textwrap.dedent(f"""
         profile: cpu
         pipeline: {pipe}
         scenes: [{scene}]
@@ -24,7 +25,8 @@ def test_bench_suite(tmp_path, monkeypatch):
           ours: []
           offset: ["--set dmp_fit.offset=0.08"]
           broken: [nosuchstage.x=1]
-    '''))
+    """)
+    )
     s = load_suite(suite)
     assert s.name == "ablation" and s.variants["offset"] == ["dmp_fit.offset=0.08"]
     res = CliRunner().invoke(cli, ["bench", str(suite)])

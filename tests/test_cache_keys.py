@@ -21,7 +21,7 @@ from drops_core.pipeline.hashing import code_digest, source_digest
 ROOT = Path(__file__).resolve().parents[1]
 
 # Runs in a subprocess whose drops_core is a copy: computes the keys, applies each edit to the copy, recomputes.
-DRIVER = textwrap.dedent('''
+DRIVER = textwrap.dedent("""
     import json, sys
     from pathlib import Path
     from drops_core.pipeline import ArtifactStore, Runner, load_pipeline
@@ -44,14 +44,20 @@ DRIVER = textwrap.dedent('''
         out[name] = keys()
         f.write_text(src)
     print(json.dumps(out))
-''')
+""")
 
 EDITS = {
-    "runner": ["drops_core/pipeline/runner.py", "log = logging.getLogger(\"drops\")",
-               "log = logging.getLogger(\"drops\")\n_EDITED = 1"],
+    "runner": [
+        "drops_core/pipeline/runner.py",
+        'log = logging.getLogger("drops")',
+        'log = logging.getLogger("drops")\n_EDITED = 1',
+    ],
     "format": ["drops_core/scene/format.py", "FORMAT_VERSION = 1", "FORMAT_VERSION = 1\n_EDITED = 1"],
-    "cameras": ["drops_core/cameras.py", "from __future__ import annotations",
-                "from __future__ import annotations\n_EDITED = 1"],
+    "cameras": [
+        "drops_core/cameras.py",
+        "from __future__ import annotations",
+        "from __future__ import annotations\n_EDITED = 1",
+    ],
     "kernel": ["drops_core/render/_cpu_kernel.cpp", "#include", "// edited\n#include"],
     "docstring": ["drops_core/pipeline/runner.py", "The DAG runner:", "The DAG runner (a doc edit):"],
     "comment": ["drops_core/scene/format.py", "FORMAT_VERSION = 1", "# a comment\nFORMAT_VERSION = 1  # and another"],
@@ -66,30 +72,53 @@ def keys_after_edits(tmp_path_factory):
     elsewhere = tmp / "elsewhere"  # a pipeline file and stage package outside the repo, as bench/batch use them
     (elsewhere / "keystages").mkdir(parents=True)
     (elsewhere / "keystages" / "__init__.py").write_text("")
-    (elsewhere / "keystages" / "plain.py").write_text("from drops_core.cameras import look_at\n\ndef run(ctx):\n"
-                                                      "    pass\n")
-    (elsewhere / "keystages" / "renders.py").write_text("from drops_core.render import rasterize\n\ndef run(ctx):\n"
-                                                        "    pass\n")
-    (elsewhere / "pipeline.yaml").write_text(textwrap.dedent('''
+    (elsewhere / "keystages" / "plain.py").write_text(
+        "from drops_core.cameras import look_at\n\ndef run(ctx):\n    pass\n"
+    )
+    (elsewhere / "keystages" / "renders.py").write_text(
+        "from drops_core.render import rasterize\n\ndef run(ctx):\n    pass\n"
+    )
+    (elsewhere / "pipeline.yaml").write_text(
+        textwrap.dedent("""
         profiles: {cpu: {device: cpu}}
         stages:
           plain: {module: keystages.plain, needs: [], params: {}, outs: []}
           renders: {module: keystages.renders, needs: [], params: {}, outs: []}
-    '''))
+    """)
+    )
     from conftest import make_tiny_scene
 
     scene = make_tiny_scene(tmp / "scene")
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(copy), str(elsewhere)]))
-    p = subprocess.run([sys.executable, "-c", DRIVER, str(elsewhere / "pipeline.yaml"), str(scene), str(tmp / "store"),
-                        str(copy), json.dumps(EDITS)], capture_output=True, text=True, env=env, timeout=600, cwd=tmp)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            DRIVER,
+            str(elsewhere / "pipeline.yaml"),
+            str(scene),
+            str(tmp / "store"),
+            str(copy),
+            json.dumps(EDITS),
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
+        cwd=tmp,
+    )
     assert p.returncode == 0, p.stderr[-3000:]
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
 def test_runner_scene_format_and_imported_files_are_in_every_key(keys_after_edits):
     base, names = keys_after_edits["base"]
-    assert {"drops_core/pipeline/runner.py", "drops_core/scene/format.py", "drops_core/cameras.py",
-            "keystages/plain.py"} <= set(names)
+    assert {
+        "drops_core/pipeline/runner.py",
+        "drops_core/scene/format.py",
+        "drops_core/cameras.py",
+        "keystages/plain.py",
+    } <= set(names)
     assert all("/" in n for n in names)  # package-relative, never a bare basename that could collide
     for edit in ("runner", "format"):
         keys = keys_after_edits[edit][0]
@@ -136,8 +165,9 @@ def plain(tmp_path, monkeypatch, tiny_scene):
     (proj / "envstages").mkdir(parents=True)
     (proj / "envstages" / "__init__.py").write_text("")
     (proj / "envstages" / "s.py").write_text("def run(ctx):\n    (ctx.out / 'o.txt').write_text('x')\n")
-    (proj / "pipeline.yaml").write_text("profiles: {cpu: {device: cpu}}\n"
-                                        "stages:\n  s: {module: envstages.s, needs: [], params: {}, outs: [o.txt]}\n")
+    (proj / "pipeline.yaml").write_text(
+        "profiles: {cpu: {device: cpu}}\nstages:\n  s: {module: envstages.s, needs: [], params: {}, outs: [o.txt]}\n"
+    )
     monkeypatch.syspath_prepend(str(proj))
     monkeypatch.setenv("DROPS_OUTPUTS", str(tmp_path / "outputs"))
     store = ArtifactStore(tmp_path / "store")
@@ -165,7 +195,7 @@ def test_thread_count_is_in_cpu_keys_and_status_says_so(plain):
 
 
 def test_scene_file_edited_in_place_with_same_size_and_mtime_is_seen(plain, monkeypatch):
-    monkeypatch.setattr(hashing, "RACY_WINDOW_NS", -10 ** 18)  # trust every recorded stamp (no racy re-hash)
+    monkeypatch.setattr(hashing, "RACY_WINDOW_NS", -(10**18))  # trust every recorded stamp (no racy re-hash)
     plain().run()
     img = plain.scene / "video" / "0000_00.png"
     st = img.stat()
@@ -178,7 +208,7 @@ def test_scene_file_edited_in_place_with_same_size_and_mtime_is_seen(plain, monk
 
 
 def test_status_verify_rehashes_scene_files_whose_stamps_lie(plain, monkeypatch):
-    monkeypatch.setattr(hashing, "RACY_WINDOW_NS", -10 ** 18)
+    monkeypatch.setattr(hashing, "RACY_WINDOW_NS", -(10**18))
     plain().run()
     cache = plain().store.root / ".filehash.json"
     data = json.loads(cache.read_text())

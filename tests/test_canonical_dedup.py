@@ -14,7 +14,7 @@ S = 32
 
 def _ray_plane_depth(cam, z_plane, half):
     """Depth [S, S] of the square |x|,|y| < half at world height z_plane (0 where the ray misses it)."""
-    rays = pixel_rays(cam.K, S, S) @ cam.c2w[:3, :3].T                  # world dirs with unit camera z
+    rays = pixel_rays(cam.K, S, S) @ cam.c2w[:3, :3].T  # world dirs with unit camera z
     o = cam.center
     t = (z_plane - o[2]) / rays[..., 2]
     p = o + rays * t[..., None]
@@ -28,23 +28,32 @@ def test_two_facing_cameras():
     below = Camera(f, f, (S - 1) / 2, (S - 1) / 2, look_at([0, 0, -2], [0, 0, 0], up=(0, 1, 0)), S, S)
     d0 = _ray_plane_depth(above, 0.0, 0.5)
     d1 = _ray_plane_depth(below, 0.0, 0.5)
-    patch = _ray_plane_depth(below, -0.3, 0.12)                         # between the plane and `below`
+    patch = _ray_plane_depth(below, -0.3, 0.12)  # between the plane and `below`
     d1 = np.where(patch > 0, patch, d1)
     depth = np.stack([d0, d1]).astype(np.float32)
     mask = depth > 0
     g = grids_from_depth(depth, mask, np.ones(depth.shape + (3,), np.float32), [above, below])
-    dd = dedup_masks(g.positions, g.scales, g.mask, torch.from_numpy(depth), [above, below], 0.1, 0.01,
-                     depth_tau_px=None, depth_test="band")
+    dd = dedup_masks(
+        g.positions,
+        g.scales,
+        g.mask,
+        torch.from_numpy(depth),
+        [above, below],
+        0.1,
+        0.01,
+        depth_tau_px=None,
+        depth_test="band",
+    )
     assert dd.shape == (2, 2, S, S)
     keep0 = dd[0]
-    assert torch.equal(keep0[0], g.mask[0])                             # the starting view keeps everything
+    assert torch.equal(keep0[0], g.mask[0])  # the starting view keeps everything
     plane1 = torch.from_numpy((d1 > 0) & (patch == 0))
     interior = torch.zeros(S, S, dtype=torch.bool)
-    interior[4:-4, 4:-4] = True                                         # away from the plane's border
+    interior[4:-4, 4:-4] = True  # away from the plane's border
     covered = plane1 & interior
-    assert covered.sum() > 100 and not keep0[1][covered].any()          # duplicate surface → masked
+    assert covered.sum() > 100 and not keep0[1][covered].any()  # duplicate surface → masked
     occluded = torch.from_numpy(patch > 0)
-    assert occluded.sum() > 10 and keep0[1][occluded].all()             # hidden behind the plane → kept
+    assert occluded.sum() > 10 and keep0[1][occluded].all()  # hidden behind the plane → kept
     # symmetric start: view 1 first keeps all of view 1, then masks view 0's plane where view 1 saw it
     assert torch.equal(dd[1][1], g.mask[1])
     assert (~dd[1][0][torch.from_numpy(d0 > 0) & interior]).sum() > 100
@@ -65,8 +74,8 @@ def test_view_tau_pixel_footprints():
     from drops_core.canonical.dedup import view_tau
 
     c = Camera(200.0, 200.0, 63.5, 63.5, np.eye(4), 128, 128)
-    assert view_tau(c, 0.01, None) == 0.01                                   # relative (paper) form
-    assert abs(view_tau(c, 0.01, 4.0) - 4.0 / 200.0) < 1e-12          # τ_px footprints D/f → relative τ_px / f
+    assert view_tau(c, 0.01, None) == 0.01  # relative (paper) form
+    assert abs(view_tau(c, 0.01, 4.0) - 4.0 / 200.0) < 1e-12  # τ_px footprints D/f → relative τ_px / f
 
 
 def test_refine_with_dedup_renders_only_kept_gaussians():
@@ -79,18 +88,18 @@ def test_refine_with_dedup_renders_only_kept_gaussians():
     colors = np.full((2, 12, 12, 3), 0.5, np.float32)
     mask = np.ones((2, 12, 12), bool)
     keep = torch.zeros(1, 2, 12, 12, dtype=torch.bool)
-    keep[0, 0] = True                                                    # only view 0's pixels
+    keep[0, 0] = True  # only view 0's pixels
     model = GridModel(depth, colors, mask, cams)
     assert model.gaussians(keep[0])[0].shape[0] == 144 and model.gaussians()[0].shape[0] == 288
     bg = np.ones(3, np.float32)
     with torch.no_grad():
         img = render_model(model, [cams[0]], bg, keep[0])
-    target = (img * 0).numpy()                                          # pull every rendered colour to black
+    target = (img * 0).numpy()  # pull every rendered colour to black
     cfg = stage_config("canonical_refine", iterations=3, batch_views=1, lr_depth=1e-4, lr_color=5e-3, tv_weight=0.0)
     refine(model, [cams[0]], target, bg, cfg, dedup=keep)
     with torch.no_grad():
         c = model.colors()
-    assert (c[0] < 0.5).any() and torch.equal(c[1], torch.full_like(c[1], 0.5))   # view 1 never rendered
+    assert (c[0] < 0.5).any() and torch.equal(c[1], torch.full_like(c[1], 0.5))  # view 1 never rendered
 
 
 def _plane_and_patch():
@@ -116,8 +125,8 @@ def test_band_transmittance_ignores_occluder_tails():
     plane_depth = torch.full((S, S), 2.0)
     T_plane = band_transmittance(mu, s, cam, plane_depth, 0.05)
     T_own = band_transmittance(mu, s, cam, torch.from_numpy(d), 0.05)
-    assert float(T_own[2:-2, 2:-2].max()) < 0.1                          # every pixel covered at its own depth
-    assert float(T_plane[12:20, 12:20].min()) == 1.0                     # only occluders in front
+    assert float(T_own[2:-2, 2:-2].max()) < 0.1  # every pixel covered at its own depth
+    assert float(T_plane[12:20, 12:20].min()) == 1.0  # only occluders in front
     assert float(band_transmittance(mu, s, cam, torch.full((S, S), 3.0), 0.05)[2:-2, 2:-2].min()) == 1.0
     assert float(band_transmittance(mu, s, cam, torch.full((S, S), 1.0), 0.05).min()) == 1.0  # nothing there
     # the plane pixels next to the patch: covered at their depth, but the expected depth is blended
@@ -135,17 +144,46 @@ def test_band_test_removes_contour_duplicates():
     depth = np.stack([d, d])
     mask = np.ones(depth.shape, bool)
     g = grids_from_depth(depth, mask, np.ones(depth.shape + (3,), np.float32), [cam, cam])
-    band = dedup_masks(g.positions, g.scales, g.mask, torch.from_numpy(depth), [cam, cam], 0.1, 0.05,
-                       depth_tau_px=None, starts=[0], depth_test="band")[0]
-    literal = dedup_masks(g.positions, g.scales, g.mask, torch.from_numpy(depth), [cam, cam], 0.1, 0.05,
-                          depth_tau_px=None, starts=[0], depth_test="expected")[0]
+    band = dedup_masks(
+        g.positions,
+        g.scales,
+        g.mask,
+        torch.from_numpy(depth),
+        [cam, cam],
+        0.1,
+        0.05,
+        depth_tau_px=None,
+        starts=[0],
+        depth_test="band",
+    )[0]
+    literal = dedup_masks(
+        g.positions,
+        g.scales,
+        g.mask,
+        torch.from_numpy(depth),
+        [cam, cam],
+        0.1,
+        0.05,
+        depth_tau_px=None,
+        starts=[0],
+        depth_test="expected",
+    )[0]
     inner = torch.zeros(S, S, dtype=torch.bool)
-    inner[2:-2, 2:-2] = True                                             # away from the image border
+    inner[2:-2, 2:-2] = True  # away from the image border
     assert not band[1][inner].any()
-    assert literal[1][inner].sum() >= 20                                  # the contour ring (both sides)
+    assert literal[1][inner].sum() >= 20  # the contour ring (both sides)
     assert torch.equal(band[0], g.mask[0]) and torch.equal(literal[0], g.mask[0])
     import pytest
 
     with pytest.raises(ValueError, match="depth_test"):
-        dedup_masks(g.positions, g.scales, g.mask, torch.from_numpy(depth), [cam, cam], 0.1, 0.05, depth_tau_px=None,
-                    depth_test="median")
+        dedup_masks(
+            g.positions,
+            g.scales,
+            g.mask,
+            torch.from_numpy(depth),
+            [cam, cam],
+            0.1,
+            0.05,
+            depth_tau_px=None,
+            depth_test="median",
+        )

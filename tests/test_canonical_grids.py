@@ -12,8 +12,10 @@ from drops_core.formats.grids import depth_of, load_canonical, save_canonical
 
 
 def _cams(n=2, size=12):
-    return [Camera(20.0, 22.0, 5.5, 6.0, look_at([2 * np.cos(a), 2 * np.sin(a), 0.7], [0, 0, 0]), size, size)
-            for a in np.linspace(0, 2, n)]
+    return [
+        Camera(20.0, 22.0, 5.5, 6.0, look_at([2 * np.cos(a), 2 * np.sin(a), 0.7], [0, 0, 0]), size, size)
+        for a in np.linspace(0, 2, n)
+    ]
 
 
 def test_backprojection_is_ray_times_depth():
@@ -22,7 +24,7 @@ def test_backprojection_is_ray_times_depth():
     depth = rng.uniform(1.5, 2.5, (2, 12, 12)).astype(np.float32)
     pos, s = backproject_grids(torch.from_numpy(depth), cams)
     for j, c in enumerate(cams):
-        cam_pts = pixel_rays(c.K, 12, 12) * depth[j][..., None]                       # camera space
+        cam_pts = pixel_rays(c.K, 12, 12) * depth[j][..., None]  # camera space
         world = cam_pts @ c.c2w[:3, :3].T + c.c2w[:3, 3]
         np.testing.assert_allclose(pos[j].numpy(), world, atol=1e-5)
         ref, rc = backproject_depth(depth[j], c.K, c.w2c)
@@ -38,12 +40,12 @@ def test_tv_constant_ramp_and_mask():
     mask = torch.ones(2, 6, 7, dtype=torch.bool)
     assert float(masked_tv(torch.full((2, 6, 7, 3), 0.3), mask)) == 0.0
     x = torch.arange(7, dtype=torch.float32)
-    ramp = (0.25 * x).expand(2, 6, 7)                                   # g = a·x, a = 0.25 → TV a per view
+    ramp = (0.25 * x).expand(2, 6, 7)  # g = a·x, a = 0.25 → TV a per view
     np.testing.assert_allclose(float(masked_tv(ramp, mask)), 2 * 0.25, rtol=1e-6)
-    both = ramp + 0.5 * torch.arange(6, dtype=torch.float32)[:, None]   # + b·y → a + b per view
+    both = ramp + 0.5 * torch.arange(6, dtype=torch.float32)[:, None]  # + b·y → a + b per view
     np.testing.assert_allclose(float(masked_tv(both, mask)), 2 * 0.75, rtol=1e-6)
     m = mask.clone()
-    m[:, :, 3] = False                                                  # a jump hidden behind invalid pixels
+    m[:, :, 3] = False  # a jump hidden behind invalid pixels
     step = torch.where(x > 3, 10.0, 0.0).expand(2, 6, 7)
     assert float(masked_tv(step, m)) == 0.0
 

@@ -48,17 +48,37 @@ def test_refinement_recovers_smaller_splats_and_lower_opacity():
     """Target images rendered with splats 0.6× the nominal size and opacity 0.6; a refinement of scale and
     opacity alone (depth and colours fixed) moves both towards the truth and lowers the loss."""
     cam, depth, mask, colors = _plane()
-    views = [Camera(22.0, 22.0, (S - 1) / 2, (S - 1) / 2, look_at([x, 0.0, 2.2], [0, 0, 0], up=(0, 1, 0)), S, S)
-             for x in (0.0, 0.1, -0.1)]
-    truth = GridModel(depth, colors, mask, [cam], learn_scale=True, learn_opacity=True, scale_range=(0.5, 1.5),
-                      log_scale0=np.full(depth.shape, np.log(0.6), np.float32),
-                      opacity0=np.full(depth.shape, 0.6, np.float32))
+    views = [
+        Camera(22.0, 22.0, (S - 1) / 2, (S - 1) / 2, look_at([x, 0.0, 2.2], [0, 0, 0], up=(0, 1, 0)), S, S)
+        for x in (0.0, 0.1, -0.1)
+    ]
+    truth = GridModel(
+        depth,
+        colors,
+        mask,
+        [cam],
+        learn_scale=True,
+        learn_opacity=True,
+        scale_range=(0.5, 1.5),
+        log_scale0=np.full(depth.shape, np.log(0.6), np.float32),
+        opacity0=np.full(depth.shape, 0.6, np.float32),
+    )
     bg = np.ones(3, np.float32)
     with torch.no_grad():
         images = render_model(truth, views, bg).numpy()
     model = GridModel(depth, colors, mask, [cam], learn_scale=True, learn_opacity=True, scale_range=(0.5, 1.5))
-    cfg = stage_config("canonical_refine", iterations=150, batch_views=3, lr_depth=0.0, lr_color=0.0, ssim_weight=0.0,
-                       tv_weight=0.0, lr_final_factor=1.0, lr_scale=0.02, lr_opacity=0.05)
+    cfg = stage_config(
+        "canonical_refine",
+        iterations=150,
+        batch_views=3,
+        lr_depth=0.0,
+        lr_color=0.0,
+        ssim_weight=0.0,
+        tv_weight=0.0,
+        lr_final_factor=1.0,
+        lr_scale=0.02,
+        lr_opacity=0.05,
+    )
     history = refine(model, views, images, bg, cfg)
     m = torch.as_tensor(mask)
     with torch.no_grad():
@@ -72,10 +92,11 @@ def test_refinement_recovers_smaller_splats_and_lower_opacity():
 def test_opacity_free_only_on_the_mask_border():
     cam, depth, mask, colors = _plane()
     border = mask_border(torch.as_tensor(mask), 1)[0]
-    assert border[2, 5] and border[5, 3] and border[13, 12]           # the patch's outer ring
-    assert not border[5, 5] and not border[0, 0]                       # interior; outside the mask
-    model = GridModel(depth, colors, mask, [cam], learn_opacity=True, opacity_border=1,
-                      opacity0=np.full(depth.shape, 0.3, np.float32))
+    assert border[2, 5] and border[5, 3] and border[13, 12]  # the patch's outer ring
+    assert not border[5, 5] and not border[0, 0]  # interior; outside the mask
+    model = GridModel(
+        depth, colors, mask, [cam], learn_opacity=True, opacity_border=1, opacity0=np.full(depth.shape, 0.3, np.float32)
+    )
     o = model.opacities()[0]
     assert torch.allclose(o[2, 5], torch.tensor(0.3)) and o[5, 5] == torch.tensor(OPACITY)
 
@@ -85,7 +106,7 @@ def test_overhang_counts_alpha_outside_the_mask():
     with torch.no_grad():
         alpha = render_alpha(GridModel(depth, colors, mask, [cam]), [cam])[0].numpy()
     spill = overhang(alpha, mask[0])
-    assert 0 < spill < 0.6                                             # the nominal splats overhang their patch
+    assert 0 < spill < 0.6  # the nominal splats overhang their patch
     assert overhang(mask[0].astype(np.float32), mask[0]) == 0.0
 
 
@@ -100,7 +121,7 @@ def test_artifact_carries_refined_opacity_and_scale(tmp_path):
     assert torch.allclose(back.flat_scales(), torch.full((int(mask.sum()),), 0.07))
     plain = grids_from_depth(depth, mask, colors, [cam])
     save_canonical(tmp_path / "plain", plain, [cam])
-    assert load_canonical(tmp_path / "plain")[0].opacities is None    # no channel: the fixed opacity
+    assert load_canonical(tmp_path / "plain")[0].opacities is None  # no channel: the fixed opacity
 
 
 def test_trainer_uses_the_grids_own_opacities():
@@ -134,8 +155,14 @@ def test_nominal_splats_restore_the_papers_values():
     from drops_core.canonical.grids import nominal_splats
 
     cam, depth, mask, colors = _plane()
-    refined = grids_from_depth(depth, mask, colors, [cam], scales=np.full(depth.shape, 0.01, np.float32),
-                               opacities=np.full(depth.shape, 0.3, np.float32))
+    refined = grids_from_depth(
+        depth,
+        mask,
+        colors,
+        [cam],
+        scales=np.full(depth.shape, 0.01, np.float32),
+        opacities=np.full(depth.shape, 0.3, np.float32),
+    )
     nominal = nominal_splats(refined, [cam])
     plain = grids_from_depth(depth, mask, colors, [cam])
     assert nominal.opacities is None
@@ -151,8 +178,14 @@ def test_export_takes_the_refined_splats_after_a_nominal_fit():
     from drops_core.pipeline.config import stage_config
 
     cam, depth, mask, colors = _plane()
-    refined = grids_from_depth(depth, mask, colors, [cam], scales=np.full(depth.shape, 0.01, np.float32),
-                               opacities=np.full(depth.shape, 0.3, np.float32))
+    refined = grids_from_depth(
+        depth,
+        mask,
+        colors,
+        [cam],
+        scales=np.full(depth.shape, 0.01, np.float32),
+        opacities=np.full(depth.shape, 0.3, np.float32),
+    )
     fit_grids = nominal_splats(refined, [cam])
     config = stage_config("dmp_fit", weights={"coarse_iso": 0, "rigid": 0, "dense_iso": 0})
     trainer = MotionTrainer(build_motion_model("direct", fit_grids, 2, config.model), fit_grids, config)

@@ -23,8 +23,10 @@ S = 12
 
 def _views(num: int = 2) -> StereoViews:
     """``num`` cameras 2 m from a unit plane patch, looking at it from slightly different sides."""
-    cams = [Camera(16.0, 16.0, (S - 1) / 2, (S - 1) / 2, look_at([0.2 * k, 0.0, 2.0], [0, 0, 0], up=(0, 1, 0)), S, S)
-            for k in range(num)]
+    cams = [
+        Camera(16.0, 16.0, (S - 1) / 2, (S - 1) / 2, look_at([0.2 * k, 0.0, 2.0], [0, 0, 0], up=(0, 1, 0)), S, S)
+        for k in range(num)
+    ]
     depth = np.full((num, S, S), 2.0, np.float32)
     colors = np.random.default_rng(0).uniform(0.2, 0.8, (num, S, S, 3)).astype(np.float32)
     return StereoViews(cams, colors, np.ones((num, S, S), bool), depth, None)
@@ -32,7 +34,7 @@ def _views(num: int = 2) -> StereoViews:
 
 def test_params_defaults_and_the_tuned_fields():
     cfg = stage_config("canonical_refine")
-    assert cfg.lr_final_factor == 0.5                           # what the demo ran with (not RefineConfig's 0.05)
+    assert cfg.lr_final_factor == 0.5  # what the demo ran with (not RefineConfig's 0.05)
     untuned = {f.name for f in dataclasses.fields(Params) if f.default is dataclasses.MISSING}
     assert untuned == {"iterations", "batch_views", "lr_depth", "lr_color", "lr_scale", "lr_opacity"}
     with pytest.raises(DropsError, match="unknown param 'lr_final'.*lr_final_factor"):
@@ -68,14 +70,20 @@ def test_refined_grids_carry_the_dedup_sets_of_their_own_geometry():
     """The refined grids' de-duplication sets are those of grids rebuilt from the refined depth and the view
     masks (what the stage computed before its steps were split), and the colour solve changes only colours."""
     views = _views()
-    views.masks[:, :3] = False                                  # outside the mask
-    views.depths[:, 5, 5] = 0.0                                 # in the mask without depth: not a Gaussian
+    views.masks[:, :3] = False  # outside the mask
+    views.depths[:, 5, 5] = 0.0  # in the mask without depth: not a Gaussian
     cfg = stage_config("canonical_refine", ls_final_iterations=2)
     model = GridModel(views.depths, views.colors, views.masks, views.cameras)
     with torch.no_grad():
         model.log_offset.copy_(torch.linspace(-0.05, 0.05, S)[None, None, :].expand(2, S, S))
-    prescan = PrescanViews(np.full((2, S, S, 3), 0.5, np.float32), np.ones((2, S, S), bool), views.cameras,
-                           [0, 1], [], np.zeros(3, np.float32))
+    prescan = PrescanViews(
+        np.full((2, S, S, 3), 0.5, np.float32),
+        np.ones((2, S, S), bool),
+        views.cameras,
+        [0, 1],
+        [],
+        np.zeros(3, np.float32),
+    )
     report = CanonicalReport(prescan)
     grids, depth, colors = refined_grids(model, views, None, prescan, cfg, report)
     rebuilt = grids_from_depth(depth, views.masks, views.colors, views.cameras)
@@ -83,7 +91,7 @@ def test_refined_grids_carry_the_dedup_sets_of_their_own_geometry():
     assert torch.equal(grids.positions, rebuilt.positions) and torch.equal(grids.colors, torch.from_numpy(colors))
     assert torch.equal(grids.mask, model.mask) and not bool(grids.mask[:, 5, 5].any())
     assert report.metrics["ls_final"]["iterations"] <= 2
-    assert not np.allclose(colors, views.colors)                # solved towards the grey images
+    assert not np.allclose(colors, views.colors)  # solved towards the grey images
 
 
 def test_held_out_psnr_and_the_report():
@@ -93,7 +101,7 @@ def test_held_out_psnr_and_the_report():
         images = model_renderer(model, np.zeros(3, np.float32))(views.cameras).numpy()
     prescan = PrescanViews(images, np.ones((2, S, S), bool), views.cameras, [0], [1], np.zeros(3, np.float32))
     report = CanonicalReport(prescan)
-    assert report.add_psnr("self", model_renderer(model, prescan.background)) > 60       # its own render
+    assert report.add_psnr("self", model_renderer(model, prescan.background)) > 60  # its own render
     assert report.metrics["psnr_full"]["self"] > 60 and report.metrics["held_out_views"] == [1]
     no_held = dataclasses.replace(prescan, held=[])
     assert all(np.isnan(v) for v in held_out_psnr(model_renderer(model, prescan.background), no_held))

@@ -51,7 +51,7 @@ def _scene_checks(out, meshes, frames=3, prescan=4):
         m, d = v.load_mask(), v.load_depth()
         assert m[rc[:, 0], rc[:, 1]].all()
         assert (np.abs(d[rc[:, 0], rc[:, 1]] - z) < np.maximum(0.01, 2 * z / v.camera.fx)).all()  # 2 px footprints
-        assert m.sum() > 20 and not m[0].any() and not m[-1].any()   # framed with a margin
+        assert m.sum() > 20 and not m[0].any() and not m[-1].any()  # framed with a margin
     return sc
 
 
@@ -60,14 +60,14 @@ def test_meshseq_ply_vertex_colours(tmp_path):
     out = prepare_meshseq(tmp_path / "seq", tmp_path / "scene", res=24, prescan_views=4)
     sc = _scene_checks(out, meshes)
     img, m = sc.video_frame(0).load_image(), sc.video_frame(0).load_mask()
-    assert img[m][:, 0].mean() > 2 * img[m][:, 1].mean()          # red object
-    assert (img[~m] == 255).all()                                 # white background
+    assert img[m][:, 0].mean() > 2 * img[m][:, 1].mean()  # red object
+    assert (img[~m] == 255).all()  # white background
     centre = np.asarray(sc.meta["generator"]["centre"])
     dirs = [v.camera.center - centre for v in sc.split("test") if v.frame == 0]
-    assert dirs[0][0] > 0.9 * np.linalg.norm(dirs[0])             # view 0: front (+x)
-    assert dirs[1][1] > 0.9 * np.linalg.norm(dirs[1])             # view 1: left (+y)
-    assert dirs[2][0] < -0.9 * np.linalg.norm(dirs[2])            # view 2: back
-    assert dirs[3][1] < -0.9 * np.linalg.norm(dirs[3])            # view 3: right
+    assert dirs[0][0] > 0.9 * np.linalg.norm(dirs[0])  # view 0: front (+x)
+    assert dirs[1][1] > 0.9 * np.linalg.norm(dirs[1])  # view 1: left (+y)
+    assert dirs[2][0] < -0.9 * np.linalg.norm(dirs[2])  # view 2: back
+    assert dirs[3][1] < -0.9 * np.linalg.norm(dirs[3])  # view 3: right
     # video camera moves, test cameras are static
     c = [sc.video_frame(t).camera.center for t in range(3)]
     assert np.linalg.norm(c[2] - c[0]) > 0.1
@@ -76,7 +76,7 @@ def test_meshseq_ply_vertex_colours(tmp_path):
 
 def test_meshseq_textured_obj_and_glb_y_up(tmp_path):
     tex = np.zeros((16, 16, 3), np.uint8)
-    tex[:] = (30, 200, 40)                                        # green texture
+    tex[:] = (30, 200, 40)  # green texture
     meshes = _frames()
     for ext in ("obj", "glb"):
         folder = tmp_path / ext
@@ -87,13 +87,14 @@ def test_meshseq_textured_obj_and_glb_y_up(tmp_path):
             mm.visual = trimesh.visual.TextureVisuals(uv=uv, image=Image.fromarray(tex))
             mm.export(folder / f"f{t:03d}.{ext}")
         out = prepare_meshseq(folder, tmp_path / f"scene_{ext}", res=24, prescan_views=4, up="y")
-        loaded = [trimesh.load(str(f), force="mesh", process=False) for f in sorted(folder.iterdir())
-                  if f.suffix == f".{ext}"]
+        loaded = [
+            trimesh.load(str(f), force="mesh", process=False) for f in sorted(folder.iterdir()) if f.suffix == f".{ext}"
+        ]
         sc = _scene_checks(out, loaded)
         img, m = sc.video_frame(0).load_image(), sc.video_frame(0).load_mask()
-        assert img[m][:, 1].mean() > 2 * img[m][:, 0].mean()      # green object
+        assert img[m][:, 1].mean() > 2 * img[m][:, 0].mean()  # green object
         R = sc.video_frame(0).camera.w2c[:3, :3]
-        assert -R[1] @ np.array([0.0, 1.0, 0.0]) > 0.9            # image up = world +y
+        assert -R[1] @ np.array([0.0, 1.0, 0.0]) > 0.9  # image up = world +y
 
 
 def test_meshseq_topology_error_names_file(tmp_path):
@@ -108,8 +109,24 @@ def test_meshseq_cli(tmp_path):
     from drops_core.cli import cli
 
     _write_ply(tmp_path / "seq")
-    res = CliRunner().invoke(cli, ["prepare", "meshseq", str(tmp_path / "seq"), "--out", str(tmp_path / "s"),
-                                   "--res", "16", "--prescan-views", "3", "--frames", "0:2", "--max-tracks", "10"])
+    res = CliRunner().invoke(
+        cli,
+        [
+            "prepare",
+            "meshseq",
+            str(tmp_path / "seq"),
+            "--out",
+            str(tmp_path / "s"),
+            "--res",
+            "16",
+            "--prescan-views",
+            "3",
+            "--frames",
+            "0:2",
+            "--max-tracks",
+            "10",
+        ],
+    )
     assert res.exit_code == 0, res.output
     sc = load_scene(tmp_path / "s")
     assert sc.num_frames == 2 and len(sc.split("prescan")) == 3 and len(sc.load_gt_tracks()[2]) == 10

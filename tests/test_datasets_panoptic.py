@@ -45,12 +45,12 @@ def fabricate(root, seg_scale=1):
             u, v = np.round(uv[0]).astype(int)
             where[(t, c)] = (u, v)
             img = np.full((H, W, 3), 30, np.uint8)
-            img[v - 1:v + 2, u - 1:u + 2] = 255
+            img[v - 1 : v + 2, u - 1 : u + 2] = 255
             (root / "ims" / cid).mkdir(parents=True, exist_ok=True)
             (root / "seg" / cid).mkdir(parents=True, exist_ok=True)
             cv2.imwrite(str(root / "ims" / cid / f"{t:06d}.jpg"), img)
             seg = np.zeros((H, W), np.uint8)
-            seg[v - 2:v + 3, u - 2:u + 3] = seg_scale
+            seg[v - 2 : v + 3, u - 2 : u + 3] = seg_scale
             cv2.imwrite(str(root / "seg" / cid / f"{t:06d}.png"), seg)
     (root / "train_meta.json").write_text(json.dumps(md))
     return where
@@ -60,13 +60,18 @@ def test_panoptic_round_trip(tmp_path):
     src = tmp_path / "seq"
     where = fabricate(src)
     rng = np.random.default_rng(0)
-    world = rng.normal(0, 0.2, (T, 5, 3))                                       # [T, N, 3]
-    video_w2c = np.stack([_w2c(1, t) for t in range(1, 3)])                    # camera "7", frames 1..2
+    world = rng.normal(0, 0.2, (T, 5, 3))  # [T, N, 3]
+    video_w2c = np.stack([_w2c(1, t) for t in range(1, 3)])  # camera "7", frames 1..2
     cam_xyz = world_to_camera(world[1:3], video_w2c)
     vis = rng.random((2, 5)) > 0.3
     npz = tmp_path / "tv.npz"
-    np.savez(npz, queries_xyt=np.zeros((5, 3)), tracks_XYZ=cam_xyz, visibility=vis,
-             fx_fy_cx_cy=np.array([20.0, 21.0, 11.5, 7.5]))
+    np.savez(
+        npz,
+        queries_xyt=np.zeros((5, 3)),
+        tracks_XYZ=cam_xyz,
+        visibility=vis,
+        fx_fy_cx_cy=np.array([20.0, 21.0, 11.5, 7.5]),
+    )
 
     out = prepare_panoptic(src, tmp_path / "scene", video_cam="7", frames="1:3", tapvid3d=npz)
     assert validate_scene(out) == []
@@ -94,8 +99,7 @@ def test_panoptic_cli_and_errors(tmp_path):
 
     src = tmp_path / "seq"
     fabricate(src, seg_scale=255)  # 0/255 masks read the same
-    res = CliRunner().invoke(cli, ["prepare", "panoptic", str(src), "--video-cam", "3",
-                                   "--out", str(tmp_path / "s")])
+    res = CliRunner().invoke(cli, ["prepare", "panoptic", str(src), "--video-cam", "3", "--out", str(tmp_path / "s")])
     assert res.exit_code == 0, res.output
     sc = load_scene(tmp_path / "s")
     assert sc.num_frames == 3 and all(v.load_mask().sum() == 25 for v in sc.views)

@@ -69,7 +69,7 @@ def _gl_pixels(meta: dict, frame: dict, X: np.ndarray) -> np.ndarray:
     """nerfstudio's convention: OpenGL c2w, pixel centres at +0.5 → pixels."""
     key = lambda k: frame.get(k, meta.get(k))  # noqa: E731
     c2w = np.asarray(frame["transform_matrix"], dtype=np.float64)
-    pc = (np.linalg.inv(c2w) @ np.c_[X, np.ones(len(X))].T).T[:, :3]   # camera: x right, y up, looking down -z
+    pc = (np.linalg.inv(c2w) @ np.c_[X, np.ones(len(X))].T).T[:, :3]  # camera: x right, y up, looking down -z
     x, y = pc[:, 0] / -pc[:, 2], pc[:, 1] / -pc[:, 2]
     return np.stack([key("fl_x") * x + key("cx"), -key("fl_y") * y + key("cy")], 1)
 
@@ -79,8 +79,10 @@ def _error_lines(output: str) -> int:
 
 
 def _video_error(demo, scene):
-    return max(float(np.linalg.norm(demo.video_frame(t).camera.center - scene.video_frame(t).camera.center))
-               for t in range(demo.num_frames))
+    return max(
+        float(np.linalg.norm(demo.video_frame(t).camera.center - scene.video_frame(t).camera.center))
+        for t in range(demo.num_frames)
+    )
 
 
 @pytest.mark.parametrize("layout", ["sparse_bin", "sparse_txt"])
@@ -97,8 +99,21 @@ def test_colmap_world_point_same_pixel(capture, layout):
 def test_prepare_colmap_cli_registers_the_video(capture, tmp_path):
     demo, root = capture
     out = tmp_path / "colmap_scene"
-    res = CliRunner().invoke(cli, ["prepare", "colmap", str(root / "sparse_bin"), str(root / "images"),
-                                   "--video", str(root / "video"), "--masks", str(root / "masks"), "--out", str(out)])
+    res = CliRunner().invoke(
+        cli,
+        [
+            "prepare",
+            "colmap",
+            str(root / "sparse_bin"),
+            str(root / "images"),
+            "--video",
+            str(root / "video"),
+            "--masks",
+            str(root / "masks"),
+            "--out",
+            str(out),
+        ],
+    )
     assert res.exit_code == 0, res.output
     assert validate_scene(out) == []
     scene = load_scene(out)
@@ -107,7 +122,7 @@ def test_prepare_colmap_cli_registers_the_video(capture, tmp_path):
         np.testing.assert_allclose(uv, _colmap_pixels(root / "sparse_bin", name.name, WORLD) - 0.5, atol=1e-9)
         assert v.mask is not None
     assert scene.num_frames == demo.num_frames and scene.video_frame(0).mask is not None
-    assert _video_error(demo, scene) < 0.02                 # metres, at 2.1 m from the object
+    assert _video_error(demo, scene) < 0.02  # metres, at 2.1 m from the object
     assert scene.meta["generator"]["tool"] == "drops prepare colmap"
 
 
@@ -129,11 +144,23 @@ def test_nerfstudio_per_frame_intrinsics_differ(tmp_path):
     cv2.imwrite(str(tmp_path / "a.png"), img)
     cv2.imwrite(str(tmp_path / "b.png"), np.zeros((36, 50, 3), np.uint8))
     frames = []
-    for name, (f, cx, cy, w, h), eye in (("a", (30.0, 21.0, 14.5, 40, 30), (1.5, 0.2, 0.3)),
-                                         ("b", (45.0, 24.0, 19.0, 50, 36), (-0.3, 1.4, 0.6))):
+    for name, (f, cx, cy, w, h), eye in (
+        ("a", (30.0, 21.0, 14.5, 40, 30), (1.5, 0.2, 0.3)),
+        ("b", (45.0, 24.0, 19.0, 50, 36), (-0.3, 1.4, 0.6)),
+    ):
         c2w_cv = np.linalg.inv(look_at(np.array(eye), np.zeros(3), np.array([0.0, 0.0, 1.0])))
-        frames.append({"file_path": name, "transform_matrix": (c2w_cv @ np.diag([1.0, -1, -1, 1])).tolist(),
-                       "fl_x": f, "fl_y": f * 1.1, "cx": cx, "cy": cy, "w": w, "h": h})
+        frames.append(
+            {
+                "file_path": name,
+                "transform_matrix": (c2w_cv @ np.diag([1.0, -1, -1, 1])).tolist(),
+                "fl_x": f,
+                "fl_y": f * 1.1,
+                "cx": cx,
+                "cy": cy,
+                "w": w,
+                "h": h,
+            }
+        )
     meta = {"frames": frames}
     (tmp_path / "transforms.json").write_text(json.dumps(meta))
     refs = read_transforms(tmp_path / "transforms.json")
@@ -147,8 +174,20 @@ def test_nerfstudio_per_frame_intrinsics_differ(tmp_path):
 def test_prepare_nerfstudio_cli(capture, tmp_path):
     demo, root = capture
     out = tmp_path / "ns_scene"
-    res = CliRunner().invoke(cli, ["prepare", "nerfstudio", str(root / "perframe.json"), "--video",
-                                   str(root / "video"), "--masks", str(root / "masks"), "--out", str(out)])
+    res = CliRunner().invoke(
+        cli,
+        [
+            "prepare",
+            "nerfstudio",
+            str(root / "perframe.json"),
+            "--video",
+            str(root / "video"),
+            "--masks",
+            str(root / "masks"),
+            "--out",
+            str(out),
+        ],
+    )
     assert res.exit_code == 0, res.output
     scene = load_scene(out)
     for a, b in zip(demo.split("prescan"), scene.split("prescan")):
@@ -166,12 +205,14 @@ def _radial_model(tmp_path, model="SIMPLE_RADIAL", params=(60.0, 40.0, 30.0, -0.
     rec = pycolmap.Reconstruction()
     cam = pycolmap.Camera(model=model, width=80, height=60, params=list(params), camera_id=1)
     rec.add_camera_with_trivial_rig(cam)
-    rec.add_image_with_trivial_frame(pycolmap.Image(name="a.png", camera_id=1, image_id=1),
-                                     pycolmap.Rigid3d(pycolmap.Rotation3d(w2c[:3, :3]), w2c[:3, 3]))
+    rec.add_image_with_trivial_frame(
+        pycolmap.Image(name="a.png", camera_id=1, image_id=1),
+        pycolmap.Rigid3d(pycolmap.Rotation3d(w2c[:3, :3]), w2c[:3, 3]),
+    )
     (tmp_path / "sparse").mkdir()
     rec.write_text(str(tmp_path / "sparse"))
-    uv = np.asarray(cam.img_from_cam(w2c[:3, :3] @ X + w2c[:3, 3])) - 0.5   # array coordinates
-    big = np.zeros((600, 800), np.uint8)                                    # 10× supersampled disc
+    uv = np.asarray(cam.img_from_cam(w2c[:3, :3] @ X + w2c[:3, 3])) - 0.5  # array coordinates
+    big = np.zeros((600, 800), np.uint8)  # 10× supersampled disc
     cv2.circle(big, (int(round((uv[0] + 0.5) * 10)), int(round((uv[1] + 0.5) * 10))), 15, 255, -1)
     small = cv2.resize(big, (80, 60), interpolation=cv2.INTER_AREA)
     (tmp_path / "images").mkdir()
@@ -184,7 +225,7 @@ def test_simple_radial_is_undistorted_onto_the_pinhole(tmp_path):
     (ref,) = colmap_references(tmp_path / "sparse", tmp_path / "images")
     assert ref.dist is not None
     uv, _ = project(X[None], ref.camera.K, ref.camera.w2c)
-    assert np.linalg.norm(uv[0] - uv_distorted) > 1.0          # the distortion moves it by more than a pixel
+    assert np.linalg.norm(uv[0] - uv_distorted) > 1.0  # the distortion moves it by more than a pixel
     im = load_reference(ref)[:, :, 0].astype(np.float64)
     ys, xs = np.mgrid[: im.shape[0], : im.shape[1]]
     centroid = np.array([(xs * im).sum(), (ys * im).sum()]) / im.sum()
@@ -194,8 +235,19 @@ def test_simple_radial_is_undistorted_onto_the_pinhole(tmp_path):
 def test_fisheye_model_is_refused_cleanly(tmp_path):
     _radial_model(tmp_path, "OPENCV_FISHEYE", (60.0, 60.0, 40.0, 30.0, 0.1, 0.0, 0.0, 0.0))
     out = tmp_path / "scene"
-    res = CliRunner().invoke(cli, ["prepare", "colmap", str(tmp_path / "sparse"), str(tmp_path / "images"),
-                                   "--video", str(tmp_path / "images"), "--out", str(out)])
+    res = CliRunner().invoke(
+        cli,
+        [
+            "prepare",
+            "colmap",
+            str(tmp_path / "sparse"),
+            str(tmp_path / "images"),
+            "--video",
+            str(tmp_path / "images"),
+            "--out",
+            str(out),
+        ],
+    )
     assert res.exit_code == 2
     assert "OPENCV_FISHEYE" in res.output and "image_undistorter" in res.output
     assert _error_lines(res.output) == 1 and "Traceback" not in res.output
@@ -211,8 +263,9 @@ def test_unregistered_video_fails_and_leaves_nothing(capture, tmp_path):
     for t in range(2):
         cv2.imwrite(str(tmp_path / "noise" / f"{t:05d}.png"), np.full((96, 96, 3), 90 + 40 * t, np.uint8))
     out = tmp_path / "scene"
-    res = CliRunner().invoke(cli, ["prepare", "nerfstudio", str(root / "shared.json"), "--video",
-                                   str(tmp_path / "noise"), "--out", str(out)])
+    res = CliRunner().invoke(
+        cli, ["prepare", "nerfstudio", str(root / "shared.json"), "--video", str(tmp_path / "noise"), "--out", str(out)]
+    )
     assert res.exit_code == 2, res.output
     assert "did not register" in res.output and _error_lines(res.output) == 1
     assert sorted(p.name for p in tmp_path.iterdir()) == ["noise"]

@@ -42,8 +42,9 @@ def _write(tmp_path, motion):
 
 
 def test_urdf_round_trip(tmp_path):
-    urdf, motion = _write(tmp_path, {"fps": 10, "frames": 3,
-                                     "joints": {"shoulder": {"amplitude": 50, "period": 1.0, "phase": 90}}})
+    urdf, motion = _write(
+        tmp_path, {"fps": 10, "frames": 3, "joints": {"shoulder": {"amplitude": 50, "period": 1.0, "phase": 90}}}
+    )
     out = prepare_urdf(urdf, motion, tmp_path / "scene", res=24, prescan_views=4, num_tracks=300)
     assert validate_scene(out) == []
     sc = load_scene(out)
@@ -67,7 +68,7 @@ def test_urdf_round_trip(tmp_path):
         near = cv2.dilate(v.load_mask().astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
         assert near[rc[:, 0], rc[:, 1]].all()
     img, m = sc.video_frame(0).load_image(), sc.video_frame(0).load_mask()
-    assert img[m][:, 0].mean() > 2 * img[m][:, 1].mean()   # the URDF material colour
+    assert img[m][:, 0].mean() > 2 * img[m][:, 1].mean()  # the URDF material colour
 
 
 def test_motion_spec_and_errors(tmp_path):
@@ -87,9 +88,24 @@ def test_urdf_cli_keyframes_yaml(tmp_path):
 
     (tmp_path / "arm.urdf").write_text(URDF)
     (tmp_path / "m.yaml").write_text("frames: 2\njoints:\n  shoulder: {keyframes: [[0, 0], [0.1, 45]]}\n")
-    res = CliRunner().invoke(cli, ["prepare", "urdf", str(tmp_path / "arm.urdf"), "--motion", str(tmp_path / "m.yaml"),
-                                   "--out", str(tmp_path / "s"), "--res", "16", "--prescan-views", "2",
-                                   "--num-tracks", "50"])
+    res = CliRunner().invoke(
+        cli,
+        [
+            "prepare",
+            "urdf",
+            str(tmp_path / "arm.urdf"),
+            "--motion",
+            str(tmp_path / "m.yaml"),
+            "--out",
+            str(tmp_path / "s"),
+            "--res",
+            "16",
+            "--prescan-views",
+            "2",
+            "--num-tracks",
+            "50",
+        ],
+    )
     assert res.exit_code == 0, res.output
     sc = load_scene(tmp_path / "s")
     assert sc.num_frames == 2 and sc.load_gt_tracks()[0].shape == (2, 50, 3)

@@ -24,7 +24,7 @@ def capture(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("capture")
     demo = load_scene(generate_demo(root / "demo", res=96, frames=8, background="textured", progress=False))
-    pre = demo.split("prescan")[::2]                              # 32 walk-around views
+    pre = demo.split("prescan")[::2]  # 32 walk-around views
     (root / "walk").mkdir()
     (root / "frames").mkdir()
     for i, v in enumerate(pre):
@@ -45,21 +45,28 @@ def test_video_plumbing_with_injected_cameras(capture, tmp_path):
 
     def provider(images, intr, ignore):
         seen.update(images=sorted(images), intr=intr, ignore=ignore)
-        return {k: w for k, w in gt.items() if k != "prescan_0003"}   # one walk-around image "not registered"
+        return {k: w for k, w in gt.items() if k != "prescan_0003"}  # one walk-around image "not registered"
 
     f = demo.video_frame(0).camera.fx
-    out = prepare_video(capture["root"] / "frames", tmp_path / "cap", prescan=capture["root"] / "walk", focal=f,
-                        box=capture["box"], fps=10, camera_provider=provider)
+    out = prepare_video(
+        capture["root"] / "frames",
+        tmp_path / "cap",
+        prescan=capture["root"] / "walk",
+        focal=f,
+        box=capture["box"],
+        fps=10,
+        camera_provider=provider,
+    )
     assert validate_scene(out) == []
     sc = load_scene(out)
     assert sc.num_frames == 8 and sc.fps == 10.0 and sc.background is None
     assert len(sc.split("prescan")) == 31 and len(sc.split("video")) == 8 and not sc.split("test")
     assert seen["intr"] == (f, f, 47.5, 47.5) and len(seen["images"]) == 40
-    assert sorted(seen["ignore"]) == [f"video_{t:04d}" for t in range(8)]   # moving object masked out for SfM
-    for t in range(8):                                            # cameras and images land on the right frames
+    assert sorted(seen["ignore"]) == [f"video_{t:04d}" for t in range(8)]  # moving object masked out for SfM
+    for t in range(8):  # cameras and images land on the right frames
         v, g = sc.video_frame(t), demo.video_frame(t)
         assert np.allclose(v.camera.w2c, g.camera.w2c) and np.array_equal(v.load_image(), g.load_image())
-        assert np.array_equal(v.load_mask(), seen["ignore"][f"video_{t:04d}"])   # SfM ignored what is written
+        assert np.array_equal(v.load_mask(), seen["ignore"][f"video_{t:04d}"])  # SfM ignored what is written
     # the first-frame box becomes a GrabCut mask; later frames are propagated by flow (their quality is the CPU
     # provider's: with 8 frames for the whole clip the motion per frame is large, so it is not asserted here)
     # (the limbed creature fills only ~1/3 of its box, so the box itself has IoU ~0.34; GrabCut must do clearly better)
@@ -67,7 +74,7 @@ def test_video_plumbing_with_injected_cameras(capture, tmp_path):
     x0, y0, x1, y1 = capture["box"]
     box_iou = gt0.sum() / ((x1 - x0) * (y1 - y0))
     assert iou(sc.video_frame(0).load_mask(), gt0) > box_iou + 0.15
-    p4 = sc.split("prescan")[3]                                   # walk-around image 4 (3 was dropped)
+    p4 = sc.split("prescan")[3]  # walk-around image 4 (3 was dropped)
     assert np.allclose(p4.camera.w2c, capture["pre"][4].camera.w2c)
     assert np.array_equal(p4.load_image(), capture["pre"][4].load_image())
     assert sc.meta["generator"]["similarity"] == "unknown" and sc.meta["generator"]["prescan_dropped"] == 1
@@ -94,8 +101,12 @@ def test_video_file_split_frame_and_errors(capture, tmp_path):
     assert len(sc.split("prescan")) == 6 and sc.num_frames == 8 and sc.fps == pytest.approx(15.0)
     assert sc.video_frame(0).mask is None and sc.video_frame(0).camera.fx == pytest.approx(1.2 * 96)
     with pytest.raises(InputError, match="did not register video frame"):
-        prepare_video(path, tmp_path / "x", split_frame=6,
-                      camera_provider=lambda im, k, ig: {n: np.eye(4) for n in im if n != "video_0005"})
+        prepare_video(
+            path,
+            tmp_path / "x",
+            split_frame=6,
+            camera_provider=lambda im, k, ig: {n: np.eye(4) for n in im if n != "video_0005"},
+        )
     with pytest.raises(InputError, match="--prescan DIR .* or --split-frame"):
         prepare_video(path, tmp_path / "x")
     assert not (tmp_path / "x").exists()
@@ -108,8 +119,14 @@ def test_video_with_colmap(capture, tmp_path):
     from drops_core.preprocess.metrics import camera_metrics
 
     demo = capture["demo"]
-    out = prepare_video(capture["root"] / "frames", tmp_path / "cap", prescan=capture["root"] / "walk",
-                        focal=demo.video_frame(0).camera.fx, box=capture["box"], upsample=2)
+    out = prepare_video(
+        capture["root"] / "frames",
+        tmp_path / "cap",
+        prescan=capture["root"] / "walk",
+        focal=demo.video_frame(0).camera.fx,
+        box=capture["box"],
+        upsample=2,
+    )
     assert validate_scene(out) == []
     sc = load_scene(out)
     est = {f"video_{v.frame:04d}": v.camera.w2c for v in sc.split("video")}

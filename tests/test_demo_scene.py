@@ -21,20 +21,29 @@ from drops_core.scene.validate import validate_scene
 @pytest.fixture(scope="module")
 def demo128(tmp_path_factory):
     """128×128 (the default resolution), shortened to 8 frames and 16 pre-scan views to stay fast."""
-    return generate_demo(tmp_path_factory.mktemp("demo") / "demo128", res=128, frames=8, prescan_views=16,
-                         seed=0, progress=False)
+    return generate_demo(
+        tmp_path_factory.mktemp("demo") / "demo128", res=128, frames=8, prescan_views=16, seed=0, progress=False
+    )
 
 
 @pytest.fixture(scope="module")
 def small_plain(tmp_path_factory):
-    return generate_demo(tmp_path_factory.mktemp("demo") / "plain", res=64, frames=4, prescan_views=8, seed=1,
-                         progress=False)
+    return generate_demo(
+        tmp_path_factory.mktemp("demo") / "plain", res=64, frames=4, prescan_views=8, seed=1, progress=False
+    )
 
 
 @pytest.fixture(scope="module")
 def small_textured(tmp_path_factory):
-    return generate_demo(tmp_path_factory.mktemp("demo") / "textured", res=64, frames=4, prescan_views=8, seed=1,
-                         background="textured", progress=False)
+    return generate_demo(
+        tmp_path_factory.mktemp("demo") / "textured",
+        res=64,
+        frames=4,
+        prescan_views=8,
+        seed=1,
+        background="textured",
+        progress=False,
+    )
 
 
 def closest_points_on_triangles(p, a, b, c):
@@ -46,13 +55,18 @@ def closest_points_on_triangles(p, a, b, c):
     va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
     with np.errstate(divide="ignore", invalid="ignore"):
         denom = va + vb + vc
-        out = a + ab * (vb / denom)[:, None] + ac * (vc / denom)[:, None]           # interior
+        out = a + ab * (vb / denom)[:, None] + ac * (vc / denom)[:, None]  # interior
         on_ab = a + ab * (d1 / (d1 - d3))[:, None]
         on_ac = a + ac * (d2 / (d2 - d6))[:, None]
         on_bc = b + (c - b) * ((d4 - d3) / ((d4 - d3) + (d5 - d6)))[:, None]
-    for cond, q in [((vc <= 0) & (d1 >= 0) & (d3 <= 0), on_ab), ((vb <= 0) & (d2 >= 0) & (d6 <= 0), on_ac),
-                    ((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0), on_bc), ((d1 <= 0) & (d2 <= 0), a),
-                    ((d3 >= 0) & (d4 <= d3), b), ((d6 >= 0) & (d5 <= d6), c)]:
+    for cond, q in [
+        ((vc <= 0) & (d1 >= 0) & (d3 <= 0), on_ab),
+        ((vb <= 0) & (d2 >= 0) & (d6 <= 0), on_ac),
+        ((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0), on_bc),
+        ((d1 <= 0) & (d2 <= 0), a),
+        ((d3 >= 0) & (d4 <= d3), b),
+        ((d6 >= 0) & (d5 <= d6), c),
+    ]:
         out[cond] = q[cond]
     return out
 
@@ -62,7 +76,8 @@ def surface_distance(points, triangles, k=24, exact_above=1e-4):
 
     Fast path: the k triangles with the nearest centroids. That can miss long thin (pole) triangles, so points
     whose fast-path distance exceeds ``exact_above`` metres are checked against every triangle."""
-    def against(pts, tri_idx):                                   # pts [M, 3], tri_idx [M, k'] → [M]
+
+    def against(pts, tri_idx):  # pts [M, 3], tri_idx [M, k'] → [M]
         kk = tri_idx.shape[1]
         p = np.repeat(pts, kk, axis=0)
         t = triangles[tri_idx.reshape(-1)]
@@ -73,14 +88,15 @@ def surface_distance(points, triangles, k=24, exact_above=1e-4):
     dist = against(points, idx)
     every = np.arange(len(triangles))[None]
     for i in np.nonzero(dist > exact_above)[0]:
-        dist[i] = against(points[i:i + 1], every)[0]
+        dist[i] = against(points[i : i + 1], every)[0]
     return dist
 
 
 def posed_triangles(poses_t):
     """World triangles [F, 3, 3] of every part at one frame (poses_t [P, 4, 4])."""
-    return np.concatenate([np.asarray(m.triangles) @ T[:3, :3].T + T[:3, 3]
-                           for m, T in zip(demo_part_meshes(), poses_t)])
+    return np.concatenate(
+        [np.asarray(m.triangles) @ T[:3, :3].T + T[:3, 3] for m, T in zip(demo_part_meshes(), poses_t)]
+    )
 
 
 def test_demo_validates(demo128):
@@ -98,8 +114,11 @@ def test_object_stays_inside_every_image(demo128):
     for v in load_scene(demo128).views:
         mask = v.load_mask()
         assert mask.sum() > 200, (v.split, v.frame, v.view)
-        assert not (mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any()), \
-            (v.split, v.frame, v.view)
+        assert not (mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any()), (
+            v.split,
+            v.frame,
+            v.view,
+        )
 
 
 def test_depth_backprojects_onto_gt_surface(demo128):
@@ -113,8 +132,10 @@ def test_depth_backprojects_onto_gt_surface(demo128):
         errors.append(surface_distance(points, posed_triangles(poses[v.frame])))
     err = np.concatenate(errors)
     median, p95 = np.median(err), np.percentile(err, 95)
-    print(f"\nback-projection error over {len(err)} pixels: median {median * 1e3:.4f} mm, "
-          f"95th pct {p95 * 1e3:.4f} mm, max {err.max() * 1e3:.3f} mm")
+    print(
+        f"\nback-projection error over {len(err)} pixels: median {median * 1e3:.4f} mm, "
+        f"95th pct {p95 * 1e3:.4f} mm, max {err.max() * 1e3:.3f} mm"
+    )
     assert median < 1e-3 and p95 < 1e-3
 
 
@@ -131,7 +152,7 @@ def test_half_pixel_principal_point_error_would_be_caught(demo128):
 
 def test_gt_tracks_on_surface_and_inside_masks_where_visible(demo128):
     scene = load_scene(demo128)
-    xyz, visible, ids = scene.load_gt_tracks()                  # [T, K, 3], [T, K]
+    xyz, visible, ids = scene.load_gt_tracks()  # [T, K, 3], [T, K]
     assert 300 <= len(ids) <= 1000 and not np.isnan(xyz).any()
     poses = demo_part_poses(0, scene.num_frames)
     for t in range(scene.num_frames):
@@ -143,7 +164,7 @@ def test_gt_tracks_on_surface_and_inside_masks_where_visible(demo128):
         assert np.all((col >= 0) & (col < v.camera.width) & (row >= 0) & (row < v.camera.height))
         assert mask[row, col].all()
         assert np.all(np.abs(depth[row, col] - z) < 0.03)
-        assert 0.2 < visible[t].mean() < 0.8   # roughly the camera-facing half of the surface
+        assert 0.2 < visible[t].mean() < 0.8  # roughly the camera-facing half of the surface
     moved = np.linalg.norm(xyz[-1] - xyz[0], axis=1)
     assert np.percentile(moved, 90) > 0.1, "the creature must articulate visibly over the clip"
 
@@ -167,7 +188,7 @@ def test_default_camera_layout():
     for c in by_split["prescan"] + by_split["video"]:
         assert np.allclose(c.w2c[:3, :3] @ c.w2c[:3, :3].T, np.eye(3), atol=1e-9)
         uv, z = project(np.zeros((1, 3)), c.K, c.w2c)
-        assert z[0] > 0 and np.allclose(uv[0], [63.5, 63.5])   # looks at the object centre
+        assert z[0] > 0 and np.allclose(uv[0], [63.5, 63.5])  # looks at the object centre
     video = np.stack([c.center for c in by_split["video"]])
     az = np.rad2deg(np.unwrap(np.arctan2(video[:, 1], video[:, 0])))
     assert 90 <= abs(az[-1] - az[0]) <= 120

@@ -12,11 +12,25 @@ from drops_core.pipeline import ArtifactStore, Runner, load_pipeline
 from drops_core.scene.demo import generate_demo
 
 # Small enough for CI: every stage runs for real, only the iteration counts and resolutions shrink.
-TINY = ["prescan_3dgs.iterations=60", "prescan_3dgs.densify_from=20", "prescan_3dgs.densify_until=50",
-        "prescan_3dgs.densify_every=20", "prescan_3dgs.init_points=1500", "virtual_stereo.resolution=32",
-        "canonical_refine.iterations=10", "tracks.num_queries=64", "dmp_fit.iterations=6", "dmp_fit.warm_iterations=10",
-        "dmp_fit.checkpoint_every=2", "dmp_fit.reference_refresh=2", "dmp_fit.dense_k=8",
-        "export.orbit_frames=6", "export.num_tracks=20", "evaluate.num_previews=2", "export.num_previews=2"]
+TINY = [
+    "prescan_3dgs.iterations=60",
+    "prescan_3dgs.densify_from=20",
+    "prescan_3dgs.densify_until=50",
+    "prescan_3dgs.densify_every=20",
+    "prescan_3dgs.init_points=1500",
+    "virtual_stereo.resolution=32",
+    "canonical_refine.iterations=10",
+    "tracks.num_queries=64",
+    "dmp_fit.iterations=6",
+    "dmp_fit.warm_iterations=10",
+    "dmp_fit.checkpoint_every=2",
+    "dmp_fit.reference_refresh=2",
+    "dmp_fit.dense_k=8",
+    "export.orbit_frames=6",
+    "export.num_tracks=20",
+    "evaluate.num_previews=2",
+    "export.num_previews=2",
+]
 
 
 @pytest.fixture(scope="module")
@@ -49,8 +63,12 @@ def test_the_motion_fit_stays_on_the_canonical_model_and_its_loss_falls(tiny_dem
     of the last steps below that of the first; fit.json says so and reports the warm start."""
     scene, root = tiny_demo
     monkeypatch.setenv("DROPS_OUTPUTS", str(root / "outputs-health"))
-    runner = Runner(load_pipeline(overrides=TINY + ["dmp_fit.iterations=40", "dmp_fit.warm_iterations=60"]), scene,
-                    store=ArtifactStore(root / "store"), show_progress=False)
+    runner = Runner(
+        load_pipeline(overrides=TINY + ["dmp_fit.iterations=40", "dmp_fit.warm_iterations=60"]),
+        scene,
+        store=ArtifactStore(root / "store"),
+        show_progress=False,
+    )
     runner.run(until="dmp_fit")
     fit = json.loads((runner.artifact("dmp_fit") / "fit.json").read_text())
     assert fit["warm_start"] == "tracks" and fit["warm_start_steps"] == 60

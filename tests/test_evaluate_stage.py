@@ -31,9 +31,18 @@ def _ctx(root, scene, name, **params):
     out = root / name
     out.mkdir()
     config = stage_config("evaluate", **params)
-    return StageContext(stage="evaluate", scene=scene, params=to_dict(config), config=config, out=out,
-                        outputs_dir=root / "outputs", device="cpu", inputs={"dmp_fit": root / "dmp_fit"},
-                        log=logging.getLogger("drops"), show_progress=False)
+    return StageContext(
+        stage="evaluate",
+        scene=scene,
+        params=to_dict(config),
+        config=config,
+        out=out,
+        outputs_dir=root / "outputs",
+        device="cpu",
+        inputs={"dmp_fit": root / "dmp_fit"},
+        log=logging.getLogger("drops"),
+        show_progress=False,
+    )
 
 
 def test_evaluate_exact_model_and_tables(toy):

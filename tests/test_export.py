@@ -17,8 +17,20 @@ from drops_core.cli import cli
 from drops_core.formats.trajectories import read_trajectories
 from drops_core.gaussians import GaussianSet
 
-FILES = ["canonical.ply", "trajectories.parquet", "orbit.mp4", "tracks.png", "tracks.mp4", "metrics.json",
-         "report.html", "per_frame.png", "cameras.parquet", "scene_info.json", "gt_tracks.parquet", "viewer.html"]
+FILES = [
+    "canonical.ply",
+    "trajectories.parquet",
+    "orbit.mp4",
+    "tracks.png",
+    "tracks.mp4",
+    "metrics.json",
+    "report.html",
+    "per_frame.png",
+    "cameras.parquet",
+    "scene_info.json",
+    "gt_tracks.parquet",
+    "viewer.html",
+]
 
 
 class _Refs(HTMLParser):
@@ -95,8 +107,20 @@ def test_drops_run_publishes_exports(ran):
 def test_drops_export_cli(ran, tmp_path):
     pipe, scene, _ = ran
     out = tmp_path / "exported"
-    res = CliRunner().invoke(cli, ["export", str(scene), "--out", str(out), "--pipeline", str(pipe),
-                                   "--no-per-frame-ply", "--set", "export.orbit_frames=6"])
+    res = CliRunner().invoke(
+        cli,
+        [
+            "export",
+            str(scene),
+            "--out",
+            str(out),
+            "--pipeline",
+            str(pipe),
+            "--no-per-frame-ply",
+            "--set",
+            "export.orbit_frames=6",
+        ],
+    )
     assert res.exit_code == 0, res.output
     # the flag overrides the pipeline's per_frame_ply (true in the toy pipeline) and --set reaches the export params;
     # both change export params only: dmp_fit and evaluate are still cached, so metrics are in the report
@@ -107,17 +131,26 @@ def test_drops_export_cli(ran, tmp_path):
 def test_report_without_metrics_and_missing_videos(tmp_path):
     from drops_core.viz.report import write_report
 
-    p = write_report(tmp_path / "r" / "report.html", "t", None, previews=[("v", np.zeros((12, 12, 3)),
-                                                                            np.ones((12, 12, 3)))],
-                     videos={"orbit": "orbit.mp4"})
+    p = write_report(
+        tmp_path / "r" / "report.html",
+        "t",
+        None,
+        previews=[("v", np.zeros((12, 12, 3)), np.ones((12, 12, 3)))],
+        videos={"orbit": "orbit.mp4"},
+    )
     assert "Not evaluated" in p.read_text()
     assert all(r.startswith("data:") for r in report_refs(p))  # the absent orbit.mp4 is not referenced
 
 
 def _per_view(psnr, frames=(0, 0, 1, 1, 2, 2), views=(0, 1, 0, 1, 0, 1)):
     n = len(frames)
-    return {"split": ["test"] * n, "view": list(views), "frame": list(frames), "psnr": list(psnr),
-            "psnr_full": [20.0 + 0.5 * i for i in range(n)]}
+    return {
+        "split": ["test"] * n,
+        "view": list(views),
+        "frame": list(frames),
+        "psnr": list(psnr),
+        "psnr_full": [20.0 + 0.5 * i for i in range(n)],
+    }
 
 
 def _png_size(path):
@@ -131,8 +164,9 @@ def test_plot_per_frame_two_panels_and_references(tmp_path):
 
     tracking = {"frame": [0, 1, 2], "epe_all": [0.01, 0.02, None], "epe_vis": [0.005, 0.01, 0.02], "n_all": [5] * 3}
     refs = {"static": {"psnr": 18.0, "epe": 0.05}, "motion oracle": {"psnr": [30.0, 28.0], "psnr_frame": [0, 2]}}
-    p = plot_per_frame(_per_view([25.0, 26.0, None, 27.0, 28.0, 28.5]), tracking, tmp_path / "a" / "pf.png", "t",
-                       references=refs)
+    p = plot_per_frame(
+        _per_view([25.0, 26.0, None, 27.0, 28.0, 28.5]), tracking, tmp_path / "a" / "pf.png", "t", references=refs
+    )
     one = plot_per_frame(_per_view([25.0, 26.0, None, 27.0, 28.0, 28.5]), {"frame": []}, tmp_path / "one.png")
     assert p.is_file() and _png_size(p) == (520, 700)  # PSNR over EPE
     assert _png_size(one) == (280, 700)  # an empty tracking table (no GT tracks): the PSNR panel only

@@ -15,12 +15,19 @@ from drops_core.scene import load_scene
 
 def test_npz_round_trip_is_exact(tmp_path):
     rng = np.random.default_rng(0)
-    data = {"queries_xyt": rng.uniform(0, 50, (7, 3)).astype(np.float32),
-            "tracks_xyz": rng.normal(0, 1, (5, 7, 3)).astype(np.float32),
-            "visibility": rng.random((5, 7)) > 0.3, "fx_fy_cx_cy": np.array([50, 51, 20, 21], np.float32)}
+    data = {
+        "queries_xyt": rng.uniform(0, 50, (7, 3)).astype(np.float32),
+        "tracks_xyz": rng.normal(0, 1, (5, 7, 3)).astype(np.float32),
+        "visibility": rng.random((5, 7)) > 0.3,
+        "fx_fy_cx_cy": np.array([50, 51, 20, 21], np.float32),
+    }
     back = load_tapvid3d(write_tapvid3d(tmp_path / "t.npz", **data))
-    for k, kk in (("queries_xyt", "queries_xyt"), ("tracks_xyz", "tracks_XYZ"), ("visibility", "visibility"),
-                  ("fx_fy_cx_cy", "fx_fy_cx_cy")):
+    for k, kk in (
+        ("queries_xyt", "queries_xyt"),
+        ("tracks_xyz", "tracks_XYZ"),
+        ("visibility", "visibility"),
+        ("fx_fy_cx_cy", "fx_fy_cx_cy"),
+    ):
         assert np.array_equal(back[kk], data[k]), k
 
 
@@ -35,7 +42,7 @@ def test_export_tracks_match_the_model_and_the_gt(tmp_path):
     world = tapvid3d_gt_tracks(data, w2c)[0]
     gt_xyz, _, gt_ids = scene.load_gt_tracks()
     ids = tr["gaussian_ids"]
-    assert np.array_equal(ids, gt_ids)                            # the GT tracks are these Gaussians' paths
+    assert np.array_equal(ids, gt_ids)  # the GT tracks are these Gaussians' paths
     np.testing.assert_allclose(world, model.means.numpy()[:, ids], atol=2e-6)
     np.testing.assert_allclose(world, gt_xyz, atol=2e-6)
     cam0 = scene.video_frame(0).camera
@@ -44,8 +51,8 @@ def test_export_tracks_match_the_model_and_the_gt(tmp_path):
     assert (data["queries_xyt"][:, 2] == 0).all()
     np.testing.assert_allclose(data["fx_fy_cx_cy"], [cam0.fx, cam0.fy, cam0.cx, cam0.cy], rtol=1e-6)
     # visibility: the sphere's near side (towards the camera) is visible, the far side is not
-    pts = model.means.numpy()[:, ids]                                           # [T, K, 3]
-    centre = model.means.numpy().mean(1, keepdims=True)                         # [T, 1, 3]
+    pts = model.means.numpy()[:, ids]  # [T, K, 3]
+    centre = model.means.numpy().mean(1, keepdims=True)  # [T, 1, 3]
     cams = np.stack([scene.video_frame(t).camera.center for t in range(T)])[:, None]
     unit = lambda v: v / np.linalg.norm(v, axis=-1, keepdims=True)  # noqa: E731
     cos = (unit(pts - centre) * unit(cams - centre)).sum(-1)

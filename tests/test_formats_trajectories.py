@@ -25,14 +25,15 @@ def test_round_trip_is_exact_and_rows_are_frame_major(tmp_path):
     assert table.column("gaussian").to_pylist()[:6] == [0, 1, 2, 3, 4, 0]
     back_means, back_quats = read_trajectories(path)
     assert torch.equal(back_means, means) and torch.equal(back_quats, quats)
-    wider, _ = read_trajectories(path, num_gaussians=7)            # Gaussians without rows stay at zero
+    wider, _ = read_trajectories(path, num_gaussians=7)  # Gaussians without rows stay at zero
     assert wider.shape == (3, 7, 3) and torch.equal(wider[:, :5], means) and not wider[:, 5:].any()
 
 
 def test_dynamic_model_saves_and_loads_through_the_format(tmp_path):
     means, quats = _poses(T=2, N=4, seed=1)
-    canonical = GaussianSet(means[0], quats[0], torch.full((4, 3), 0.01), torch.full((4,), 0.9), torch.rand(4, 3),
-                            torch.ones(4))
+    canonical = GaussianSet(
+        means[0], quats[0], torch.full((4, 3), 0.01), torch.full((4,), 0.9), torch.rand(4, 3), torch.ones(4)
+    )
     DynamicModel(canonical, means, quats).save(tmp_path)
     assert torch.equal(read_trajectories(tmp_path / "trajectories.parquet")[0], means)
     loaded = DynamicModel.load(tmp_path)
@@ -46,4 +47,4 @@ def test_float64_poses_are_stored_as_float32(tmp_path):
     back, _ = read_trajectories(tmp_path / "t.parquet")
     assert back.dtype == torch.float32 and torch.equal(back, means)
     with pytest.raises(ValueError):
-        write_trajectories(tmp_path / "bad.parquet", means[0], quats[0])   # [N, 3]: not [T, N, 3]
+        write_trajectories(tmp_path / "bad.parquet", means[0], quats[0])  # [N, 3]: not [T, N, 3]

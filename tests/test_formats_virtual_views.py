@@ -17,8 +17,7 @@ from drops_core.formats.views import load_virtual_views, read_views, write_view_
 
 
 def _cams(n=2, size=6):
-    return [Camera(5.0 + j, 5.5, 2.5, 2.5, look_at(np.array([2.0, j, 0.5]), np.zeros(3)), size, size)
-            for j in range(n)]
+    return [Camera(5.0 + j, 5.5, 2.5, 2.5, look_at(np.array([2.0, j, 0.5]), np.zeros(3)), size, size) for j in range(n)]
 
 
 def test_views_round_trip(tmp_path):
@@ -45,8 +44,9 @@ def test_views_round_trip(tmp_path):
 def test_views_without_features(tmp_path):
     cams = _cams(1)
     write_views(tmp_path / "views.parquet", cams, 0.1)
-    write_view_images(tmp_path, np.zeros((1, 6, 6, 3), np.float32), np.ones((1, 6, 6), bool),
-                      np.ones((1, 6, 6), np.float32))
+    write_view_images(
+        tmp_path, np.zeros((1, 6, 6, 3), np.float32), np.ones((1, 6, 6), bool), np.ones((1, 6, 6), np.float32)
+    )
     assert not list(tmp_path.glob("features_*.exr"))
     assert load_virtual_views(tmp_path)[5] is None
 
@@ -70,7 +70,8 @@ def test_bbox_round_trip_and_strict_reader(tmp_path):
 def test_holdout_round_trip_and_strict_reader(tmp_path):
     write_holdout(tmp_path / "holdout.json", 10, [0, 10], [("prescan", 0, 0), ("prescan", 0, 10)])
     assert (tmp_path / "holdout.json").read_text() == (
-        '{"every": 10, "indices": [0, 10], "keys": [["prescan", 0, 0], ["prescan", 0, 10]]}\n')
+        '{"every": 10, "indices": [0, 10], "keys": [["prescan", 0, 0], ["prescan", 0, 10]]}\n'
+    )
     assert read_holdout(tmp_path, 12) == [0, 10]
     with pytest.raises(InputError, match="outside the 5 pre-scan views"):
         read_holdout(tmp_path, 5)

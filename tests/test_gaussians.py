@@ -6,10 +6,14 @@ from drops_core.gaussians import GaussianSet
 
 def _random_set(n=50):
     g = torch.Generator().manual_seed(0)
-    return GaussianSet(means=torch.randn(n, 3, generator=g),
-                       quats=torch.nn.functional.normalize(torch.randn(n, 4, generator=g), dim=-1),
-                       scales=torch.rand(n, 3, generator=g) * 0.1 + 1e-3, opacities=torch.rand(n, generator=g) * 0.9,
-                       colors=torch.rand(n, 3, generator=g), fg=torch.rand(n, generator=g))
+    return GaussianSet(
+        means=torch.randn(n, 3, generator=g),
+        quats=torch.nn.functional.normalize(torch.randn(n, 4, generator=g), dim=-1),
+        scales=torch.rand(n, 3, generator=g) * 0.1 + 1e-3,
+        opacities=torch.rand(n, generator=g) * 0.9,
+        colors=torch.rand(n, 3, generator=g),
+        fg=torch.rand(n, generator=g),
+    )
 
 
 def test_parquet_roundtrip(tmp_path):
@@ -26,8 +30,25 @@ def test_ply_roundtrip_standard_layout(tmp_path):
     a = _random_set()
     a.save_ply(tmp_path / "g.ply")
     names = [p.name for p in PlyData.read(str(tmp_path / "g.ply"))["vertex"].properties]
-    assert names == ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2", "opacity",
-                     "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]
+    assert names == [
+        "x",
+        "y",
+        "z",
+        "nx",
+        "ny",
+        "nz",
+        "f_dc_0",
+        "f_dc_1",
+        "f_dc_2",
+        "opacity",
+        "scale_0",
+        "scale_1",
+        "scale_2",
+        "rot_0",
+        "rot_1",
+        "rot_2",
+        "rot_3",
+    ]
     b = GaussianSet.load_ply(tmp_path / "g.ply")
     assert torch.allclose(a.means, b.means)
     assert torch.allclose(a.colors, b.colors, atol=1e-5)

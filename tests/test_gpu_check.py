@@ -41,13 +41,13 @@ def test_cpu_kernel_within_tolerance_of_reference(renders):
 
 def test_comparison_flags_wrong_outputs_and_gradients(renders):
     got, ref = renders
-    shifted = dict(got, features=got["features"] + 0.01)               # every pixel off by 10 x abs tolerance
+    shifted = dict(got, features=got["features"] + 0.01)  # every pixel off by 10 x abs tolerance
     assert any(f.startswith("features") for f in failures(compare_renders(shifted, ref)))
     grads = dict(got["grads"], opacities=got["grads"]["opacities"] * 1.1)
     bad = failures(compare_renders(dict(got, grads=grads), ref))
     assert bad == [b for b in bad if b.startswith("grad opacities")] and bad
     one = got["alpha"].clone()
-    one.view(-1)[0] += 3 * TOLERANCES["abs"]                            # a single flipped pixel is tolerated
+    one.view(-1)[0] += 3 * TOLERANCES["abs"]  # a single flipped pixel is tolerated
     assert failures(compare_renders(dict(got, alpha=one), ref)) == []
 
 
@@ -64,17 +64,60 @@ def test_edge_cases_hold_their_kinds():
 def test_report_json_and_markdown(tmp_path, renders):
     got, ref = renders
     err = compare_renders(got, ref)
-    report = {"started": "t0", "finished": "t1", "dry_run": True, "parts": {
-        "env": {"status": "ok", "seconds": 1.0, "result": {"device": "no CUDA device", "torch": torch.__version__}},
-        "compare": {"status": "ok", "seconds": 2.0, "result": {"tolerances": TOLERANCES, "rows": [
-            {"case": "all", "D": 3, "n": 160, "candidate": f"{CPU} (cpu)", "baseline": "reference (cpu)",
-             "errors": err, "failures": failures(err)}]}},
-        "timings": {"status": "ok", "seconds": 3.0, "result": {"rows": [
-            {"n": 20000, "size": 128, "backend": "cpp", "fwd": 0.01, "fwdbwd": 0.03, "reps": 5, "peak_mib": 12.0},
-            {"n": 1000000, "size": 512, "backend": "gsplat", "error": "RuntimeError: boom"}]}},
-        "demo": {"status": "timeout", "seconds": 300.0, "error": "Traceback\nKeyError: x", "result": {
-            "command": "drops run demo --profile paper", "stage_seconds": {"cameras": 0.5, "prescan_3dgs": 40.0},
-            "metrics": {"psnr": 14.2, "epe": 0.05}}}}}
+    report = {
+        "started": "t0",
+        "finished": "t1",
+        "dry_run": True,
+        "parts": {
+            "env": {"status": "ok", "seconds": 1.0, "result": {"device": "no CUDA device", "torch": torch.__version__}},
+            "compare": {
+                "status": "ok",
+                "seconds": 2.0,
+                "result": {
+                    "tolerances": TOLERANCES,
+                    "rows": [
+                        {
+                            "case": "all",
+                            "D": 3,
+                            "n": 160,
+                            "candidate": f"{CPU} (cpu)",
+                            "baseline": "reference (cpu)",
+                            "errors": err,
+                            "failures": failures(err),
+                        }
+                    ],
+                },
+            },
+            "timings": {
+                "status": "ok",
+                "seconds": 3.0,
+                "result": {
+                    "rows": [
+                        {
+                            "n": 20000,
+                            "size": 128,
+                            "backend": "cpp",
+                            "fwd": 0.01,
+                            "fwdbwd": 0.03,
+                            "reps": 5,
+                            "peak_mib": 12.0,
+                        },
+                        {"n": 1000000, "size": 512, "backend": "gsplat", "error": "RuntimeError: boom"},
+                    ]
+                },
+            },
+            "demo": {
+                "status": "timeout",
+                "seconds": 300.0,
+                "error": "Traceback\nKeyError: x",
+                "result": {
+                    "command": "drops run demo --profile paper",
+                    "stage_seconds": {"cameras": 0.5, "prescan_3dgs": 40.0},
+                    "metrics": {"psnr": 14.2, "epe": 0.05},
+                },
+            },
+        },
+    }
     js, md = _load("gpu_report").write_report(report, tmp_path / "r")
     assert json.loads(js.read_text())["parts"]["compare"]["result"]["rows"][0]["case"] == "all"
     text = md.read_text()

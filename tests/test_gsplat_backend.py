@@ -21,8 +21,12 @@ def scene():
 
 
 def _args(scene, background):
-    return gsplat_arguments(*(scene[k] for k in ("means", "quats", "scales", "opacities", "features", "K", "w2c")),
-                            scene["width"], scene["height"], background)
+    return gsplat_arguments(
+        *(scene[k] for k in ("means", "quats", "scales", "opacities", "features", "K", "w2c")),
+        scene["width"],
+        scene["height"],
+        background,
+    )
 
 
 def test_arguments_background_has_no_depth_column(scene):
@@ -36,15 +40,16 @@ def test_arguments_background_has_no_depth_column(scene):
 
 def test_arguments_conventions(scene):
     kw = _args(scene, None)
-    assert all(kw[k].dtype == torch.float32 for k in ("means", "quats", "scales", "opacities", "colors", "viewmats",
-                                                      "Ks"))
+    assert all(
+        kw[k].dtype == torch.float32 for k in ("means", "quats", "scales", "opacities", "colors", "viewmats", "Ks")
+    )
     shift = kw["Ks"] - scene["K"].float()
     assert torch.equal(shift[:, :2, 2], torch.full((2, 2), GSPLAT_PIXEL_OFFSET))  # principal point +0.5 px
     shift[:, :2, 2] = 0
     assert (shift == 0).all()
-    assert torch.equal(kw["viewmats"], scene["w2c"].float())                      # world-to-camera, as given
+    assert torch.equal(kw["viewmats"], scene["w2c"].float())  # world-to-camera, as given
     assert (kw["packed"], kw["rasterize_mode"], kw["eps2d"], kw["near_plane"]) == (False, "classic", EPS2D, NEAR_PLANE)
-    assert kw["sh_degree"] is None and kw["absgrad"] is False                     # colours are post-activation
+    assert kw["sh_degree"] is None and kw["absgrad"] is False  # colours are post-activation
 
 
 def test_split_render_depth_and_dtype():
@@ -56,8 +61,8 @@ def test_split_render_depth_and_dtype():
 
 
 def test_per_axis_radii_both_gsplat_layouts():
-    r14 = torch.tensor([[3, 0]], dtype=torch.int32)               # gsplat 1.4: [C, N]
-    r15 = torch.tensor([[[3, 2], [0, 0]]], dtype=torch.int32)     # gsplat 1.5: [C, N, 2]
+    r14 = torch.tensor([[3, 0]], dtype=torch.int32)  # gsplat 1.4: [C, N]
+    r15 = torch.tensor([[[3, 2], [0, 0]]], dtype=torch.int32)  # gsplat 1.5: [C, N, 2]
     assert per_axis_radii(r14).tolist() == [[[3, 3], [0, 0]]]
     assert per_axis_radii(r15).tolist() == r15.tolist()
 

@@ -65,7 +65,7 @@ def test_perturbed_mesh_alignment_end_to_end(demo, gt_parts, tmp_path):
     rep = json.loads((out / REPORT_NAME).read_text())
     assert rep["ok"] and rep["inliers"] >= 30 and rep["reprojection_rms_px"] <= 1.5
     assert {"rounds", "chosen_view", "similarity", "scale"} <= set(rep)
-    assert len(src.split("prescan")) == 8                      # the input scene is untouched
+    assert len(src.split("prescan")) == 8  # the input scene is untouched
 
 
 def test_low_inliers_fail_clearly_and_write_no_scene(demo, gt_parts, tmp_path):
@@ -82,7 +82,7 @@ def test_low_inliers_fail_clearly_and_write_no_scene(demo, gt_parts, tmp_path):
 def test_featureless_mesh_fails_instead_of_a_silent_bad_pose(demo, gt_parts, tmp_path):
     import trimesh
 
-    grey = [trimesh.Trimesh(m.vertices, m.faces, process=False) for m in gt_parts]   # no texture: uniform grey
+    grey = [trimesh.Trimesh(m.vertices, m.faces, process=False) for m in gt_parts]  # no texture: uniform grey
     mesh = export_parts(grey, tmp_path / "grey.ply")
     with pytest.raises(AlignmentError):
         prepare_mesh_prescan(mesh, demo, tmp_path / "grey_scene", views=60, cfg=AlignConfig(candidates=24, rounds=1))

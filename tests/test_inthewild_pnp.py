@@ -28,14 +28,14 @@ def _angle_deg(Ra, Rb):
 
 def test_pnp_recovers_pose_with_outliers():
     rng = np.random.default_rng(0)
-    X = rng.uniform(-0.4, 0.4, (300, 3))                         # mesh points [N, 3]
+    X = rng.uniform(-0.4, 0.4, (300, 3))  # mesh points [N, 3]
     pose = np.eye(4)
     pose[:3, :3] = _rot([0.3, -1.0, 0.5], 137.0)
     pose[:3, 3] = [0.05, -0.03, 2.2]
     uv, z = project(X, K, pose)
     assert (z > 0).all()
-    uv = uv + rng.normal(0, 0.2, uv.shape)                       # 0.2 px noise
-    bad = rng.choice(len(X), 90, replace=False)                  # 30 % gross outliers
+    uv = uv + rng.normal(0, 0.2, uv.shape)  # 0.2 px noise
+    bad = rng.choice(len(X), 90, replace=False)  # 30 % gross outliers
     uv[bad] = rng.uniform(0, 128, (90, 2))
     res = solve_pnp(X, uv, K, ransac_px=1.5)
     assert res is not None
@@ -53,10 +53,10 @@ def test_pnp_too_few_points_gives_none():
 def test_lift_to_3d_inverts_projection_and_rejects_edges():
     cam = Camera(200.0, 200.0, 63.5, 63.5, look_at([0, -2.0, 0.3], [0, 0, 0]), 128, 128)
     depth = np.zeros((128, 128), np.float32)
-    depth[20:100, 20:100] = 2.0                                  # a fronto-parallel square at z = 2
+    depth[20:100, 20:100] = 2.0  # a fronto-parallel square at z = 2
     xy = np.array([[50.3, 60.7], [21.5, 40.0], [19.5, 40.0], [110.0, 5.0]])
     Xw, valid = lift_to_3d(xy, depth, cam)
-    assert valid.tolist() == [True, True, False, False]          # inside / inside / straddles the edge / off
+    assert valid.tolist() == [True, True, False, False]  # inside / inside / straddles the edge / off
     uv, z = project(Xw[:2], cam.K, cam.w2c)
     np.testing.assert_allclose(uv, xy[:2], atol=1e-9)
     np.testing.assert_allclose(z, 2.0, atol=1e-6)
@@ -68,7 +68,7 @@ def test_scale_from_depth_median_ratio():
     render[10:50, 12:52] = rng.uniform(1.0, 1.5, (40, 40))
     s = 1.37
     video = render * s * (1 + rng.normal(0, 0.003, render.shape)).astype(np.float32)
-    video[10:14, 12:52] = 9.0                                    # a band of wrong depth (occluder): rejected by the median
+    video[10:14, 12:52] = 9.0  # a band of wrong depth (occluder): rejected by the median
     vmask = video > 0
     est, n, spread = scale_from_depth(video, vmask, render, render > 0)
     assert abs(est / s - 1) < 0.002
@@ -82,7 +82,7 @@ def test_similarity_composition_about_the_camera_centre():
     X = rng.uniform(-0.3, 0.3, (50, 3))
     S_true = similarity(_rot([1, 2, 3], 70.0), [0.1, -0.2, 0.05], 0.8)
     w2c = look_at([1.5, -1.5, 0.6], [0, 0, 0])
-    Y = X @ S_true[:3, :3].T + S_true[:3, 3]                     # true world points
+    Y = X @ S_true[:3, :3].T + S_true[:3, 3]  # true world points
     cam_true = Y @ w2c[:3, :3].T + w2c[:3, 3]
     # the pose PnP would find for the unscaled mesh: same image, camera-frame points divided by s
     s = 0.8
@@ -111,7 +111,7 @@ def test_fundamental_verification_separates_true_matches():
 def test_candidate_directions():
     d = fibonacci_sphere(100)
     np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0)
-    assert abs(d.mean(0)).max() < 0.02                           # evenly spread
+    assert abs(d.mean(0)).max() < 0.02  # evenly spread
     h = fibonacci_sphere(50, hemisphere=True, up=(0, 1, 0))
     assert (h[:, 1] >= -1e-9).all()
     r = ring_directions(np.array([0, 0, 1.0]), 10.0, 6)

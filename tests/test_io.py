@@ -27,10 +27,24 @@ def test_exr_single_channel_and_half(tmp_path):
 
 
 def test_parquet_roundtrip_is_exact(tmp_path):
-    schema = pa.schema([("i", pa.int32()), ("x", pa.float64()), ("f", pa.float32()), ("s", pa.string()),
-                        ("l", pa.list_(pa.float64())), ("b", pa.bool_())])
-    cols = {"i": [1, -2], "x": [np.pi, 1e-300], "f": [np.float32(0.1), np.float32(-3)], "s": ["a", None],
-            "l": [[1.0, 2.0], [3.0]], "b": [True, False]}
+    schema = pa.schema(
+        [
+            ("i", pa.int32()),
+            ("x", pa.float64()),
+            ("f", pa.float32()),
+            ("s", pa.string()),
+            ("l", pa.list_(pa.float64())),
+            ("b", pa.bool_()),
+        ]
+    )
+    cols = {
+        "i": [1, -2],
+        "x": [np.pi, 1e-300],
+        "f": [np.float32(0.1), np.float32(-3)],
+        "s": ["a", None],
+        "l": [[1.0, 2.0], [3.0]],
+        "b": [True, False],
+    }
     write_table(tmp_path / "t.parquet", cols, schema)
     t = read_table(tmp_path / "t.parquet")
     assert t.schema == schema

@@ -20,8 +20,16 @@ def pair():
 
 
 def _sk_ssim(pred, gt, full=False):
-    return structural_similarity(gt, pred, gaussian_weights=True, sigma=1.5, use_sample_covariance=False,
-                                 data_range=1.0, channel_axis=-1, full=full)
+    return structural_similarity(
+        gt,
+        pred,
+        gaussian_weights=True,
+        sigma=1.5,
+        use_sample_covariance=False,
+        data_range=1.0,
+        channel_axis=-1,
+        full=full,
+    )
 
 
 def test_psnr_matches_skimage(pair):
@@ -80,8 +88,12 @@ def test_ssim_matches_skimage(pair):
     pred, gt = pair
     assert ssim(pred, gt) == pytest.approx(_sk_ssim(pred, gt), abs=1e-9)
     g = gt[..., 0]  # single channel
-    assert ssim(pred[..., 0], g) == pytest.approx(structural_similarity(
-        g, pred[..., 0], gaussian_weights=True, sigma=1.5, use_sample_covariance=False, data_range=1.0), abs=1e-9)
+    assert ssim(pred[..., 0], g) == pytest.approx(
+        structural_similarity(
+            g, pred[..., 0], gaussian_weights=True, sigma=1.5, use_sample_covariance=False, data_range=1.0
+        ),
+        abs=1e-9,
+    )
 
 
 def test_ssim_map_is_skimage_map_cropped(pair):
@@ -107,7 +119,7 @@ def test_ssim_toys():
     x = np.random.default_rng(1).random((16, 16, 3))
     assert ssim(x, x) == pytest.approx(1.0)
     # constant images a, b: SSIM = (2ab + C1) / (a² + b² + C1) (variances 0 → contrast term 1)
-    a, b, c1 = 0.2, 0.6, 0.01 ** 2
+    a, b, c1 = 0.2, 0.6, 0.01**2
     assert ssim(np.full((16, 16), a), np.full((16, 16), b)) == pytest.approx((2 * a * b + c1) / (a * a + b * b + c1))
     with pytest.raises(ValueError):
         ssim(np.zeros((8, 8)), np.zeros((8, 8)))

@@ -9,10 +9,8 @@ from drops_core.metrics.tracking import match_tracks, tracking_metrics
 
 
 def test_match_picks_nearest_at_first_defined_frame():
-    pred = np.array([[[0, 0, 0], [1, 0, 0], [5, 5, 5]],
-                     [[9, 9, 9], [1, 1, 0], [0, 0, 0]]], float)  # [T=2, N=3, 3]
-    gt = np.array([[[0.9, 0, 0], [np.nan] * 3],
-                   [[1, 1, 0], [0.1, 0, 0]]])  # [T=2, K=2, 3]; track 1 starts at frame 1
+    pred = np.array([[[0, 0, 0], [1, 0, 0], [5, 5, 5]], [[9, 9, 9], [1, 1, 0], [0, 0, 0]]], float)  # [T=2, N=3, 3]
+    gt = np.array([[[0.9, 0, 0], [np.nan] * 3], [[1, 1, 0], [0.1, 0, 0]]])  # [T=2, K=2, 3]; track 1 starts at frame 1
     assert match_tracks(gt, pred).tolist() == [1, 2]
     assert match_tracks(gt, pred, candidates=np.array([True, False, True])).tolist() == [0, 2]
 

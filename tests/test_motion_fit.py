@@ -33,12 +33,19 @@ def _problem(T=3, S=16):
     dedup = torch.ones(2, V, H, W, dtype=torch.bool)
     dedup[0, 1, :4] = False  # set 0 drops half of view 1
     grids = CanonicalGrids.from_tensors(pos, mask, colors, torch.full((V, H, W), 0.04), None, dedup)
-    cams = [Camera(S * 1.2, S * 1.2, S / 2 - 0.5, S / 2 - 0.5, look_at([0.2 * t, -0.1, -2.0], [0, 0, 0], (0, -1, 0)),
-                   S, S) for t in range(T)]
+    cams = [
+        Camera(S * 1.2, S * 1.2, S / 2 - 0.5, S / 2 - 0.5, look_at([0.2 * t, -0.1, -2.0], [0, 0, 0], (0, -1, 0)), S, S)
+        for t in range(T)
+    ]
     images = [np.random.default_rng(t).random((S, S, 3)).astype(np.float32) for t in range(T)]
     q = np.array([[4.0, 4.0], [10.0, 9.0]], np.float32)
-    tracks = Tracks2D(xy=np.stack([q + t for t in range(T)]), visible=np.ones((T, 2), bool),
-                      confidence=np.ones((T, 2), np.float32), queries=q, ids=np.arange(2))
+    tracks = Tracks2D(
+        xy=np.stack([q + t for t in range(T)]),
+        visible=np.ones((T, 2), bool),
+        confidence=np.ones((T, 2), np.float32),
+        queries=q,
+        ids=np.arange(2),
+    )
     frames = build_frames(images, [None] * T, {}, cams, tracks, background=(1.0, 1.0, 1.0))
     return grids, frames
 
@@ -46,9 +53,16 @@ def _problem(T=3, S=16):
 def _trainer(grids, T, iterations):
     """The stage's params (schedules over ``iterations``, the anchor) with a small DMP and small neighbour sets; the
     frame-0 reference refreshed every step, so a checkpoint after any step resumes exactly."""
-    config = stage_config("dmp_fit", iterations=iterations, seed=3, coarse_min_points=8, dense_k=4,
-                          reference_refresh=1, weights={"depth": 0.0, "reproj": 0.0, "dense_iso": 0.0},
-                          model={"dmp": {"enc": [4, 8, 8, 8]}})
+    config = stage_config(
+        "dmp_fit",
+        iterations=iterations,
+        seed=3,
+        coarse_min_points=8,
+        dense_k=4,
+        reference_refresh=1,
+        weights={"depth": 0.0, "reproj": 0.0, "dense_iso": 0.0},
+        model={"dmp": {"enc": [4, 8, 8, 8]}},
+    )
     torch.manual_seed(0)  # as the stage does: the network init is seeded
     model = build_motion_model("dmp", grids, T, config.model)
     return MotionTrainer(model, grids, config)
@@ -108,12 +122,12 @@ def test_depth_edges_mark_only_discontinuities():
     from drops_core.motion.fit import depth_edges
 
     depth = np.full((10, 10), 2.0, np.float32)
-    depth[:, :3] = 0.0                                    # off the object: invalid, no edge
-    depth[:, 6:] = 1.5                                    # a step of 0.5 m = 25 footprints at f = 100
-    depth[5, 3:6] = np.linspace(2.0, 2.02, 3)             # a gentle slope (1 footprint per pixel) is no edge
+    depth[:, :3] = 0.0  # off the object: invalid, no edge
+    depth[:, 6:] = 1.5  # a step of 0.5 m = 25 footprints at f = 100
+    depth[5, 3:6] = np.linspace(2.0, 2.02, 3)  # a gentle slope (1 footprint per pixel) is no edge
     edges = depth_edges(depth, fx=100.0, footprints=6.0)
     assert not edges[:, :5].any() and edges[:, 5].all() and edges[:, 6].all() and not edges[:, 7:].any()
-    assert not depth_edges(depth, 100.0, 1e3).any()       # a huge tolerance marks nothing
+    assert not depth_edges(depth, 100.0, 1e3).any()  # a huge tolerance marks nothing
 
 
 def test_build_frames_marks_depth_edges_for_the_depth_loss():
@@ -123,5 +137,5 @@ def test_build_frames_marks_depth_edges_for_the_depth_loss():
     depth[:, 6:] = 1.5
     (plain,) = build_frames([np.zeros((10, 10, 3), np.float32)], [None], {0: depth}, cams)
     (marked,) = build_frames([np.zeros((10, 10, 3), np.float32)], [None], {0: depth}, cams, depth_edge_footprints=6)
-    assert plain.depth_edges is None and torch.equal(marked.depth, plain.depth)   # the depth itself is kept
+    assert plain.depth_edges is None and torch.equal(marked.depth, plain.depth)  # the depth itself is kept
     assert marked.depth_edges[:, 5:7].all() and int(marked.depth_edges.sum()) == 20

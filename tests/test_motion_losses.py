@@ -38,8 +38,9 @@ def test_ssim_matches_skimage():
     g = np.random.default_rng(0)
     a = g.random((32, 40, 3)).astype(np.float64)
     b = np.clip(a + 0.2 * g.standard_normal(a.shape), 0, 1)
-    ref = skm.structural_similarity(a, b, gaussian_weights=True, sigma=1.5, use_sample_covariance=False,
-                                    data_range=1.0, channel_axis=-1)
+    ref = skm.structural_similarity(
+        a, b, gaussian_weights=True, sigma=1.5, use_sample_covariance=False, data_range=1.0, channel_axis=-1
+    )
     ours = float(ssim(torch.from_numpy(a), torch.from_numpy(b), padding="valid"))
     assert abs(ours - ref) < 1e-3
 
@@ -89,10 +90,10 @@ def test_depth_loss_uses_intersection_of_masks():
     alpha = torch.ones(H, W, 1)
     gt_mask = torch.zeros(H, W, dtype=torch.bool)
     gt_mask[:, :4] = True
-    pred[:, 4:] = 100.0           # outside GT mask: ignored
-    alpha[:2] = 0.1               # rendered background: ignored
+    pred[:, 4:] = 100.0  # outside GT mask: ignored
+    alpha[:2] = 0.1  # rendered background: ignored
     pred[:2] = -50.0
-    gt[7, 0] = 0.0                # invalid GT depth: ignored
+    gt[7, 0] = 0.0  # invalid GT depth: ignored
     pred[7, 0] = 9.0
     assert float(depth_loss(pred, gt, alpha, gt_mask)) == pytest.approx(0.5, abs=1e-6)
 
@@ -101,7 +102,7 @@ def test_reprojected_depth_loss_bilinear_and_invalid():
     H, W = 10, 12
     xs = torch.arange(W).float()
     D = (1.0 + 0.1 * xs)[None].repeat(H, 1)  # linear in x: bilinear sampling is exact
-    D[:, 9:] = 0.0                              # invalid region
+    D[:, 9:] = 0.0  # invalid region
     xy = torch.tensor([[2.5, 3.0], [4.25, 7.5], [10.0, 2.0], [-3.0, 1.0]])
     d, valid = sample_depth(D, xy)
     torch.testing.assert_close(d[:2], torch.tensor([1.25, 1.425]))
@@ -134,7 +135,7 @@ def test_isometry_of_scaled_cloud_known_value():
     mu = cloud()
     s, L = 1.5, 2.0
     nb = build_neighbours(mu, k=5, length_scale=L)
-    d0 = (mu[nb.anchors][:, None] - mu[nb.index]).norm(dim=-1)        # [N, 5]
+    d0 = (mu[nb.anchors][:, None] - mu[nb.index]).norm(dim=-1)  # [N, 5]
     expected = (s - 1) * float(d0.sum()) / (mu.shape[0] * L)
     assert float(dense_isometry_loss(mu, s * mu, nb)) == pytest.approx(expected, rel=1e-5)
     # precomputed canonical distances (what the trainer passes) give the same value
@@ -159,8 +160,8 @@ def test_neighbour_weights():
     d = (mu[nb_d.anchors][:, None] - mu[nb_d.index]).norm(dim=-1)
     torch.testing.assert_close(nb_d.weight, torch.exp(-2000.0 * (d / 10.0) ** 2))
     nb_c = build_coarse_neighbours(cloud(10000), fraction=0.01, min_points=64, k_fraction=0.01, min_k=1)
-    assert nb_c.anchors.numel() == 100 and nb_c.k == 1                    # 1 % and 1 % of it
-    assert torch.isin(nb_c.index, nb_c.anchors).all()                     # neighbours within the subset
+    assert nb_c.anchors.numel() == 100 and nb_c.k == 1  # 1 % and 1 % of it
+    assert torch.isin(nb_c.index, nb_c.anchors).all()  # neighbours within the subset
 
 
 def test_rigidity_loss():
@@ -168,13 +169,13 @@ def test_rigidity_loss():
     nb = build_coarse_neighbours(mu, fraction=0.2, min_points=64, k_fraction=0.05, min_k=1)
     q = quat_normalize(torch.tensor([0.9, 0.1, -0.3, 0.2])).expand(300, 4).clone()
     assert float(rigidity_loss(q, nb)) == pytest.approx(0.0, abs=1e-7)
-    q[::2] = -q[::2]                                                      # q and -q: same rotation
+    q[::2] = -q[::2]  # q and -q: same rotation
     assert float(rigidity_loss(q, nb)) == pytest.approx(0.0, abs=1e-7)
     p = torch.zeros(3, 3)
     p[1, 0], p[2, 0] = 1.0, 3.0
-    nb1 = build_neighbours(p, k=1)                                        # 0<->1, 2->1
+    nb1 = build_neighbours(p, k=1)  # 0<->1, 2->1
     qs = torch.tensor([[1.0, 0, 0, 0], [1.0, 0, 0, 0], [0.0, 1, 0, 0]])
-    assert float(rigidity_loss(qs, nb1)) == pytest.approx(2.0 / 3.0)     # only anchor 2: |(1,-1,0,0)|_1
+    assert float(rigidity_loss(qs, nb1)) == pytest.approx(2.0 / 3.0)  # only anchor 2: |(1,-1,0,0)|_1
 
 
 # -- track rendering -----------------------------------------------------------------------
@@ -220,13 +221,24 @@ def test_render_track_features_and_predicted_tracks():
     w2c_ref = torch.eye(4)
     means_ref, quats, z = _pixel_plane(W, H)
     N = means_ref.shape[0]
-    motion = torch.tensor([0.2, -0.4, 1.0])                 # world translation at t
+    motion = torch.tensor([0.2, -0.4, 1.0])  # world translation at t
     means_t = means_ref + motion
     w2c_t = torch.eye(4)
-    w2c_t[:3, 3] = torch.tensor([0.0, 0.0, 1.0])            # camera t moved 1 m back
+    w2c_t[:3, 3] = torch.tensor([0.0, 0.0, 1.0])  # camera t moved 1 m back
     K_t = torch.tensor([[30.0, 0, 8.0], [0, 30.0, 8.0], [0, 0, 1]])
-    fmap, alpha = render_track_features(nearest_splat_render_fn, means_ref, quats, torch.full((N,), 0.01),
-                                        torch.ones(N), means_t, K, w2c_ref, w2c_t, W, H)
+    fmap, alpha = render_track_features(
+        nearest_splat_render_fn,
+        means_ref,
+        quats,
+        torch.full((N,), 0.01),
+        torch.ones(N),
+        means_t,
+        K,
+        w2c_ref,
+        w2c_t,
+        W,
+        H,
+    )
     assert fmap.shape == (H, W, 3) and alpha.shape == (H, W, 1)
     query = torch.tensor([[3.0, 4.0], [10.0, 12.0], [7.0, 7.0]])
     xy, zt = predicted_tracks(fmap, K_t, query)
@@ -250,9 +262,21 @@ def test_track_rendering_with_real_rasterizer_gradients():
         return rasterize(*a, backend="torch", **k)
 
     def track(means_t):
-        fmap, _ = render_track_features(render_fn, means_ref, quats, torch.full((N,), 0.05),
-                                        torch.full((N,), 0.98), means_t, K, torch.eye(4), torch.eye(4), W, H)
+        fmap, _ = render_track_features(
+            render_fn,
+            means_ref,
+            quats,
+            torch.full((N,), 0.05),
+            torch.full((N,), 0.98),
+            means_t,
+            K,
+            torch.eye(4),
+            torch.eye(4),
+            W,
+            H,
+        )
         return predicted_tracks(fmap, K, torch.tensor([[7.0, 8.0]]))
+
     xy0, z0 = track(means_ref)
     xy, zt = track(means_ref + torch.tensor([0.2, 0.0, 0.0]) + shift)
     # the blend weights do not depend on means_t; at constant z the projection is affine in x,
@@ -261,4 +285,4 @@ def test_track_rendering_with_real_rasterizer_gradients():
     torch.testing.assert_close(zt, torch.tensor([4.0]), atol=1e-4, rtol=0)
     assert (xy0 - torch.tensor([[7.0, 8.0]])).abs().max() < 0.5
     track_loss(xy, xy0.detach() + torch.tensor([[2.0, 0.0]])).backward()
-    assert shift.grad[0] < 0   # moving right reduces the loss
+    assert shift.grad[0] < 0  # moving right reduces the loss

@@ -24,11 +24,12 @@ def toy_grids(V=2, H=16, W=16, seed=0, dedup=False):
     ys, xs = torch.meshgrid(torch.linspace(-1, 1, H), torch.linspace(-1, 1, W), indexing="ij")
     pos = torch.stack([xs, ys, 0.1 * torch.sin(3 * xs)], -1)[None].repeat(V, 1, 1, 1)
     pos = pos + torch.tensor([2.0, -1.0, 5.0]) + 0.01 * torch.randn(V, H, W, 3, generator=g)
-    mask = (xs ** 2 + ys ** 2 < 0.8)[None].repeat(V, 1, 1)
+    mask = (xs**2 + ys**2 < 0.8)[None].repeat(V, 1, 1)
     mask[1, :3] = False
     dm = (torch.rand(3, V, H, W, generator=g) > 0.2) if dedup else None
-    return CanonicalGrids.from_tensors(pos, mask, colors=torch.rand(V, H, W, 3, generator=g),
-                                       scales=torch.full((V, H, W), 0.02), dedup_masks=dm)
+    return CanonicalGrids.from_tensors(
+        pos, mask, colors=torch.rand(V, H, W, 3, generator=g), scales=torch.full((V, H, W), 0.02), dedup_masks=dm
+    )
 
 
 # -- partial convolution -------------------------------------------------------------------
@@ -51,7 +52,7 @@ def direct_pconv(x, mask, weight, bias, stride, pad):
                         y, z = i * stride - pad + u, j * stride - pad + v
                         if not (0 <= y < H and 0 <= z < W):
                             continue
-                        m = mask[b, :, y, z].double()                       # [C] or [1]
+                        m = mask[b, :, y, z].double()  # [C] or [1]
                         S += float(m.sum())
                         acc += weight[:, :, u, v].double() @ (x[b, :, y, z].double() * m.expand(C))
                 if S > 0:
@@ -106,7 +107,7 @@ def test_masked_batchnorm_stats_over_valid_pixels():
     x = torch.randn(2, 3, 5, 5)
     m = (torch.rand(2, 1, 5, 5) > 0.5).float()
     y = bn(x, m)
-    vals = x.permute(1, 0, 2, 3)[:, m[:, 0].bool()]                     # [3, n]
+    vals = x.permute(1, 0, 2, 3)[:, m[:, 0].bool()]  # [3, n]
     ref = (vals - vals.mean(1, keepdim=True)) / torch.sqrt(vals.var(1, unbiased=False, keepdim=True) + 1e-5)
     torch.testing.assert_close(y.permute(1, 0, 2, 3)[:, m[:, 0].bool()], ref)
     assert y[m.expand_as(y) == 0].abs().max() == 0
@@ -117,7 +118,7 @@ def test_time_encoding():
     g = time_encoding(0.25, 4)
     ref = []
     for k in range(4):
-        ref += [math.sin(2 ** k * math.pi * 0.25), math.cos(2 ** k * math.pi * 0.25)]
+        ref += [math.sin(2**k * math.pi * 0.25), math.cos(2**k * math.pi * 0.25)]
     torch.testing.assert_close(g, torch.tensor(ref))
 
 
@@ -136,7 +137,7 @@ def test_variant_options_reach_the_model():
     default = build_motion_model("dmp", grids, 3, ModelOptions())
     assert default.net.enc_widths == DMPOptions().enc
     c, diag = grids.bbox()
-    for kind in MOTION_MODELS.names():     # every variant: centre and scale from the canonical bbox
+    for kind in MOTION_MODELS.names():  # every variant: centre and scale from the canonical bbox
         model = build_motion_model(kind, grids, 3, ModelOptions())
         assert torch.equal(model.center, c) and model.scale == 0.5 * diag
 
@@ -177,8 +178,7 @@ def test_dmp_empty_pixels_do_not_leak():
     model.eval()
     q1, t1 = model.forward_frame(2)
     assert t1.abs().max() > 0
-    model.pos_grid[~grids.mask.unsqueeze(1).expand_as(model.pos_grid)] = 1e3 * torch.randn(
-        int((~grids.mask).sum()) * 3)
+    model.pos_grid[~grids.mask.unsqueeze(1).expand_as(model.pos_grid)] = 1e3 * torch.randn(int((~grids.mask).sum()) * 3)
     q2, t2 = model.forward_frame(2)
     torch.testing.assert_close(q1, q2)
     torch.testing.assert_close(t1, t2)

@@ -32,7 +32,7 @@ def test_quat_from_matrix_round_trip_including_half_turns():
     q = quat_normalize(torch.randn(500, 4, generator=g, dtype=torch.float64))
     q = torch.where(q[:, :1] < 0, -q, q)
     assert torch.allclose(quat_from_matrix(quat_to_matrix(q)), q, atol=1e-12)
-    half = torch.eye(4, dtype=torch.float64)[1:]                        # 180 degrees about x, y, z
+    half = torch.eye(4, dtype=torch.float64)[1:]  # 180 degrees about x, y, z
     assert torch.allclose(quat_from_matrix(quat_to_matrix(half)), half, atol=1e-12)
 
 
@@ -43,8 +43,8 @@ def test_weighted_procrustes_recovers_a_known_motion_and_ignores_zero_weight_out
     trans = torch.randn(5, 3, generator=g, dtype=torch.float64)
     dst = torch.einsum("bij,bkj->bki", rot, src) + trans[:, None]
     weight = torch.rand(5, 20, generator=g, dtype=torch.float64) + 0.1
-    dst[:, :4] += 5.0                                                    # outliers ...
-    weight[:, :4] = 0.0                                                  # ... with no weight
+    dst[:, :4] += 5.0  # outliers ...
+    weight[:, :4] = 0.0  # ... with no weight
     r, t = weighted_procrustes(src, dst, weight, prior=0.0)
     assert torch.allclose(r, rot, atol=1e-9) and torch.allclose(t, trans, atol=1e-9)
     r_empty, t_empty = weighted_procrustes(src[:1], dst[:1], torch.zeros(1, 20, dtype=torch.float64))
@@ -65,8 +65,9 @@ def _two_part_motion(points, frames):
 def _box_surface(n, seed):
     g = torch.Generator().manual_seed(seed)
     p = torch.rand(n, 3, generator=g, dtype=torch.float64) * torch.tensor([1.0, 0.3, 0.3]) - torch.tensor(
-        [0.5, 0.15, 0.15])
-    face = torch.randint(3, (n,), generator=g) + 1                       # push each point onto a y or z face
+        [0.5, 0.15, 0.15]
+    )
+    face = torch.randint(3, (n,), generator=g) + 1  # push each point onto a y or z face
     axis = torch.where(face == 3, 2, 1)
     side = torch.where(torch.rand(n, generator=g) < 0.5, -0.15, 0.15).to(torch.float64)
     p[torch.arange(n), axis] = side
@@ -80,13 +81,13 @@ def test_motion_from_tracks_follows_an_articulated_motion():
     truth = _two_part_motion(points, T)
     xyz = _two_part_motion(tracks, T)
     weight = torch.ones(T, len(tracks), dtype=torch.float64)
-    weight[3:, ::3] = 0.0                                                # some tracks unobserved late
+    weight[3:, ::3] = 0.0  # some tracks unobserved late
     motion = motion_from_tracks(points, xyz, weight, k=12, robust_scale=0.01)
-    err = (motion.apply(points).double() - truth).norm(dim=-1)        # [T, N]
-    away = points[:, 0].abs() > 0.05                                     # not at the joint itself
-    assert err[0].max() < 1e-6                                           # frame 0 is the identity
+    err = (motion.apply(points).double() - truth).norm(dim=-1)  # [T, N]
+    away = points[:, 0].abs() > 0.05  # not at the joint itself
+    assert err[0].max() < 1e-6  # frame 0 is the identity
     assert err[:, away].median() < 1e-4 and err[:, away].quantile(0.95) < 2e-3
-    assert err.median() < 1e-3 and err.quantile(0.99) < 0.05            # the box tears at the joint itself
+    assert err.median() < 1e-3 and err.quantile(0.99) < 0.05  # the box tears at the joint itself
 
 
 def _plane_frame(t, shift_x, size=32):
@@ -94,10 +95,21 @@ def _plane_frame(t, shift_x, size=32):
     K = torch.tensor([[30.0, 0, 15.5], [0, 30.0, 15.5], [0, 0, 1]])
     depth = torch.full((size, size), 2.0)
     query = torch.tensor([[10.0, 12.0], [20.0, 8.0], [15.5, 15.5]])
-    track = query + torch.tensor([shift_x * 30.0 / 2.0, 0.0])           # a world shift of shift_x metres
-    return FrameData(t=t, image=torch.zeros(size, size, 3), K=K, w2c=torch.eye(4), mask=torch.ones(size, size,
-                     dtype=torch.bool), depth=depth, K_ref=K, w2c_ref=torch.eye(4), query_xy=query, track_xy=track,
-                     visible=torch.tensor([True, True, False]), confidence=torch.ones(3))
+    track = query + torch.tensor([shift_x * 30.0 / 2.0, 0.0])  # a world shift of shift_x metres
+    return FrameData(
+        t=t,
+        image=torch.zeros(size, size, 3),
+        K=K,
+        w2c=torch.eye(4),
+        mask=torch.ones(size, size, dtype=torch.bool),
+        depth=depth,
+        K_ref=K,
+        w2c_ref=torch.eye(4),
+        query_xy=query,
+        track_xy=track,
+        visible=torch.tensor([True, True, False]),
+        confidence=torch.ones(3),
+    )
 
 
 def test_lift_tracks_back_projects_with_depth_and_drops_invisible_cells():
@@ -106,8 +118,7 @@ def test_lift_tracks_back_projects_with_depth_and_drops_invisible_cells():
     lifted = lift_tracks(frames)
     assert lifted.xyz.shape == (2, 3, 3)
     assert torch.allclose(lifted.xyz[0, 2], torch.tensor([0.0, 0.0, 2.0]), atol=1e-5)
-    assert torch.allclose(lifted.xyz[1, :2] - lifted.xyz[0, :2], torch.tensor([0.1, 0.0, 0.0]).expand(2, 3),
-                          atol=1e-5)
+    assert torch.allclose(lifted.xyz[1, :2] - lifted.xyz[0, :2], torch.tensor([0.1, 0.0, 0.0]).expand(2, 3), atol=1e-5)
     assert lifted.weight[1].tolist() == [1.0, 1.0, 0.0]
     frames[1].depth = None
     assert lift_tracks(frames) is None
@@ -140,10 +151,10 @@ def test_distill_fits_each_motion_model_to_a_known_motion(kind):
     with torch.no_grad():
         err = torch.stack([(model.deformed(t)[0].double() - xyz[t]).norm(dim=-1) for t in range(T)])
     if kind == "direct":
-        assert history == [] and err.max() < 1e-4                     # held exactly (float32)
+        assert history == [] and err.max() < 1e-4  # held exactly (float32)
     else:
         assert history[-1] < 0.2 * history[0]
-        assert err.median() < 0.02                                     # 2 cm on a 0.8 m object
+        assert err.median() < 0.02  # 2 cm on a 0.8 m object
 
 
 def test_warm_start_without_depth_is_none():
@@ -158,11 +169,17 @@ def test_static_and_oracle_references():
     T = 4
     pts = _box_surface(300, seed=4).float()
     n = len(pts)
-    canon = GaussianSet(pts, torch.tensor([1.0, 0, 0, 0]).repeat(n, 1), torch.full((n, 3), 0.01),
-                        torch.ones(n), torch.rand(n, 3), torch.ones(n))
+    canon = GaussianSet(
+        pts,
+        torch.tensor([1.0, 0, 0, 0]).repeat(n, 1),
+        torch.full((n, 3), 0.01),
+        torch.ones(n),
+        torch.rand(n, 3),
+        torch.ones(n),
+    )
     fitted = DynamicModel(canon, pts[None].repeat(T, 1, 1) + 0.3, canon.quats[None].repeat(T, 1, 1))
     gt = _two_part_motion(_box_surface(500, seed=5), T).numpy()
-    gt[2, :10] = np.nan                                                 # missing cells are allowed
+    gt[2, :10] = np.nan  # missing cells are allowed
     still = static_model(fitted)
     assert torch.equal(still.means[3], pts)
     oracle = motion_oracle_model(fitted, gt)

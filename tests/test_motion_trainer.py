@@ -15,26 +15,25 @@ from drops_core.pipeline.config import stage_config
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tiny tensors (tests/conftest.py)
 
 
-
 class SoftSplatOutput:
     def __init__(self, features, depth, alpha):
         self.features, self.depth, self.alpha, self.meta = features, depth, alpha, {}
 
 
-def soft_splat_render_fn(means, quats, scales, opacities, features, K, w2c, width, height,
-                         background=None, **kw):
+def soft_splat_render_fn(means, quats, scales, opacities, features, K, w2c, width, height, background=None, **kw):
     """TEST DOUBLE for drops_core.render.rasterize: order-independent differentiable splat
     (isotropic 1 px Gaussian footprints, normalised blend, alpha = 1 - exp(-sum w))."""
     K, w2c = K.reshape(3, 3), w2c.reshape(4, 4)
-    cam = means @ w2c[:3, :3].T + w2c[:3, 3]                              # [N, 3]
+    cam = means @ w2c[:3, :3].T + w2c[:3, 3]  # [N, 3]
     uv = cam @ K.T
-    xy = uv[:, :2] / uv[:, 2:].clamp(min=1e-6)                            # [N, 2]
-    ys, xs = torch.meshgrid(torch.arange(height, dtype=means.dtype),
-                            torch.arange(width, dtype=means.dtype), indexing="ij")
-    pix = torch.stack([xs, ys], -1).reshape(-1, 2)                        # [P, 2]
-    d2 = ((pix[:, None] - xy[None]) ** 2).sum(-1)                         # [P, N]
+    xy = uv[:, :2] / uv[:, 2:].clamp(min=1e-6)  # [N, 2]
+    ys, xs = torch.meshgrid(
+        torch.arange(height, dtype=means.dtype), torch.arange(width, dtype=means.dtype), indexing="ij"
+    )
+    pix = torch.stack([xs, ys], -1).reshape(-1, 2)  # [P, 2]
+    d2 = ((pix[:, None] - xy[None]) ** 2).sum(-1)  # [P, N]
     w = opacities[None] * torch.exp(-0.5 * d2)
-    ws = w.sum(-1, keepdim=True)                                          # [P, 1]
+    ws = w.sum(-1, keepdim=True)  # [P, 1]
     alpha = 1 - torch.exp(-ws)
     feat = alpha * (w @ features) / ws.clamp(min=1e-8)
     depth = (w @ cam[:, 2:]) / ws.clamp(min=1e-8)
@@ -53,8 +52,13 @@ def toy_problem(seed=0, T=4):
     mask = torch.ones(V, H, W, dtype=torch.bool)
     mask[:, :2, :2] = False
     grids = CanonicalGrids.from_tensors(
-        pos, mask, colors=torch.rand(V, H, W, 3, generator=g), scales=torch.full((V, H, W), 0.03),
-        features=torch.rand(V, H, W, 6, generator=g), dedup_masks=torch.rand(3, V, H, W, generator=g) > 0.3)
+        pos,
+        mask,
+        colors=torch.rand(V, H, W, 3, generator=g),
+        scales=torch.full((V, H, W), 0.03),
+        features=torch.rand(V, H, W, 6, generator=g),
+        dedup_masks=torch.rand(3, V, H, W, generator=g) > 0.3,
+    )
     K = torch.tensor([[16.0, 0, 7.5], [0, 16.0, 7.5], [0, 0, 1]])
     w2c = torch.eye(4)
     w2c[2, 3] = 2.0
@@ -70,11 +74,22 @@ def toy_problem(seed=0, T=4):
     for t in range(T):
         shift = torch.tensor([0.04 * t, -0.02 * t, 0.0])
         out = soft_splat_render_fn(gt_means + shift, quats, None, torch.full((N,), 0.98), cols, K, w2c, Wi, Hi)
-        frames.append(FrameData(
-            t=t, image=out.features[0].detach(), K=K, w2c=w2c,
-            mask=(ref.alpha[0, ..., 0] > 0.5), depth=out.depth[0, ..., 0].detach() * (out.alpha[0, ..., 0] > 0.5),
-            K_ref=K, w2c_ref=w2c, query_xy=query, track_xy=query + shift[:2] * 16 / 2.0,
-            visible=torch.ones(3, dtype=torch.bool), confidence=torch.ones(3)))
+        frames.append(
+            FrameData(
+                t=t,
+                image=out.features[0].detach(),
+                K=K,
+                w2c=w2c,
+                mask=(ref.alpha[0, ..., 0] > 0.5),
+                depth=out.depth[0, ..., 0].detach() * (out.alpha[0, ..., 0] > 0.5),
+                K_ref=K,
+                w2c_ref=w2c,
+                query_xy=query,
+                track_xy=query + shift[:2] * 16 / 2.0,
+                visible=torch.ones(3, dtype=torch.bool),
+                confidence=torch.ones(3),
+            )
+        )
     return grids, frames
 
 
@@ -86,8 +101,15 @@ PLAIN = {"lr_final_factor": 1.0, "anneal": {"track": 1.0, "reproj": 1.0}, "refer
 def make_trainer(grids, T, kind="dmp", weights=None, **params):
     """A trainer with the stage's params (pipeline.yaml), the toy's small neighbour structures, PLAIN and
     ``params`` / ``weights`` overlaid."""
-    config = stage_config("dmp_fit", seed=7, coarse_min_points=16, dense_k=8, beta=2000.0,
-                          weights={"anchor": 0.0, **(weights or {})}, **{**PLAIN, **params})
+    config = stage_config(
+        "dmp_fit",
+        seed=7,
+        coarse_min_points=16,
+        dense_k=8,
+        beta=2000.0,
+        weights={"anchor": 0.0, **(weights or {})},
+        **{**PLAIN, **params},
+    )
     torch.manual_seed(123)  # network init
     model = build_motion_model(kind, grids, T, config.model)
     return MotionTrainer(model, grids, config)
@@ -132,8 +154,7 @@ def test_all_terms_and_zero_weight_disables():
 
 def test_toy_fit_reduces_loss():
     grids, frames = toy_problem()
-    tr = make_trainer(grids, len(frames), kind="direct", lr=2e-2,
-                      weights={"ssim": 0, "depth": 10, "reproj": 10})
+    tr = make_trainer(grids, len(frames), kind="direct", lr=2e-2, weights={"ssim": 0, "depth": 10, "reproj": 10})
     first = tr.step(frames[3], soft_splat_render_fn)["total"]
     for _ in range(30):
         last = tr.step(frames[3], soft_splat_render_fn)["total"]
@@ -150,13 +171,28 @@ def test_track_loss_skips_queries_the_model_does_not_cover():
         base = tr.losses(frames[2], soft_splat_render_fn)["track"]
     tr.generator.set_state(rng)
     f = frames[2]
-    extra = FrameData(**{**vars(f), "query_xy": torch.cat([f.query_xy, torch.tensor([[15.0, 0.0]])]),
-                         "track_xy": torch.cat([f.track_xy, torch.tensor([[15.5, 0.0]])]),
-                         "visible": torch.ones(4, dtype=torch.bool), "confidence": torch.ones(4)})
+    extra = FrameData(
+        **{
+            **vars(f),
+            "query_xy": torch.cat([f.query_xy, torch.tensor([[15.0, 0.0]])]),
+            "track_xy": torch.cat([f.track_xy, torch.tensor([[15.5, 0.0]])]),
+            "visible": torch.ones(4, dtype=torch.bool),
+            "confidence": torch.ones(4),
+        }
+    )
     # the toy plane projects to pixels ~[0, 16) around the centre; (15, 0) is a masked-out corner region
     with torch.no_grad():
-        ref = soft_splat_render_fn(grids.flat_positions(), None, None, torch.full((grids.num_gaussians,), 0.98),
-                                   grids.flat_colors(), f.K, f.w2c, 16, 16)
+        ref = soft_splat_render_fn(
+            grids.flat_positions(),
+            None,
+            None,
+            torch.full((grids.num_gaussians,), 0.98),
+            grids.flat_colors(),
+            f.K,
+            f.w2c,
+            16,
+            16,
+        )
     assert float(ref.alpha[0, 0, 15, 0]) < 0.5 < float(ref.alpha[0, 5, 4, 0])
     with torch.no_grad():
         assert abs(float(tr.losses(extra, soft_splat_render_fn)["track"]) - float(base)) < 1e-6
@@ -164,14 +200,15 @@ def test_track_loss_skips_queries_the_model_does_not_cover():
 
 def test_schedules_anneal_weights_and_decay_the_learning_rate_by_step():
     grids, frames = toy_problem()
-    tr = make_trainer(grids, len(frames), lr=1e-2, iterations=5, lr_final_factor=0.1,
-                      anneal={"track": 0.2, "reproj": 0.0})
+    tr = make_trainer(
+        grids, len(frames), lr=1e-2, iterations=5, lr_final_factor=0.1, anneal={"track": 0.2, "reproj": 0.0}
+    )
     seen = []
     for _ in range(5):
         seen.append((tr.current_lr(), tr.current_weights()["track"], tr.current_weights()["reproj"]))
         rep = tr.step(frames[1], soft_splat_render_fn)
         assert tr.optimizer.param_groups[0]["lr"] == seen[-1][0]
-    assert seen[0] == (1e-2, 1.0, 100.0)                       # the configured values at the first step ...
+    assert seen[0] == (1e-2, 1.0, 100.0)  # the configured values at the first step ...
     assert abs(seen[-1][0] - 1e-3) < 1e-12 and abs(seen[-1][1] - 0.2) < 1e-12 and seen[-1][2] == 0.0  # ... the last
     assert all(a[0] > b[0] and a[1] > b[1] for a, b in zip(seen, seen[1:]))  # monotone in between
     assert tr.current_weights()["l1"] == 1.0 and np.isfinite(rep["total"])
@@ -183,10 +220,9 @@ def test_weights_are_the_stage_params_and_track_scale_resolves_image():
     grids, frames = toy_problem()
     tr = make_trainer(grids, len(frames), weights={"ssim": 0.5})
     config = stage_config("dmp_fit")
-    assert list(tr.weights) == ["l1", "ssim", "track", "depth", "reproj", "coarse_iso", "dense_iso", "rigid",
-                                "anchor"]
+    assert list(tr.weights) == ["l1", "ssim", "track", "depth", "reproj", "coarse_iso", "dense_iso", "rigid", "anchor"]
     assert tr.weights["ssim"] == 0.5 and tr.weights["track"] == config.weights.track
-    assert tr.anneal == {}                                        # factors of 1 (PLAIN): constant weights
+    assert tr.anneal == {}  # factors of 1 (PLAIN): constant weights
     assert make_trainer(grids, len(frames), anneal={"track": 0.5, "reproj": 1.0}).anneal == {"track": 0.5}
     stage_schedule = MotionTrainer(build_motion_model("direct", grids, len(frames), config.model), grids, config)
     assert stage_schedule.anneal == {"track": config.anneal.track, "reproj": config.anneal.reproj}
@@ -201,14 +237,20 @@ def test_weights_are_the_stage_params_and_track_scale_resolves_image():
 def test_anchor_pulls_the_frame0_pose_back_and_keeps_resume_exact():
     grids, frames = toy_problem()
     only_anchor = {k: 0.0 for k in ("ssim", "track", "depth", "reproj", "coarse_iso", "dense_iso", "rigid")}
-    tr = make_trainer(grids, len(frames), kind="direct", lr=1e-2, reference_refresh=2,
-                      weights={**only_anchor, "l1": 0.0, "anchor": 1.0})
+    tr = make_trainer(
+        grids,
+        len(frames),
+        kind="direct",
+        lr=1e-2,
+        reference_refresh=2,
+        weights={**only_anchor, "l1": 0.0, "anchor": 1.0},
+    )
     with torch.no_grad():
-        tr.model.trans[0] += 0.05                                  # frame 0 pushed off the canonical model
+        tr.model.trans[0] += 0.05  # frame 0 pushed off the canonical model
     shift = lambda: float((tr.model.deformed(0)[0].detach() - tr.model.canon_means).norm(dim=-1).median())  # noqa: E731
     before = shift()
     reps = [tr.step(frames[1], soft_splat_render_fn) for _ in range(6)]
-    assert ["anchor" in r for r in reps] == [True, False] * 3      # only on the steps that refresh the reference
+    assert ["anchor" in r for r in reps] == [True, False] * 3  # only on the steps that refresh the reference
     assert shift() < 0.8 * before
     a = make_trainer(grids, len(frames), reference_refresh=2, weights={"anchor": 100.0})
     run(a, frames, 6)

@@ -1,7 +1,6 @@
 """Typed stage params (drops_core.pipeline.params): defaults in one dataclass, pipeline.yaml / profile / --set
 layered on top, loud errors, `drops params`; and the provider registry."""
 
-
 import pytest
 from click.testing import CliRunner
 
@@ -11,7 +10,7 @@ from drops_core.pipeline.config import load_pipeline, stage_config
 from drops_core.pipeline.params import describe, field_help
 from drops_core.registry import Registry
 
-TOY_PARAMS = '''
+TOY_PARAMS = """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -36,7 +35,7 @@ class Params:
 
 def run(ctx):
     (ctx.out / "x.txt").write_text(str(ctx.config.iterations))
-'''
+"""
 
 PIPELINE = """
 version: 1
@@ -63,8 +62,13 @@ def toy(tmp_path, monkeypatch):
 
 def test_layers_resolve_in_order(toy):
     spec = load_pipeline(toy).stages["toy"]
-    assert spec.params == {"iterations": 5, "provider": "scene", "lr": 0.01, "mode": None,
-                           "weights": {"photo": 1.0, "track": 0.5}}
+    assert spec.params == {
+        "iterations": 5,
+        "provider": "scene",
+        "lr": 0.01,
+        "mode": None,
+        "weights": {"photo": 1.0, "track": 0.5},
+    }
     big = load_pipeline(toy, profile="big", overrides=["toy.lr=0.1", "toy.weights.photo=3"]).stages["toy"]
     assert big.params["iterations"] == 100 and big.params["lr"] == 0.1
     assert big.params["weights"] == {"photo": 3.0, "track": 2.0}
@@ -75,13 +79,16 @@ def test_layers_resolve_in_order(toy):
     assert big.param_sources["lr"] == "--set" and big.param_sources["provider"] == "pipeline.yaml"
 
 
-@pytest.mark.parametrize("overrides, match", [
-    (["toy.nope=1"], r"unknown param 'nope' \(known: iterations, lr, mode, provider, weights\)"),
-    (["toy.weights.depth=1"], r"unknown param 'depth' \(known: photo, track\)"),
-    (["toy.iterations=many"], r"toy.*iterations: 'many' is not a int"),
-    (["toy.mode=3"], r"mode: 3 is not a str or null"),
-    (["other.x=1"], r"unknown stage 'other'"),
-])
+@pytest.mark.parametrize(
+    "overrides, match",
+    [
+        (["toy.nope=1"], r"unknown param 'nope' \(known: iterations, lr, mode, provider, weights\)"),
+        (["toy.weights.depth=1"], r"unknown param 'depth' \(known: photo, track\)"),
+        (["toy.iterations=many"], r"toy.*iterations: 'many' is not a int"),
+        (["toy.mode=3"], r"mode: 3 is not a str or null"),
+        (["other.x=1"], r"unknown stage 'other'"),
+    ],
+)
 def test_bad_overrides_fail_loudly(toy, overrides, match):
     with pytest.raises(DropsError, match=match):
         load_pipeline(toy, overrides=overrides)

@@ -14,15 +14,15 @@ from click.testing import CliRunner
 from drops_core.errors import DropsError, MissingArtifactError
 from drops_core.pipeline import ArtifactStore, Runner, load_pipeline
 
-STAGE_A = '''
+STAGE_A = """
 import json
 from toystages.helper import double
 def run(ctx):
     n = double(ctx.params["n"]) // 2
     (ctx.out / "a.json").write_text(json.dumps({"n": n, "views": len(ctx.scene.views)}))
     ctx.record(provider="toy")
-'''
-STAGE_B = '''
+"""
+STAGE_B = """
 import json, os, signal
 def run(ctx):
     a = json.loads((ctx.input("a") / "a.json").read_text())
@@ -33,11 +33,11 @@ def run(ctx):
         (ctx.out / "partial.txt").write_text("half-written")
         os.kill(os.getpid(), signal.SIGKILL)
     (ctx.out / "b.json").write_text(json.dumps({"sum": a["n"] + ctx.params["m"]}))
-'''
-STAGE_C = '''
+"""
+STAGE_C = """
 def run(ctx):
     (ctx.out / "c.txt").write_text((ctx.input("b") / "b.json").read_text())
-'''
+"""
 
 
 @pytest.fixture
@@ -47,7 +47,8 @@ def toy(tmp_path, monkeypatch, tiny_scene):
     (pkg / "__init__.py").write_text("")
     for name, src in {"a": STAGE_A, "b": STAGE_B, "c": STAGE_C, "helper": "def double(x):\n    return 2 * x\n"}.items():
         (pkg / f"{name}.py").write_text(textwrap.dedent(src))
-    (tmp_path / "toyproj" / "pipeline.yaml").write_text(textwrap.dedent('''
+    (tmp_path / "toyproj" / "pipeline.yaml").write_text(
+        textwrap.dedent("""
         version: 1
         profiles:
           cpu: {device: cpu, params: {}}
@@ -56,7 +57,8 @@ def toy(tmp_path, monkeypatch, tiny_scene):
           a: {module: toystages.a, needs: [], params: {n: 1}, outs: [a.json]}
           b: {module: toystages.b, needs: [a], params: {m: 2, die: null}, outs: [b.json], publish: [b.json]}
           c: {module: toystages.c, needs: [b], params: {}, outs: [c.txt]}
-    '''))
+    """)
+    )
     monkeypatch.syspath_prepend(str(tmp_path / "toyproj"))
     for m in [k for k in sys.modules if k.startswith("toystages")]:
         del sys.modules[m]
@@ -153,13 +155,13 @@ def test_failed_stage_leaves_nothing_complete_and_rerun_succeeds(toy):
 
 
 def test_kill_9_mid_stage_leaves_nothing_complete(toy):
-    code = textwrap.dedent(f'''
+    code = textwrap.dedent(f"""
         import sys
         sys.path.insert(0, {str(toy.root / "toyproj")!r})
         from drops_core.pipeline import ArtifactStore, Runner, load_pipeline
         cfg = load_pipeline({str(toy.root / "toyproj" / "pipeline.yaml")!r}, overrides=["b.die=kill"])
         Runner(cfg, {str(toy.scene)!r}, store=ArtifactStore({str(toy.store.root)!r}), show_progress=False).run()
-    ''')
+    """)
     import torch
 
     same_threads = dict(os.environ, OMP_NUM_THREADS=str(torch.get_num_threads()))  # the thread count is in the keys
@@ -233,10 +235,16 @@ def test_a_stage_thread_setting_does_not_leak_into_the_next_stage(toy):
     """canonical_refine sets torch to 1 thread for itself; dmp_fit, run next in the same process, must not inherit it."""
     import torch
 
-    (toy.pkg / "a.py").write_text(textwrap.dedent(STAGE_A).replace(
-        "def run(ctx):\n", "def run(ctx):\n    import torch\n    torch.set_num_threads(1)\n"))
-    (toy.pkg / "b.py").write_text(textwrap.dedent(STAGE_B).replace(
-        "def run(ctx):\n", "def run(ctx):\n    import torch\n    ctx.record(threads=torch.get_num_threads())\n"))
+    (toy.pkg / "a.py").write_text(
+        textwrap.dedent(STAGE_A).replace(
+            "def run(ctx):\n", "def run(ctx):\n    import torch\n    torch.set_num_threads(1)\n"
+        )
+    )
+    (toy.pkg / "b.py").write_text(
+        textwrap.dedent(STAGE_B).replace(
+            "def run(ctx):\n", "def run(ctx):\n    import torch\n    ctx.record(threads=torch.get_num_threads())\n"
+        )
+    )
     before = torch.get_num_threads()
     torch.set_num_threads(2)
     try:
@@ -254,9 +262,13 @@ def test_cpu_stages_run_with_deterministic_torch_and_restore_it(toy):
     is back afterwards."""
     import torch
 
-    (toy.pkg / "b.py").write_text(textwrap.dedent(STAGE_B).replace(
-        "def run(ctx):\n", "def run(ctx):\n    import torch\n"
-        "    ctx.record(deterministic=torch.are_deterministic_algorithms_enabled())\n"))
+    (toy.pkg / "b.py").write_text(
+        textwrap.dedent(STAGE_B).replace(
+            "def run(ctx):\n",
+            "def run(ctx):\n    import torch\n"
+            "    ctx.record(deterministic=torch.are_deterministic_algorithms_enabled())\n",
+        )
+    )
     assert not torch.are_deterministic_algorithms_enabled()
     r = toy()
     r.run()
@@ -269,15 +281,19 @@ def test_a_cpu_stage_re_run_on_the_same_inputs_gives_the_same_gradients(toy):
     the runner, records the same gradient every time (without deterministic algorithms it accumulates in thread
     order and differs from run to run)."""
 
-    (toy.pkg / "b.py").write_text(textwrap.dedent(STAGE_B).replace(
-        "def run(ctx):\n", "def run(ctx):\n    import torch\n"
-        "    torch.set_num_threads(2)\n"
-        "    g = torch.Generator().manual_seed(0)\n"
-        "    idx = torch.randint(0, 5000, (200_000,), generator=g)\n"
-        "    w = torch.randn(200_000, 3, generator=g)\n"
-        "    x = torch.zeros(5000, 3, requires_grad=True)\n"
-        "    (x[idx] * w).sum().backward()\n"
-        "    ctx.record(grad=x.grad.double().mul(torch.arange(15000.0).view(5000, 3) + 1).sum().item())\n"))
+    (toy.pkg / "b.py").write_text(
+        textwrap.dedent(STAGE_B).replace(
+            "def run(ctx):\n",
+            "def run(ctx):\n    import torch\n"
+            "    torch.set_num_threads(2)\n"
+            "    g = torch.Generator().manual_seed(0)\n"
+            "    idx = torch.randint(0, 5000, (200_000,), generator=g)\n"
+            "    w = torch.randn(200_000, 3, generator=g)\n"
+            "    x = torch.zeros(5000, 3, requires_grad=True)\n"
+            "    (x[idx] * w).sum().backward()\n"
+            "    ctx.record(grad=x.grad.double().mul(torch.arange(15000.0).view(5000, 3) + 1).sum().item())\n",
+        )
+    )
     grads = []
     for _ in range(4):
         r = toy()

@@ -30,9 +30,13 @@ def textured(tmp_path_factory):
 
 def test_sfm_recovers_the_textured_demo_cameras(textured):
     views = textured.split("prescan") + textured.split("video")
-    res = run_sfm({_name(v): v.load_image() for v in views},
-                  {_name(v): (v.camera.fx, v.camera.fy, v.camera.cx, v.camera.cy) for v in views},
-                  {_name(v): v.load_mask() for v in views if v.split == "video"}, upsample=1, num_threads=1)
+    res = run_sfm(
+        {_name(v): v.load_image() for v in views},
+        {_name(v): (v.camera.fx, v.camera.fy, v.camera.cx, v.camera.cy) for v in views},
+        {_name(v): v.load_mask() for v in views if v.split == "video"},
+        upsample=1,
+        num_threads=1,
+    )
     gt = {_name(v): v.camera.w2c for v in views}
     m = M.camera_metrics(res.w2c, gt)
     assert m["registered"] >= 0.9 * len(views)
@@ -89,8 +93,9 @@ def test_scale_from_depth_and_scale_w2c():
 
 def test_unknown_mapper_is_an_error():
     with pytest.raises(DropsError, match="mapper"):
-        run_sfm({"a": np.zeros((8, 8, 3), np.uint8)}, (10.0, 10.0, 3.5, 3.5), upsample=1, num_threads=1,
-                mapper="sequential")
+        run_sfm(
+            {"a": np.zeros((8, 8, 3), np.uint8)}, (10.0, 10.0, 3.5, 3.5), upsample=1, num_threads=1, mapper="sequential"
+        )
 
 
 def test_textured_demo_background_is_detailed_and_muted():

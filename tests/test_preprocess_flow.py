@@ -46,8 +46,10 @@ def test_flow_recovers_translation():
 
 
 def test_compose_translations():
-    f1 = np.zeros((20, 20, 2), np.float32); f1[..., 0] = 1.0
-    f2 = np.zeros((20, 20, 2), np.float32); f2[..., 1] = 2.0
+    f1 = np.zeros((20, 20, 2), np.float32)
+    f1[..., 0] = 1.0
+    f2 = np.zeros((20, 20, 2), np.float32)
+    f2[..., 1] = 2.0
     c = F.compose(f1, f2)
     assert np.allclose(c[5, 5], [1.0, 2.0])
 
@@ -73,7 +75,7 @@ def test_forward_backward_marks_occlusion_and_refinds():
     for t, f in enumerate(frames):
         f = f.copy()
         x0 = 5 + 10 * t  # occluder sweeps left to right across the disc
-        f[20:70, x0:x0 + 12] = (30, 200, 30)
+        f[20:70, x0 : x0 + 12] = (30, 200, 30)
         frames[t] = f
         occl.append((x0, x0 + 12))
     q = sample_queries(masks[0], 128, seed=0, erode=3)
@@ -92,7 +94,8 @@ def test_forward_backward_marks_occlusion_and_refinds():
 
 
 def test_sample_queries_spread_over_mask():
-    m = np.zeros((50, 50), bool); m[10:40, 5:45] = True
+    m = np.zeros((50, 50), bool)
+    m[10:40, 5:45] = True
     q = sample_queries(m, 100, seed=0)
     assert len(q) == 100 and m[q[:, 1].astype(int), q[:, 0].astype(int)].all()
     # coverage: every mask pixel is within a few pixels of a query

@@ -76,10 +76,15 @@ def test_cameras_round_trip(tiny_scene, tmp_path):
     assert not row["image"].startswith("/")  # paths relative to the scene folder
 
 
-@pytest.mark.parametrize("stage, known", [(cameras, {"scene", "auto", "colmap"}),
-                                          (masks, {"scene", "flow", "sam2", "auto"}),
-                                          (depth, {"scene", "stereo", "foundationstereo", "none", "auto"}),
-                                          (tracks, {"opencv", "cotracker", "alltracker", "oracle"})])
+@pytest.mark.parametrize(
+    "stage, known",
+    [
+        (cameras, {"scene", "auto", "colmap"}),
+        (masks, {"scene", "flow", "sam2", "auto"}),
+        (depth, {"scene", "stereo", "foundationstereo", "none", "auto"}),
+        (tracks, {"opencv", "cotracker", "alltracker", "oracle"}),
+    ],
+)
 def test_provider_registries(stage, known):
     assert set(stage.PROVIDERS.names()) == known
     with pytest.raises(DropsError, match=r"unknown \w+ provider 'nope' \(known: .*" + sorted(known)[0]):
@@ -88,8 +93,18 @@ def test_provider_registries(stage, known):
 
 def test_unknown_provider_fails_the_stage(tiny_scene, tmp_path):
     cfg = stage_config("depth", provider="lidar")
-    ctx = StageContext("depth", load_scene(tiny_scene), to_dict(cfg), tmp_path, tmp_path / "outputs", "cpu", {},
-                       log=logging.getLogger("drops"), show_progress=False, config=cfg)
+    ctx = StageContext(
+        "depth",
+        load_scene(tiny_scene),
+        to_dict(cfg),
+        tmp_path,
+        tmp_path / "outputs",
+        "cpu",
+        {},
+        log=logging.getLogger("drops"),
+        show_progress=False,
+        config=cfg,
+    )
     with pytest.raises(DropsError, match="unknown depth provider 'lidar' .*stereo"):
         depth.run(ctx)
 

@@ -7,16 +7,23 @@ from drops_core.preprocess import metrics as M
 
 
 def test_track_metrics_toy():
-    gt = np.zeros((3, 2, 2)); gv = np.ones((3, 2), bool)
-    pred = gt.copy(); pred[1:, 0, 0] = 1.0; pred[1:, 1, 0] = 5.0
-    pv = gv.copy(); pv[2, 1] = False; gv[2, 1] = False
+    gt = np.zeros((3, 2, 2))
+    gv = np.ones((3, 2), bool)
+    pred = gt.copy()
+    pred[1:, 0, 0] = 1.0
+    pred[1:, 1, 0] = 5.0
+    pv = gv.copy()
+    pv[2, 1] = False
+    gv[2, 1] = False
     m = M.track_metrics(pred, pv, gt, gv)
     assert m["median_px"] == 1.0 and abs(m["within_3px"] - 2 / 3) < 1e-9 and m["visibility_accuracy"] == 1.0
 
 
 def test_mask_metrics_toy():
-    a = np.zeros((4, 4)); a[:2] = 1
-    b = np.zeros((4, 4)); b[:1] = 1
+    a = np.zeros((4, 4))
+    a[:2] = 1
+    b = np.zeros((4, 4))
+    b[:1] = 1
     assert M.mask_metrics([a, a], [a, b])["mean_iou"] == 0.75
 
 

@@ -21,11 +21,11 @@ def _scene(T=10, occluder=True):
         x0 = 5 + 9 * t
         if occluder:
             f = frames[t].copy()
-            f[20:75, x0:x0 + 12] = (30, 200, 30)
+            f[20:75, x0 : x0 + 12] = (30, 200, 30)
             frames[t] = f
-            d[20:75, x0:x0 + 12] = 1.0
+            d[20:75, x0 : x0 + 12] = 1.0
             m = masks[t].copy()
-            m[20:75, x0:x0 + 12] = False
+            m[20:75, x0 : x0 + 12] = False
             masks[t] = m
         depths.append(d)
         spans.append((x0, x0 + 12))
@@ -137,7 +137,7 @@ def _spinning_sphere(T=30, size=64, f=80.0, radius=0.5, dist=2.0, amplitude=80.0
         d = np.stack([(px - Kc[2]) / Kc[0], (py - Kc[3]) / Kc[1], np.ones_like(px)], -1)
         d /= np.linalg.norm(d, axis=-1, keepdims=True)
         b = (d * C).sum(-1)
-        disc = b ** 2 - (C @ C - radius ** 2)
+        disc = b**2 - (C @ C - radius**2)
         X = d * (b - np.sqrt(np.maximum(disc, 0)))[..., None]
         return disc > 0, X, (X - C) @ rot(t)  # hit, camera point, canonical point R^T (X - C)
 
@@ -151,7 +151,7 @@ def _spinning_sphere(T=30, size=64, f=80.0, radius=0.5, dist=2.0, amplitude=80.0
                 hit, _, P = cast(xx + dx, yy + dy, t)
                 col += np.where(hit[..., None], albedo(P), 1.0)
         hit, X, _ = cast(xx, yy, t)
-        frames.append((col / ss ** 2 * 255 + 0.5).astype(np.uint8))
+        frames.append((col / ss**2 * 255 + 0.5).astype(np.uint8))
         depths.append(np.where(hit, X[..., 2], 0.0).astype(np.float32))
         masks.append(hit)
 

@@ -16,8 +16,14 @@ def _setup(max_gaussians=0):
     opac = torch.tensor([0.5, 0.5, 0.5, 0.001, 0.5])
     quats = torch.zeros(5, 4)
     quats[:, 0] = 1
-    t = {"means": means, "log_scales": scales.log(), "quats": quats, "opacity_logits": torch.logit(opac),
-         "colors": torch.arange(5.0)[:, None].repeat(1, 3), "fg_logits": torch.zeros(5)}
+    t = {
+        "means": means,
+        "log_scales": scales.log(),
+        "quats": quats,
+        "opacity_logits": torch.logit(opac),
+        "colors": torch.arange(5.0)[:, None].repeat(1, 3),
+        "fg_logits": torch.zeros(5),
+    }
     params = {k: torch.nn.Parameter(v.clone()) for k, v in t.items()}
     opt = torch.optim.Adam([{"params": [params[k]], "lr": 1e-3, "name": k} for k in PARAM_NAMES])
     for p in params.values():  # one step so that Adam has moments to carry along

@@ -15,12 +15,21 @@ from drops_core.prescan.trainer import fit
 def test_fit_improves_psnr_and_separates_foreground():
     gt, is_fg = blob_on_floor()
     views = render_gt_views(gt, orbit_cameras(8, 32, elevations=(25.0, 50.0)))
-    init, mode = initialise(views, "auto", 300, np.random.default_rng(0), plain_background=False,
-                            hull_resolution=64, hull_min_fraction=0.95)
+    init, mode = initialise(
+        views, "auto", 300, np.random.default_rng(0), plain_background=False, hull_resolution=64, hull_min_fraction=0.95
+    )
     assert mode == "depth"
     before = evaluate(init, views, (0, 0, 0), "auto", "cpu")
-    cfg = stage_config("prescan_3dgs", iterations=250, densify_from=50, densify_until=200, densify_every=50,
-                       opacity_reset_every=0, max_gaussians=1500, torch_threads=1)
+    cfg = stage_config(
+        "prescan_3dgs",
+        iterations=250,
+        densify_from=50,
+        densify_until=200,
+        densify_every=50,
+        opacity_reset_every=0,
+        max_gaussians=1500,
+        torch_threads=1,
+    )
     g, history = fit(views, init, cfg, (0, 0, 0))
     after = evaluate(g, views, (0, 0, 0), "auto", "cpu")
     assert len(history) > 0 and history[-1]["it"] == 250

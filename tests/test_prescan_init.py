@@ -32,7 +32,7 @@ def test_visual_hull_contains_sphere_and_is_tighter_than_its_box():
     dist, _ = __import__("scipy.spatial", fromlist=["cKDTree"]).cKDTree(kept).query(inner, p=np.inf)
     assert (dist <= 0.5 * size + 1e-9).all()
     # tighter than the bounding box: hull volume well below (2r)^3 (sphere: 0.52 of it)
-    vol = len(kept) * size ** 3
+    vol = len(kept) * size**3
     assert vol < 0.8 * (2 * RADIUS) ** 3
     assert vol > 0.45 * (2 * RADIUS) ** 3
     # surface voxels sit near the sphere surface
@@ -43,8 +43,9 @@ def test_visual_hull_contains_sphere_and_is_tighter_than_its_box():
 
 def test_hull_initialisation_gives_foreground_surface_gaussians():
     views = _views(32)
-    g, mode = initialise(views, "hull", 400, np.random.default_rng(0), plain_background=True, hull_resolution=24,
-                         hull_min_fraction=0.95)
+    g, mode = initialise(
+        views, "hull", 400, np.random.default_rng(0), plain_background=True, hull_resolution=24, hull_min_fraction=0.95
+    )
     assert mode == "hull" and len(g) == 400
     assert torch.all(g.fg == 1)
     r = (g.means.double() - torch.tensor(CENTRE)).norm(dim=1)

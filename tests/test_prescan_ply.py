@@ -25,9 +25,14 @@ from drops_core.scene import load_scene
 def _gaussians(n=50, seed=0) -> GaussianSet:
     g = torch.Generator().manual_seed(seed)
     q = torch.nn.functional.normalize(torch.randn(n, 4, generator=g), dim=-1)
-    return GaussianSet(torch.randn(n, 3, generator=g) * 0.2, q, torch.rand(n, 3, generator=g) * 0.05 + 0.01,
-                       torch.rand(n, generator=g) * 0.8 + 0.1, torch.rand(n, 3, generator=g) * 0.8 + 0.1,
-                       torch.ones(n))
+    return GaussianSet(
+        torch.randn(n, 3, generator=g) * 0.2,
+        q,
+        torch.rand(n, 3, generator=g) * 0.05 + 0.01,
+        torch.rand(n, generator=g) * 0.8 + 0.1,
+        torch.rand(n, 3, generator=g) * 0.8 + 0.1,
+        torch.ones(n),
+    )
 
 
 def _inria_ply(path, n=40, degree=3, seed=1):
@@ -36,8 +41,11 @@ def _inria_ply(path, n=40, degree=3, seed=1):
 
     rng = np.random.default_rng(seed)
     rest = 3 * ((degree + 1) ** 2 - 1)
-    names = ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"] + [f"f_rest_{i}" for i in range(rest)] \
+    names = (
+        ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"]
+        + [f"f_rest_{i}" for i in range(rest)]
         + ["opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]
+    )
     a = np.zeros(n, dtype=[(k, "f4") for k in names])
     for k in names:
         a[k] = rng.normal(0, 1, n)
@@ -64,8 +72,7 @@ def test_sh_degree_3_ply_loads_with_its_dc_colour(tmp_path):
     dc = np.stack([a[f"f_dc_{i}"] for i in range(3)], 1)
     np.testing.assert_allclose(g.colors.numpy(), np.clip(dc * SH_C0 + 0.5, 0, 1), atol=1e-6)
     np.testing.assert_allclose(g.opacities.numpy(), 1 / (1 + np.exp(-a["opacity"])), atol=1e-6)
-    np.testing.assert_allclose(g.scales.numpy(), np.exp(np.stack([a[f"scale_{i}"] for i in range(3)], 1)),
-                               rtol=1e-5)
+    np.testing.assert_allclose(g.scales.numpy(), np.exp(np.stack([a[f"scale_{i}"] for i in range(3)], 1)), rtol=1e-5)
     assert [sh_degree(k) for k in (0, 9, 24, 45, 10)] == [0, 1, 2, 3, None]
 
 
@@ -81,11 +88,17 @@ def test_a_mesh_ply_is_not_3dgs(tmp_path):
 
 
 def test_foreground_from_masks_is_the_fraction_of_views_inside():
-    cams = [Camera(40.0, 40.0, 19.5, 19.5, look_at(np.array(e, float), np.zeros(3)), 40, 40)
-            for e in ((2.0, 0, 0.3), (0, 2.0, 0.3))]
-    pts = np.array([[0.0, 0.0, 0.0],      # image centre in both
-                    [0.0, 0.0, 0.0],
-                    [0.0, 0.0, 50.0]])    # behind / outside every camera
+    cams = [
+        Camera(40.0, 40.0, 19.5, 19.5, look_at(np.array(e, float), np.zeros(3)), 40, 40)
+        for e in ((2.0, 0, 0.3), (0, 2.0, 0.3))
+    ]
+    pts = np.array(
+        [
+            [0.0, 0.0, 0.0],  # image centre in both
+            [0.0, 0.0, 0.0],
+            [0.0, 0.0, 50.0],
+        ]
+    )  # behind / outside every camera
     full = np.ones((40, 40), bool)
     empty = np.zeros((40, 40), bool)
     np.testing.assert_allclose(foreground_from_masks(pts, cams, [full, full]), [1, 1, 0])
@@ -99,8 +112,18 @@ def _ctx(stage, scene, params, out, inputs):
     config = None
     if load_pipeline().stages[stage].params_class is not None:
         config = stage_config(stage, **params)
-    return StageContext(stage, scene, params if config is None else to_dict(config), out, out.parent / "outputs",
-                        "cpu", inputs, log=logging.getLogger("drops"), show_progress=False, config=config)
+    return StageContext(
+        stage,
+        scene,
+        params if config is None else to_dict(config),
+        out,
+        out.parent / "outputs",
+        "cpu",
+        inputs,
+        log=logging.getLogger("drops"),
+        show_progress=False,
+        config=config,
+    )
 
 
 def test_stage_with_a_ply(tiny_scene, tmp_path, caplog):
@@ -122,12 +145,20 @@ def test_stage_with_a_ply(tiny_scene, tmp_path, caplog):
     assert m["provider"] == "ply" and m["sh_degree_source"] == 3 and m["num_gaussians"] == 30
     g = GaussianSet.load(out / "gaussians.parquet")
     views = [v for v in scene.split("prescan")]
-    want = foreground_from_masks(np.stack([a["x"], a["y"], a["z"]], 1), [v.camera for v in views],
-                                 [v.load_mask() for v in views])
+    want = foreground_from_masks(
+        np.stack([a["x"], a["y"], a["z"]], 1), [v.camera for v in views], [v.load_mask() for v in views]
+    )
     np.testing.assert_allclose(g.fg.numpy(), want, atol=1e-6)
-    assert 0 < int((g.fg > 0.5).sum()) < len(g)          # some on the object, some off it
+    assert 0 < int((g.fg > 0.5).sum()) < len(g)  # some on the object, some off it
     for f in ("prescan_3dgs.ply", "holdout.json", "preview.png"):
         assert (out / f).is_file()
     with pytest.raises(InputError, match="needs the PLY"):
-        prescan_3dgs.run(_ctx("prescan_3dgs", scene, dict(params, path=None), tmp_path / "pre2",
-                              {"cameras": cam_dir, "masks": mask_dir}))
+        prescan_3dgs.run(
+            _ctx(
+                "prescan_3dgs",
+                scene,
+                dict(params, path=None),
+                tmp_path / "pre2",
+                {"cameras": cam_dir, "masks": mask_dir},
+            )
+        )

@@ -20,8 +20,16 @@ class FakeClock:
 
 
 def _ctx(tmp_path, show_progress=False):
-    return StageContext(stage="fit", scene=None, params={}, out=tmp_path, outputs_dir=tmp_path, device="cpu",
-                        inputs={}, show_progress=show_progress)
+    return StageContext(
+        stage="fit",
+        scene=None,
+        params={},
+        out=tmp_path,
+        outputs_dir=tmp_path,
+        device="cpu",
+        inputs={},
+        show_progress=show_progress,
+    )
 
 
 def _lines(caplog):
@@ -60,7 +68,7 @@ def test_a_short_loop_writes_only_its_last_line(caplog):
     with caplog.at_level(logging.INFO, logger="drops"):
         with LogProgress(total=120, desc="evaluate", clock=clock) as bar:
             for _ in range(120):
-                clock.t += 0.02                                     # 2.4 s in all: under min_interval_s
+                clock.t += 0.02  # 2.4 s in all: under min_interval_s
                 bar.update(1)
     lines = _lines(caplog)
     assert len(lines) == 1 and lines[0].startswith("[evaluate] 120/120 (100%)") and "took 2s" in lines[0]
@@ -105,8 +113,11 @@ def test_unknown_total_logs_by_time(caplog):
         for _ in bar:
             clock.t += 3.0
     lines = _lines(caplog)
-    assert lines == ["[x] 4 | 3 s/it, elapsed 12s", "[x] 8 | 3 s/it, elapsed 24s",  # >= 10 s apart
-                     "[x] 10 | 3 s/it, elapsed 30s"]  # the end
+    assert lines == [
+        "[x] 4 | 3 s/it, elapsed 12s",
+        "[x] 8 | 3 s/it, elapsed 24s",  # >= 10 s apart
+        "[x] 10 | 3 s/it, elapsed 30s",
+    ]  # the end
 
 
 def test_interactive_context_gives_a_tqdm_bar(tmp_path, caplog):

@@ -25,36 +25,65 @@ def _quats(n, seed, dtype=torch.float64):
 
 # ---------------------------------------------------------------- the replaced helpers, as they were (commit 4e2daaf)
 
+
 def _old_deform_normalize(q, eps=1e-12):
     return q / q.norm(dim=-1, keepdim=True).clamp(min=eps)
 
 
 def _old_deform_to_matrix(q):
     w, x, y, z = _old_deform_normalize(q).unbind(-1)
-    return torch.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    ], dim=-1).reshape(q.shape[:-1] + (3, 3))
+    return torch.stack(
+        [
+            1 - 2 * (y * y + z * z),
+            2 * (x * y - w * z),
+            2 * (x * z + w * y),
+            2 * (x * y + w * z),
+            1 - 2 * (x * x + z * z),
+            2 * (y * z - w * x),
+            2 * (x * z - w * y),
+            2 * (y * z + w * x),
+            1 - 2 * (x * x + y * y),
+        ],
+        dim=-1,
+    ).reshape(q.shape[:-1] + (3, 3))
 
 
 def _old_projection_to_rotmat(quats):
     q = quats / quats.norm(dim=-1, keepdim=True)
     w, x, y, z = q.unbind(-1)
-    R = torch.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    ], dim=-1)
+    R = torch.stack(
+        [
+            1 - 2 * (y * y + z * z),
+            2 * (x * y - w * z),
+            2 * (x * z + w * y),
+            2 * (x * y + w * z),
+            1 - 2 * (x * x + z * z),
+            2 * (y * z - w * x),
+            2 * (x * z - w * y),
+            2 * (y * z + w * x),
+            1 - 2 * (x * x + y * y),
+        ],
+        dim=-1,
+    )
     return R.reshape(q.shape[:-1] + (3, 3))
 
 
 def _old_densify_to_rotmat(q):
     w, x, y, z = q.unbind(-1)
-    return torch.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1).reshape(*q.shape[:-1], 3, 3)
+    return torch.stack(
+        [
+            1 - 2 * (y * y + z * z),
+            2 * (x * y - w * z),
+            2 * (x * z + w * y),
+            2 * (x * y + w * z),
+            1 - 2 * (x * x + z * z),
+            2 * (y * z - w * x),
+            2 * (x * z - w * y),
+            2 * (y * z + w * x),
+            1 - 2 * (x * x + y * y),
+        ],
+        -1,
+    ).reshape(*q.shape[:-1], 3, 3)
 
 
 def _value_and_grad(fn, q):
@@ -68,9 +97,12 @@ def _value_and_grad(fn, q):
 def test_call_sites_bit_identical_to_the_old_helpers(dtype):
     q = _quats(257, 0, dtype) * 3.0
     # motion/deform.py: quat_to_matrix normalised with the clamped norm
-    for new, old in [(quat_to_matrix, _old_deform_to_matrix), (quat_normalize, _old_deform_normalize),
-                     # render/projection.py: divides by the plain norm
-                     (lambda x: quat_to_matrix(x, eps=None), _old_projection_to_rotmat)]:
+    for new, old in [
+        (quat_to_matrix, _old_deform_to_matrix),
+        (quat_normalize, _old_deform_normalize),
+        # render/projection.py: divides by the plain norm
+        (lambda x: quat_to_matrix(x, eps=None), _old_projection_to_rotmat),
+    ]:
         (v_new, g_new), (v_old, g_old) = _value_and_grad(new, q), _value_and_grad(old, q)
         assert torch.equal(v_new, v_old) and torch.equal(g_new, g_old)
     # prescan/densify.py: normalises with F.normalize at the call site, then the unnormalised formula
@@ -92,7 +124,7 @@ def test_densify_and_projection_use_the_module():
 
 def test_zero_quaternion_eps_choice():
     zero = torch.zeros(1, 4, dtype=torch.float64)
-    assert torch.equal(quat_normalize(zero), zero)            # clamped norm: stays zero
+    assert torch.equal(quat_normalize(zero), zero)  # clamped norm: stays zero
     assert torch.isnan(quat_normalize(zero, eps=None)).all()  # plain norm: 0 / 0
 
 

@@ -72,17 +72,18 @@ def test_matches_dense_reference(scene, reference, backend, dtype):
 
 
 def test_scene_covers_hard_cases(scene):
-    proj = project_gaussians(scene["means"], scene["quats"], scene["scales"], scene["K"],
-                             scene["w2c"], scene["width"], scene["height"])
+    proj = project_gaussians(
+        scene["means"], scene["quats"], scene["scales"], scene["K"], scene["w2c"], scene["width"], scene["height"]
+    )
     culled = (proj.radii == 0).all(-1)
     assert (proj.depths <= 0.01).any() and culled[proj.depths <= 0.01].all()
-    assert (culled & (proj.depths > 0.01)).any()            # off-screen
+    assert (culled & (proj.depths > 0.01)).any()  # off-screen
     r = proj.radii[..., 0].double()
     mx = proj.means2d[..., 0].detach()
-    assert ((mx - r < 0) & (mx + r > 0) & ~culled).any()    # straddling the border
-    assert (r > scene["width"]).any() and (r <= 2).any()     # huge and sub-pixel
+    assert ((mx - r < 0) & (mx + r > 0) & ~culled).any()  # straddling the border
+    assert (r > scene["width"]).any() and (r <= 2).any()  # huge and sub-pixel
     ref = rasterize_reference(**scene)
-    assert (ref[2] > 0.999).any()                            # saturated stacks (T stop hit)
+    assert (ref[2] > 0.999).any()  # saturated stacks (T stop hit)
 
 
 @pytest.mark.parametrize("backend", CPU_BACKENDS)
@@ -107,15 +108,15 @@ def test_gradcheck_float64(backend):
     args = tuple(t.clone().requires_grad_(True) for t in (means, quats, scales, opac, feats, bg))
     # full (slow) Jacobian check for the C++ kernel; the pure-torch path (autograd through
     # checkpointed chunks, many tiny ops) uses gradcheck's random-projection fast mode.
-    assert torch.autograd.gradcheck(fn, args, eps=1e-6, atol=1e-6, rtol=1e-4,
-                                    fast_mode=(backend == "torch"))
+    assert torch.autograd.gradcheck(fn, args, eps=1e-6, atol=1e-6, rtol=1e-4, fast_mode=(backend == "torch"))
 
 
 def test_binning_cpp_equals_torch(scene):
     if not _cpu_ext.available():
         pytest.skip("no C++ kernel")
-    p = project_gaussians(scene["means"], scene["quats"], scene["scales"], scene["K"],
-                          scene["w2c"], scene["width"], scene["height"])
+    p = project_gaussians(
+        scene["means"], scene["quats"], scene["scales"], scene["K"], scene["w2c"], scene["width"], scene["height"]
+    )
     for ts in (4, 16):
         o1, i1 = bin_cpp(p.means2d, p.radii, p.depths, scene["width"], scene["height"], ts)
         o2, i2 = bin_torch(p.means2d, p.radii, p.depths, scene["width"], scene["height"], ts)
@@ -137,7 +138,11 @@ def test_long_tile_lists_not_truncated(backend):
         scales=(1 + torch.rand(n, 3, generator=g, dtype=torch.float64)) * z[:, None] / f,
         opacities=torch.full((n,), 0.01, dtype=torch.float64),
         features=torch.rand(n, 2, generator=g, dtype=torch.float64),
-        K=K, w2c=torch.eye(4, dtype=torch.float64)[None], width=W, height=H)
+        K=K,
+        w2c=torch.eye(4, dtype=torch.float64)[None],
+        width=W,
+        height=H,
+    )
     ref = rasterize_reference(**scene)
     out = rasterize(**scene, backend=backend, tile_size=16)
     assert out.meta["n_isects"] == n  # one tile, every Gaussian listed
@@ -162,10 +167,19 @@ def test_empty_pixels_depth_zero_and_background(backend):
     K = intrinsics(W, H, 60.0)[None]
     z = 3.0
     means = torch.tensor([[(2.0 - K[0, 0, 2]) * z / K[0, 0, 0], 0.0, z]], dtype=torch.float64)
-    out = rasterize(means, torch.tensor([[1.0, 0, 0, 0]], dtype=torch.float64),
-                    torch.full((1, 3), 0.05, dtype=torch.float64), torch.tensor([0.8], dtype=torch.float64),
-                    torch.ones(1, 1, dtype=torch.float64), K, torch.eye(4, dtype=torch.float64)[None], W, H,
-                    background=torch.tensor([0.25], dtype=torch.float64), backend=backend)
+    out = rasterize(
+        means,
+        torch.tensor([[1.0, 0, 0, 0]], dtype=torch.float64),
+        torch.full((1, 3), 0.05, dtype=torch.float64),
+        torch.tensor([0.8], dtype=torch.float64),
+        torch.ones(1, 1, dtype=torch.float64),
+        K,
+        torch.eye(4, dtype=torch.float64)[None],
+        W,
+        H,
+        background=torch.tensor([0.25], dtype=torch.float64),
+        backend=backend,
+    )
     empty = out.alpha[..., 0] == 0
     assert empty.any() and (~empty).any()
     assert (out.depth[empty] == 0).all()
@@ -178,11 +192,18 @@ def test_pixel_convention_integer_centres(backend):
     """A Gaussian projecting onto (cx, cy) peaks exactly on pixel (row cy, col cx)."""
     W, H = 15, 11
     K = torch.tensor([[[20.0, 0, 6.0], [0, 20.0, 4.0], [0, 0, 1]]], dtype=torch.float64)
-    out = rasterize(torch.tensor([[0.0, 0.0, 2.0]], dtype=torch.float64),
-                    torch.tensor([[1.0, 0, 0, 0]], dtype=torch.float64),
-                    torch.full((1, 3), 0.1, dtype=torch.float64), torch.tensor([0.9], dtype=torch.float64),
-                    torch.ones(1, 1, dtype=torch.float64), K, torch.eye(4, dtype=torch.float64)[None], W, H,
-                    backend=backend)
+    out = rasterize(
+        torch.tensor([[0.0, 0.0, 2.0]], dtype=torch.float64),
+        torch.tensor([[1.0, 0, 0, 0]], dtype=torch.float64),
+        torch.full((1, 3), 0.1, dtype=torch.float64),
+        torch.tensor([0.9], dtype=torch.float64),
+        torch.ones(1, 1, dtype=torch.float64),
+        K,
+        torch.eye(4, dtype=torch.float64)[None],
+        W,
+        H,
+        backend=backend,
+    )
     a = out.alpha[0, ..., 0]
     assert divmod(int(a.argmax()), W) == (4, 6)
     assert torch.allclose(a[4, 5], a[4, 7]) and torch.allclose(a[3, 6], a[5, 6])
@@ -219,11 +240,20 @@ def test_quaternion_normalisation_and_auto_backend(scene):
 def test_torch_backend_small_chunks_same_result(scene):
     from drops_core.render.torch_backend import composite_torch
 
-    p = project_gaussians(scene["means"], scene["quats"], scene["scales"], scene["K"],
-                          scene["w2c"], scene["width"], scene["height"])
+    p = project_gaussians(
+        scene["means"], scene["quats"], scene["scales"], scene["K"], scene["w2c"], scene["width"], scene["height"]
+    )
     C, N = p.depths.shape
-    args = (p.means2d, p.conics, scene["opacities"][None].expand(C, N),
-            scene["features"][None].expand(C, N, 3), p.depths, p.radii, scene["width"], scene["height"])
+    args = (
+        p.means2d,
+        p.conics,
+        scene["opacities"][None].expand(C, N),
+        scene["features"][None].expand(C, N, 3),
+        p.depths,
+        p.radii,
+        scene["width"],
+        scene["height"],
+    )
     a = composite_torch(*args, tile_size=16, chunk=64)
     b = composite_torch(*args, tile_size=8, chunk=7, budget=2000)
     for x, y in zip(a[:3], b[:3]):
@@ -272,8 +302,18 @@ def test_tile_size_does_not_change_result(scene, backend):
 def test_no_gaussians(backend):
     K = intrinsics(8, 6)[None]
     z = torch.zeros(0, 3, dtype=torch.float64)
-    out = rasterize(z, torch.zeros(0, 4, dtype=torch.float64), z, torch.zeros(0, dtype=torch.float64),
-                    torch.zeros(0, 2, dtype=torch.float64), K, torch.eye(4, dtype=torch.float64)[None], 8, 6,
-                    background=torch.tensor([0.3, 0.7], dtype=torch.float64), backend=backend)
+    out = rasterize(
+        z,
+        torch.zeros(0, 4, dtype=torch.float64),
+        z,
+        torch.zeros(0, dtype=torch.float64),
+        torch.zeros(0, 2, dtype=torch.float64),
+        K,
+        torch.eye(4, dtype=torch.float64)[None],
+        8,
+        6,
+        background=torch.tensor([0.3, 0.7], dtype=torch.float64),
+        backend=backend,
+    )
     assert out.features.shape == (1, 6, 8, 2) and (out.alpha == 0).all() and (out.depth == 0).all()
     assert torch.allclose(out.features[0, 0, 0], torch.tensor([0.3, 0.7], dtype=torch.float64))

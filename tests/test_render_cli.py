@@ -24,8 +24,9 @@ def _cameras_file(scene_dir, path, keep):
     """Scene-format rows (a subset of the scene's own cameras.parquet, image columns dropped)."""
     t = read_table(scene_dir / "cameras.parquet").to_pylist()
     rows = [r for r in t if keep(r)]
-    cols = {k: [r[k] for r in rows] for k in ("split", "view", "frame", "fx", "fy", "cx", "cy", "w2c", "width",
-                                                "height")}
+    cols = {
+        k: [r[k] for r in rows] for k in ("split", "view", "frame", "fx", "fy", "cx", "cy", "w2c", "width", "height")
+    }
     write_table(path, cols)
     return path
 
@@ -34,10 +35,14 @@ def test_render_round_trip(project, tmp_path):
     pipe, scene_dir = project
     cfg = load_pipeline(pipe, profile="cpu")
     Runner(cfg, scene_dir, show_progress=False).run(until="dmp_fit")
-    cams = _cameras_file(scene_dir, tmp_path / "cams.parquet",
-                         lambda r: (r["split"] == "video" and r["frame"] == 0) or (r["split"] == "test" and r["frame"] == 2))
-    res = CliRunner().invoke(cli, ["render", str(scene_dir), "--cameras", str(cams), "--out", str(tmp_path / "r"),
-                                   "--pipeline", str(pipe)])
+    cams = _cameras_file(
+        scene_dir,
+        tmp_path / "cams.parquet",
+        lambda r: (r["split"] == "video" and r["frame"] == 0) or (r["split"] == "test" and r["frame"] == 2),
+    )
+    res = CliRunner().invoke(
+        cli, ["render", str(scene_dir), "--cameras", str(cams), "--out", str(tmp_path / "r"), "--pipeline", str(pipe)]
+    )
     assert res.exit_code == 0, res.output
     names = sorted(p.name for p in (tmp_path / "r").glob("*.png"))
     assert names == ["test_000_0002.png", "test_001_0002.png", "video_000_0000.png"]
@@ -63,8 +68,19 @@ def test_render_round_trip(project, tmp_path):
 def test_camera_table_defaults_and_errors(tmp_path):
     from drops_core.errors import InputError
 
-    write_table(tmp_path / "c.parquet", {"frame": [1], "fx": [10.0], "fy": [10.0], "cx": [7.5], "cy": [7.5],
-                                         "w2c": [list(np.eye(4).reshape(-1))], "width": [16], "height": [16]})
+    write_table(
+        tmp_path / "c.parquet",
+        {
+            "frame": [1],
+            "fx": [10.0],
+            "fy": [10.0],
+            "cx": [7.5],
+            "cy": [7.5],
+            "w2c": [list(np.eye(4).reshape(-1))],
+            "width": [16],
+            "height": [16],
+        },
+    )
     (row,) = read_camera_table(tmp_path / "c.parquet")
     assert row.stem == "render_000_0001" and row.camera.width == 16
     write_table(tmp_path / "bad.parquet", {"frame": [1]})
@@ -75,7 +91,8 @@ def test_camera_table_defaults_and_errors(tmp_path):
 def test_render_without_fitted_model_says_run_first(project, tmp_path):
     pipe, scene_dir = project
     cams = _cameras_file(scene_dir, tmp_path / "cams.parquet", lambda r: r["split"] == "video")
-    res = CliRunner().invoke(cli, ["render", str(scene_dir), "--cameras", str(cams), "--out", str(tmp_path / "r"),
-                                   "--pipeline", str(pipe)])
+    res = CliRunner().invoke(
+        cli, ["render", str(scene_dir), "--cameras", str(cams), "--out", str(tmp_path / "r"), "--pipeline", str(pipe)]
+    )
     assert res.exit_code == 2
     assert "run `drops run" in res.output

@@ -31,11 +31,31 @@ def _write_valid_scene(root):
         write_png(root / f"{stem}.png", rng.integers(0, 256, (H, W, 3), dtype=np.uint8))
         write_png(root / f"{stem}_mask.png", mask)
         write_exr(root / f"{stem}_depth.exr", np.where(mask, 2.0, 0.0).astype(np.float32))
-        rows.append(dict(split=split, frame=frame, view=view, image=f"{stem}.png", mask=f"{stem}_mask.png",
-                         depth=f"{stem}_depth.exr", width=W, height=H, fx=10.0, fy=10.0, cx=3.5, cy=2.5,
-                         w2c=look_at([2.0 * np.cos(i), 2.0 * np.sin(i), 0.5], [0, 0, 0])))
-    tracks = {"track": [0, 0, 1, 1], "frame": [0, 1, 0, 1], "x": [0.0, 0.1, 0.2, 0.3], "y": [0.0] * 4,
-              "z": [0.0] * 4, "visible": [True, False, True, True]}
+        rows.append(
+            dict(
+                split=split,
+                frame=frame,
+                view=view,
+                image=f"{stem}.png",
+                mask=f"{stem}_mask.png",
+                depth=f"{stem}_depth.exr",
+                width=W,
+                height=H,
+                fx=10.0,
+                fy=10.0,
+                cx=3.5,
+                cy=2.5,
+                w2c=look_at([2.0 * np.cos(i), 2.0 * np.sin(i), 0.5], [0, 0, 0]),
+            )
+        )
+    tracks = {
+        "track": [0, 0, 1, 1],
+        "frame": [0, 1, 0, 1],
+        "x": [0.0, 0.1, 0.2, 0.3],
+        "y": [0.0] * 4,
+        "z": [0.0] * 4,
+        "visible": [True, False, True, True],
+    }
     write_scene(root, name="t", fps=30.0, num_frames=2, background=[1, 1, 1], rows=rows, gt_tracks=tracks)
     return root
 
@@ -83,6 +103,7 @@ def _only(problems, *fragments):
 
 # ------------------------------------------------------------------------------------------------- valid scenes
 
+
 def test_valid_scene_passes(scene):
     assert validate_scene(scene) == []
     assert validate_scene(scene, raise_on_error=True) == []
@@ -124,6 +145,7 @@ def test_many_problems_reported_at_once(scene):
 
 # ---------------------------------------------------------------------------------------------------- scene.json
 
+
 def test_missing_folder(tmp_path):
     _only(validate_scene(tmp_path / "nope"), "scene folder does not exist")
 
@@ -152,21 +174,24 @@ def test_scene_json_missing_key(scene, key):
         assert len(problems) == 1, problems
 
 
-@pytest.mark.parametrize("key, value, expected", [
-    ("format", "colmap", "expected 'drops-scene'"),
-    ("version", 2, "expected the integer 1"),
-    ("version", "1", "expected the integer 1"),
-    ("name", 5, "'name' is 5, expected a string"),
-    ("units", "millimeters", "expected 'meters'"),
-    ("fps", 0, "'fps' is 0, expected a number > 0"),
-    ("fps", "30", "expected a number > 0"),
-    ("num_frames", 0, "expected an integer > 0"),
-    ("num_frames", 2.0, "expected an integer > 0"),
-    ("num_frames", True, "expected an integer > 0"),
-    ("background", [1, 1], "expected null or [r, g, b]"),
-    ("background", [0, 0, 255], "expected null or [r, g, b] with values in 0..1"),
-    ("background", "white", "expected null or [r, g, b]"),
-])
+@pytest.mark.parametrize(
+    "key, value, expected",
+    [
+        ("format", "colmap", "expected 'drops-scene'"),
+        ("version", 2, "expected the integer 1"),
+        ("version", "1", "expected the integer 1"),
+        ("name", 5, "'name' is 5, expected a string"),
+        ("units", "millimeters", "expected 'meters'"),
+        ("fps", 0, "'fps' is 0, expected a number > 0"),
+        ("fps", "30", "expected a number > 0"),
+        ("num_frames", 0, "expected an integer > 0"),
+        ("num_frames", 2.0, "expected an integer > 0"),
+        ("num_frames", True, "expected an integer > 0"),
+        ("background", [1, 1], "expected null or [r, g, b]"),
+        ("background", [0, 0, 255], "expected null or [r, g, b] with values in 0..1"),
+        ("background", "white", "expected null or [r, g, b]"),
+    ],
+)
 def test_scene_json_bad_value(scene, key, value, expected):
     _edit_json(scene, **{key: value})
     problems = validate_scene(scene)
@@ -177,12 +202,14 @@ def test_scene_json_bad_value(scene, key, value, expected):
 def test_num_frames_too_small_for_rows(scene):
     _edit_json(scene, num_frames=1)
     problems = validate_scene(scene)
-    assert problems == ["cameras.parquet row 2 (split=video, frame=1, view=0): frame 1 is outside 0..0 "
-                        "(scene.json num_frames)",
-                        "gt_tracks.parquet: 2 rows have a frame outside 0..0 (first: row 1, frame 1)"]
+    assert problems == [
+        "cameras.parquet row 2 (split=video, frame=1, view=0): frame 1 is outside 0..0 (scene.json num_frames)",
+        "gt_tracks.parquet: 2 rows have a frame outside 0..0 (first: row 1, frame 1)",
+    ]
 
 
 # ---------------------------------------------------------------------------------------------- cameras.parquet
+
 
 def test_missing_cameras(scene):
     (scene / "cameras.parquet").unlink()
@@ -210,8 +237,14 @@ def test_wrong_column_kind(scene):
 
 
 def test_compatible_widths_accepted(scene):
-    widths = {"frame": pa.int64(), "view": pa.int16(), "width": pa.int64(), "fx": pa.float32(), "cy": pa.int32(),
-              "w2c": pa.list_(pa.float32())}
+    widths = {
+        "frame": pa.int64(),
+        "view": pa.int16(),
+        "width": pa.int64(),
+        "fx": pa.float32(),
+        "cy": pa.int32(),
+        "w2c": pa.list_(pa.float32()),
+    }
     schema = pa.schema([pa.field(f.name, widths.get(f.name, f.type)) for f in CAMERA_SCHEMA])
     rows = _rows(scene)
     for r in rows:
@@ -338,6 +371,7 @@ def test_w2c_tiny_numerical_error_accepted(scene):
 
 # ------------------------------------------------------------------------------------------------------- paths
 
+
 def test_absolute_path(scene):
     _edit_row(scene, 1, image=str((scene / "video/f0_v0.png").resolve()))
     _only(validate_scene(scene), "row 1", "is an absolute path")
@@ -363,8 +397,9 @@ def test_symlink_inside_scene_accepted(scene):
     assert validate_scene(scene) == []
 
 
-@pytest.mark.parametrize("col, file", [("image", "video/f1_v0.png"), ("mask", "video/f1_v0_mask.png"),
-                                       ("depth", "video/f1_v0_depth.exr")])
+@pytest.mark.parametrize(
+    "col, file", [("image", "video/f1_v0.png"), ("mask", "video/f1_v0_mask.png"), ("depth", "video/f1_v0_depth.exr")]
+)
 def test_missing_file(scene, col, file):
     (scene / file).unlink()
     _only(validate_scene(scene), f"cameras.parquet row 2 (split=video, frame=1, view=0): {col} '{file}' does not exist")
@@ -377,6 +412,7 @@ def test_check_files_false_skips_decoding(scene):
 
 
 # ------------------------------------------------------------------------------------------------------- files
+
 
 def test_image_not_an_image(scene):
     (scene / "video/f1_v0.png").write_bytes(b"garbage")
@@ -484,6 +520,7 @@ def test_depth_multichannel(scene):
 
 
 # ---------------------------------------------------------------------------------------------------- gt tracks
+
 
 def _edit_tracks(scene, schema=None, **changes):
     tab = read_table(scene / "gt_tracks.parquet").to_pydict()

@@ -20,7 +20,7 @@ from drops_core.pipeline import ArtifactStore, Runner, load_pipeline
 
 ROOT = Path(__file__).resolve().parents[1]
 
-COMMITTER = textwrap.dedent('''
+COMMITTER = textwrap.dedent("""
     import sys, time, traceback
     from pathlib import Path
     from drops_core.pipeline import ArtifactStore
@@ -40,7 +40,7 @@ COMMITTER = textwrap.dedent('''
             failures += 1
             traceback.print_exc()
     print("FAILURES", failures)
-''')
+""")
 
 
 def _env(*extra_paths):
@@ -54,9 +54,16 @@ def _env(*extra_paths):
 def _two_committers(store_root: Path, n: int, same: bool):
     barrier = store_root.parent / "barrier"
     barrier.mkdir()
-    procs = [subprocess.Popen([sys.executable, "-c", COMMITTER, str(store_root), who, str(n),
-                               "same" if same else "diff", str(barrier)], stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True, env=_env()) for who in ("p1", "p2")]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", COMMITTER, str(store_root), who, str(n), "same" if same else "diff", str(barrier)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=_env(),
+        )
+        for who in ("p1", "p2")
+    ]
     outs = [p.communicate(timeout=600) for p in procs]
     for p, (out, err) in zip(procs, outs):
         assert p.returncode == 0, err
@@ -89,11 +96,11 @@ def test_two_processes_commit_one_stage_long(tmp_path, same):
 
 
 # -- whole runs --------------------------------------------------------------------------------------------------
-STAGE_A = '''
+STAGE_A = """
 def run(ctx):
     (ctx.out / "a.txt").write_text(str(ctx.params["n"]))
-'''
-STAGE_B = '''
+"""
+STAGE_B = """
 import os, time
 from pathlib import Path
 def run(ctx):
@@ -105,7 +112,7 @@ def run(ctx):
             time.sleep(0.05)
     (ctx.scratch / "progress.txt").write_text("half")
     (ctx.out / "b.txt").write_text((ctx.input("a") / "a.txt").read_text() + "b")
-'''
+"""
 
 
 @pytest.fixture
@@ -116,13 +123,15 @@ def toy(tmp_path, monkeypatch, tiny_scene):
     (pkg / "__init__.py").write_text("")
     (pkg / "a.py").write_text(STAGE_A)
     (pkg / "b.py").write_text(STAGE_B)
-    (proj / "pipeline.yaml").write_text(textwrap.dedent('''
+    (proj / "pipeline.yaml").write_text(
+        textwrap.dedent("""
         profiles:
           cpu: {device: cpu, params: {}}
         stages:
           a: {module: lockstages.a, needs: [], params: {n: 1}, outs: [a.txt]}
           b: {module: lockstages.b, needs: [a], params: {}, outs: [b.txt]}
-    '''))
+    """)
+    )
     monkeypatch.syspath_prepend(str(proj))
     for m in [k for k in sys.modules if k.startswith("lockstages")]:
         del sys.modules[m]
@@ -142,8 +151,13 @@ def _drops(toy, *args, gate=None):
     env = _env(toy.proj)
     if gate is not None:
         env["TOY_GATE"] = str(gate)
-    return subprocess.Popen([sys.executable, "-c", "from drops_core.cli import main; main()", *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    return subprocess.Popen(
+        [sys.executable, "-c", "from drops_core.cli import main; main()", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
 
 
 def _start_gated_run(toy):
@@ -191,8 +205,10 @@ def test_gc_during_a_run_keeps_what_the_run_uses(toy):
         gate.write_text("open")
     out, err = first.communicate(timeout=120)
     assert first.returncode == 0, err
-    assert {s.stage: (s.state, s.reasons) for s in toy(rehash_scene=True).status(verify=True)} == \
-        {"a": ("cached", []), "b": ("cached", [])}
+    assert {s.stage: (s.state, s.reasons) for s in toy(rehash_scene=True).status(verify=True)} == {
+        "a": ("cached", []),
+        "b": ("cached", []),
+    }
     removed = ArtifactStore(toy.tmp / "store").gc().removed
     assert sorted(p.parent.name for p in removed) == ["a", "b"]  # now free: only the a.n=7 artifacts go
     assert {s.state for s in toy().status(verify=True)} == {"cached"}
@@ -235,18 +251,18 @@ def test_gc_cli_dry_run_lists_what_would_go(toy, monkeypatch):
     assert res.exit_code == 0, res.output
     lines = res.output.strip().splitlines()
     assert lines[-1] == "2 folder(s) to remove" and all(x.startswith("would remove ") for x in lines[:-1])
-    assert all(Path(x[len("would remove "):]).is_dir() for x in lines[:-1])
+    assert all(Path(x[len("would remove ") :]).is_dir() for x in lines[:-1])
     res = CliRunner().invoke(cli, ["gc"])
     assert res.output.strip().splitlines()[-1] == "2 folder(s) removed"
 
 
 def test_lock_is_released_when_the_holder_dies(toy):
-    code = textwrap.dedent(f'''
+    code = textwrap.dedent(f"""
         import os, signal
         from drops_core.pipeline import ArtifactStore
         ArtifactStore({str(toy.tmp / "store")!r}).lock("tiny").acquire()
         os.kill(os.getpid(), signal.SIGKILL)
-    ''')
+    """)
     p = subprocess.Popen([sys.executable, "-c", code], env=_env(), stderr=subprocess.PIPE, text=True)
     _, err = p.communicate(timeout=120)
     assert p.returncode == -9, err

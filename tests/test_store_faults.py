@@ -20,7 +20,7 @@ from drops_core.errors import DiskWriteError, MissingCheckpointError
 from drops_core.io import exr, images, read_exr, tables
 from drops_core.pipeline import ArtifactStore, Runner, load_pipeline
 
-STAGE = '''
+STAGE = """
 import numpy as np
 from drops_core.io import write_exr, write_png, write_table
 def run(ctx):
@@ -33,7 +33,7 @@ def run(ctx):
         write_table(ctx.out / "d.parquet", {"x": [1, 2, 3]})
     else:
         (ctx.out / "d.txt").write_text("x")
-'''
+"""
 
 
 @pytest.fixture
@@ -42,8 +42,10 @@ def writer(tmp_path, monkeypatch, tiny_scene):
     (proj / "faultstages").mkdir(parents=True)
     (proj / "faultstages" / "__init__.py").write_text("")
     (proj / "faultstages" / "w.py").write_text(STAGE)
-    (proj / "pipeline.yaml").write_text("profiles: {cpu: {device: cpu}}\nstages:\n"
-                                        "  w: {module: faultstages.w, needs: [], params: {kind: exr}, outs: []}\n")
+    (proj / "pipeline.yaml").write_text(
+        "profiles: {cpu: {device: cpu}}\nstages:\n"
+        "  w: {module: faultstages.w, needs: [], params: {kind: exr}, outs: []}\n"
+    )
     monkeypatch.syspath_prepend(str(proj))
     for m in [k for k in sys.modules if k.startswith("faultstages")]:
         del sys.modules[m]
@@ -124,8 +126,12 @@ def _patch_text_enospc(monkeypatch):
     monkeypatch.setattr(Path, "write_text", full)
 
 
-PATCHES = {"exr": (_patch_exr_short_write, "d.exr"), "png": (_patch_png_short_write, "d.png"),
-           "parquet": (_patch_parquet_enospc, "d.parquet"), "text": (_patch_text_enospc, "d.txt")}
+PATCHES = {
+    "exr": (_patch_exr_short_write, "d.exr"),
+    "png": (_patch_png_short_write, "d.png"),
+    "parquet": (_patch_parquet_enospc, "d.parquet"),
+    "text": (_patch_text_enospc, "d.txt"),
+}
 
 
 @pytest.mark.parametrize("kind", list(PATCHES))
@@ -172,8 +178,11 @@ def test_exr_files_carry_no_timestamp(tmp_path):
 
 
 def _tree_digest(root: Path) -> dict[str, str]:
-    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
 
 
 def test_preparing_the_demo_twice_gives_byte_identical_files(tmp_path):
@@ -236,4 +245,3 @@ def test_no_torch_load_without_weights_only_in_the_code():
         if "weights_only=False" in src or ("torch.load(" in src and "weights_only=True" not in src):
             offenders.append(str(f.relative_to(root)))
     assert offenders == []
-

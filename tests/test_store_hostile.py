@@ -43,8 +43,9 @@ def _cli(*args):
 def _files_outside(tmp_path: Path, *allowed: Path) -> list[str]:
     """Files under tmp_path that are in none of the ``allowed`` folders (the pipeline project aside)."""
     allowed = [a.resolve() for a in allowed] + [(tmp_path / "proj").resolve()]
-    return sorted(str(p) for p in tmp_path.rglob("*") if p.is_file()
-                  and not any(p.resolve().is_relative_to(a) for a in allowed))
+    return sorted(
+        str(p) for p in tmp_path.rglob("*") if p.is_file() and not any(p.resolve().is_relative_to(a) for a in allowed)
+    )
 
 
 def _set_name(scene: Path, name):
@@ -53,8 +54,9 @@ def _set_name(scene: Path, name):
     (scene / "scene.json").write_text(json.dumps(meta))  # ensure_ascii: a lone surrogate is written as \udc80
 
 
-@pytest.mark.parametrize("name", ["../ESCAPED", "/tmp/drops-abs-ESCAPED", "", "a/b", "\udc80", ".hidden", "-x",
-                                  "x" * 129])
+@pytest.mark.parametrize(
+    "name", ["../ESCAPED", "/tmp/drops-abs-ESCAPED", "", "a/b", "\udc80", ".hidden", "-x", "x" * 129]
+)
 @pytest.mark.parametrize("command", ["run", "status"])
 def test_unsafe_scene_names_are_refused(tmp_path, project, name, command):
     scene = make_tiny_scene(tmp_path / "scenes" / "s")
@@ -118,18 +120,20 @@ def test_video_rows_must_cover_every_frame(tmp_path, project):
 
 def test_num_frames_is_bounded(tmp_path, project):
     scene = make_tiny_scene(tmp_path / "scenes" / "s")
-    _edit_meta(scene, num_frames=10 ** 12)
+    _edit_meta(scene, num_frames=10**12)
     _run_refused(scene, project, "'num_frames' is 1000000000000, expected an integer > 0 (at most 100000)")
 
 
 def _png_header_only(path: Path, w: int, h: int):
     """A PNG whose header claims w×h pixels (signature, IHDR, an empty IDAT, IEND): decoding it would allocate w·h·3."""
+
     def chunk(kind, data):
         return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
 
     ihdr = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)
-    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"")) +
-                     chunk(b"IEND", b""))
+    path.write_bytes(
+        b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"")) + chunk(b"IEND", b"")
+    )
 
 
 def _set_row(scene, i, **kv):
@@ -170,23 +174,27 @@ def fitted(tmp_path, monkeypatch):
 
 def _camera_table(scene, path, **override):
     rows = [r for r in read_table(scene / "cameras.parquet").to_pylist() if r["split"] == "video"][:2]
-    cols = {k: [r[k] for r in rows] for k in ("split", "view", "frame", "fx", "fy", "cx", "cy", "w2c", "width",
-                                                "height")}
+    cols = {
+        k: [r[k] for r in rows] for k in ("split", "view", "frame", "fx", "fy", "cx", "cy", "w2c", "width", "height")
+    }
     for k, v in override.items():
         cols[k][0] = v
     write_table(path, cols)
     return path
 
 
-@pytest.mark.parametrize("override, fragment", [
-    ({"split": "../X"}, "split '../X' is not allowed"),
-    ({"split": "/tmp/drops-render-ESCAPED"}, "is not allowed"),
-    ({"fx": float("nan")}, "non-finite camera values"),
-    ({"cx": float("inf")}, "non-finite camera values"),
-    ({"w2c": [float("nan")] * 16}, "non-finite camera values"),
-    ({"fx": -3.0}, "must be > 0"),
-    ({"width": 10 ** 6}, "must be in 1..16384"),
-])
+@pytest.mark.parametrize(
+    "override, fragment",
+    [
+        ({"split": "../X"}, "split '../X' is not allowed"),
+        ({"split": "/tmp/drops-render-ESCAPED"}, "is not allowed"),
+        ({"fx": float("nan")}, "non-finite camera values"),
+        ({"cx": float("inf")}, "non-finite camera values"),
+        ({"w2c": [float("nan")] * 16}, "non-finite camera values"),
+        ({"fx": -3.0}, "must be > 0"),
+        ({"width": 10**6}, "must be in 1..16384"),
+    ],
+)
 def test_render_refuses_unsafe_rows(tmp_path, fitted, override, fragment):
     pipe, scene = fitted
     cams = _camera_table(scene, tmp_path / "cams.parquet", **override)

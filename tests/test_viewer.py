@@ -67,8 +67,9 @@ def test_splats_at_frame_are_the_trajectories(results, frame):
     R = geo.quat_to_matrix(d.model.quats[frame].numpy())
     sc = d.model.canonical.scales.numpy().astype(np.float64)
     np.testing.assert_allclose(s["covariances"], np.transpose(s["covariances"], (0, 2, 1)), atol=1e-9)
-    np.testing.assert_allclose(np.einsum("nji,njk,nkl->nil", R, s["covariances"], R),
-                               np.einsum("ni,ij->nij", sc ** 2, np.eye(3)), atol=1e-6)
+    np.testing.assert_allclose(
+        np.einsum("nji,njk,nkl->nil", R, s["covariances"], R), np.einsum("ni,ij->nij", sc**2, np.eye(3)), atol=1e-6
+    )
 
 
 def test_canonical_splats_are_the_canonical_ply(results):

@@ -23,8 +23,11 @@ def toy_model(n=400, frames=4, radius=0.3, seed=0) -> DynamicModel:
     d = torch.randn(n, 3, generator=g, dtype=torch.float64)
     d = d / d.norm(dim=1, keepdim=True)
     means0 = (radius * d).float()
-    colors = torch.stack([0.5 + 0.5 * torch.sin(6 * d[:, 0]), 0.5 + 0.5 * torch.cos(5 * d[:, 1]),
-                          0.5 + 0.4 * d[:, 2]], 1).float().clamp(0, 1)
+    colors = (
+        torch.stack([0.5 + 0.5 * torch.sin(6 * d[:, 0]), 0.5 + 0.5 * torch.cos(5 * d[:, 1]), 0.5 + 0.4 * d[:, 2]], 1)
+        .float()
+        .clamp(0, 1)
+    )
     quats = torch.zeros(n, 4)
     quats[:, 0] = 1
     canonical = GaussianSet(means0, quats, torch.full((n, 3), 0.05), torch.full((n,), 0.9), colors, torch.ones(n))
@@ -52,8 +55,11 @@ def make_toy_scene(root, model: DynamicModel, size=40, name="toy", test_views=2,
     from drops_core.novel_view import render_model
 
     T = model.num_frames
-    specs = [("prescan", 0, v, 0.7 * v) for v in range(2)] + [("video", t, 0, 0.1 * t) for t in range(T)] + \
-            [("test", t, v, 2.0 + 1.5 * v) for t in range(T) for v in range(test_views)]
+    specs = (
+        [("prescan", 0, v, 0.7 * v) for v in range(2)]
+        + [("video", t, 0, 0.1 * t) for t in range(T)]
+        + [("test", t, v, 2.0 + 1.5 * v) for t in range(T) for v in range(test_views)]
+    )
     rows = []
     for split, frame, view, ang in specs:
         cam = toy_camera(ang, size)
@@ -62,9 +68,23 @@ def make_toy_scene(root, model: DynamicModel, size=40, name="toy", test_views=2,
         write_png(root / f"{stem}.png", r.rgb)
         write_png(root / f"{stem}_mask.png", r.alpha > 0.5)
         write_exr(root / f"{stem}_depth.exr", np.where(r.alpha > 0.5, r.depth, 0).astype(np.float32))
-        rows.append(dict(split=split, frame=frame, view=view, image=f"{stem}.png", mask=f"{stem}_mask.png",
-                         depth=f"{stem}_depth.exr", width=size, height=size, fx=cam.fx, fy=cam.fy, cx=cam.cx,
-                         cy=cam.cy, w2c=cam.w2c))
+        rows.append(
+            dict(
+                split=split,
+                frame=frame,
+                view=view,
+                image=f"{stem}.png",
+                mask=f"{stem}_mask.png",
+                depth=f"{stem}_depth.exr",
+                width=size,
+                height=size,
+                fx=cam.fx,
+                fy=cam.fy,
+                cx=cam.cx,
+                cy=cam.cy,
+                w2c=cam.w2c,
+            )
+        )
     gt = None
     if tracks:
         m = model.means.numpy().astype(np.float64)
@@ -72,8 +92,11 @@ def make_toy_scene(root, model: DynamicModel, size=40, name="toy", test_views=2,
         gt = {"track": [], "frame": [], "x": [], "y": [], "z": [], "visible": []}
         for k in ks:
             for t in range(T):
-                gt["track"].append(int(k)); gt["frame"].append(t)  # noqa: E702
-                gt["x"].append(m[t, k, 0]); gt["y"].append(m[t, k, 1]); gt["z"].append(m[t, k, 2])  # noqa: E702
+                gt["track"].append(int(k))
+                gt["frame"].append(t)  # noqa: E702
+                gt["x"].append(m[t, k, 0])
+                gt["y"].append(m[t, k, 1])
+                gt["z"].append(m[t, k, 2])  # noqa: E702
                 gt["visible"].append(bool((t + k) % 3))
     write_scene(root, name=name, fps=10.0, num_frames=T, background=list(BG), rows=rows, gt_tracks=gt)
     return root
@@ -93,7 +116,7 @@ def run(ctx):
     ctx.record(provider="stub")
 '''
 
-PIPELINE_YAML = '''
+PIPELINE_YAML = """
 version: 1
 profiles:
   cpu: {device: cpu, params: {}}
@@ -115,7 +138,7 @@ stages:
     outs: [canonical.ply, trajectories.parquet, orbit.mp4, tracks.png, tracks.mp4, metrics.json, report.html]
     publish: [canonical.ply, trajectories.parquet, frames, orbit.mp4, tracks.png, tracks.mp4, metrics.json,
               report.html, per_frame.png, cameras.parquet, scene_info.json, gt_tracks.parquet, viewer.html]
-'''
+"""
 
 
 def make_toy_project(root, monkeypatch):

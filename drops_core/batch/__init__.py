@@ -26,8 +26,19 @@ from drops_core.batch.plan import plan_tasks
 from drops_core.batch.results import BATCH_SCHEMA, batch_markdown, write_batch_results
 from drops_core.bench import Suite, load_suite
 
-__all__ = ["BATCH_SCHEMA", "BatchJob", "BatchOptions", "batch_markdown", "job_specs", "load_batch_suite",
-           "parse_slurm_args", "resolve_until", "run_batch", "run_job", "write_batch_results"]
+__all__ = [
+    "BATCH_SCHEMA",
+    "BatchJob",
+    "BatchOptions",
+    "batch_markdown",
+    "job_specs",
+    "load_batch_suite",
+    "parse_slurm_args",
+    "resolve_until",
+    "run_batch",
+    "run_job",
+    "write_batch_results",
+]
 
 log = logging.getLogger("drops")
 
@@ -72,7 +83,7 @@ def run_batch(suite: Suite, opts: BatchOptions, out_dir, skip_cached: bool = Tru
     specs = job_specs(suite, opts.max_requeue)
     rows: list[dict | None] = [None] * len(specs)
     todo = []
-    with torch_threads(job_thread_count(opts)):   # a job's thread count is in its stages' cache keys
+    with torch_threads(job_thread_count(opts)):  # a job's thread count is in its stages' cache keys
         cached_rows = [run_job(spec, only_if_cached=True) if skip_cached else None for spec in specs]
     for i, spec in enumerate(specs):
         row = cached_rows[i]

@@ -30,21 +30,21 @@ class BatchOptions:
     (submitit, Slurm jobs) or "inline" (in this process, for debugging). Times in minutes."""
 
     executor: str = "local"
-    folder: Path | None = None          # submitit logs and pickles (default <out>/jobs)
+    folder: Path | None = None  # submitit logs and pickles (default <out>/jobs)
     partition: str | None = None
     gpus_per_job: int = 0
     cpus_per_job: int | None = None
-    mem: str | None = None              # Slurm syntax: 8G, 16000M
+    mem: str | None = None  # Slurm syntax: 8G, 16000M
     account: str | None = None
     qos: str | None = None
     constraint: str | None = None
-    slurm_args: dict = field(default_factory=dict)   # more sbatch flags: {"mail-type": "END"}
+    slurm_args: dict = field(default_factory=dict)  # more sbatch flags: {"mail-type": "END"}
     timeout_min: float = 60
-    parallel: int = 1                   # jobs at once (local) / per node and array (slurm)
-    max_requeue: int = 3                # requeues after the timeout / preemption signal
-    max_wait_min: float | None = None   # stop waiting (and cancel what is left) after this long
-    poll_s: float | None = None         # between state checks (default: 1 s local, 5 s slurm)
-    extra: dict = field(default_factory=dict)   # more submitit executor parameters (native names)
+    parallel: int = 1  # jobs at once (local) / per node and array (slurm)
+    max_requeue: int = 3  # requeues after the timeout / preemption signal
+    max_wait_min: float | None = None  # stop waiting (and cancel what is left) after this long
+    poll_s: float | None = None  # between state checks (default: 1 s local, 5 s slurm)
+    extra: dict = field(default_factory=dict)  # more submitit executor parameters (native names)
 
 
 def parse_slurm_args(items) -> dict:
@@ -54,8 +54,9 @@ def parse_slurm_args(items) -> dict:
         key, sep, value = str(it).partition("=")
         key = key.strip().lstrip("-")
         if not sep or not re.fullmatch(r"[a-z][a-z0-9-]*", key):
-            raise InputError(f"--slurm-arg expects KEY=VALUE with KEY an sbatch option (e.g. mail-type=END), "
-                             f"got {it!r}")
+            raise InputError(
+                f"--slurm-arg expects KEY=VALUE with KEY an sbatch option (e.g. mail-type=END), got {it!r}"
+            )
         out[key] = value
     return out
 
@@ -65,8 +66,9 @@ def check_options(opts: BatchOptions) -> None:
     if opts.executor not in ("local", "slurm", "inline"):
         raise InputError(f"--executor must be local, slurm or inline, got {opts.executor!r}")
     if opts.mem is not None and not MEM_RE.match(str(opts.mem)):
-        raise InputError(f"--mem expects Slurm's syntax (a number with an optional K/M/G/T suffix, e.g. 8G), "
-                         f"got {opts.mem!r}")
+        raise InputError(
+            f"--mem expects Slurm's syntax (a number with an optional K/M/G/T suffix, e.g. 8G), got {opts.mem!r}"
+        )
     if opts.parallel < 1 or (opts.cpus_per_job is not None and opts.cpus_per_job < 1):
         raise InputError("--parallel and --cpus-per-job must be at least 1")
     if opts.timeout_min <= 0 or opts.max_requeue < 0:
@@ -97,9 +99,14 @@ def slurm_parameters(opts: BatchOptions, node: tuple[int, int] | None) -> dict:
     """submitit SlurmExecutor parameters (its native names) for ``opts`` on nodes of ``node`` = (CPUs, MB)."""
     n = max(1, int(opts.parallel))
     cpus = opts.cpus_per_job or (max(1, node[0] // n) if node else 1)
-    params = {"job_name": "drops", "time": max(1, math.ceil(opts.timeout_min)), "cpus_per_task": int(cpus),
-              "signal_delay_s": signal_delay_s(opts.timeout_min), "array_parallelism": n,
-              "setup": setup_lines(None)}
+    params = {
+        "job_name": "drops",
+        "time": max(1, math.ceil(opts.timeout_min)),
+        "cpus_per_task": int(cpus),
+        "signal_delay_s": signal_delay_s(opts.timeout_min),
+        "array_parallelism": n,
+        "setup": setup_lines(None),
+    }
     if opts.mem:
         params["mem"] = str(opts.mem)
     elif node:
@@ -120,8 +127,11 @@ def local_parameters(opts: BatchOptions) -> dict:
     ignored = [k for k in SLURM_ONLY if getattr(opts, k)]
     if ignored:
         log.warning("batch: %s ignored by the local executor", ", ".join("--" + k.replace("_", "-") for k in ignored))
-    params = {"timeout_min": float(opts.timeout_min), "signal_delay_s": signal_delay_s(opts.timeout_min),
-              "setup": setup_lines(local_threads(opts.parallel, opts.cpus_per_job))}
+    params = {
+        "timeout_min": float(opts.timeout_min),
+        "signal_delay_s": signal_delay_s(opts.timeout_min),
+        "setup": setup_lines(local_threads(opts.parallel, opts.cpus_per_job)),
+    }
     if opts.gpus_per_job:
         params["gpus_per_node"] = int(opts.gpus_per_job)
     params.update(opts.extra)
@@ -150,8 +160,11 @@ def make_executor(opts: BatchOptions, folder: Path):
             raise InputError(f"--executor slurm: {e} (no Slurm client commands on this machine)") from e
         node = node_resources(opts.partition)
         if node is None and not (opts.cpus_per_job and opts.mem):
-            log.warning("batch: sinfo gave no node size; jobs ask for %s CPU(s) and Slurm's default memory "
-                        "(pass --cpus-per-job and --mem)", opts.cpus_per_job or 1)
+            log.warning(
+                "batch: sinfo gave no node size; jobs ask for %s CPU(s) and Slurm's default memory "
+                "(pass --cpus-per-job and --mem)",
+                opts.cpus_per_job or 1,
+            )
         ex.update_parameters(**slurm_parameters(opts, node))
         return ex
     ex = submitit.LocalExecutor(folder=str(folder), max_num_timeout=int(opts.max_requeue))

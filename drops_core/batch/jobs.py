@@ -46,19 +46,43 @@ def job_specs(suite: Suite, max_requeue: int = 3) -> list[dict]:
         p = Path(scene)
         scene_arg = str(p.resolve()) if p.exists() else scene
         for variant, ov in suite.variants.items():
-            specs.append({"suite": suite.name, "scene": scene, "scene_arg": scene_arg, "variant": variant,
-                          "overrides": list(ov), "profile": suite.profile, "until": suite.until,
-                          "pipeline": None if suite.pipeline is None else str(suite.pipeline),
-                          "cwd": str(Path.cwd()), "env": env, "requeues": 0, "max_requeue": int(max_requeue)})
+            specs.append(
+                {
+                    "suite": suite.name,
+                    "scene": scene,
+                    "scene_arg": scene_arg,
+                    "variant": variant,
+                    "overrides": list(ov),
+                    "profile": suite.profile,
+                    "until": suite.until,
+                    "pipeline": None if suite.pipeline is None else str(suite.pipeline),
+                    "cwd": str(Path.cwd()),
+                    "env": env,
+                    "requeues": 0,
+                    "max_requeue": int(max_requeue),
+                }
+            )
     return specs
 
 
 def new_row(spec: dict) -> dict:
     """A results row with the spec's identity and nothing measured yet."""
-    return {"suite": spec["suite"], "scene": spec["scene"], "variant": spec["variant"],
-            "overrides": " ".join(spec["overrides"]), "profile": spec["profile"], "error": None,
-            "evaluate_artifact": None, "stages_ran": 0, "state": None, "job_id": None, "log": None,
-            "job_state": None, "requeues": int(spec.get("requeues", 0)), "shared_job": None}
+    return {
+        "suite": spec["suite"],
+        "scene": spec["scene"],
+        "variant": spec["variant"],
+        "overrides": " ".join(spec["overrides"]),
+        "profile": spec["profile"],
+        "error": None,
+        "evaluate_artifact": None,
+        "stages_ran": 0,
+        "state": None,
+        "job_id": None,
+        "log": None,
+        "job_state": None,
+        "requeues": int(spec.get("requeues", 0)),
+        "shared_job": None,
+    }
 
 
 def _targets(spec: dict) -> list[str]:
@@ -95,9 +119,12 @@ def _failure(spec: dict, e: Exception) -> tuple[str, str | None]:
 
     where = f"scene '{spec['scene']}' (variant {spec['variant']})"
     if type(e).__name__ == "UncompletedJobError":  # submitit's signal handler: out of requeues
-        return (f"{where}: reached its time limit after {spec.get('requeues', 0)} requeue(s) "
-                f"(--max-requeue {spec.get('max_requeue')}; submitit: {str(e).strip()}); raise --timeout or "
-                "--max-requeue, a re-run resumes from the last checkpoint", "TIMEOUT")
+        return (
+            f"{where}: reached its time limit after {spec.get('requeues', 0)} requeue(s) "
+            f"(--max-requeue {spec.get('max_requeue')}; submitit: {str(e).strip()}); raise --timeout or "
+            "--max-requeue, a re-run resumes from the last checkpoint",
+            "TIMEOUT",
+        )
     what = str(e) if isinstance(e, DropsError) else f"{type(e).__name__}: {e}"
     return f"{where}: {what}", None
 
@@ -118,7 +145,7 @@ def run_job(spec: dict, only_if_cached: bool = False) -> dict:
         row = _run_stages(spec, row, only_if_cached)
     except Exception as e:  # a job reports, it never takes the batch down
         if only_if_cached:
-            row["state"] = "todo"   # let the real job report it (with its log)
+            row["state"] = "todo"  # let the real job report it (with its log)
             return row
         row["state"] = "failed"
         row["error"], row["job_state"] = _failure(spec, e)
@@ -159,8 +186,13 @@ class BatchJob:
         n = job_threads()
         if n:
             apply_threads(n)
-        log.info("batch job: %s / %s, %s thread(s), requeued %d time(s)", spec["scene"], spec["variant"],
-                 n or "default", spec.get("requeues", 0))
+        log.info(
+            "batch job: %s / %s, %s thread(s), requeued %d time(s)",
+            spec["scene"],
+            spec["variant"],
+            n or "default",
+            spec.get("requeues", 0),
+        )
         row = run_job(spec)
         _ignore_late_signal()
         if row.get("traceback"):
@@ -175,10 +207,16 @@ class BatchJob:
 
         n = int(spec.get("requeues", 0))
         if n >= int(spec.get("max_requeue", 3)):
-            log.warning("batch job: %s / %s not requeued: already requeued %d time(s)", spec["scene"],
-                        spec["variant"], n)
+            log.warning(
+                "batch job: %s / %s not requeued: already requeued %d time(s)", spec["scene"], spec["variant"], n
+            )
             return None
-        log.warning("batch job: %s / %s got the timeout/preemption signal: requeued (%d of at most %d); "
-                    "a checkpointed stage resumes from its last checkpoint", spec["scene"], spec["variant"],
-                    n + 1, spec.get("max_requeue"))
+        log.warning(
+            "batch job: %s / %s got the timeout/preemption signal: requeued (%d of at most %d); "
+            "a checkpointed stage resumes from its last checkpoint",
+            spec["scene"],
+            spec["variant"],
+            n + 1,
+            spec.get("max_requeue"),
+        )
         return DelayedSubmission(self, {**spec, "requeues": n + 1})

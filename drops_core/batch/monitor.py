@@ -66,8 +66,18 @@ def read_outcome(job, wait_s: float = 10.0, sleep=time.sleep) -> tuple[str, obje
 class Monitor:
     """Runs ``tasks`` on the submitit executor ``ex`` and fills ``rows`` (index = task.row) as they finish."""
 
-    def __init__(self, tasks: list[Task], rows: list, opts, ex, on_change, states=None, clock=time.monotonic,
-                 sleep=time.sleep, vanish_s: float = 90.0):
+    def __init__(
+        self,
+        tasks: list[Task],
+        rows: list,
+        opts,
+        ex,
+        on_change,
+        states=None,
+        clock=time.monotonic,
+        sleep=time.sleep,
+        vanish_s: float = 90.0,
+    ):
         self.tasks, self.rows, self.opts, self.ex, self.on_change = tasks, rows, opts, ex, on_change
         self.slurm = opts.executor == "slurm"
         self.states = states or SlurmStates()
@@ -85,15 +95,25 @@ class Monitor:
             jobs = self.ex.map_array(BatchJob(), [t.spec for t in tasks])
         except Exception as e:  # sbatch refused (bad account, qos, partition, ...)
             self.cancel([t for t in self.tasks if t.job is not None and not t.done])
-            raise InputError(f"{self.opts.executor} refused the batch's jobs: {_last_line(str(e)) or e} "
-                             "(check --partition, --account, --qos, --constraint, --mem, --slurm-arg)") from e
+            raise InputError(
+                f"{self.opts.executor} refused the batch's jobs: {_last_line(str(e)) or e} "
+                "(check --partition, --account, --qos, --constraint, --mem, --slurm-arg)"
+            ) from e
         for t, j in zip(tasks, jobs):
             t.job, t.job_id, t.state = j, str(j.job_id), "PENDING"
             if t.row is not None:
-                self.rows[t.row].update(job_id=t.job_id, state="submitted", log=str(j.paths.stderr),
-                                        shared_job=t.after.job_id if t.after else None)
-        log.info("batch: submitted %d job(s)%s: %s", len(jobs), f" ({dependency})" if dependency else "",
-                 ", ".join(t.job_id for t in tasks))
+                self.rows[t.row].update(
+                    job_id=t.job_id,
+                    state="submitted",
+                    log=str(j.paths.stderr),
+                    shared_job=t.after.job_id if t.after else None,
+                )
+        log.info(
+            "batch: submitted %d job(s)%s: %s",
+            len(jobs),
+            f" ({dependency})" if dependency else "",
+            ", ".join(t.job_id for t in tasks),
+        )
 
     def _submit_slurm(self) -> None:
         self._submit([t for t in self.tasks if t.after is None])
@@ -133,7 +153,7 @@ class Monitor:
         if self.slurm:
             states = self.states.query([t.job_id for t in live])
             for t in live:
-                if not t.done:   # a dependent may have been settled by its shared job just before
+                if not t.done:  # a dependent may have been settled by its shared job just before
                     self._check_slurm(t, states.get(t.job_id))
         else:
             for t in live:
@@ -165,8 +185,9 @@ class Monitor:
     # -- finishing -----------------------------------------------------------------------------------------------
     def _finish(self, t: Task) -> None:
         """Record a finished job's row (its own, or one made from the scheduler's state) and its dependents'."""
-        outcome = read_outcome(t.job, wait_s=10.0 if t.state not in ("VANISHED", "CANCELLED") else 1.0,
-                               sleep=self.sleep)
+        outcome = read_outcome(
+            t.job, wait_s=10.0 if t.state not in ("VANISHED", "CANCELLED") else 1.0, sleep=self.sleep
+        )
         if outcome is not None and outcome[0] == "success":
             row, t.ok = dict(outcome[1]), True
             if t.state in (None, "PENDING", "RUNNING", "COMPLETING", "UNKNOWN"):
@@ -179,9 +200,17 @@ class Monitor:
         if t.row is not None:
             self.rows[t.row] = row
         done = sum(1 for x in self.tasks if x.done)
-        log.log(logging.ERROR if row["state"] == "failed" else logging.INFO, "batch: [%d/%d] %s: %s (job %s %s)%s",
-                done, len(self.tasks), t.name, row["state"], t.job_id, row["job_state"],
-                f": {row['error']}" if row.get("error") else "")
+        log.log(
+            logging.ERROR if row["state"] == "failed" else logging.INFO,
+            "batch: [%d/%d] %s: %s (job %s %s)%s",
+            done,
+            len(self.tasks),
+            t.name,
+            row["state"],
+            t.job_id,
+            row["job_state"],
+            f": {row['error']}" if row.get("error") else "",
+        )
         if not t.ok:
             for d in t.dependents:
                 self._not_run(d, f"its shared-stages job {t.job_id} ended {row['job_state']}: {row.get('error')}")
@@ -202,11 +231,13 @@ class Monitor:
             row["traceback"] = str(outcome[1])
             t.state = "FAILED" if t.state in (None, "COMPLETED", "RUNNING", "COMPLETING") else t.state
         elif t.state == "VANISHED":
-            row["error"] = (f"{where}: job {t.job_id} vanished: Slurm (sacct, squeue, scontrol) has no record "
-                            f"of it for {self.vanish_s:.0f} s and it wrote no result"
-                            + (f" (sacct: {self.states.sacct_error})" if self.states.sacct_error else ""))
+            row["error"] = (
+                f"{where}: job {t.job_id} vanished: Slurm (sacct, squeue, scontrol) has no record "
+                f"of it for {self.vanish_s:.0f} s and it wrote no result"
+                + (f" (sacct: {self.states.sacct_error})" if self.states.sacct_error else "")
+            )
         else:
-            if not self.slurm and t.state == "COMPLETED":   # the local job's process ended, its task gave none
+            if not self.slurm and t.state == "COMPLETED":  # the local job's process ended, its task gave none
                 t.state = "FAILED"
             note = _slurm_note(t.job.paths.stderr) or _log_tail(t.job.paths)
             row["error"] = f"{where}: job {t.job_id} ended {t.state} without a result" + (f": {note}" if note else "")
@@ -218,9 +249,13 @@ class Monitor:
         if t.job is not None:
             self.cancel([t])
         row = self.rows[t.row] if t.row is not None else new_row(t.spec)
-        row.update(state="failed", job_state="NOT_RUN", shared_job=t.after.job_id if t.after else None,
-                   error=f"scene '{t.spec['scene']}' (variant {t.spec['variant']}): not run: {why}")
-        if t.after is not None and t.after.job is not None:   # the shared job's log holds the traceback
+        row.update(
+            state="failed",
+            job_state="NOT_RUN",
+            shared_job=t.after.job_id if t.after else None,
+            error=f"scene '{t.spec['scene']}' (variant {t.spec['variant']}): not run: {why}",
+        )
+        if t.after is not None and t.after.job is not None:  # the shared job's log holds the traceback
             row["log"] = str(t.after.job.paths.stderr)
         t.result, t.state = row, "NOT_RUN"
         log.error("batch: %s: %s", t.name, row["error"])
@@ -232,9 +267,14 @@ class Monitor:
         for t in left:
             state = t.state or "NOT_SUBMITTED"
             row = self.rows[t.row] if t.row is not None else new_row(t.spec)
-            row.update(state="unfinished", job_state=state, error=(
-                f"scene '{t.spec['scene']}' (variant {t.spec['variant']}): job {t.job_id or '-'} still {state} when "
-                f"--max-wait ({self.opts.max_wait_min:g} min) ran out; cancelled, a re-run resumes it"))
+            row.update(
+                state="unfinished",
+                job_state=state,
+                error=(
+                    f"scene '{t.spec['scene']}' (variant {t.spec['variant']}): job {t.job_id or '-'} still {state} when "
+                    f"--max-wait ({self.opts.max_wait_min:g} min) ran out; cancelled, a re-run resumes it"
+                ),
+            )
             t.result = row
         self.unfinished = left
         self.on_change()

@@ -26,14 +26,14 @@ class Task:
 
     spec: dict
     row: int | None
-    after: Task | None = None        # the shared-stages job this one waits for
-    job: object = None                 # the submitit job
+    after: Task | None = None  # the shared-stages job this one waits for
+    job: object = None  # the submitit job
     job_id: str | None = None
-    state: str | None = None           # the scheduler's last / final state
-    result: dict | None = None         # the finished row
+    state: str | None = None  # the scheduler's last / final state
+    result: dict | None = None  # the finished row
     ok: bool = False
     first_unknown: float | None = None  # when Slurm first did not know the job
-    pickle_seen: float | None = None    # when its result file first appeared
+    pickle_seen: float | None = None  # when its result file first appeared
     dependents: list = field(default_factory=list)
 
     @property
@@ -90,11 +90,17 @@ def plan_tasks(specs: list[dict], todo: list[int]) -> list[Task]:
         targets = shared_targets([specs[i] for i in idx])
         base = None
         if targets:
-            base = Task({**specs[idx[0]], "variant": SHARED, "overrides": list(specs[idx[0]]["overrides"]),
-                         "targets": targets}, row=None)
+            base = Task(
+                {**specs[idx[0]], "variant": SHARED, "overrides": list(specs[idx[0]]["overrides"]), "targets": targets},
+                row=None,
+            )
             tasks.append(base)
-            log.info("batch: scene %s: shared stages %s run once, before its %d variant job(s)", scene,
-                     ", ".join(targets), len(idx))
+            log.info(
+                "batch: scene %s: shared stages %s run once, before its %d variant job(s)",
+                scene,
+                ", ".join(targets),
+                len(idx),
+            )
         for i in idx:
             t = Task(specs[i], row=i, after=base)
             if base is not None:

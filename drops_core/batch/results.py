@@ -13,23 +13,38 @@ import pyarrow as pa
 
 from drops_core.bench import RESULT_SCHEMA, results_markdown
 
-BATCH_SCHEMA = pa.schema(list(RESULT_SCHEMA) + [("state", pa.string()), ("job_id", pa.string()),
-                                                ("seconds", pa.float64()), ("log", pa.string()),
-                                                ("job_state", pa.string()), ("requeues", pa.int32()),
-                                                ("shared_job", pa.string())])
+BATCH_SCHEMA = pa.schema(
+    list(RESULT_SCHEMA)
+    + [
+        ("state", pa.string()),
+        ("job_id", pa.string()),
+        ("seconds", pa.float64()),
+        ("log", pa.string()),
+        ("job_state", pa.string()),
+        ("requeues", pa.int32()),
+        ("shared_job", pa.string()),
+    ]
+)
 FINAL = ("ok", "cached", "failed")
 
 
 def batch_markdown(rows: list[dict], suite_name: str) -> str:
     """bench's results table (failures listed there too) plus one line per job."""
-    lines = [results_markdown(rows, suite_name).rstrip(), "", "## Jobs", "",
-             "| scene | variant | state | job state | stages ran | requeues | seconds | job | after | log |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        results_markdown(rows, suite_name).rstrip(),
+        "",
+        "## Jobs",
+        "",
+        "| scene | variant | state | job state | stages ran | requeues | seconds | job | after | log |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         sec = f"{r['seconds']:.1f}" if r.get("seconds") is not None else "n/a"
-        lines.append(f"| {r['scene']} | {r['variant']} | {r['state']} | {r.get('job_state') or '-'} | "
-                     f"{r.get('stages_ran') or 0} | {r.get('requeues') or 0} | {sec} | {r.get('job_id') or '-'} | "
-                     f"{r.get('shared_job') or '-'} | {r.get('log') or '-'} |")
+        lines.append(
+            f"| {r['scene']} | {r['variant']} | {r['state']} | {r.get('job_state') or '-'} | "
+            f"{r.get('stages_ran') or 0} | {r.get('requeues') or 0} | {sec} | {r.get('job_id') or '-'} | "
+            f"{r.get('shared_job') or '-'} | {r.get('log') or '-'} |"
+        )
     failed = sum(r.get("state") == "failed" for r in rows)
     ok = sum(r.get("state") in ("ok", "cached") for r in rows)
     waiting = len(rows) - ok - failed

@@ -13,16 +13,28 @@ import re
 import subprocess
 from dataclasses import dataclass
 
-TERMINAL = frozenset({"COMPLETED", "FAILED", "CANCELLED", "TIMEOUT", "OUT_OF_MEMORY", "NODE_FAIL", "BOOT_FAIL",
-                      "DEADLINE", "PREEMPTED", "REVOKED"})
+TERMINAL = frozenset(
+    {
+        "COMPLETED",
+        "FAILED",
+        "CANCELLED",
+        "TIMEOUT",
+        "OUT_OF_MEMORY",
+        "NODE_FAIL",
+        "BOOT_FAIL",
+        "DEADLINE",
+        "PREEMPTED",
+        "REVOKED",
+    }
+)
 NEVER_RUNS = "DependencyNeverSatisfied"
 
 
 @dataclass
 class JobState:
-    state: str                 # Slurm's state word (CANCELLED, not "CANCELLED by 0")
+    state: str  # Slurm's state word (CANCELLED, not "CANCELLED by 0")
     reason: str | None = None  # squeue's reason (pending jobs)
-    source: str = "sacct"      # which command said so
+    source: str = "sacct"  # which command said so
 
     @property
     def terminal(self) -> bool:
@@ -90,8 +102,8 @@ class SlurmStates:
     """Asks Slurm for the states of job ids; ``runner`` (for tests) runs a command and returns a CompletedProcess."""
 
     def __init__(self, runner=_run):
-        self.run = runner   # also used to scancel
-        self.sacct_error: str | None = None   # why sacct did not answer, when it did not
+        self.run = runner  # also used to scancel
+        self.sacct_error: str | None = None  # why sacct did not answer, when it did not
 
     def query(self, job_ids: list[str]) -> dict[str, JobState]:
         """{job id: state} for the ids Slurm knows; an id missing from the answer is unknown to Slurm."""
@@ -100,7 +112,7 @@ class SlurmStates:
         bases = sorted({j.split("_")[0] for j in job_ids})
         states = self._sacct(bases)
         queue = self._squeue(bases)
-        for jid, st in queue.items():   # squeue is fresher for live jobs and knows why a job is pending
+        for jid, st in queue.items():  # squeue is fresher for live jobs and knows why a job is pending
             if jid not in states or not states[jid].terminal:
                 states[jid] = st
             elif st.reason and states[jid].reason is None:

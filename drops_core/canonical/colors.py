@@ -37,7 +37,7 @@ def _groups(num_views: int, num_sets: int, chunk: int) -> list[tuple[int, list[i
     out = []
     for s in range(num_sets):
         views = list(range(s, num_views, num_sets))
-        out += [(s, views[i:i + chunk]) for i in range(0, len(views), chunk)]
+        out += [(s, views[i : i + chunk]) for i in range(0, len(views), chunk)]
     return out
 
 
@@ -59,8 +59,18 @@ class ViewGroup:
 
     def render(self, color_grid: torch.Tensor, background: torch.Tensor) -> torch.Tensor:
         """[len(views), H, W, 3]: the group's views rendered with colours ``color_grid`` [V, H, W, 3]."""
-        return rasterize(self.means, self.quats, self.scales, self.opacities, color_grid[self.selection], self.K,
-                         self.w2c, self.width, self.height, background=background).features
+        return rasterize(
+            self.means,
+            self.quats,
+            self.scales,
+            self.opacities,
+            color_grid[self.selection],
+            self.K,
+            self.w2c,
+            self.width,
+            self.height,
+            background=background,
+        ).features
 
 
 def view_groups(model, cams: list[Camera], keep_sets: torch.Tensor | None, chunk: int) -> list[ViewGroup]:
@@ -68,7 +78,7 @@ def view_groups(model, cams: list[Camera], keep_sets: torch.Tensor | None, chunk
     (all of them without ``keep_sets``)."""
     dev, dt = model.color.device, model.color.dtype
     sets = [None] if keep_sets is None else [keep_sets[s].to(dev) for s in range(keep_sets.shape[0])]
-    per_set = []                                            # per set: (means, quats, scales, opacities, selection)
+    per_set = []  # per set: (means, quats, scales, opacities, selection)
     for keep in sets:
         means, q, sc, op, _ = model.gaussians(keep)
         per_set.append((means, q, sc, op, model.mask if keep is None else model.mask & keep))
@@ -79,8 +89,13 @@ def view_groups(model, cams: list[Camera], keep_sets: torch.Tensor | None, chunk
     return groups
 
 
-def adjoint(group: ViewGroup, image_weights: torch.Tensor, like: torch.Tensor, zero_bg: torch.Tensor,
-            at: torch.Tensor | None = None) -> torch.Tensor:
+def adjoint(
+    group: ViewGroup,
+    image_weights: torch.Tensor,
+    like: torch.Tensor,
+    zero_bg: torch.Tensor,
+    at: torch.Tensor | None = None,
+) -> torch.Tensor:
     """Aᵀ y for the group's views: the gradient of ⟨render(c), y⟩ w.r.t. the colours c [V, H, W, 3] (shaped as
     ``like``), with y = ``image_weights`` · render(``at``) when ``at`` is given (the normal operator), else
     y = ``image_weights``."""
@@ -143,8 +158,17 @@ def conjugate_gradients(apply_normal, rhs: torch.Tensor, x: torch.Tensor, iterat
 
 
 @torch.no_grad()
-def solve_colors(model, cams: list[Camera], images, background, keep_sets: torch.Tensor | None = None,
-                 weights=None, *, iterations: int, log=None) -> dict:
+def solve_colors(
+    model,
+    cams: list[Camera],
+    images,
+    background,
+    keep_sets: torch.Tensor | None = None,
+    weights=None,
+    *,
+    iterations: int,
+    log=None,
+) -> dict:
     """Set ``model.color`` (a :class:`~drops_core.canonical.refine.GridModel`) to the least-squares colours on
     ``cams`` / ``images`` [R, H, W, 3] (on ``background`` [3]) with the model's geometry, ``iterations`` CG steps
     from the current colours; ``weights`` [R, H, W] (None: 1); ``keep_sets`` [S, V, H, W] bool de-duplication
@@ -152,21 +176,30 @@ def solve_colors(model, cams: list[Camera], images, background, keep_sets: torch
     "clamped_fraction"}."""
     dev, dt = model.color.device, model.color.dtype
     targets = torch.as_tensor(np.asarray(images), dtype=dt, device=dev)
-    pixel_weights = (torch.ones(targets.shape[:3], dtype=dt, device=dev) if weights is None
-                     else torch.as_tensor(np.asarray(weights), dtype=dt, device=dev))[..., None]
+    pixel_weights = (
+        torch.ones(targets.shape[:3], dtype=dt, device=dev)
+        if weights is None
+        else torch.as_tensor(np.asarray(weights), dtype=dt, device=dev)
+    )[..., None]
     bg = torch.as_tensor(np.asarray(background), dtype=dt, device=dev)
     zero_bg = torch.zeros_like(bg)
     groups = view_groups(model, cams, keep_sets, VIEWS_PER_RENDER)
     start = model.color.detach().clone() * model.mask[..., None]
     rhs = right_hand_side(groups, targets, pixel_weights, bg, zero_bg, start)
     first = weighted_rms(start, groups, targets, pixel_weights, bg)
-    solution, done = conjugate_gradients(lambda c: normal_operator(c, groups, pixel_weights, zero_bg), rhs, start,
-                                         iterations)
+    solution, done = conjugate_gradients(
+        lambda c: normal_operator(c, groups, pixel_weights, zero_bg), rhs, start, iterations
+    )
     seen = model.mask[..., None].expand_as(solution)
     clamped = float(((solution < 0) | (solution > 1))[seen].float().mean()) if bool(seen.any()) else 0.0
     model.color.copy_(torch.where(seen, solution.clamp(0, 1), model.color))
     last = weighted_rms(model.color.clamp(0, 1), groups, targets, pixel_weights, bg)
     if log is not None:
-        log.info("canonical colours: least squares, %d CG iterations, weighted RMS residual %.4f -> %.4f, "
-                 "%.1f%% clamped", done, first, last, 100 * clamped)
+        log.info(
+            "canonical colours: least squares, %d CG iterations, weighted RMS residual %.4f -> %.4f, %.1f%% clamped",
+            done,
+            first,
+            last,
+            100 * clamped,
+        )
     return {"iterations": done, "residual_first_last": [first, last], "clamped_fraction": clamped}

@@ -46,8 +46,14 @@ def view_order(start: int, num_views: int) -> list[int]:
     return [(start + k) % num_views for k in range(num_views)]
 
 
-def empty_pixels(T: torch.Tensor, rendered_depth: torch.Tensor, depth: torch.Tensor, valid: torch.Tensor,
-                 transmittance: float, depth_tau: float) -> torch.Tensor:
+def empty_pixels(
+    T: torch.Tensor,
+    rendered_depth: torch.Tensor,
+    depth: torch.Tensor,
+    valid: torch.Tensor,
+    transmittance: float,
+    depth_tau: float,
+) -> torch.Tensor:
     """[H, W] bool: valid pixels already represented (T < transmittance and |rendered − depth| ≤ τ·depth)."""
     covered = T < transmittance
     same = (rendered_depth - depth).abs() <= depth_tau * depth
@@ -86,7 +92,7 @@ def band_transmittance(means, scales, cam: Camera, depth, depth_tau: float) -> t
     z0 = float(zv.min())
     ratio = 1.0 + 0.5 * float(depth_tau)
     span = float(np.log(max(float(zv.max()), z0 * (1 + 1e-6)) / z0))
-    ratio = max(ratio, float(np.exp(span / (MAX_SLABS - 1))))                  # bounded feature count
+    ratio = max(ratio, float(np.exp(span / (MAX_SLABS - 1))))  # bounded feature count
     log_ratio = float(np.log(ratio))
     num_slabs = int(span / log_ratio) + 1
     slab = torch.zeros_like(z, dtype=torch.long)
@@ -94,14 +100,14 @@ def band_transmittance(means, scales, cam: Camera, depth, depth_tau: float) -> t
     feats = torch.nn.functional.one_hot(slab, num_slabs).to(means.dtype) * front[:, None].to(means.dtype)
     q, sc = isotropic(scales)
     slab_weights, _, alpha = render(means, q, sc, torch.full_like(scales, OPACITY), feats, [cam])
-    slab_weights = slab_weights[0]                                             # [H, W, num_slabs]
+    slab_weights = slab_weights[0]  # [H, W, num_slabs]
     t_final = 1 - alpha[0, ..., 0]
     rest = torch.where(t_final < EARLY_STOP_T, t_final, torch.zeros_like(t_final))
     d = depth.clamp(min=1e-12)
     lo = (torch.log(d * (1 - depth_tau) / z0) / log_ratio).floor()
     hi = (torch.log(d * (1 + depth_tau) / z0) / log_ratio).floor()
     cum = torch.cat([torch.zeros_like(slab_weights[..., :1]), slab_weights.cumsum(-1)], -1)  # cum[..., i] = Σ_{k<i} w_k
-    idx = lambda t: t.clamp(0, num_slabs).long()[..., None]                  # noqa: E731
+    idx = lambda t: t.clamp(0, num_slabs).long()[..., None]  # noqa: E731
     w_front = torch.gather(cum, -1, idx(lo)).squeeze(-1)
     w_upto = torch.gather(cum, -1, idx(hi + 1)).squeeze(-1)
     t_front = 1 - w_front - rest
@@ -111,8 +117,18 @@ def band_transmittance(means, scales, cam: Camera, depth, depth_tau: float) -> t
 
 
 @torch.no_grad()
-def dedup_set(start: int, positions, scales, mask, depth, cams: list[Camera], transmittance: float,
-              depth_tau: float, depth_tau_px: float | None, depth_test: str) -> torch.Tensor:
+def dedup_set(
+    start: int,
+    positions,
+    scales,
+    mask,
+    depth,
+    cams: list[Camera],
+    transmittance: float,
+    depth_tau: float,
+    depth_tau_px: float | None,
+    depth_test: str,
+) -> torch.Tensor:
     """Keep masks [V, H, W] bool for starting view ``start``. positions [V,H,W,3], scales [V,H,W] (std),
     mask [V,H,W] bool, depth [V,H,W] (camera z of each grid pixel in its own view). ``depth_tau_px``: see
     :func:`view_tau`; ``depth_test``: ``band`` or ``expected`` (module docstring)."""
@@ -138,10 +154,25 @@ def dedup_set(start: int, positions, scales, mask, depth, cams: list[Camera], tr
     return keep
 
 
-def dedup_masks(positions, scales, mask, depth, cams: list[Camera], transmittance: float, depth_tau: float, *,
-                depth_tau_px: float | None, depth_test: str, starts=None) -> torch.Tensor:
+def dedup_masks(
+    positions,
+    scales,
+    mask,
+    depth,
+    cams: list[Camera],
+    transmittance: float,
+    depth_tau: float,
+    *,
+    depth_tau_px: float | None,
+    depth_test: str,
+    starts=None,
+) -> torch.Tensor:
     """[S, V, H, W] bool: one keep-mask set (:func:`dedup_set`) per starting view in ``starts`` (default: every
     view)."""
     starts = range(mask.shape[0]) if starts is None else starts
-    return torch.stack([dedup_set(s, positions, scales, mask, depth, cams, transmittance, depth_tau, depth_tau_px,
-                                  depth_test) for s in starts])
+    return torch.stack(
+        [
+            dedup_set(s, positions, scales, mask, depth, cams, transmittance, depth_tau, depth_tau_px, depth_test)
+            for s in starts
+        ]
+    )

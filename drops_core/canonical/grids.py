@@ -30,8 +30,10 @@ def world_rays(cams: list[Camera], device="cpu", dtype=torch.float32):
         c2w = invert_rigid(c.w2c)
         o.append(c2w[:3, 3])
         r.append(pixel_rays(c.K, c.width, c.height) @ c2w[:3, :3].T)
-    return (torch.tensor(np.stack(o), dtype=dtype, device=device),
-            torch.tensor(np.stack(r), dtype=dtype, device=device))
+    return (
+        torch.tensor(np.stack(o), dtype=dtype, device=device),
+        torch.tensor(np.stack(r), dtype=dtype, device=device),
+    )
 
 
 def backproject_grids(depth: torch.Tensor, cams: list[Camera]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -42,8 +44,9 @@ def backproject_grids(depth: torch.Tensor, cams: list[Camera]) -> tuple[torch.Te
     return pos, depth / f[:, None, None] * SCALE_FACTOR
 
 
-def grids_from_depth(depth, mask, colors, cams: list[Camera], features=None, dedup_masks=None, scales=None,
-                     opacities=None) -> CanonicalGrids:
+def grids_from_depth(
+    depth, mask, colors, cams: list[Camera], features=None, dedup_masks=None, scales=None, opacities=None
+) -> CanonicalGrids:
     """CanonicalGrids from depth [V,H,W], mask [V,H,W], colors [V,H,W,3] or None (numpy or torch); ``scales`` /
     ``opacities`` [V,H,W] refined per Gaussian (default: s = D / f · 0.95 and no per-Gaussian opacity)."""
     d = torch.as_tensor(np.asarray(depth) if not torch.is_tensor(depth) else depth).float()
@@ -74,4 +77,3 @@ def to_gaussian_set(grids: CanonicalGrids, keep: torch.Tensor | None = None):
     s = grids.scales[m][:, None].expand(-1, 3).contiguous()
     o = torch.full((n,), OPACITY) if grids.opacities is None else grids.opacities[m].contiguous()
     return GaussianSet(grids.positions[m].contiguous(), q, s, o, grids.colors[m].contiguous(), torch.ones(n))
-

@@ -24,16 +24,20 @@ def overhang(alpha: np.ndarray, mask: np.ndarray, threshold: float = 0.5) -> flo
     return float(((np.asarray(alpha) > threshold) & ~m).sum() / max(int(m.sum()), 1))
 
 
-def geometry_stats(points: np.ndarray, gt_surface: np.ndarray, diagonal: float,
-                   coverage_radius: float = 0.02) -> dict:
+def geometry_stats(points: np.ndarray, gt_surface: np.ndarray, diagonal: float, coverage_radius: float = 0.02) -> dict:
     """points [N, 3] (Gaussian centres) vs gt_surface [M, 3] samples: median / p90 centre→surface distance and the
     fraction of surface samples with a centre within ``coverage_radius``·diagonal."""
     d_ps, _ = cKDTree(gt_surface).query(points, k=1, workers=1)
     d_sp, _ = cKDTree(points).query(gt_surface, k=1, workers=1)
-    return {"num_points": int(len(points)), "num_surface_samples": int(len(gt_surface)),
-            "median_dist": float(np.median(d_ps)), "median_dist_rel": float(np.median(d_ps) / diagonal),
-            "p90_dist_rel": float(np.quantile(d_ps, 0.9) / diagonal),
-            "coverage": float(np.mean(d_sp <= coverage_radius * diagonal)), "coverage_radius_rel": coverage_radius}
+    return {
+        "num_points": int(len(points)),
+        "num_surface_samples": int(len(gt_surface)),
+        "median_dist": float(np.median(d_ps)),
+        "median_dist_rel": float(np.median(d_ps) / diagonal),
+        "p90_dist_rel": float(np.quantile(d_ps, 0.9) / diagonal),
+        "coverage": float(np.mean(d_sp <= coverage_radius * diagonal)),
+        "coverage_radius_rel": coverage_radius,
+    }
 
 
 def dedup_overlap(positions: np.ndarray, view: np.ndarray, footprint: np.ndarray) -> float:

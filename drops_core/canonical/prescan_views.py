@@ -43,7 +43,7 @@ def load_prescan_views(views, camera_table: dict, background, train: list[int], 
     for v in views:
         img = v.load_image_float()
         m = v.load_mask()
-        if background is None and m is not None:       # no plain backdrop: compare on black
+        if background is None and m is not None:  # no plain backdrop: compare on black
             img = np.where(m[..., None], img, bg)
         images.append(img)
         masks.append(m if m is not None else np.ones(img.shape[:2], bool))
@@ -53,6 +53,9 @@ def load_prescan_views(views, camera_table: dict, background, train: list[int], 
 
 def scene_surface_points(views) -> np.ndarray | None:
     """[M, 3] world points of the scene's GT depth of ``views`` (scene cameras, GT masks); None without any."""
-    points = [backproject_depth(v.load_depth(), v.camera.K, v.camera.w2c, v.load_mask())[0]
-              for v in views if v.depth is not None]
+    points = [
+        backproject_depth(v.load_depth(), v.camera.K, v.camera.w2c, v.load_mask())[0]
+        for v in views
+        if v.depth is not None
+    ]
     return np.concatenate(points) if points else None

@@ -20,12 +20,14 @@ def depth_to_grey(depth: np.ndarray) -> np.ndarray:
 def contact_sheet(colors, masks, depths, pad: int = 2) -> np.ndarray:
     """colors [V,H,W,3] in [0,1], masks [V,H,W], depths [V,H,W] → [3H+4pad, V(W+pad)+pad, 3] float in [0,1]."""
     V, H, W = np.asarray(masks).shape
-    rows = [np.asarray(colors, np.float32),
-            np.repeat(np.asarray(masks, np.float32)[..., None], 3, -1),
-            np.stack([depth_to_grey(d) for d in depths])]
+    rows = [
+        np.asarray(colors, np.float32),
+        np.repeat(np.asarray(masks, np.float32)[..., None], 3, -1),
+        np.stack([depth_to_grey(d) for d in depths]),
+    ]
     sheet = np.full((len(rows) * (H + pad) + pad, V * (W + pad) + pad, 3), 0.5, np.float32)
     for r, imgs in enumerate(rows):
         for v in range(V):
             y, x = pad + r * (H + pad), pad + v * (W + pad)
-            sheet[y:y + H, x:x + W] = imgs[v]
+            sheet[y : y + H, x : x + W] = imgs[v]
     return sheet

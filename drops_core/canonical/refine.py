@@ -34,8 +34,12 @@ def mask_border(mask: torch.Tensor, width: int) -> torch.Tensor:
     """[V, H, W] bool: the pixels of ``mask`` within ``width`` pixels (chessboard distance) of a pixel outside it
     (image edges count as outside)."""
     outside = (~mask).float()[:, None]
-    near = torch.nn.functional.max_pool2d(torch.nn.functional.pad(outside, [width] * 4, value=1.0), 2 * width + 1,
-                                          stride=1)[:, 0] > 0
+    near = (
+        torch.nn.functional.max_pool2d(
+            torch.nn.functional.pad(outside, [width] * 4, value=1.0), 2 * width + 1, stride=1
+        )[:, 0]
+        > 0
+    )
     return mask & near
 
 
@@ -46,42 +50,54 @@ class GridModel(torch.nn.Module):
     which it then needs) / ``learn_opacity`` (ω free on the mask, or only within ``opacity_border`` pixels of its
     edge); ``log_scale0`` / ``opacity0`` [V,H,W] start them elsewhere than at 0 / 0.98."""
 
-    def __init__(self, depth0, colors0, mask, cams: list[Camera], learn_scale: bool = False,
-                 learn_opacity: bool = False, scale_range: tuple[float, float] | None = None, log_scale0=None,
-                 opacity0=None, opacity_border: int | None = None):
+    def __init__(
+        self,
+        depth0,
+        colors0,
+        mask,
+        cams: list[Camera],
+        learn_scale: bool = False,
+        learn_opacity: bool = False,
+        scale_range: tuple[float, float] | None = None,
+        log_scale0=None,
+        opacity0=None,
+        opacity_border: int | None = None,
+    ):
         super().__init__()
         if learn_scale and scale_range is None:
             raise ValueError("GridModel: learn_scale needs a scale_range (the clamp of the refined scale)")
         self.register_buffer("depth0", torch.as_tensor(depth0, dtype=torch.float32))
         self.register_buffer("mask", torch.as_tensor(mask).bool() & (self.depth0 > 0))
         o, r = world_rays(cams)
-        self.register_buffer("origins", o)                                   # [V, 3]
-        self.register_buffer("rays", r)                                      # [V, H, W, 3]
+        self.register_buffer("origins", o)  # [V, 3]
+        self.register_buffer("rays", r)  # [V, H, W, 3]
         self.register_buffer("focal", torch.tensor([c.fx for c in cams], dtype=torch.float32))
         self.log_offset = torch.nn.Parameter(torch.zeros_like(self.depth0))  # [V, H, W]
         self.color = torch.nn.Parameter(torch.as_tensor(colors0, dtype=torch.float32).clone())  # [V, H, W, 3]
         self.learn_scale, self.learn_opacity = bool(learn_scale), bool(learn_opacity)
-        self.scale_log_range = None if scale_range is None else (float(np.log(scale_range[0])),
-                                                                 float(np.log(scale_range[1])))
+        self.scale_log_range = (
+            None if scale_range is None else (float(np.log(scale_range[0])), float(np.log(scale_range[1])))
+        )
         init_log_scale = torch.zeros_like(self.depth0) if log_scale0 is None else torch.as_tensor(log_scale0).float()
         init_opacity = torch.full_like(self.depth0, OPACITY) if opacity0 is None else torch.as_tensor(opacity0).float()
-        self.log_scale = torch.nn.Parameter(init_log_scale.clone(), requires_grad=self.learn_scale)   # σ [V, H, W]
-        self.opacity_logit = torch.nn.Parameter(torch.logit(init_opacity.clamp(1e-4, 1 - 1e-4)),
-                                                requires_grad=self.learn_opacity)                     # ω [V, H, W]
+        self.log_scale = torch.nn.Parameter(init_log_scale.clone(), requires_grad=self.learn_scale)  # σ [V, H, W]
+        self.opacity_logit = torch.nn.Parameter(
+            torch.logit(init_opacity.clamp(1e-4, 1 - 1e-4)), requires_grad=self.learn_opacity
+        )  # ω [V, H, W]
         free = self.mask if opacity_border is None else mask_border(self.mask, int(opacity_border))
-        self.register_buffer("opacity_free", free)                          # where ω is used, else OPACITY
+        self.register_buffer("opacity_free", free)  # where ω is used, else OPACITY
 
-    def depth(self) -> torch.Tensor:                                         # [V, H, W]
+    def depth(self) -> torch.Tensor:  # [V, H, W]
         return self.depth0 * torch.exp(self.log_offset) * self.mask
 
-    def colors(self) -> torch.Tensor:                                        # [V, H, W, 3]
+    def colors(self) -> torch.Tensor:  # [V, H, W, 3]
         return self.color.clamp(0, 1)
 
-    def scales(self) -> torch.Tensor:                                        # [V, H, W] std-dev, metres
+    def scales(self) -> torch.Tensor:  # [V, H, W] std-dev, metres
         s = self.depth() / self.focal[:, None, None] * SCALE_FACTOR
         return s * torch.exp(self.log_scale.clamp(*self.scale_log_range)) if self.learn_scale else s
 
-    def opacities(self) -> torch.Tensor:                                     # [V, H, W]
+    def opacities(self) -> torch.Tensor:  # [V, H, W]
         fixed = torch.full_like(self.depth0, OPACITY)
         return torch.where(self.opacity_free, torch.sigmoid(self.opacity_logit), fixed) if self.learn_opacity else fixed
 
@@ -90,7 +106,7 @@ class GridModel(torch.nn.Module):
         ``keep`` [V,H,W] bool too, e.g. one de-duplication set, when given)."""
         d = self.depth()
         m = self.mask if keep is None else self.mask & keep.bool()
-        pos = self.origins[:, None, None, :] + self.rays * d[..., None]      # [V, H, W, 3]
+        pos = self.origins[:, None, None, :] + self.rays * d[..., None]  # [V, H, W, 3]
         q, sc = isotropic(self.scales()[m])
         return pos[m], q, sc, self.opacities()[m], self.colors()[m]
 
@@ -117,8 +133,16 @@ def render_alpha(model: GridModel, cams: list[Camera], keep: torch.Tensor | None
     return out.alpha[..., 0]
 
 
-def refine(model: GridModel, cams: list[Camera], images: np.ndarray, background, cfg: Params,
-           progress=None, log=None, dedup: torch.Tensor | None = None) -> list[float]:
+def refine(
+    model: GridModel,
+    cams: list[Camera],
+    images: np.ndarray,
+    background,
+    cfg: Params,
+    progress=None,
+    log=None,
+    dedup: torch.Tensor | None = None,
+) -> list[float]:
     """Optimise ``model`` on pre-scan views (cams, images [R, H, W, 3] in [0, 1] on ``background``) with the
     schedule and loss weights of ``cfg``; returns the loss history. ``dedup`` [S, V, H, W] bool: de-duplication
     mask sets; each iteration then renders only the Gaussians kept by one set drawn at random (the way the DMP fit
@@ -137,13 +161,12 @@ def refine(model: GridModel, cams: list[Camera], images: np.ndarray, background,
     num_views = len(cams)
     history = []
     steps = range(cfg.iterations)
-    for i in (progress(steps, total=cfg.iterations) if progress else steps):
-        idx = torch.randperm(num_views, generator=generator)[:min(cfg.batch_views, num_views)].tolist()
+    for i in progress(steps, total=cfg.iterations) if progress else steps:
+        idx = torch.randperm(num_views, generator=generator)[: min(cfg.batch_views, num_views)].tolist()
         keep = None if dedup is None else dedup[int(torch.randint(dedup.shape[0], (1,), generator=generator))]
         pred = render_model(model, [cams[k] for k in idx], background, keep)  # [B, H, W, 3]
         gt = target[idx]
-        loss = (pred - gt).abs().mean() + cfg.ssim_weight * (1 - ssim(pred.permute(0, 3, 1, 2),
-                                                                      gt.permute(0, 3, 1, 2)))
+        loss = (pred - gt).abs().mean() + cfg.ssim_weight * (1 - ssim(pred.permute(0, 3, 1, 2), gt.permute(0, 3, 1, 2)))
         if cfg.tv_weight > 0:
             loss = loss + cfg.tv_weight * model.tv()
         opt.zero_grad(set_to_none=True)

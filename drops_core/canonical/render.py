@@ -24,7 +24,7 @@ def render(means, quats, scales, opacities, features, cams: list[Camera], backgr
         raise ValueError("render(): all cameras must have the same image size")
     feats, depth, alpha = [], [], []
     for i in range(0, len(cams), chunk):
-        K, w2c = camera_tensors(cams[i:i + chunk], means.device, means.dtype)
+        K, w2c = camera_tensors(cams[i : i + chunk], means.device, means.dtype)
         out = rasterize(means, quats, scales, opacities, features, K, w2c, w, h, background=background)
         feats.append(out.features)
         depth.append(out.depth)

@@ -25,8 +25,9 @@ def model_renderer(model: GridModel, background, keep: torch.Tensor | None = Non
 def gaussian_set_renderer(gaussians, background: np.ndarray):
     """cameras → [C, H, W, 3]: a GaussianSet (the pre-scan 3DGS) rendered on ``background`` [3]."""
     bg = torch.from_numpy(background)
-    return lambda cams: render(gaussians.means, gaussians.quats, gaussians.scales, gaussians.opacities,
-                               gaussians.colors, cams, background=bg)[0]
+    return lambda cams: render(
+        gaussians.means, gaussians.quats, gaussians.scales, gaussians.opacities, gaussians.colors, cams, background=bg
+    )[0]
 
 
 def held_out_psnr(render_views, prescan: PrescanViews) -> tuple[float, float]:
@@ -47,8 +48,12 @@ class CanonicalReport:
 
     def __init__(self, prescan: PrescanViews):
         self.prescan = prescan
-        self.metrics = {"held_out_views": prescan.held, "num_train_views": len(prescan.train), "psnr_masked": {},
-                        "psnr_full": {}}
+        self.metrics = {
+            "held_out_views": prescan.held,
+            "num_train_views": len(prescan.train),
+            "psnr_masked": {},
+            "psnr_full": {},
+        }
 
     def add_psnr(self, name: str, render_views) -> float:
         """Store the held-out PSNR of ``render_views`` as ``psnr_masked[name]`` / ``psnr_full[name]``; returns
@@ -67,13 +72,17 @@ def silhouette_figures(prescan_3dgs, model: GridModel, keep: torch.Tensor, presc
     if not held:
         return {"overhang": {"prescan_3dgs": float("nan"), "grids_after": float("nan")}, "mask_alpha": float("nan")}
     gs = prescan_3dgs
-    prescan_alpha = [render(gs.means, gs.quats, gs.scales, gs.opacities, gs.colors,
-                            [prescan.cameras[i]])[2][0, ..., 0].numpy() for i in held]
+    prescan_alpha = [
+        render(gs.means, gs.quats, gs.scales, gs.opacities, gs.colors, [prescan.cameras[i]])[2][0, ..., 0].numpy()
+        for i in held
+    ]
     grid_alpha = [render_alpha(model, [prescan.cameras[i]], keep)[0].numpy() for i in held]
     overhang_3dgs = [overhang(prescan_alpha[k], masks[i]) for k, i in enumerate(held)]
     overhang_grids = [overhang(grid_alpha[k], masks[i]) for k, i in enumerate(held)]
-    return {"overhang": {"prescan_3dgs": float(np.mean(overhang_3dgs)), "grids_after": float(np.mean(overhang_grids))},
-            "mask_alpha": float(np.mean([grid_alpha[k][masks[i]].mean() for k, i in enumerate(held)]))}
+    return {
+        "overhang": {"prescan_3dgs": float(np.mean(overhang_3dgs)), "grids_after": float(np.mean(overhang_grids))},
+        "mask_alpha": float(np.mean([grid_alpha[k][masks[i]].mean() for k, i in enumerate(held)])),
+    }
 
 
 @torch.no_grad()
@@ -82,19 +91,24 @@ def refined_splat_figures(model: GridModel) -> dict:
     the fraction of opacities below 0.5."""
     keep = model.mask
     footprint = model.depth()[keep] / model.focal[:, None, None].expand_as(keep)[keep]
-    return {"median": float((model.scales()[keep] / footprint).median()),
-            "opacity_median": float(model.opacities()[keep].median()),
-            "opacity_below_0.5": float((model.opacities()[keep] < 0.5).float().mean())}
+    return {
+        "median": float((model.scales()[keep] / footprint).median()),
+        "opacity_median": float(model.opacities()[keep].median()),
+        "opacity_below_0.5": float((model.opacities()[keep] < 0.5).float().mean()),
+    }
 
 
-def geometry_figures(initial: CanonicalGrids, refined: CanonicalGrids, surface: np.ndarray | None,
-                     diagonal: float) -> dict:
+def geometry_figures(
+    initial: CanonicalGrids, refined: CanonicalGrids, surface: np.ndarray | None, diagonal: float
+) -> dict:
     """``geometry_before`` / ``geometry_after``: the grid centres of the stereo and the refined depth against the
     GT surface samples (empty without any)."""
     if surface is None:
         return {}
-    return {"geometry_before": geometry_stats(initial.flat_positions().numpy(), surface, diagonal),
-            "geometry_after": geometry_stats(refined.flat_positions().numpy(), surface, diagonal)}
+    return {
+        "geometry_before": geometry_stats(initial.flat_positions().numpy(), surface, diagonal),
+        "geometry_after": geometry_stats(refined.flat_positions().numpy(), surface, diagonal),
+    }
 
 
 def dedup_figures(grids: CanonicalGrids, view_masks: np.ndarray, depth: np.ndarray, cams, surface, diagonal) -> dict:
@@ -108,13 +122,18 @@ def dedup_figures(grids: CanonicalGrids, view_masks: np.ndarray, depth: np.ndarr
     per_set = []
     for s in range(grids.dedup_masks.shape[0]):
         keep = (grids.dedup_masks[s] & grids.mask).numpy()
-        entry = {"start": s, "kept": int(keep.sum()),
-                 "overlap": dedup_overlap(positions[keep], view_id[keep], footprint[keep])}
+        entry = {
+            "start": s,
+            "kept": int(keep.sum()),
+            "overlap": dedup_overlap(positions[keep], view_id[keep], footprint[keep]),
+        }
         if surface is not None:
             entry["coverage"] = geometry_stats(positions[keep], surface, diagonal)["coverage"]
         per_set.append(entry)
-    return {"sets": per_set, "all_gaussians": int(grids.mask.sum()),
-            "overlap_without_dedup": dedup_overlap(positions[view_masks], view_id[view_masks],
-                                                   footprint[view_masks]),
-            "max_overlap": max(e["overlap"] for e in per_set),
-            "min_coverage": min((e.get("coverage", np.nan) for e in per_set), default=None)}
+    return {
+        "sets": per_set,
+        "all_gaussians": int(grids.mask.sum()),
+        "overlap_without_dedup": dedup_overlap(positions[view_masks], view_id[view_masks], footprint[view_masks]),
+        "max_overlap": max(e["overlap"] for e in per_set),
+        "min_coverage": min((e.get("coverage", np.nan) for e in per_set), default=None),
+    }

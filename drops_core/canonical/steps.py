@@ -66,60 +66,105 @@ def color_weights(masks: np.ndarray, ls_weights: str) -> np.ndarray | None:
 
 def dedup_sets(grids: CanonicalGrids, depth: np.ndarray, cams: list[Camera], cfg: Params) -> torch.Tensor:
     """[S, V, H, W] bool de-duplication masks of ``grids`` (``depth`` [V, H, W] their camera z)."""
-    return dedup_masks(grids.positions, grids.scales, grids.mask, torch.as_tensor(depth), cams,
-                       cfg.dedup_transmittance, cfg.dedup_depth_tau, depth_tau_px=cfg.dedup_depth_tau_px,
-                       depth_test=cfg.dedup_depth_test)
+    return dedup_masks(
+        grids.positions,
+        grids.scales,
+        grids.mask,
+        torch.as_tensor(depth),
+        cams,
+        cfg.dedup_transmittance,
+        cfg.dedup_depth_tau,
+        depth_tau_px=cfg.dedup_depth_tau_px,
+        depth_test=cfg.dedup_depth_test,
+    )
 
 
 def grid_model(views: StereoViews, cfg: Params) -> GridModel:
     """The differentiable grids of the stereo depth, with free scale / opacity where their learning rate is > 0."""
-    return GridModel(views.depths, views.colors, views.masks, views.cameras, learn_scale=cfg.lr_scale > 0,
-                     learn_opacity=cfg.lr_opacity > 0, scale_range=tuple(cfg.scale_range),
-                     opacity_border=cfg.opacity_border)
+    return GridModel(
+        views.depths,
+        views.colors,
+        views.masks,
+        views.cameras,
+        learn_scale=cfg.lr_scale > 0,
+        learn_opacity=cfg.lr_opacity > 0,
+        scale_range=tuple(cfg.scale_range),
+        opacity_border=cfg.opacity_border,
+    )
 
 
-def solve_training_colors(model: GridModel, prescan: PrescanViews, keep_sets, weights, iterations: int,
-                          log=None) -> dict:
+def solve_training_colors(
+    model: GridModel, prescan: PrescanViews, keep_sets, weights, iterations: int, log=None
+) -> dict:
     """Least-squares colours of ``model`` on the training views (:func:`~drops_core.canonical.colors.solve_colors`)."""
-    return solve_colors(model, prescan.train_cameras, prescan.images[prescan.train], prescan.background, keep_sets,
-                        weights, iterations=iterations, log=log)
+    return solve_colors(
+        model,
+        prescan.train_cameras,
+        prescan.images[prescan.train],
+        prescan.background,
+        keep_sets,
+        weights,
+        iterations=iterations,
+        log=log,
+    )
 
 
-def refine_on_training_views(model: GridModel, initial_sets: torch.Tensor, weights, prescan: PrescanViews,
-                             cfg: Params, report: CanonicalReport, progress=None, log=None) -> None:
+def refine_on_training_views(
+    model: GridModel,
+    initial_sets: torch.Tensor,
+    weights,
+    prescan: PrescanViews,
+    cfg: Params,
+    report: CanonicalReport,
+    progress=None,
+    log=None,
+) -> None:
     """Step 2: the optional first colour solve (``ls_init``, PSNR ``grids_ls_init``) and the photometric
     refinement (``loss_first_last``), rendering the ``initial_sets`` when ``refine_dedup``."""
     keep_sets = initial_sets if cfg.refine_dedup else None
     if cfg.ls_iterations > 0:
         report.metrics["ls_init"] = solve_training_colors(model, prescan, keep_sets, weights, cfg.ls_iterations, log)
         report.add_psnr("grids_ls_init", model_renderer(model, prescan.background, initial_sets[0]))
-    history = refine(model, prescan.train_cameras, prescan.images[prescan.train], prescan.background, cfg,
-                     progress=progress, log=log, dedup=keep_sets)
+    history = refine(
+        model,
+        prescan.train_cameras,
+        prescan.images[prescan.train],
+        prescan.background,
+        cfg,
+        progress=progress,
+        log=log,
+        dedup=keep_sets,
+    )
     report.metrics["loss_first_last"] = [history[0], history[-1]] if history else []
 
 
-def refined_grids(model: GridModel, views: StereoViews, weights, prescan: PrescanViews, cfg: Params,
-                  report: CanonicalReport, log=None) -> tuple[CanonicalGrids, np.ndarray, np.ndarray]:
+def refined_grids(
+    model: GridModel, views: StereoViews, weights, prescan: PrescanViews, cfg: Params, report: CanonicalReport, log=None
+) -> tuple[CanonicalGrids, np.ndarray, np.ndarray]:
     """Step 3: (grids, depth [V, H, W], colours [V, H, W, 3]) of the refined model, with the de-duplication sets of
     the refined depth (the splat sizes the model renders with) and, with ``ls_final_iterations``, colours solved
     again for them (``ls_final``)."""
     with torch.no_grad():
         depth = model.depth().numpy()
-        splats = {"scales": model.scales() if model.learn_scale else None,
-                  "opacities": model.opacities() if model.learn_opacity else None}
+        splats = {
+            "scales": model.scales() if model.learn_scale else None,
+            "opacities": model.opacities() if model.learn_opacity else None,
+        }
     geometry = grids_from_depth(depth, model.mask.numpy(), None, views.cameras, views.features, **splats)
     sets = dedup_sets(geometry, depth, views.cameras, cfg)
     if cfg.ls_final_iterations > 0:
-        report.metrics["ls_final"] = solve_training_colors(model, prescan, sets if cfg.refine_dedup else None,
-                                                           weights, cfg.ls_final_iterations, log)
+        report.metrics["ls_final"] = solve_training_colors(
+            model, prescan, sets if cfg.refine_dedup else None, weights, cfg.ls_final_iterations, log
+        )
     with torch.no_grad():
         colors = model.colors().numpy()
     grids = dataclasses.replace(geometry, colors=torch.as_tensor(colors).float(), dedup_masks=sets)
     return grids, depth, colors
 
 
-def fit_canonical_grids(views: StereoViews, prescan: PrescanViews, cfg: Params, report: CanonicalReport,
-                        progress=None, log=None) -> CanonicalFit:
+def fit_canonical_grids(
+    views: StereoViews, prescan: PrescanViews, cfg: Params, report: CanonicalReport, progress=None, log=None
+) -> CanonicalFit:
     """Steps 1–3 (module docstring). Records the held-out PSNR of the model before (``grids_before``) and after
     (``grids_after``) with de-duplication set 0 (as exported) and with every Gaussian (``*_all``), and
     ``refine_seconds`` (colour solves + photometric refinement)."""
@@ -143,9 +188,24 @@ def oracle_model(fit: CanonicalFit, cams: list[Camera], prescan: PrescanViews, c
     views with de-duplication set 0 (``oracle_iterations`` CG steps): no colour refinement beats it with this
     geometry."""
     model = fit.model
-    oracle = GridModel(fit.depth, fit.colors, model.mask.numpy(), cams, model.learn_scale, model.learn_opacity,
-                       tuple(cfg.scale_range), model.log_scale.detach(), model.opacities().detach())
-    solve_colors(oracle, prescan.held_cameras, prescan.images[prescan.held], prescan.background,
-                 fit.grids.dedup_masks[:1], color_weights(prescan.masks[prescan.held], cfg.ls_weights),
-                 iterations=cfg.oracle_iterations)
+    oracle = GridModel(
+        fit.depth,
+        fit.colors,
+        model.mask.numpy(),
+        cams,
+        model.learn_scale,
+        model.learn_opacity,
+        tuple(cfg.scale_range),
+        model.log_scale.detach(),
+        model.opacities().detach(),
+    )
+    solve_colors(
+        oracle,
+        prescan.held_cameras,
+        prescan.images[prescan.held],
+        prescan.background,
+        fit.grids.dedup_masks[:1],
+        color_weights(prescan.masks[prescan.held], cfg.ls_weights),
+        iterations=cfg.oracle_iterations,
+    )
     return oracle

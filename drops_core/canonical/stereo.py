@@ -50,11 +50,20 @@ def sgbm_disparity(left, right, min_disp: int, num_disp: int, block: int) -> np.
     """Left disparity [H, W] float32 in pixels (NaN = invalid) of a rectified pair (RGB float [0,1] or uint8).
     ``num_disp`` is rounded up to a multiple of 16."""
     num_disp = int(np.ceil(max(num_disp, 16) / 16.0) * 16)
-    sgbm = cv2.StereoSGBM_create(minDisparity=int(min_disp), numDisparities=num_disp, blockSize=block,
-                                 P1=8 * block * block, P2=32 * block * block, disp12MaxDiff=-1,
-                                 uniquenessRatio=5, speckleWindowSize=0, speckleRange=0,
-                                 preFilterCap=31, mode=cv2.STEREO_SGBM_MODE_HH)
-    d = sgbm.compute(_to_gray8(left), _to_gray8(right)).astype(np.float32) / 16.0   # OpenCV: fixed point 1/16
+    sgbm = cv2.StereoSGBM_create(
+        minDisparity=int(min_disp),
+        numDisparities=num_disp,
+        blockSize=block,
+        P1=8 * block * block,
+        P2=32 * block * block,
+        disp12MaxDiff=-1,
+        uniquenessRatio=5,
+        speckleWindowSize=0,
+        speckleRange=0,
+        preFilterCap=31,
+        mode=cv2.STEREO_SGBM_MODE_HH,
+    )
+    d = sgbm.compute(_to_gray8(left), _to_gray8(right)).astype(np.float32) / 16.0  # OpenCV: fixed point 1/16
     d[d < min_disp] = np.nan
     return d
 
@@ -71,8 +80,9 @@ def lr_consistent(d_left: np.ndarray, d_right: np.ndarray, tolerance: float = 1.
     return ok & np.isfinite(dr) & (np.abs(d_left - dr) <= tolerance)
 
 
-def sgbm_depth(left, right, fx: float, baseline: float, z_range: tuple[float, float], mask, block: int,
-               lr_tolerance: float = 1.0) -> tuple[np.ndarray, dict]:
+def sgbm_depth(
+    left, right, fx: float, baseline: float, z_range: tuple[float, float], mask, block: int, lr_tolerance: float = 1.0
+) -> tuple[np.ndarray, dict]:
     """Depth [H, W] of the left view from a rectified pair (right camera ``baseline`` metres along +x), SGBM with
     ``block``-pixel blocks.
 
@@ -85,8 +95,9 @@ def sgbm_depth(left, right, fx: float, baseline: float, z_range: tuple[float, fl
     dmin = max(dmin, 0)
     dl = sgbm_disparity(left, right, dmin, dmax - dmin, block)
     # right disparity by the mirror trick: flip both images and swap them
-    dr = sgbm_disparity(np.ascontiguousarray(np.flip(right, 1)), np.ascontiguousarray(np.flip(left, 1)),
-                        dmin, dmax - dmin, block)[:, ::-1]
+    dr = sgbm_disparity(
+        np.ascontiguousarray(np.flip(right, 1)), np.ascontiguousarray(np.flip(left, 1)), dmin, dmax - dmin, block
+    )[:, ::-1]
     valid = lr_consistent(dl, dr, lr_tolerance) & (dl > 0)
     if mask is None:
         mask = np.ones(dl.shape, bool)
@@ -121,11 +132,11 @@ def render_depth(means, quats, scales, opacities, cam, z_range, mode: str, bins:
     if mode != "median":
         raise ValueError(f"render depth mode must be 'median' or 'expected', got {mode!r}")
     w2c = torch.tensor(cam.w2c, dtype=means.dtype)
-    z = means @ w2c[:3, :3].T[:, 2] + w2c[2, 3]                               # [N] camera z
+    z = means @ w2c[:3, :3].T[:, 2] + w2c[2, 3]  # [N] camera z
     near, far = z_range
     b = ((z - near) / (far - near) * bins).floor().clamp(0, bins - 1).long()
-    onehot = torch.nn.functional.one_hot(b, bins).to(means.dtype)            # [N, B]
-    feats = torch.cat([onehot, onehot * z[:, None]], 1)                      # [N, 2B]
+    onehot = torch.nn.functional.one_hot(b, bins).to(means.dtype)  # [N, B]
+    feats = torch.cat([onehot, onehot * z[:, None]], 1)  # [N, 2B]
     f, _, alpha = render(means, quats, scales, opacities, feats, [cam])
     return median_depth(f[0, ..., :bins], f[0, ..., bins:], alpha[0, ..., 0]).numpy()
 
@@ -133,10 +144,13 @@ def render_depth(means, quats, scales, opacities, cam, z_range, mode: str, bins:
 # -- FoundationStereo adapter -------------------------------------------------------------------------------------
 def check_foundationstereo(checkpoint):
     """The local FoundationStereo release folder / model_best_bp2.pth, or MissingCheckpointError naming it."""
-    return require_checkpoint(checkpoint, "virtual_stereo.provider=foundationstereo",
-                              "FoundationStereo's model_best_bp2.pth (with its cfg.yaml beside it)",
-                              "https://github.com/NVlabs/FoundationStereo",
-                              "--set virtual_stereo.checkpoint=/path/to/model_best_bp2.pth")
+    return require_checkpoint(
+        checkpoint,
+        "virtual_stereo.provider=foundationstereo",
+        "FoundationStereo's model_best_bp2.pth (with its cfg.yaml beside it)",
+        "https://github.com/NVlabs/FoundationStereo",
+        "--set virtual_stereo.checkpoint=/path/to/model_best_bp2.pth",
+    )
 
 
 def foundationstereo_depth(left, right, fx: float, baseline: float, checkpoint, mask=None, device="cpu"):
@@ -144,8 +158,9 @@ def foundationstereo_depth(left, right, fx: float, baseline: float, checkpoint, 
     from drops_core.preprocess.adapters import foundationstereo_disparity
 
     u8 = lambda a: (np.clip(a, 0, 1) * 255 + 0.5).astype(np.uint8) if a.dtype != np.uint8 else a  # noqa: E731
-    disp = foundationstereo_disparity(u8(np.asarray(left)), u8(np.asarray(right)), check_foundationstereo(checkpoint),
-                                      device)
+    disp = foundationstereo_disparity(
+        u8(np.asarray(left)), u8(np.asarray(right)), check_foundationstereo(checkpoint), device
+    )
     depth = np.where(disp > 0, fx * baseline / np.maximum(disp, 1e-6), 0.0).astype(np.float32)
     return depth if mask is None else np.where(mask, depth, 0.0).astype(np.float32)
 
@@ -155,20 +170,21 @@ def foundationstereo_depth(left, right, fx: float, baseline: float, checkpoint, 
 class StereoView:
     """One virtual view as a depth provider sees it."""
 
-    gaussians: GaussianSet          # the foreground Gaussians
-    camera: Camera                  # the left camera
-    z_range: tuple[float, float]    # (near, far) camera z of the box the cameras frame, metres
-    left: np.ndarray                # [H, W, 3] the left image over the background, in [0, 1]
-    mask: np.ndarray                # [H, W] bool: rendered foreground
-    baseline: float                 # metres
-    background: np.ndarray          # [3] behind the Gaussians
+    gaussians: GaussianSet  # the foreground Gaussians
+    camera: Camera  # the left camera
+    z_range: tuple[float, float]  # (near, far) camera z of the box the cameras frame, metres
+    left: np.ndarray  # [H, W, 3] the left image over the background, in [0, 1]
+    mask: np.ndarray  # [H, W] bool: rendered foreground
+    baseline: float  # metres
+    background: np.ndarray  # [3] behind the Gaussians
 
     def right(self) -> np.ndarray:
         """The rectified right image [H, W, 3] (:func:`stereo_right`, over the background, in [0, 1])."""
         g = self.gaussians
         with torch.no_grad():
-            rc, _, ra = render(g.means, g.quats, g.scales, g.opacities, g.colors,
-                               [stereo_right(self.camera, self.baseline)])
+            rc, _, ra = render(
+                g.means, g.quats, g.scales, g.opacities, g.colors, [stereo_right(self.camera, self.baseline)]
+            )
         return np.clip(rc[0].numpy() + (1 - ra[0].numpy()) * self.background, 0, 1)
 
 
@@ -185,8 +201,9 @@ def rendered_depth(view: StereoView, cfg: Params, device) -> tuple[np.ndarray, f
 @DEPTH.register("sgbm")
 def sgbm_stereo_depth(view: StereoView, cfg: Params, device) -> tuple[np.ndarray, float]:
     """OpenCV SGBM (``cfg.sgbm_block``) on the rendered left / right pair."""
-    depth, info = sgbm_depth(view.left, view.right(), view.camera.fx, view.baseline, view.z_range, view.mask,
-                             cfg.sgbm_block)
+    depth, info = sgbm_depth(
+        view.left, view.right(), view.camera.fx, view.baseline, view.z_range, view.mask, cfg.sgbm_block
+    )
     return depth, info["valid_fraction"]
 
 
@@ -195,6 +212,7 @@ def foundationstereo_stereo_depth(view: StereoView, cfg: Params, device) -> tupl
     """FoundationStereo (``cfg.checkpoint``) on the rendered left / right pair; a missing checkpoint fails before
     the right view is rendered."""
     check_foundationstereo(cfg.checkpoint)
-    depth = foundationstereo_depth(view.left, view.right(), view.camera.fx, view.baseline, cfg.checkpoint,
-                                   view.mask, device)
+    depth = foundationstereo_depth(
+        view.left, view.right(), view.camera.fx, view.baseline, cfg.checkpoint, view.mask, device
+    )
     return depth, float((depth[view.mask] > 0).mean()) if view.mask.any() else 0.0

@@ -11,8 +11,8 @@ def masked_tv(grid: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     grid [V, H, W] or [V, H, W, C]; mask [V, H, W] bool. A ramp g = a·x has TV a per view; a constant grid 0."""
     g = grid if grid.dim() == 4 else grid[..., None]
     m = mask.to(g.dtype)
-    dx = (g[:, :, 1:] - g[:, :, :-1]).abs().mean(-1)                  # [V, H, W-1]
-    dy = (g[:, 1:] - g[:, :-1]).abs().mean(-1)                        # [V, H-1, W]
+    dx = (g[:, :, 1:] - g[:, :, :-1]).abs().mean(-1)  # [V, H, W-1]
+    dy = (g[:, 1:] - g[:, :-1]).abs().mean(-1)  # [V, H-1, W]
     mx = m[:, :, 1:] * m[:, :, :-1]
     my = m[:, 1:] * m[:, :-1]
     tx = (dx * mx).sum((1, 2)) / mx.sum((1, 2)).clamp(min=1)

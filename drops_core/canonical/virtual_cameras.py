@@ -49,8 +49,9 @@ class BBox:
 
     def corners(self) -> np.ndarray:  # [8, 3]
         lo, hi = self.lo, self.hi
-        return np.array([[(lo, hi)[i][0], (lo, hi)[j][1], (lo, hi)[k][2]]
-                         for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+        return np.array(
+            [[(lo, hi)[i][0], (lo, hi)[j][1], (lo, hi)[k][2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)]
+        )
 
 
 def foreground_bbox(means: np.ndarray, fg: np.ndarray, threshold: float, quantile: float) -> BBox:
@@ -59,7 +60,7 @@ def foreground_bbox(means: np.ndarray, fg: np.ndarray, threshold: float, quantil
     p = np.asarray(means, np.float64)[np.asarray(fg) > threshold]
     if len(p) == 0:
         raise ValueError(f"no foreground Gaussians (fg > {threshold}) to build the bounding box from")
-    lo, hi = (np.quantile(p, [quantile, 1.0 - quantile], axis=0) if quantile > 0 else (p.min(0), p.max(0)))
+    lo, hi = np.quantile(p, [quantile, 1.0 - quantile], axis=0) if quantile > 0 else (p.min(0), p.max(0))
     return BBox(tuple(lo), tuple(hi))
 
 
@@ -87,8 +88,15 @@ def _up_for(direction: np.ndarray) -> np.ndarray:
     return np.array([0.0, 1.0, 0.0]) if abs(direction[2]) > 0.99 else np.array([0.0, 0.0, 1.0])
 
 
-def inward_cameras(box: BBox, num_views: int, placement: str, resolution: int, distance: float,
-                   points: np.ndarray | None = None, margin: float = 0.0) -> list[Camera]:
+def inward_cameras(
+    box: BBox,
+    num_views: int,
+    placement: str,
+    resolution: int,
+    distance: float,
+    points: np.ndarray | None = None,
+    margin: float = 0.0,
+) -> list[Camera]:
     """Square ``resolution``² cameras at ``centre + distance·diagonal·dir`` (the first ``num_views`` directions of
     ``placement``) looking at the box centre. The focal length is the largest that keeps every box corner inside
     the image or, with ``points`` [N, 3] given (the foreground Gaussian centres), every point inside the image
@@ -102,7 +110,7 @@ def inward_cameras(box: BBox, num_views: int, placement: str, resolution: int, d
     for d in dirs:
         w2c = look_at(c + distance * diag * d, c, _up_for(d))
         pts = box.corners() if points is None else np.asarray(points, np.float64)
-        pc = pts @ w2c[:3, :3].T + w2c[:3, 3]                                  # [N, 3] camera space
+        pc = pts @ w2c[:3, :3].T + w2c[:3, 3]  # [N, 3] camera space
         tan = np.abs(pc[:, :2] / pc[:, 2:3]).max()
         f = half / tan * (1.0 if points is None else 1.0 - margin)
         cams.append(Camera(f, f, half, half, w2c, resolution, resolution))

@@ -33,9 +33,11 @@ def opencv_camera(cam, w2c: np.ndarray) -> tuple[Camera, np.ndarray | None]:
     """A pycolmap camera + world-to-camera → (OpenCV pinhole Camera, distortion coefficients or None)."""
     name = cam.model.name
     if name not in _MODELS:
-        raise InputError(f"COLMAP camera {cam.camera_id} uses the {name} model, which drops cannot represent "
-                         f"(supported: {', '.join(_MODELS)}); undistort the images first (`colmap "
-                         f"image_undistorter`) and pass the undistorted sparse model")
+        raise InputError(
+            f"COLMAP camera {cam.camera_id} uses the {name} model, which drops cannot represent "
+            f"(supported: {', '.join(_MODELS)}); undistort the images first (`colmap "
+            f"image_undistorter`) and pass the undistorted sparse model"
+        )
     fx, fy, cx, cy, dist = _MODELS[name](np.asarray(cam.params, dtype=np.float64))
     dist = np.asarray(dist, dtype=np.float64)
     camera = Camera(float(fx), float(fy), float(cx) - 0.5, float(cy) - 0.5, w2c, int(cam.width), int(cam.height))
@@ -53,13 +55,13 @@ def read_model(sparse_dir):
         if all((d / f"{f}{ext}").is_file() for f in MODEL_FILES):
             break
     else:
-        raise InputError(f"{d}: not a COLMAP sparse model (needs cameras, images and points3D as .bin or .txt, "
-                         f"e.g. sparse/0/)")
+        raise InputError(
+            f"{d}: not a COLMAP sparse model (needs cameras, images and points3D as .bin or .txt, e.g. sparse/0/)"
+        )
     try:
         return pycolmap.Reconstruction(str(d))
     except Exception as e:  # pycolmap raises plain RuntimeError / ValueError on malformed files
-        raise InputError(f"{d}: pycolmap cannot read this model ({str(e).splitlines()[0] if str(e) else e})") \
-            from None
+        raise InputError(f"{d}: pycolmap cannot read this model ({str(e).splitlines()[0] if str(e) else e})") from None
 
 
 def colmap_references(sparse_dir, images_dir) -> list[RefImage]:
@@ -105,11 +107,19 @@ def write_colmap_model(views, out_dir, binary: bool = True) -> Path:
         key = (c.width, c.height, c.fx, c.fy, c.cx, c.cy)
         if key not in ids:
             ids[key] = len(ids) + 1
-            rec.add_camera_with_trivial_rig(pycolmap.Camera(
-                model="PINHOLE", width=int(c.width), height=int(c.height), camera_id=ids[key],
-                params=[float(c.fx), float(c.fy), float(c.cx) + 0.5, float(c.cy) + 0.5]))
+            rec.add_camera_with_trivial_rig(
+                pycolmap.Camera(
+                    model="PINHOLE",
+                    width=int(c.width),
+                    height=int(c.height),
+                    camera_id=ids[key],
+                    params=[float(c.fx), float(c.fy), float(c.cx) + 0.5, float(c.cy) + 0.5],
+                )
+            )
         T = np.asarray(c.w2c, dtype=np.float64)
-        rec.add_image_with_trivial_frame(pycolmap.Image(name=str(name), camera_id=ids[key], image_id=i + 1),
-                                         pycolmap.Rigid3d(pycolmap.Rotation3d(T[:3, :3]), T[:3, 3]))
+        rec.add_image_with_trivial_frame(
+            pycolmap.Image(name=str(name), camera_id=ids[key], image_id=i + 1),
+            pycolmap.Rigid3d(pycolmap.Rotation3d(T[:3, :3]), T[:3, 3]),
+        )
     rec.write_binary(str(out)) if binary else rec.write_text(str(out))
     return out

@@ -22,8 +22,8 @@ from drops_core.scene.validate import validate_scene
 # up axis of the source data → rotation taking source coordinates to a z-up frame (cameras are built z-up)
 UP_ROTATIONS = {
     "z": np.eye(3),
-    "y": np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]),   # y up → z up
-    "x": np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]]),   # x up → z up
+    "y": np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]),  # y up → z up
+    "x": np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]]),  # x up → z up
 }
 
 
@@ -44,14 +44,35 @@ class SceneBuilder:
         if exc_type is not None:
             shutil.rmtree(self.tmp, ignore_errors=True)
 
-    def add(self, split: str, frame: int, view: int, camera: Camera, rgb=None, mask=None, depth=None,
-            image_file=None, ext: str = "png") -> dict:
+    def add(
+        self,
+        split: str,
+        frame: int,
+        view: int,
+        camera: Camera,
+        rgb=None,
+        mask=None,
+        depth=None,
+        image_file=None,
+        ext: str = "png",
+    ) -> dict:
         """Add one row. ``rgb`` [H, W, 3] uint8 is written as PNG, or ``image_file`` (an existing PNG/JPEG) is
         hard-linked/copied; ``mask`` [H, W] bool → 8-bit PNG; ``depth`` [H, W] float metres → EXR."""
         stem = f"{split}/{{}}/f{frame:04d}_v{view:03d}"
-        row = dict(split=split, frame=int(frame), view=int(view), mask=None, depth=None,
-                   width=int(camera.width), height=int(camera.height), fx=float(camera.fx), fy=float(camera.fy),
-                   cx=float(camera.cx), cy=float(camera.cy), w2c=np.asarray(camera.w2c, dtype=np.float64))
+        row = dict(
+            split=split,
+            frame=int(frame),
+            view=int(view),
+            mask=None,
+            depth=None,
+            width=int(camera.width),
+            height=int(camera.height),
+            fx=float(camera.fx),
+            fy=float(camera.fy),
+            cx=float(camera.cx),
+            cy=float(camera.cy),
+            w2c=np.asarray(camera.w2c, dtype=np.float64),
+        )
         if image_file is not None:
             src = Path(image_file)
             rel = stem.format("rgb") + src.suffix.lower()
@@ -69,11 +90,26 @@ class SceneBuilder:
         self.rows.append(row)
         return row
 
-    def finish(self, name: str, fps: float, num_frames: int, background, gt_tracks: dict | None = None,
-               extra_meta: dict | None = None) -> Path:
+    def finish(
+        self,
+        name: str,
+        fps: float,
+        num_frames: int,
+        background,
+        gt_tracks: dict | None = None,
+        extra_meta: dict | None = None,
+    ) -> Path:
         """Write scene.json / cameras.parquet / gt_tracks.parquet, validate, move into place; returns the path."""
-        write_scene(self.tmp, name=name, fps=fps, num_frames=num_frames, background=background, rows=self.rows,
-                    gt_tracks=gt_tracks, extra_meta=extra_meta)
+        write_scene(
+            self.tmp,
+            name=name,
+            fps=fps,
+            num_frames=num_frames,
+            background=background,
+            rows=self.rows,
+            gt_tracks=gt_tracks,
+            extra_meta=extra_meta,
+        )
         problems = validate_scene(self.tmp)
         if problems:  # an adapter bug, never the user's data: say so
             raise SceneValidationError(self.out, [f"(adapter output) {p}" for p in problems])
@@ -99,8 +135,13 @@ def track_columns(xyz: np.ndarray, visible: np.ndarray | None = None, ids=None) 
     ids = np.arange(K) if ids is None else np.asarray(ids)
     frame, k = np.meshgrid(np.arange(T), np.arange(K), indexing="ij")
     ok = np.all(np.isfinite(xyz), axis=2)
-    cols = {"track": ids[k[ok]].astype(np.int32).tolist(), "frame": frame[ok].astype(np.int32).tolist(),
-            "x": xyz[..., 0][ok].tolist(), "y": xyz[..., 1][ok].tolist(), "z": xyz[..., 2][ok].tolist()}
+    cols = {
+        "track": ids[k[ok]].astype(np.int32).tolist(),
+        "frame": frame[ok].astype(np.int32).tolist(),
+        "x": xyz[..., 0][ok].tolist(),
+        "y": xyz[..., 1][ok].tolist(),
+        "z": xyz[..., 2][ok].tolist(),
+    }
     if visible is not None:
         cols["visible"] = np.asarray(visible, dtype=bool)[ok].tolist()
     return cols
@@ -113,9 +154,19 @@ def square_intrinsics(res: int, fov_deg: float) -> tuple[float, float, float, fl
     return f, f, c, c
 
 
-def protocol_layout(centre, radius: float, res: int, frames: int, prescan_views: int = 150, fov_deg: float = 40.0,
-                    up: str = "z", video_arc_deg=(-30.0, 60.0), video_elevation_deg: float = 15.0,
-                    test_elevation_deg: float = 10.0, margin: float = 1.15):
+def protocol_layout(
+    centre,
+    radius: float,
+    res: int,
+    frames: int,
+    prescan_views: int = 150,
+    fov_deg: float = 40.0,
+    up: str = "z",
+    video_arc_deg=(-30.0, 60.0),
+    video_elevation_deg: float = 15.0,
+    test_elevation_deg: float = 10.0,
+    margin: float = 1.15,
+):
     """The paper's synthetic camera protocol around an object of bounding-sphere (``centre`` [3], ``radius`` m)
     in the source frame whose up axis is ``up``: pre-scan = ``prescan_views`` Fibonacci-sphere cameras at frame
     0; video = one camera on a smooth eased arc (azimuth ``video_arc_deg``, fixed elevation) aimed at the centre;
@@ -126,7 +177,7 @@ def protocol_layout(centre, radius: float, res: int, frames: int, prescan_views:
     if up not in UP_ROTATIONS:
         raise InputError(f"up axis must be one of {sorted(UP_ROTATIONS)}, got {up!r}")
     A = np.eye(4)
-    A[:3, :3] = UP_ROTATIONS[up]                     # source → z-up
+    A[:3, :3] = UP_ROTATIONS[up]  # source → z-up
     c_up = A[:3, :3] @ np.asarray(centre, dtype=np.float64)
     dist = margin * float(radius) / np.sin(np.deg2rad(fov_deg) / 2.0)
     fx, fy, cx, cy = square_intrinsics(res, fov_deg)
@@ -134,8 +185,7 @@ def protocol_layout(centre, radius: float, res: int, frames: int, prescan_views:
     def cam(w2c_up):
         return Camera(fx, fy, cx, cy, w2c_up @ A, res, res)
 
-    out = [("prescan", 0, v, cam(sphere_w2c(d, dist, c_up)))
-           for v, d in enumerate(fibonacci_directions(prescan_views))]
+    out = [("prescan", 0, v, cam(sphere_w2c(d, dist, c_up))) for v, d in enumerate(fibonacci_directions(prescan_views))]
     a0, a1 = video_arc_deg
     for t in range(frames):
         s = t / max(frames - 1, 1)
@@ -160,8 +210,9 @@ def parse_frames(spec: str | None, total: int) -> range:
     return r
 
 
-def render_layout(builder: SceneBuilder, renderer, layout, set_frame, tracks_at=None,
-                  background=(1.0, 1.0, 1.0), progress=None):
+def render_layout(
+    builder: SceneBuilder, renderer, layout, set_frame, tracks_at=None, background=(1.0, 1.0, 1.0), progress=None
+):
     """Render every (split, frame, view, camera) of ``layout`` with a pybullet ``TinyRenderer`` into ``builder``
     (RGB with a uniform ``background``, object mask from the segmentation buffer, metric depth 0 off the object).
 
@@ -174,13 +225,13 @@ def render_layout(builder: SceneBuilder, renderer, layout, set_frame, tracks_at=
     bg = np.round(np.asarray(background, dtype=np.float64) * 255).astype(np.uint8)
     posed, bodies = None, []
     xyz, vis = {}, {}
-    for split, t, view, cam in (progress(layout) if progress else layout):
+    for split, t, view, cam in progress(layout) if progress else layout:
         if t != posed:
             bodies = list(set_frame(t))
             posed = t
         rgb, depth, seg = renderer.render(cam)
-        mask = np.isin(segmentation_body(seg), bodies)              # [H, W] object only
-        depth = np.where(mask, depth, 0.0).astype(np.float32)       # [H, W] metres, 0 = background
+        mask = np.isin(segmentation_body(seg), bodies)  # [H, W] object only
+        depth = np.where(mask, depth, 0.0).astype(np.float32)  # [H, W] metres, 0 = background
         rgb[seg < 0] = bg
         builder.add(split, t, view, cam, rgb=rgb, mask=mask, depth=depth)
         if split == "video" and tracks_at is not None:

@@ -26,7 +26,7 @@ from drops_core.datasets.common import SceneBuilder, parse_frames, protocol_layo
 from drops_core.errors import InputError
 
 MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf")
-MAX_RENDER_VERTICES = 131_072   # pybullet createVisualShape limit (after per-face duplication for vertex colours)
+MAX_RENDER_VERTICES = 131_072  # pybullet createVisualShape limit (after per-face duplication for vertex colours)
 GREY = (180, 180, 180)
 
 
@@ -37,8 +37,9 @@ def list_mesh_files(folder) -> list[Path]:
         raise InputError(f"mesh sequence folder not found: {folder}")
     files = [f for f in folder.iterdir() if f.is_file() and f.suffix.lower() in MESH_SUFFIXES]
     if len(files) < 2:
-        raise InputError(f"{folder}: expected at least 2 per-frame meshes ({', '.join(MESH_SUFFIXES)}), "
-                         f"found {len(files)}")
+        raise InputError(
+            f"{folder}: expected at least 2 per-frame meshes ({', '.join(MESH_SUFFIXES)}), found {len(files)}"
+        )
     key = lambda f: [int(s) if s.isdigit() else s for s in re.split(r"(\d+)", f.stem)]  # noqa: E731
     return sorted(files, key=key)
 
@@ -59,9 +60,11 @@ def check_topology(meshes: list[trimesh.Trimesh], files: list[Path]) -> None:
     v0, f0 = len(meshes[0].vertices), np.asarray(meshes[0].faces)
     for m, f in zip(meshes[1:], files[1:]):
         if len(m.vertices) != v0 or m.faces.shape != f0.shape or not np.array_equal(m.faces, f0):
-            raise InputError(f"{f}: topology differs from {files[0].name} ({len(m.vertices)} vertices / "
-                             f"{len(m.faces)} faces vs {v0} / {len(f0)}); a mesh sequence needs constant topology "
-                             f"(the same vertices and faces in every frame)")
+            raise InputError(
+                f"{f}: topology differs from {files[0].name} ({len(m.vertices)} vertices / "
+                f"{len(m.faces)} faces vs {v0} / {len(f0)}); a mesh sequence needs constant topology "
+                f"(the same vertices and faces in every frame)"
+            )
 
 
 def _texture_image(mesh) -> np.ndarray | None:
@@ -81,18 +84,18 @@ class MeshAppearance:
     with UVs into a per-face colour atlas (vertex colours / no colour)."""
 
     def __init__(self, mesh: trimesh.Trimesh, texture_dir: Path):
-        self.faces = np.asarray(mesh.faces, dtype=np.int64)        # [F, 3]
+        self.faces = np.asarray(mesh.faces, dtype=np.int64)  # [F, 3]
         tex = _texture_image(mesh)
         if tex is not None:
             self.per_face = False
-            self.uv = np.asarray(mesh.visual.uv, dtype=np.float64)   # [V, 2], v up (OpenGL), as pybullet wants
+            self.uv = np.asarray(mesh.visual.uv, dtype=np.float64)  # [V, 2], v up (OpenGL), as pybullet wants
             image = tex
         else:
             self.per_face = True
             F = len(self.faces)
             if getattr(mesh.visual, "kind", None) == "vertex":
                 vc = np.asarray(mesh.visual.vertex_colors)[:, :3].astype(np.float64)
-                colours = vc[self.faces].mean(axis=1)               # [F, 3] flat face colour
+                colours = vc[self.faces].mean(axis=1)  # [F, 3] flat face colour
             elif getattr(mesh.visual, "kind", None) == "face":
                 colours = np.asarray(mesh.visual.face_colors)[:, :3].astype(np.float64)
             else:
@@ -102,12 +105,14 @@ class MeshAppearance:
             image[:F] = np.round(colours).astype(np.uint8)
             image = image.reshape(S, S, 3)
             i = np.arange(F)
-            uv = np.stack([(i % S + 0.5) / S, 1.0 - (i // S + 0.5) / S], axis=1)   # texel centres, v up
-            self.uv = np.repeat(uv, 3, axis=0)                                         # [3F, 2]
+            uv = np.stack([(i % S + 0.5) / S, 1.0 - (i // S + 0.5) / S], axis=1)  # texel centres, v up
+            self.uv = np.repeat(uv, 3, axis=0)  # [3F, 2]
         n = len(self.faces) * 3 if self.per_face else len(mesh.vertices)
         if n > MAX_RENDER_VERTICES:
-            raise InputError(f"mesh has {n} render vertices (> {MAX_RENDER_VERTICES}, pybullet's limit); decimate "
-                             f"it (e.g. Blender's Decimate modifier, keeping topology constant over frames)")
+            raise InputError(
+                f"mesh has {n} render vertices (> {MAX_RENDER_VERTICES}, pybullet's limit); decimate "
+                f"it (e.g. Blender's Decimate modifier, keeping topology constant over frames)"
+            )
         self.texture_png = Path(texture_dir) / "texture.png"
         cv2.imwrite(str(self.texture_png), image[:, :, ::-1])
 
@@ -115,7 +120,7 @@ class MeshAppearance:
         """(vertices, indices, normals, uvs) lists for ``p.createVisualShape`` from this frame's [V, 3]."""
         v = np.asarray(vertices, dtype=np.float64)
         if self.per_face:
-            tri = v[self.faces]                                                        # [F, 3, 3]
+            tri = v[self.faces]  # [F, 3, 3]
             n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
             n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
             return (tri.reshape(-1, 3), np.arange(3 * len(tri)), np.repeat(n, 3, axis=0), self.uv)
@@ -123,9 +128,20 @@ class MeshAppearance:
         return v, self.faces.reshape(-1), normals, self.uv
 
 
-def prepare_meshseq(src, out, res: int = 256, prescan_views: int = 150, frames: str | None = None,
-                    fps: float = 30.0, up: str = "z", fov_deg: float = 40.0, max_tracks: int = 10_000,
-                    seed: int = 0, name: str | None = None, progress: bool = False) -> Path:
+def prepare_meshseq(
+    src,
+    out,
+    res: int = 256,
+    prescan_views: int = 150,
+    frames: str | None = None,
+    fps: float = 30.0,
+    up: str = "z",
+    fov_deg: float = 40.0,
+    max_tracks: int = 10_000,
+    seed: int = 0,
+    name: str | None = None,
+    progress: bool = False,
+) -> Path:
     """Render the mesh sequence folder ``src`` into the scene folder ``out``; returns its path."""
     from drops_core.scene._pybullet import TinyRenderer, p
 
@@ -135,7 +151,7 @@ def prepare_meshseq(src, out, res: int = 256, prescan_views: int = 150, frames: 
         raise InputError(f"{src}: --frames selects {len(files)} mesh(es); a sequence needs at least 2")
     meshes = [load_mesh(f) for f in files]
     check_topology(meshes, files)
-    verts = np.stack([np.asarray(m.vertices, dtype=np.float64) for m in meshes])   # [T, V, 3]
+    verts = np.stack([np.asarray(m.vertices, dtype=np.float64) for m in meshes])  # [T, V, 3]
     lo, hi = verts.reshape(-1, 3).min(0), verts.reshape(-1, 3).max(0)
     centre = (lo + hi) / 2.0
     radius = float(np.linalg.norm(verts - centre, axis=2).max())
@@ -145,8 +161,11 @@ def prepare_meshseq(src, out, res: int = 256, prescan_views: int = 150, frames: 
     ids = np.arange(V) if V <= max_tracks else np.sort(rng.choice(V, max_tracks, replace=False))
     dist = np.linalg.norm(layout[0][3].center - centre)
 
-    with SceneBuilder(out) as b, tempfile.TemporaryDirectory() as texdir, \
-            TinyRenderer(near=max(1e-3, 0.05 * dist), far=10.0 * dist + radius) as r:
+    with (
+        SceneBuilder(out) as b,
+        tempfile.TemporaryDirectory() as texdir,
+        TinyRenderer(near=max(1e-3, 0.05 * dist), far=10.0 * dist + radius) as r,
+    ):
         look = MeshAppearance(meshes[0], Path(texdir))
         tex = p.loadTexture(str(look.texture_png), physicsClientId=r.client)
         current = {"body": None}
@@ -155,12 +174,20 @@ def prepare_meshseq(src, out, res: int = 256, prescan_views: int = 150, frames: 
             if current["body"] is not None:
                 p.removeBody(current["body"], physicsClientId=r.client)
             v, idx, n, uv = look.geometry(verts[t])
-            vs = p.createVisualShape(p.GEOM_MESH, vertices=v.tolist(), indices=idx.tolist(), normals=n.tolist(),
-                                     uvs=uv.tolist(), physicsClientId=r.client)
-            body = p.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=vs,
-                                     physicsClientId=r.client)
-            p.changeVisualShape(body, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1], specularColor=[0, 0, 0],
-                                physicsClientId=r.client)
+            vs = p.createVisualShape(
+                p.GEOM_MESH,
+                vertices=v.tolist(),
+                indices=idx.tolist(),
+                normals=n.tolist(),
+                uvs=uv.tolist(),
+                physicsClientId=r.client,
+            )
+            body = p.createMultiBody(
+                baseMass=0.0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=vs, physicsClientId=r.client
+            )
+            p.changeVisualShape(
+                body, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1], specularColor=[0, 0, 0], physicsClientId=r.client
+            )
             current["body"] = body
             return [body]
 
@@ -170,9 +197,25 @@ def prepare_meshseq(src, out, res: int = 256, prescan_views: int = 150, frames: 
 
             bar = lambda it: tqdm(it, desc=f"meshseq {Path(out).name}", unit="img")  # noqa: E731
         xyz, vis = render_layout(b, r, layout, set_frame, tracks_at=lambda t: verts[t, ids], progress=bar)
-        return b.finish(name or Path(out).name, fps, len(files), (1.0, 1.0, 1.0),
-                        gt_tracks=track_columns(xyz, vis, ids), extra_meta={"generator": {
-                            "tool": "drops prepare meshseq", "source": str(src), "files": [f.name for f in files],
-                            "renderer": "pybullet TinyRenderer", "res": res, "prescan_views": prescan_views,
-                            "up": up, "fov_deg": fov_deg, "centre": centre.tolist(), "radius": radius,
-                            "tracks": "mesh vertices (track id = vertex index)"}})
+        return b.finish(
+            name or Path(out).name,
+            fps,
+            len(files),
+            (1.0, 1.0, 1.0),
+            gt_tracks=track_columns(xyz, vis, ids),
+            extra_meta={
+                "generator": {
+                    "tool": "drops prepare meshseq",
+                    "source": str(src),
+                    "files": [f.name for f in files],
+                    "renderer": "pybullet TinyRenderer",
+                    "res": res,
+                    "prescan_views": prescan_views,
+                    "up": up,
+                    "fov_deg": fov_deg,
+                    "centre": centre.tolist(),
+                    "radius": radius,
+                    "tracks": "mesh vertices (track id = vertex index)",
+                }
+            },
+        )

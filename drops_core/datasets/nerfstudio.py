@@ -62,8 +62,10 @@ def _intrinsics(key, w: int, h: int, where: str):
     """(fx, fy, cx, cy) OpenCV and the distortion (or None) of one frame; ``key(k)`` looks per frame, then shared."""
     model = str(key("camera_model") or "OPENCV").upper()
     if model not in PINHOLE_MODELS:
-        raise InputError(f"{where}: camera_model {model} cannot be represented by drops (supported: OPENCV, "
-                         f"PINHOLE); undistort the images first")
+        raise InputError(
+            f"{where}: camera_model {model} cannot be represented by drops (supported: OPENCV, "
+            f"PINHOLE); undistort the images first"
+        )
     fx, fy = key("fl_x"), key("fl_y")
     if fx is None and key("camera_angle_x") is not None:
         fx = 0.5 * w / np.tan(0.5 * float(key("camera_angle_x")))
@@ -91,8 +93,9 @@ def read_transforms(path) -> list[RefImage]:
         raise InputError(f"{path}: not a readable JSON file ({e})") from None
     frames = meta.get("frames") if isinstance(meta, dict) else None
     if not frames:
-        raise InputError(f"{path}: no 'frames' list (a nerfstudio transforms.json has frames with file_path and "
-                         f"transform_matrix)")
+        raise InputError(
+            f"{path}: no 'frames' list (a nerfstudio transforms.json has frames with file_path and transform_matrix)"
+        )
     refs = []
     for i, fr in enumerate(frames):
         where = f"{path} frame {i}"
@@ -122,9 +125,16 @@ def write_transforms(path, views, shared: bool = True) -> Path:
     """Write posed pinholes ``views`` [(file_path relative to the JSON, Camera)] as a transforms.json: intrinsics at
     the top level when ``shared`` (all views must then have the same), else per frame. The inverse of
     :func:`read_transforms` (principal points move by +0.5)."""
+
     def intr(c: Camera) -> dict:
-        return {"fl_x": float(c.fx), "fl_y": float(c.fy), "cx": float(c.cx) + 0.5, "cy": float(c.cy) + 0.5,
-                "w": int(c.width), "h": int(c.height)}
+        return {
+            "fl_x": float(c.fx),
+            "fl_y": float(c.fy),
+            "cx": float(c.cx) + 0.5,
+            "cy": float(c.cy) + 0.5,
+            "w": int(c.width),
+            "h": int(c.height),
+        }
 
     frames = [{"file_path": str(f), "transform_matrix": c2w_gl_from_w2c(c.w2c).tolist()} for f, c in views]
     meta: dict = {"camera_model": "OPENCV"}

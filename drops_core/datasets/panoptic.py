@@ -31,8 +31,10 @@ def load_meta(root: Path) -> dict:
     """train_meta.json with its shape checked; errors name the file and the key."""
     path = root / "train_meta.json"
     if not path.is_file():
-        raise InputError(f"{path} not found: a Panoptic sequence in the Dynamic3DGaussians layout has "
-                         f"train_meta.json, ims/<cam>/<t:06d>.jpg and seg/<cam>/<t:06d>.png")
+        raise InputError(
+            f"{path} not found: a Panoptic sequence in the Dynamic3DGaussians layout has "
+            f"train_meta.json, ims/<cam>/<t:06d>.jpg and seg/<cam>/<t:06d>.png"
+        )
     try:
         md = json.loads(path.read_text())
     except json.JSONDecodeError as e:
@@ -42,8 +44,9 @@ def load_meta(root: Path) -> dict:
             raise InputError(f"{path}: missing key '{key}' (expected w, h, k[t][c], w2c[t][c], fn[t][c])")
     T = len(md["fn"])
     if T == 0 or len(md["k"]) != T or len(md["w2c"]) != T:
-        raise InputError(f"{path}: k, w2c and fn must have the same number of frames (got {len(md['k'])}, "
-                         f"{len(md['w2c'])}, {T})")
+        raise InputError(
+            f"{path}: k, w2c and fn must have the same number of frames (got {len(md['k'])}, {len(md['w2c'])}, {T})"
+        )
     for t in range(T):
         if not (len(md["k"][t]) == len(md["w2c"][t]) == len(md["fn"][t])):
             raise InputError(f"{path}: frame {t}: k, w2c and fn list different numbers of cameras")
@@ -75,8 +78,9 @@ def read_seg(path: Path) -> np.ndarray | None:
     return m > (127 if m.max() > 1 else 0)
 
 
-def prepare_panoptic(src, out, video_cam, frames: str | None = None, tapvid3d=None, name: str | None = None,
-                     fps: float = FPS) -> Path:
+def prepare_panoptic(
+    src, out, video_cam, frames: str | None = None, tapvid3d=None, name: str | None = None, fps: float = FPS
+) -> Path:
     """Convert one sequence folder ``src`` into the scene folder ``out``; returns its path."""
     src, out = Path(src), Path(out)
     md = load_meta(src)
@@ -84,8 +88,9 @@ def prepare_panoptic(src, out, video_cam, frames: str | None = None, tapvid3d=No
     ids0 = camera_ids(md, sel.start)
     video_cam = str(video_cam)
     if video_cam not in ids0:
-        raise InputError(f"--video-cam {video_cam}: no such camera in {src / 'train_meta.json'} "
-                         f"(cameras: {', '.join(ids0)})")
+        raise InputError(
+            f"--video-cam {video_cam}: no such camera in {src / 'train_meta.json'} (cameras: {', '.join(ids0)})"
+        )
 
     def image(t, c):
         p = src / "ims" / md["fn"][t][c]
@@ -122,7 +127,21 @@ def prepare_panoptic(src, out, video_cam, frames: str | None = None, tapvid3d=No
             xyz, vis = tapvid3d_gt_tracks(data, np.stack(video_w2c))
             gt = track_columns(xyz, vis)
         test_ids = [c for c in ids0 if c != video_cam]
-        return b.finish(name or out.name, fps, len(sel), None, gt_tracks=gt, extra_meta={"generator": {
-            "tool": "drops prepare panoptic", "source": str(src), "video_cam": video_cam,
-            "prescan_cams": ids0, "test_cams": test_ids, "frames": [sel.start, sel.stop],
-            "tapvid3d": None if tapvid3d is None else str(tapvid3d)}})
+        return b.finish(
+            name or out.name,
+            fps,
+            len(sel),
+            None,
+            gt_tracks=gt,
+            extra_meta={
+                "generator": {
+                    "tool": "drops prepare panoptic",
+                    "source": str(src),
+                    "video_cam": video_cam,
+                    "prescan_cams": ids0,
+                    "test_cams": test_ids,
+                    "frames": [sel.start, sel.stop],
+                    "tapvid3d": None if tapvid3d is None else str(tapvid3d),
+                }
+            },
+        )

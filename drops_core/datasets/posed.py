@@ -40,8 +40,9 @@ def undistort(img: np.ndarray, camera: Camera, dist, nearest: bool = False) -> n
     """``img`` taken by ``camera``'s K with OpenCV distortion ``dist`` → the same view through the pinhole K."""
     if dist is None:
         return img
-    m1, m2 = cv2.initUndistortRectifyMap(camera.K, np.asarray(dist, np.float64), None, camera.K,
-                                         (camera.width, camera.height), cv2.CV_32FC1)
+    m1, m2 = cv2.initUndistortRectifyMap(
+        camera.K, np.asarray(dist, np.float64), None, camera.K, (camera.width, camera.height), cv2.CV_32FC1
+    )
     return cv2.remap(img, m1, m2, cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
@@ -56,8 +57,9 @@ def load_reference(ref: RefImage) -> np.ndarray:
     """The reference image [H, W, 3] uint8 RGB, undistorted; its size must match the camera's."""
     im = read_rgb(ref.path, f"image '{ref.name}'")
     if im.shape[:2] != (ref.camera.height, ref.camera.width):
-        raise InputError(f"{ref.path} is {im.shape[1]}×{im.shape[0]}, its camera says "
-                         f"{ref.camera.width}×{ref.camera.height}")
+        raise InputError(
+            f"{ref.path} is {im.shape[1]}×{im.shape[0]}, its camera says {ref.camera.width}×{ref.camera.height}"
+        )
     return undistort(im, ref.camera, ref.dist)
 
 
@@ -71,9 +73,11 @@ def read_mask_for(masks_dir: Path, name: str) -> np.ndarray:
             if m is None:
                 raise InputError(f"{cand}: cannot be read as a mask image")
             return m > (127 if m.max() > 1 else 0)
-    raise InputError(f"--masks {masks_dir}: no mask for image '{name}' (expected {masks_dir / (name + '.png')} or "
-                     f"{masks_dir / (str(Path(name).with_suffix('')) + '.png')}); give one per pre-scan image and "
-                     f"video frame, or use --mask/--box for the video only")
+    raise InputError(
+        f"--masks {masks_dir}: no mask for image '{name}' (expected {masks_dir / (name + '.png')} or "
+        f"{masks_dir / (str(Path(name).with_suffix('')) + '.png')}); give one per pre-scan image and "
+        f"video frame, or use --mask/--box for the video only"
+    )
 
 
 def read_video(video) -> tuple[list[np.ndarray], list[str], float | None]:
@@ -100,8 +104,10 @@ def video_intrinsics(refs: list[RefImage], width: int, height: int, focal: float
             counts[key] = counts.get(key, 0) + 1
     if not counts:
         sizes = sorted({(r.camera.width, r.camera.height) for r in refs})
-        raise InputError(f"the video is {width}×{height} but no camera of the model has that size (sizes: "
-                         f"{', '.join(f'{w}×{h}' for w, h in sizes)}); pass --focal PX for the video's pinhole")
+        raise InputError(
+            f"the video is {width}×{height} but no camera of the model has that size (sizes: "
+            f"{', '.join(f'{w}×{h}' for w, h in sizes)}); pass --focal PX for the video's pinhole"
+        )
     fx, fy, cx, cy, dist = max(counts, key=counts.get)
     return fx, fy, cx, cy, None if dist is None else np.asarray(dist)
 
@@ -120,8 +126,10 @@ def video_masks(frames, names, masks_dir, mask, box, camera: Camera, dist):
         return np.stack([undistort_mask(read_mask_for(Path(masks_dir), n), camera, dist) for n in names])
     first = _first_mask(frames[0], mask, box)
     if first is None:
-        log.warning("no --masks/--mask/--box: no video masks, and the moving object is not masked out when "
-                    "registering the video")
+        log.warning(
+            "no --masks/--mask/--box: no video masks, and the moving object is not masked out when "
+            "registering the video"
+        )
         return None
     if mask is not None:  # the mask file is of the frame as given
         first = undistort_mask(first, camera, dist)
@@ -152,16 +160,24 @@ def load_video(video, refs: list[RefImage], focal, masks_dir, mask, box):
 def _registered(refs, pre, frames, vmasks, cam: Camera, min_inliers, threads, upsample):
     from drops_core.datasets.register import register_video
 
-    reg = register_video({f"ref_{i:04d}": r.camera for i, r in enumerate(refs)},
-                         {f"ref_{i:04d}": im for i, im in enumerate(pre)}, frames, (cam.fx, cam.fy, cam.cx, cam.cy),
-                         None if vmasks is None else dict(enumerate(vmasks)), min_inliers=min_inliers,
-                         threads=threads, upsample=upsample)
+    reg = register_video(
+        {f"ref_{i:04d}": r.camera for i, r in enumerate(refs)},
+        {f"ref_{i:04d}": im for i, im in enumerate(pre)},
+        frames,
+        (cam.fx, cam.fy, cam.cx, cam.cy),
+        None if vmasks is None else dict(enumerate(vmasks)),
+        min_inliers=min_inliers,
+        threads=threads,
+        upsample=upsample,
+    )
     if reg.failed:
         f = reg.failed
-        raise InputError(f"video frame(s) {f[:10]}{' ...' if len(f) > 10 else ''} of {len(frames)} did not register "
-                         f"against the reconstruction (fewer than {min_inliers} 2D-3D inliers); the video must see "
-                         f"static parts of the walk-around: mask the moving object out (--masks/--mask/--box), "
-                         f"check the video's --focal, or try --upsample 2 for small images")
+        raise InputError(
+            f"video frame(s) {f[:10]}{' ...' if len(f) > 10 else ''} of {len(frames)} did not register "
+            f"against the reconstruction (fewer than {min_inliers} 2D-3D inliers); the video must see "
+            f"static parts of the walk-around: mask the moving object out (--masks/--mask/--box), "
+            f"check the video's --focal, or try --upsample 2 for small images"
+        )
     return reg
 
 
@@ -171,9 +187,22 @@ def _scaled(cam: Camera, w2c, s: float) -> Camera:
     return Camera(cam.fx, cam.fy, cam.cx, cam.cy, T, cam.width, cam.height)
 
 
-def prepare_posed(refs: list[RefImage], video, out, masks_dir=None, mask=None, box=None, focal=None,
-                  scale=None, fps=None, name=None, threads: int = 2, upsample: int = 1, min_inliers: int = 15,
-                  meta: dict | None = None) -> Path:
+def prepare_posed(
+    refs: list[RefImage],
+    video,
+    out,
+    masks_dir=None,
+    mask=None,
+    box=None,
+    focal=None,
+    scale=None,
+    fps=None,
+    name=None,
+    threads: int = 2,
+    upsample: int = 1,
+    min_inliers: int = 15,
+    meta: dict | None = None,
+) -> Path:
     """Write the scene ``out`` (pre-scan = ``refs``, video registered into their world, translations times
     ``scale`` when given); returns its path. Nothing is written when any step fails."""
     _check_mask_options(masks_dir, mask, box)
@@ -181,10 +210,15 @@ def prepare_posed(refs: list[RefImage], video, out, masks_dir=None, mask=None, b
         raise InputError("the reconstruction has no posed images")
     pre = [load_reference(r) for r in refs]
     if masks_dir is None:
-        log.warning("no --masks DIR: the pre-scan has no object masks, which prescan_3dgs needs (the masks stage "
-                    "can only key out a plain background); pass --masks DIR for `drops run`")
-    pre_masks = [None] * len(refs) if masks_dir is None else \
-        [undistort_mask(read_mask_for(Path(masks_dir), r.name), r.camera, r.dist) for r in refs]
+        log.warning(
+            "no --masks DIR: the pre-scan has no object masks, which prescan_3dgs needs (the masks stage "
+            "can only key out a plain background); pass --masks DIR for `drops run`"
+        )
+    pre_masks = (
+        [None] * len(refs)
+        if masks_dir is None
+        else [undistort_mask(read_mask_for(Path(masks_dir), r.name), r.camera, r.dist) for r in refs]
+    )
     frames, vmasks, vcam, video_fps, vdist = load_video(video, refs, focal, masks_dir, mask, box)
     reg = _registered(refs, pre, frames, vmasks, vcam, min_inliers, threads, upsample)
     s = 1.0 if scale is None else float(scale)
@@ -193,12 +227,20 @@ def prepare_posed(refs: list[RefImage], video, out, masks_dir=None, mask=None, b
             b.add("prescan", 0, v, _scaled(r.camera, r.camera.w2c, s), rgb=im, mask=m)
         for t, im in enumerate(frames):
             b.add("video", t, 0, _scaled(vcam, reg.w2c[t], s), rgb=im, mask=None if vmasks is None else vmasks[t])
-        gen = dict(meta or {}, video=str(video), prescan_images=len(refs), video_frames=len(frames),
-                   video_intrinsics="--focal" if focal is not None else "model camera",
-                   undistorted=any(r.dist is not None for r in refs) or vdist,
-                   registration={"points3d": reg.num_points3d, "min_inliers": min(reg.inliers.values())},
-                   scale=s, similarity="user scale" if scale is not None else "unknown",
-                   masks="folder" if masks_dir is not None else ("first-frame mask" if mask is not None else
-                                                                 "first-frame box" if box is not None else None))
-        return b.finish(name or Path(out).name, fps or video_fps or 30.0, len(frames), None,
-                        extra_meta={"generator": gen})
+        gen = dict(
+            meta or {},
+            video=str(video),
+            prescan_images=len(refs),
+            video_frames=len(frames),
+            video_intrinsics="--focal" if focal is not None else "model camera",
+            undistorted=any(r.dist is not None for r in refs) or vdist,
+            registration={"points3d": reg.num_points3d, "min_inliers": min(reg.inliers.values())},
+            scale=s,
+            similarity="user scale" if scale is not None else "unknown",
+            masks="folder"
+            if masks_dir is not None
+            else ("first-frame mask" if mask is not None else "first-frame box" if box is not None else None),
+        )
+        return b.finish(
+            name or Path(out).name, fps or video_fps or 30.0, len(frames), None, extra_meta={"generator": gen}
+        )

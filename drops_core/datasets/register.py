@@ -24,10 +24,10 @@ log = logging.getLogger("drops")
 
 @dataclass
 class Registration:
-    w2c: dict                                   # video frame index → [4, 4] OpenCV world-to-camera
+    w2c: dict  # video frame index → [4, 4] OpenCV world-to-camera
     inliers: dict = field(default_factory=dict)  # frame → 2D–3D inliers
     num_points3d: int = 0
-    failed: list = field(default_factory=list)   # frame indices that did not register
+    failed: list = field(default_factory=list)  # frame indices that did not register
 
 
 def _reference_reconstruction(db_path: Path, refs: dict):
@@ -70,9 +70,18 @@ def _correspondences(db, rec, video_id: int, ref_ids: list[int]):
     return kp[idx].reshape(-1, 2), xyz
 
 
-def register_video(refs: dict, ref_images: dict, frames: list, intrinsics: tuple, ignore: dict | None = None,
-                   min_inliers: int = 15, max_error_px: float = 4.0, threads: int = 2, upsample: int = 1,
-                   max_features: int = 4096) -> Registration:
+def register_video(
+    refs: dict,
+    ref_images: dict,
+    frames: list,
+    intrinsics: tuple,
+    ignore: dict | None = None,
+    min_inliers: int = 15,
+    max_error_px: float = 4.0,
+    threads: int = 2,
+    upsample: int = 1,
+    max_features: int = 4096,
+) -> Registration:
     """Register ``frames`` ([H, W, 3] uint8 RGB) taken by the pinhole ``intrinsics`` (fx, fy, cx, cy) against the
     reference views ``refs`` ({name: Camera}, images ``ref_images`` {name: RGB}). ``ignore`` {frame: [H, W] bool}
     masks the moving object out. A frame registers with at least ``min_inliers`` 2D–3D inliers within
@@ -88,13 +97,15 @@ def register_video(refs: dict, ref_images: dict, frames: list, intrinsics: tuple
     intr.update({f"video_{t:04d}": tuple(intrinsics) for t in range(len(frames))})
     masks = {f"video_{t:04d}": m for t, m in (ignore or {}).items() if m is not None}
     with tempfile.TemporaryDirectory() as tmp:
-        db_path, img_dir = extract_and_match(images, intr, tmp, masks, upsample=s, num_threads=threads,
-                                             max_features=max_features)
+        db_path, img_dir = extract_and_match(
+            images, intr, tmp, masks, upsample=s, num_threads=threads, max_features=max_features
+        )
         rec, db_images = _reference_reconstruction(db_path, refs)
         opts = pycolmap.IncrementalPipelineOptions()
         opts.num_threads = threads
-        rec = pycolmap.triangulate_points(rec, db_path, img_dir, Path(tmp) / "tri", clear_points=True,
-                                          options=opts, refine_intrinsics=False)
+        rec = pycolmap.triangulate_points(
+            rec, db_path, img_dir, Path(tmp) / "tri", clear_points=True, options=opts, refine_intrinsics=False
+        )
         db = pycolmap.Database.open(str(db_path))
         ref_ids = [db_images[n].image_id for n in refs]
         out = Registration({}, {}, rec.num_points3D(), [])
@@ -117,13 +128,19 @@ def register_video(refs: dict, ref_images: dict, frames: list, intrinsics: tuple
             T[:3, :4] = np.asarray(res["cam_from_world"].matrix())
             out.w2c[t], out.inliers[t] = T, int(res["num_inliers"])
         db.close()
-    log.info("register: %d of %d video frames registered against %d 3D points (inliers min %s)", len(out.w2c),
-             len(frames), out.num_points3d, min(out.inliers.values()) if out.inliers else None)
+    log.info(
+        "register: %d of %d video frames registered against %d 3D points (inliers min %s)",
+        len(out.w2c),
+        len(frames),
+        out.num_points3d,
+        min(out.inliers.values()) if out.inliers else None,
+    )
     return out
 
 
 def video_camera(intrinsics: tuple, w2c: np.ndarray, width: int, height: int) -> Camera:
     """The OpenCV Camera of a registered frame."""
     fx, fy, cx, cy = intrinsics
-    return Camera(float(fx), float(fy), float(cx), float(cy), np.asarray(w2c, dtype=np.float64), int(width),
-                  int(height))
+    return Camera(
+        float(fx), float(fy), float(cx), float(cy), np.asarray(w2c, dtype=np.float64), int(width), int(height)
+    )

@@ -30,16 +30,21 @@ def load_tapvid3d(path) -> dict:
         raise InputError(f"{path}: not a readable .npz ({e})") from None
     missing = [k for k in REQUIRED_KEYS if k not in data]
     if missing:
-        raise InputError(f"{path}: missing key(s) {', '.join(missing)} (a TAP-Vid-3D npz has queries_xyt, "
-                         f"tracks_XYZ, visibility, fx_fy_cx_cy); found {', '.join(sorted(data)) or 'nothing'}")
+        raise InputError(
+            f"{path}: missing key(s) {', '.join(missing)} (a TAP-Vid-3D npz has queries_xyt, "
+            f"tracks_XYZ, visibility, fx_fy_cx_cy); found {', '.join(sorted(data)) or 'nothing'}"
+        )
     xyz = np.asarray(data["tracks_XYZ"], dtype=np.float64)
     vis = np.asarray(data["visibility"]).astype(bool)
     if xyz.ndim != 3 or xyz.shape[2] != 3 or vis.shape != xyz.shape[:2]:
-        raise InputError(f"{path}: tracks_XYZ must be [T, N, 3] and visibility [T, N], got {xyz.shape} and "
-                         f"{vis.shape}")
+        raise InputError(f"{path}: tracks_XYZ must be [T, N, 3] and visibility [T, N], got {xyz.shape} and {vis.shape}")
     intr = data.get("fx_fy_cx_cy")
-    return {"queries_xyt": np.asarray(data["queries_xyt"], dtype=np.float64), "tracks_XYZ": xyz,
-            "visibility": vis, "fx_fy_cx_cy": None if intr is None else np.asarray(intr, dtype=np.float64)}
+    return {
+        "queries_xyt": np.asarray(data["queries_xyt"], dtype=np.float64),
+        "tracks_XYZ": xyz,
+        "visibility": vis,
+        "fx_fy_cx_cy": None if intr is None else np.asarray(intr, dtype=np.float64),
+    }
 
 
 def camera_to_world(xyz_cam: np.ndarray, w2c: np.ndarray) -> np.ndarray:
@@ -67,8 +72,10 @@ def select_frames(data: dict, frames: range, total: int, path) -> dict:
         return dict(out, queries_xyt=q)
     if T == len(frames):
         return data
-    raise InputError(f"{path}: tracks_XYZ has {T} frames, but the scene has {len(frames)} (of {total}); pass "
-                     f"--frames matching the TAP-Vid-3D clip")
+    raise InputError(
+        f"{path}: tracks_XYZ has {T} frames, but the scene has {len(frames)} (of {total}); pass "
+        f"--frames matching the TAP-Vid-3D clip"
+    )
 
 
 def tapvid3d_gt_tracks(data: dict, video_w2c: np.ndarray):
@@ -89,10 +96,18 @@ def write_tapvid3d(path, queries_xyt, tracks_xyz, visibility, fx_fy_cx_cy, **ext
     vis = np.asarray(visibility, dtype=bool)
     q = np.asarray(queries_xyt, dtype=np.float32).reshape(-1, 3)
     if xyz.ndim != 3 or xyz.shape[2] != 3 or vis.shape != xyz.shape[:2] or len(q) != xyz.shape[1]:
-        raise InputError(f"{path}: tracks_XYZ must be [T, N, 3], visibility [T, N], queries_xyt [N, 3]; got "
-                         f"{xyz.shape}, {vis.shape}, {q.shape}")
+        raise InputError(
+            f"{path}: tracks_XYZ must be [T, N, 3], visibility [T, N], queries_xyt [N, 3]; got "
+            f"{xyz.shape}, {vis.shape}, {q.shape}"
+        )
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "wb") as f:  # np.savez would append .npz to a name without it
-        np.savez_compressed(f, queries_xyt=q, tracks_XYZ=xyz, visibility=vis,
-                            fx_fy_cx_cy=np.asarray(fx_fy_cx_cy, dtype=np.float32).reshape(4), **extra)
+        np.savez_compressed(
+            f,
+            queries_xyt=q,
+            tracks_XYZ=xyz,
+            visibility=vis,
+            fx_fy_cx_cy=np.asarray(fx_fy_cx_cy, dtype=np.float32).reshape(4),
+            **extra,
+        )
     return path

@@ -38,14 +38,19 @@ def load_motion(path) -> dict:
     except (json.JSONDecodeError, yaml.YAMLError) as e:
         raise InputError(f"motion spec {path} cannot be parsed ({e})") from None
     if not isinstance(d, dict) or not isinstance(d.get("joints"), dict) or not d["joints"]:
-        raise InputError(f"motion spec {path}: expected a mapping with 'joints: {{name: {{amplitude, period, "
-                         f"phase}} | {{keyframes: [[t, value], ...]}}}}'")
+        raise InputError(
+            f"motion spec {path}: expected a mapping with 'joints: {{name: {{amplitude, period, "
+            f"phase}} | {{keyframes: [[t, value], ...]}}}}'"
+        )
     for name, spec in d["joints"].items():
-        ok = isinstance(spec, dict) and (("keyframes" in spec and len(spec["keyframes"]) > 0)
-                                         or ("amplitude" in spec and "period" in spec))
+        ok = isinstance(spec, dict) and (
+            ("keyframes" in spec and len(spec["keyframes"]) > 0) or ("amplitude" in spec and "period" in spec)
+        )
         if not ok:
-            raise InputError(f"motion spec {path}: joint '{name}' needs amplitude + period (+ phase, offset) or "
-                             f"keyframes [[t, value], ...], got {spec!r}")
+            raise InputError(
+                f"motion spec {path}: joint '{name}' needs amplitude + period (+ phase, offset) or "
+                f"keyframes [[t, value], ...], got {spec!r}"
+            )
         if "period" in spec and not float(spec["period"]) > 0:
             raise InputError(f"motion spec {path}: joint '{name}' period must be > 0 seconds")
     return {"fps": float(d.get("fps", 30.0)), "frames": int(d.get("frames", 60)), "joints": d["joints"]}
@@ -60,7 +65,8 @@ def joint_value(spec: dict, t: float, revolute: bool) -> float:
     else:
         phase = np.deg2rad(float(spec.get("phase", 0.0)))
         v = float(spec.get("offset", 0.0)) + float(spec["amplitude"]) * np.sin(
-            2 * np.pi * t / float(spec["period"]) + phase)
+            2 * np.pi * t / float(spec["period"]) + phase
+        )
     return float(np.deg2rad(v)) if revolute else v
 
 
@@ -124,10 +130,10 @@ class Articulation:
         p = self.p
         base_com = _pose(*p.getBasePositionAndOrientation(self.body, physicsClientId=self.client), p)
         info = p.getDynamicsInfo(self.body, -1, physicsClientId=self.client)
-        out = {-1: base_com @ np.linalg.inv(_pose(info[3], info[4], p))}   # COM pose · (local inertial)⁻¹
+        out = {-1: base_com @ np.linalg.inv(_pose(info[3], info[4], p))}  # COM pose · (local inertial)⁻¹
         for j in self.links[1:]:
             st = p.getLinkState(self.body, j, computeForwardKinematics=True, physicsClientId=self.client)
-            out[j] = _pose(st[4], st[5], p)                                 # worldLinkFramePosition/Orientation
+            out[j] = _pose(st[4], st[5], p)  # worldLinkFramePosition/Orientation
         return out
 
     def visual_meshes(self) -> tuple[list[trimesh.Trimesh], list[int]]:
@@ -141,9 +147,20 @@ class Articulation:
         return meshes, links
 
 
-def prepare_urdf(urdf, motion, out, res: int = 256, prescan_views: int = 150, frames: int | None = None,
-                 fps: float | None = None, num_tracks: int = 2000, fov_deg: float = 40.0, seed: int = 0,
-                 name: str | None = None, progress: bool = False) -> Path:
+def prepare_urdf(
+    urdf,
+    motion,
+    out,
+    res: int = 256,
+    prescan_views: int = 150,
+    frames: int | None = None,
+    fps: float | None = None,
+    num_tracks: int = 2000,
+    fov_deg: float = 40.0,
+    seed: int = 0,
+    name: str | None = None,
+    progress: bool = False,
+) -> Path:
     """Render URDF ``urdf`` moved by the motion spec file ``motion`` into the scene folder ``out``."""
     from drops_core.scene._pybullet import TinyRenderer
 
@@ -160,10 +177,12 @@ def prepare_urdf(urdf, motion, out, res: int = 256, prescan_views: int = 150, fr
         art = Articulation(r.client, urdf)
         unknown = [j for j in spec["joints"] if j not in art.joints]
         if unknown:
-            raise InputError(f"motion spec {motion}: joint(s) {', '.join(unknown)} not in {urdf.name} "
-                             f"(joints: {', '.join(art.joints) or 'none'})")
+            raise InputError(
+                f"motion spec {motion}: joint(s) {', '.join(unknown)} not in {urdf.name} "
+                f"(joints: {', '.join(art.joints) or 'none'})"
+            )
         tracks_at = _SurfaceTracks(art, spec, fps, urdf, num_tracks, seed)
-        world = np.stack([tracks_at(t) for t in range(T)])            # [T, K, 3] for framing
+        world = np.stack([tracks_at(t) for t in range(T)])  # [T, K, 3] for framing
         verts = world.reshape(-1, 3)
         lo, hi = verts.min(0), verts.max(0)
         centre = (lo + hi) / 2.0
@@ -183,12 +202,28 @@ def prepare_urdf(urdf, motion, out, res: int = 256, prescan_views: int = 150, fr
             bar = lambda it: tqdm(it, desc=f"urdf {Path(out).name}", unit="img")  # noqa: E731
         with SceneBuilder(out) as b:
             xyz, vis = render_layout(b, r, layout, set_frame, tracks_at=tracks_at, progress=bar)
-            return b.finish(name or Path(out).name, fps, T, (1.0, 1.0, 1.0), gt_tracks=track_columns(xyz, vis),
-                            extra_meta={"generator": {
-                                "tool": "drops prepare urdf", "source": str(urdf), "motion": str(motion),
-                                "joints": list(spec["joints"]), "renderer": "pybullet TinyRenderer", "res": res,
-                                "prescan_views": prescan_views, "fov_deg": fov_deg, "centre": centre.tolist(),
-                                "radius": radius, "tracks": f"{num_tracks} link surface samples"}})
+            return b.finish(
+                name or Path(out).name,
+                fps,
+                T,
+                (1.0, 1.0, 1.0),
+                gt_tracks=track_columns(xyz, vis),
+                extra_meta={
+                    "generator": {
+                        "tool": "drops prepare urdf",
+                        "source": str(urdf),
+                        "motion": str(motion),
+                        "joints": list(spec["joints"]),
+                        "renderer": "pybullet TinyRenderer",
+                        "res": res,
+                        "prescan_views": prescan_views,
+                        "fov_deg": fov_deg,
+                        "centre": centre.tolist(),
+                        "radius": radius,
+                        "tracks": f"{num_tracks} link surface samples",
+                    }
+                },
+            )
     finally:
         r.close()
 
@@ -211,8 +246,10 @@ class _SurfaceTracks:
     def joint_values(self, t: int) -> dict:
         """{joint name: position} at frame ``t`` (radians for revolute joints, metres else)."""
         p = self.art.p
-        return {j: joint_value(s, t / self.fps, self.art.joints[j][1] == p.JOINT_REVOLUTE)
-                for j, s in self.spec["joints"].items()}
+        return {
+            j: joint_value(s, t / self.fps, self.art.joints[j][1] == p.JOINT_REVOLUTE)
+            for j, s in self.spec["joints"].items()
+        }
 
     def __call__(self, t: int) -> np.ndarray:
         self.art.set(self.joint_values(t))

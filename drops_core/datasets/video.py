@@ -59,8 +59,9 @@ def read_frames(path, every: int = 1) -> tuple[list[np.ndarray], float | None]:
         raise InputError(f"video not found: {path}")
     cap = cv2.VideoCapture(str(path))
     if not cap.isOpened():
-        raise InputError(f"{path}: OpenCV cannot open this video (convert it to MP4/H.264 or extract frames into "
-                         f"a folder)")
+        raise InputError(
+            f"{path}: OpenCV cannot open this video (convert it to MP4/H.264 or extract frames into a folder)"
+        )
     fps = cap.get(cv2.CAP_PROP_FPS) or None
     frames, i = [], 0
     while True:
@@ -93,21 +94,37 @@ def _first_mask(frame0: np.ndarray, mask, box) -> np.ndarray | None:
         if m is None:
             raise InputError(f"--mask {mask}: cannot be read as an image")
         if m.shape != frame0.shape[:2]:
-            raise InputError(f"--mask {mask} is {m.shape[1]}×{m.shape[0]}, the video is "
-                             f"{frame0.shape[1]}×{frame0.shape[0]}")
+            raise InputError(
+                f"--mask {mask} is {m.shape[1]}×{m.shape[0]}, the video is {frame0.shape[1]}×{frame0.shape[0]}"
+            )
         return m > (127 if m.max() > 1 else 0)
     if box is not None:
         x0, y0, x1, y1 = box
         if not (0 <= x0 < x1 <= frame0.shape[1] and 0 <= y0 < y1 <= frame0.shape[0]):
-            raise InputError(f"--box {box}: expected x0,y0,x1,y1 inside the {frame0.shape[1]}×{frame0.shape[0]} "
-                             f"image with x0 < x1, y0 < y1")
+            raise InputError(
+                f"--box {box}: expected x0,y0,x1,y1 inside the {frame0.shape[1]}×{frame0.shape[0]} "
+                f"image with x0 < x1, y0 < y1"
+            )
         return mask_from_box(frame0, box)
     return None
 
 
-def prepare_video(video, out, prescan=None, split_frame: int | None = None, focal: float | None = None,
-                  mask=None, box=None, every: int = 1, fps: float | None = None, scale: float | None = None,
-                  name: str | None = None, threads: int = 2, upsample: int = 1, camera_provider=None) -> Path:
+def prepare_video(
+    video,
+    out,
+    prescan=None,
+    split_frame: int | None = None,
+    focal: float | None = None,
+    mask=None,
+    box=None,
+    every: int = 1,
+    fps: float | None = None,
+    scale: float | None = None,
+    name: str | None = None,
+    threads: int = 2,
+    upsample: int = 1,
+    camera_provider=None,
+) -> Path:
     """Write the scene folder ``out`` from a casual capture; returns its path.
 
     ``camera_provider(images {name: RGB}, (fx, fy, cx, cy), ignore {name: [H, W] bool}) -> {name: w2c}`` replaces
@@ -125,7 +142,7 @@ def prepare_video(video, out, prescan=None, split_frame: int | None = None, foca
     if first is not None:
         from drops_core.preprocess.masks import propagate_masks
 
-        masks = propagate_masks(dyn, first)[0] > 0.5                  # [T, H, W] bool
+        masks = propagate_masks(dyn, first)[0] > 0.5  # [T, H, W] bool
     else:
         log.warning("video: no --mask/--box: no video masks, and SfM cannot mask out the moving object")
 
@@ -143,12 +160,27 @@ def prepare_video(video, out, prescan=None, split_frame: int | None = None, foca
             b.add("prescan", 0, v, cam(f"prescan_{i:04d}"), rgb=pre[i])
         for t, im in enumerate(dyn):
             b.add("video", t, 0, cam(f"video_{t:04d}"), rgb=im, mask=None if masks is None else masks[t])
-        return b.finish(name or Path(out).name, fps or video_fps or 30.0, len(dyn), None, extra_meta={"generator": {
-            "tool": "drops prepare video", "source": str(video), "prescan": None if prescan is None else str(prescan),
-            "split_frame": split_frame, "focal_px": float(focal), "cameras": "injected" if camera_provider else
-            "colmap", "similarity": "user scale" if scale is not None else "unknown",
-            "masks": "flow+grabcut from first-frame " + ("mask" if mask is not None else "box")
-            if first is not None else None, "prescan_dropped": len(pre) - len(kept)}})
+        return b.finish(
+            name or Path(out).name,
+            fps or video_fps or 30.0,
+            len(dyn),
+            None,
+            extra_meta={
+                "generator": {
+                    "tool": "drops prepare video",
+                    "source": str(video),
+                    "prescan": None if prescan is None else str(prescan),
+                    "split_frame": split_frame,
+                    "focal_px": float(focal),
+                    "cameras": "injected" if camera_provider else "colmap",
+                    "similarity": "user scale" if scale is not None else "unknown",
+                    "masks": "flow+grabcut from first-frame " + ("mask" if mask is not None else "box")
+                    if first is not None
+                    else None,
+                    "prescan_dropped": len(pre) - len(kept),
+                }
+            },
+        )
 
 
 def _split_capture(frames: list, prescan, split_frame: int | None) -> tuple[list, list]:
@@ -161,11 +193,12 @@ def _split_capture(frames: list, prescan, split_frame: int | None) -> tuple[list
         return pre, frames
     if split_frame is not None:
         if not 0 < split_frame < len(frames) - 1:
-            raise InputError(f"--split-frame {split_frame}: must be within 1..{len(frames) - 2} "
-                             f"({len(frames)} frames)")
+            raise InputError(f"--split-frame {split_frame}: must be within 1..{len(frames) - 2} ({len(frames)} frames)")
         return frames[:split_frame], frames[split_frame:]
-    raise InputError("a casual capture needs its static walk-around: pass --prescan DIR (images) or "
-                     "--split-frame N (the first N frames of the video)")
+    raise InputError(
+        "a casual capture needs its static walk-around: pass --prescan DIR (images) or "
+        "--split-frame N (the first N frames of the video)"
+    )
 
 
 def _common_size(pre: list, dyn: list) -> tuple[int, int]:
@@ -187,14 +220,18 @@ def _register(pre: list, dyn: list, masks, intr: tuple, provider) -> tuple[dict,
     w2c = provider(images, intr, ignore)
     missing = [t for t in range(len(dyn)) if f"video_{t:04d}" not in w2c]
     if missing:
-        raise InputError(f"structure from motion did not register video frame(s) {missing[:10]}"
-                         f"{' ...' if len(missing) > 10 else ''} of {len(dyn)}; try a sharper / slower capture, "
-                         f"the real --focal, --upsample 2 for small images, or --box so the moving object is "
-                         f"masked out")
+        raise InputError(
+            f"structure from motion did not register video frame(s) {missing[:10]}"
+            f"{' ...' if len(missing) > 10 else ''} of {len(dyn)}; try a sharper / slower capture, "
+            f"the real --focal, --upsample 2 for small images, or --box so the moving object is "
+            f"masked out"
+        )
     kept = [i for i in range(len(pre)) if f"prescan_{i:04d}" in w2c]
     if not kept:
-        raise InputError("structure from motion registered no pre-scan image; the walk-around must overlap the "
-                         "video's view of the static scene")
+        raise InputError(
+            "structure from motion registered no pre-scan image; the walk-around must overlap the "
+            "video's view of the static scene"
+        )
     if len(kept) < len(pre):
         log.warning("video: %d of %d pre-scan images not registered by SfM, dropped", len(pre) - len(kept), len(pre))
     return w2c, kept

@@ -20,14 +20,18 @@ FILE = "bbox.json"
 
 @dataclass(frozen=True)
 class ForegroundBoxes:
-    box: BBox          # the foreground Gaussians' box
-    camera_box: BBox   # that box grown by virtual_stereo.margin: what the virtual cameras frame
+    box: BBox  # the foreground Gaussians' box
+    camera_box: BBox  # that box grown by virtual_stereo.margin: what the virtual cameras frame
 
 
 def box_json(box: BBox) -> dict:
     """One box as ``{min, max, centre, diagonal}`` (plain floats)."""
-    return {"min": [float(v) for v in box.min], "max": [float(v) for v in box.max],
-            "centre": [float(v) for v in box.centre], "diagonal": box.diagonal}
+    return {
+        "min": [float(v) for v in box.min],
+        "max": [float(v) for v in box.max],
+        "centre": [float(v) for v in box.centre],
+        "diagonal": box.diagonal,
+    }
 
 
 def write_bbox(path, box: BBox, camera_box: BBox) -> Path:
@@ -48,8 +52,9 @@ def read_bbox(folder) -> ForegroundBoxes:
     try:
         return ForegroundBoxes(_box(doc), _box(doc["camera_box"]))
     except (KeyError, TypeError, ValueError):
-        raise InputError(f"{path}: not a virtual_stereo bbox.json (min, max and camera_box.min/max, each 3 "
-                         f"numbers)") from None
+        raise InputError(
+            f"{path}: not a virtual_stereo bbox.json (min, max and camera_box.min/max, each 3 numbers)"
+        ) from None
 
 
 def _box(doc: dict) -> BBox:

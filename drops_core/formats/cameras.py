@@ -19,9 +19,21 @@ def camera_row(view, w2c, root) -> dict:
     """The row of scene view ``view`` posed at world-to-camera ``w2c`` (4×4); its files relative to ``root``."""
     c = view.camera
     rel = lambda p: None if p is None else str(Path(p).relative_to(root))  # noqa: E731
-    return {"split": view.split, "frame": view.frame, "view": view.view, "image": rel(view.image),
-            "mask": rel(view.mask), "depth": rel(view.depth), "width": c.width, "height": c.height, "fx": c.fx,
-            "fy": c.fy, "cx": c.cx, "cy": c.cy, "w2c": [float(x) for x in np.asarray(w2c).reshape(16)]}
+    return {
+        "split": view.split,
+        "frame": view.frame,
+        "view": view.view,
+        "image": rel(view.image),
+        "mask": rel(view.mask),
+        "depth": rel(view.depth),
+        "width": c.width,
+        "height": c.height,
+        "fx": c.fx,
+        "fy": c.fy,
+        "cx": c.cx,
+        "cy": c.cy,
+        "w2c": [float(x) for x in np.asarray(w2c).reshape(16)],
+    }
 
 
 def write_cameras(folder, rows: list[dict]) -> None:
@@ -33,6 +45,15 @@ def write_cameras(folder, rows: list[dict]) -> None:
 def read_cameras(folder) -> dict[Key, Camera]:
     """``folder/cameras.parquet`` → {(split, frame, view): Camera}."""
     rows = read_table(Path(folder) / "cameras.parquet").to_pylist()
-    return {(r["split"], int(r["frame"]), int(r["view"])): Camera(
-        float(r["fx"]), float(r["fy"]), float(r["cx"]), float(r["cy"]),
-        np.asarray(r["w2c"], dtype=np.float64).reshape(4, 4), int(r["width"]), int(r["height"])) for r in rows}
+    return {
+        (r["split"], int(r["frame"]), int(r["view"])): Camera(
+            float(r["fx"]),
+            float(r["fy"]),
+            float(r["cx"]),
+            float(r["cy"]),
+            np.asarray(r["w2c"], dtype=np.float64).reshape(4, 4),
+            int(r["width"]),
+            int(r["height"]),
+        )
+        for r in rows
+    }

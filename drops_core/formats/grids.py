@@ -34,13 +34,13 @@ OPACITY_CHANNEL = "opacity"
 class CanonicalGrids:
     """The canonical Gaussians as per-view pixel grids (no I/O here; see the module docstring for the order)."""
 
-    positions: Tensor                   # [V, H, W, 3] float32, world metres
-    mask: Tensor                        # [V, H, W] bool, canonical foreground
-    colors: Tensor | None = None        # [V, H, W, 3] in [0, 1]
-    scales: Tensor | None = None        # [V, H, W] isotropic std-dev, metres
-    features: Tensor | None = None      # [V, H, W, F] (DINO) or None
-    dedup_masks: Tensor | None = None   # [S, V, H, W] bool, True = keep (not a duplicate)
-    opacities: Tensor | None = None     # [V, H, W] in (0, 1) when refined per Gaussian; None = one fixed opacity
+    positions: Tensor  # [V, H, W, 3] float32, world metres
+    mask: Tensor  # [V, H, W] bool, canonical foreground
+    colors: Tensor | None = None  # [V, H, W, 3] in [0, 1]
+    scales: Tensor | None = None  # [V, H, W] isotropic std-dev, metres
+    features: Tensor | None = None  # [V, H, W, F] (DINO) or None
+    dedup_masks: Tensor | None = None  # [S, V, H, W] bool, True = keep (not a duplicate)
+    opacities: Tensor | None = None  # [V, H, W] in (0, 1) when refined per Gaussian; None = one fixed opacity
 
     def __post_init__(self):
         V, H, W, three = self.positions.shape
@@ -61,17 +61,21 @@ class CanonicalGrids:
             self.dedup_masks = self.dedup_masks.bool()
 
     @classmethod
-    def from_tensors(cls, positions, mask, colors=None, scales=None, features=None,
-                     dedup_masks=None, opacities=None) -> CanonicalGrids:
+    def from_tensors(
+        cls, positions, mask, colors=None, scales=None, features=None, dedup_masks=None, opacities=None
+    ) -> CanonicalGrids:
         """Build from array-likes (numpy or torch); positions/colors/scales/features/opacities -> float32, mask and
         dedup_masks -> bool."""
+
         def f32(x):
             return None if x is None else torch.as_tensor(x).float()
 
         def as_bool(x):
             return None if x is None else torch.as_tensor(x).bool()
-        return cls(f32(positions), as_bool(mask), f32(colors), f32(scales), f32(features), as_bool(dedup_masks),
-                   f32(opacities))
+
+        return cls(
+            f32(positions), as_bool(mask), f32(colors), f32(scales), f32(features), as_bool(dedup_masks), f32(opacities)
+        )
 
     # -- shapes -------------------------------------------------------------------------
     @property
@@ -95,8 +99,9 @@ class CanonicalGrids:
         return 0 if self.dedup_masks is None else self.dedup_masks.shape[0]
 
     def to(self, device) -> CanonicalGrids:
-        kw = {f.name: (None if getattr(self, f.name) is None else getattr(self, f.name).to(device))
-              for f in fields(self)}
+        kw = {
+            f.name: (None if getattr(self, f.name) is None else getattr(self, f.name).to(device)) for f in fields(self)
+        }
         return CanonicalGrids(**kw)
 
     # -- flat indexing -------------------------------------------------------------------
@@ -121,7 +126,7 @@ class CanonicalGrids:
         return out
 
     def flat_positions(self) -> Tensor:
-        return self.flatten(self.positions)                            # [N, 3]
+        return self.flatten(self.positions)  # [N, 3]
 
     def flat_scales(self) -> Tensor | None:
         return None if self.scales is None else self.flatten(self.scales)  # [N]
@@ -186,15 +191,19 @@ def save_canonical(folder, grids: CanonicalGrids, cams: list[Camera], baseline: 
     depth = depth_of(grids, cams)
     for j in range(grids.num_views):
         m = grids.mask[j].float()
-        arr = torch.cat([grids.positions[j], grids.colors[j], m[..., None], grids.scales[j][..., None],
-                         depth[j][..., None]], -1)
+        arr = torch.cat(
+            [grids.positions[j], grids.colors[j], m[..., None], grids.scales[j][..., None], depth[j][..., None]], -1
+        )
         names = GRID_CHANNELS
         if grids.opacities is not None:
             arr, names = torch.cat([arr, grids.opacities[j][..., None]], -1), GRID_CHANNELS + (OPACITY_CHANNEL,)
         write_exr(folder / f"grid_{j:02d}.exr", arr.detach().numpy(), names)
         if grids.features is not None:
-            write_exr(folder / f"features_{j:02d}.exr", grids.features[j].detach().numpy(),
-                      feature_channels(grids.features.shape[-1]))
+            write_exr(
+                folder / f"features_{j:02d}.exr",
+                grids.features[j].detach().numpy(),
+                feature_channels(grids.features.shape[-1]),
+            )
     if grids.dedup_masks is not None:
         names = dedup_channels(grids.num_views)
         for s in range(grids.num_dedup_sets):
@@ -207,8 +216,9 @@ def load_canonical(folder) -> tuple[CanonicalGrids, list[Camera]]:
 
     folder = Path(folder)
     if not (folder / "views.parquet").is_file():
-        raise InputError(f"{folder} is not a canonical artifact (no views.parquet); run `drops run <scene> "
-                         f"--until canonical_refine`")
+        raise InputError(
+            f"{folder} is not a canonical artifact (no views.parquet); run `drops run <scene> --until canonical_refine`"
+        )
     cams, _ = read_views(folder / "views.parquet")
     chans, feats = read_view_channels(folder, "grid", len(cams))
     pos = [np.stack([ch["X"], ch["Y"], ch["Z"]], -1) for ch in chans]
@@ -218,8 +228,9 @@ def load_canonical(folder) -> tuple[CanonicalGrids, list[Camera]]:
     has_opacity = all(OPACITY_CHANNEL in ch for ch in chans)
     opacity = np.stack([ch[OPACITY_CHANNEL] for ch in chans]) if has_opacity else None
     dedup = read_dedup_sets(folder, len(cams))
-    grids = CanonicalGrids.from_tensors(np.stack(pos), np.stack(mask), np.stack(col), np.stack(scale), feats,
-                                        dedup, opacity)
+    grids = CanonicalGrids.from_tensors(
+        np.stack(pos), np.stack(mask), np.stack(col), np.stack(scale), feats, dedup, opacity
+    )
     return grids, cams
 
 

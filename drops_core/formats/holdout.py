@@ -18,8 +18,7 @@ FIELDS = ("every", "indices", "keys")
 def write_holdout(path, every: int, indices: list[int], keys: list[tuple]) -> Path:
     """Write ``holdout.json``: the hold-out rule ``every``, the held-out ``indices`` and their row ``keys``."""
     path = Path(path)
-    path.write_text(json.dumps({"every": int(every), "indices": list(indices), "keys": [list(k) for k in keys]})
-                    + "\n")
+    path.write_text(json.dumps({"every": int(every), "indices": list(indices), "keys": [list(k) for k in keys]}) + "\n")
     return path
 
 
@@ -31,12 +30,20 @@ def read_holdout(folder, num_views: int) -> list[int]:
     if not path.is_file():
         raise InputError(f"{path} not found: the prescan_3dgs artifact writes it; re-run prescan_3dgs")
     doc = json.loads(path.read_text())
-    if not isinstance(doc, dict) or sorted(doc) != sorted(FIELDS) or not isinstance(doc["indices"], list) \
-            or not all(type(i) is int for i in doc["indices"]):
-        raise InputError(f"{path}: not a prescan_3dgs holdout.json (expected an object with {', '.join(FIELDS)}, "
-                         f"indices a list of integers)")
+    if (
+        not isinstance(doc, dict)
+        or sorted(doc) != sorted(FIELDS)
+        or not isinstance(doc["indices"], list)
+        or not all(type(i) is int for i in doc["indices"])
+    ):
+        raise InputError(
+            f"{path}: not a prescan_3dgs holdout.json (expected an object with {', '.join(FIELDS)}, "
+            f"indices a list of integers)"
+        )
     outside = [i for i in doc["indices"] if not 0 <= i < num_views]
     if outside:
-        raise InputError(f"{path}: held-out indices {outside} are outside the {num_views} pre-scan views (an "
-                         f"artifact of another scene?)")
+        raise InputError(
+            f"{path}: held-out indices {outside} are outside the {num_views} pre-scan views (an "
+            f"artifact of another scene?)"
+        )
     return sorted(doc["indices"])

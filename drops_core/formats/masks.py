@@ -11,8 +11,15 @@ import pyarrow as pa
 
 from drops_core.io import read_exr, read_table, write_exr, write_table
 
-MASK_SCHEMA = pa.schema([("split", pa.string()), ("frame", pa.int32()), ("view", pa.int32()), ("file", pa.string()),
-                         ("confidence", pa.float32())])
+MASK_SCHEMA = pa.schema(
+    [
+        ("split", pa.string()),
+        ("frame", pa.int32()),
+        ("view", pa.int32()),
+        ("file", pa.string()),
+        ("confidence", pa.float32()),
+    ]
+)
 
 Key = tuple  # (split, frame, view)
 
@@ -25,8 +32,13 @@ def write_masks(folder, rows) -> None:
     for split, frame, view, mask, confidence in rows:
         rel = f"masks/{split}_{frame:04d}_{view:02d}.exr"
         write_exr(folder / rel, np.clip(np.asarray(mask, np.float32), 0.0, 1.0))
-        for k, val in (("split", split), ("frame", frame), ("view", view), ("file", rel),
-                       ("confidence", float(confidence))):
+        for k, val in (
+            ("split", split),
+            ("frame", frame),
+            ("view", view),
+            ("file", rel),
+            ("confidence", float(confidence)),
+        ):
             cols[k].append(val)
     write_table(folder / "masks.parquet", cols, MASK_SCHEMA)
 

@@ -15,9 +15,15 @@ QUERY_SCHEMA = pa.schema([("query", pa.int32()), ("x", pa.float32()), ("y", pa.f
 
 def write_queries(folder, queries: np.ndarray) -> None:
     """queries [K, 2] pixels → ``folder/queries.parquet`` (ids 0 … K−1)."""
-    write_table(Path(folder) / "queries.parquet", {"query": np.arange(len(queries), dtype=np.int32),
-                                                  "x": queries[:, 0].astype(np.float32),
-                                                  "y": queries[:, 1].astype(np.float32)}, QUERY_SCHEMA)
+    write_table(
+        Path(folder) / "queries.parquet",
+        {
+            "query": np.arange(len(queries), dtype=np.int32),
+            "x": queries[:, 0].astype(np.float32),
+            "y": queries[:, 1].astype(np.float32),
+        },
+        QUERY_SCHEMA,
+    )
 
 
 def read_queries(folder) -> tuple[np.ndarray, np.ndarray]:

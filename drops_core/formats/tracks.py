@@ -13,8 +13,16 @@ import pyarrow as pa
 from drops_core.formats.queries import read_queries
 from drops_core.io import read_table, write_table
 
-TRACK_SCHEMA = pa.schema([("query", pa.int32()), ("frame", pa.int32()), ("x", pa.float32()), ("y", pa.float32()),
-                          ("visible", pa.bool_()), ("confidence", pa.float32())])
+TRACK_SCHEMA = pa.schema(
+    [
+        ("query", pa.int32()),
+        ("frame", pa.int32()),
+        ("x", pa.float32()),
+        ("y", pa.float32()),
+        ("visible", pa.bool_()),
+        ("confidence", pa.float32()),
+    ]
+)
 
 
 @dataclass
@@ -34,10 +42,18 @@ def write_tracks(folder, xy: np.ndarray, visible: np.ndarray, confidence: np.nda
     num_frames, num_queries = visible.shape
     query = np.tile(np.arange(num_queries, dtype=np.int32), num_frames)
     frame = np.repeat(np.arange(num_frames, dtype=np.int32), num_queries)
-    write_table(Path(folder) / "tracks.parquet",
-                {"query": query, "frame": frame, "x": xy[..., 0].reshape(-1).astype(np.float32),
-                 "y": xy[..., 1].reshape(-1).astype(np.float32), "visible": visible.reshape(-1).astype(bool),
-                 "confidence": confidence.reshape(-1).astype(np.float32)}, TRACK_SCHEMA)
+    write_table(
+        Path(folder) / "tracks.parquet",
+        {
+            "query": query,
+            "frame": frame,
+            "x": xy[..., 0].reshape(-1).astype(np.float32),
+            "y": xy[..., 1].reshape(-1).astype(np.float32),
+            "visible": visible.reshape(-1).astype(bool),
+            "confidence": confidence.reshape(-1).astype(np.float32),
+        },
+        TRACK_SCHEMA,
+    )
 
 
 def read_tracks(folder, num_frames: int) -> Tracks2D:

@@ -16,9 +16,19 @@ import torch
 
 from drops_core.io import read_table, write_table
 
-TRAJECTORY_SCHEMA = pa.schema([("gaussian", pa.int32()), ("frame", pa.int32()), ("x", pa.float32()),
-                               ("y", pa.float32()), ("z", pa.float32()), ("qw", pa.float32()),
-                               ("qx", pa.float32()), ("qy", pa.float32()), ("qz", pa.float32())])
+TRAJECTORY_SCHEMA = pa.schema(
+    [
+        ("gaussian", pa.int32()),
+        ("frame", pa.int32()),
+        ("x", pa.float32()),
+        ("y", pa.float32()),
+        ("z", pa.float32()),
+        ("qw", pa.float32()),
+        ("qx", pa.float32()),
+        ("qy", pa.float32()),
+        ("qz", pa.float32()),
+    ]
+)
 
 
 def write_trajectories(path, means: torch.Tensor, quats: torch.Tensor) -> Path:
@@ -26,8 +36,17 @@ def write_trajectories(path, means: torch.Tensor, quats: torch.Tensor) -> Path:
     T, N, _ = means.shape
     m = means.detach().cpu().numpy().astype(np.float32).reshape(T * N, 3)
     q = quats.detach().cpu().numpy().astype(np.float32).reshape(T * N, 4)
-    cols = {"gaussian": np.tile(np.arange(N, dtype=np.int32), T), "frame": np.repeat(np.arange(T, dtype=np.int32), N),
-            "x": m[:, 0], "y": m[:, 1], "z": m[:, 2], "qw": q[:, 0], "qx": q[:, 1], "qy": q[:, 2], "qz": q[:, 3]}
+    cols = {
+        "gaussian": np.tile(np.arange(N, dtype=np.int32), T),
+        "frame": np.repeat(np.arange(T, dtype=np.int32), N),
+        "x": m[:, 0],
+        "y": m[:, 1],
+        "z": m[:, 2],
+        "qw": q[:, 0],
+        "qx": q[:, 1],
+        "qy": q[:, 2],
+        "qz": q[:, 3],
+    }
     return write_table(path, cols, TRAJECTORY_SCHEMA)
 
 

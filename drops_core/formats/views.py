@@ -19,9 +19,19 @@ from drops_core.cameras import Camera
 from drops_core.io import read_table, write_exr, write_table
 from drops_core.io.exr import read_exr_channels
 
-VIEW_SCHEMA = pa.schema([("view", pa.int32()), ("width", pa.int32()), ("height", pa.int32()),
-                         ("fx", pa.float64()), ("fy", pa.float64()), ("cx", pa.float64()), ("cy", pa.float64()),
-                         ("w2c", pa.list_(pa.float64())), ("baseline", pa.float64())])
+VIEW_SCHEMA = pa.schema(
+    [
+        ("view", pa.int32()),
+        ("width", pa.int32()),
+        ("height", pa.int32()),
+        ("fx", pa.float64()),
+        ("fy", pa.float64()),
+        ("cx", pa.float64()),
+        ("cy", pa.float64()),
+        ("w2c", pa.list_(pa.float64())),
+        ("baseline", pa.float64()),
+    ]
+)
 VIEW_CHANNELS = ("R", "G", "B", "A", "Z")
 
 
@@ -32,23 +42,41 @@ def feature_channels(dim: int) -> tuple[str, ...]:
 
 def write_views(path, cams: list[Camera], baseline: float) -> Path:
     """``views.parquet`` of the left cameras ``cams`` (row ``view`` = list index) and the stereo ``baseline``."""
-    cols = {"view": list(range(len(cams))), "width": [c.width for c in cams], "height": [c.height for c in cams],
-            "fx": [c.fx for c in cams], "fy": [c.fy for c in cams], "cx": [c.cx for c in cams],
-            "cy": [c.cy for c in cams], "w2c": [[float(v) for v in c.w2c.reshape(16)] for c in cams],
-            "baseline": [float(baseline)] * len(cams)}
+    cols = {
+        "view": list(range(len(cams))),
+        "width": [c.width for c in cams],
+        "height": [c.height for c in cams],
+        "fx": [c.fx for c in cams],
+        "fy": [c.fy for c in cams],
+        "cx": [c.cx for c in cams],
+        "cy": [c.cy for c in cams],
+        "w2c": [[float(v) for v in c.w2c.reshape(16)] for c in cams],
+        "baseline": [float(baseline)] * len(cams),
+    }
     return write_table(path, cols, VIEW_SCHEMA)
 
 
 def read_views(path) -> tuple[list[Camera], float]:
     """views.parquet → (cameras sorted by view, baseline; 0 for an empty table)."""
     rows = sorted(read_table(path).to_pylist(), key=lambda r: r["view"])
-    cams = [Camera(r["fx"], r["fy"], r["cx"], r["cy"], np.asarray(r["w2c"], np.float64).reshape(4, 4),
-                   int(r["width"]), int(r["height"])) for r in rows]
+    cams = [
+        Camera(
+            r["fx"],
+            r["fy"],
+            r["cx"],
+            r["cy"],
+            np.asarray(r["w2c"], np.float64).reshape(4, 4),
+            int(r["width"]),
+            int(r["height"]),
+        )
+        for r in rows
+    ]
     return cams, float(rows[0]["baseline"]) if rows else 0.0
 
 
-def write_view_images(folder, colors: np.ndarray, masks: np.ndarray, depths: np.ndarray,
-                      features: np.ndarray | None = None) -> None:
+def write_view_images(
+    folder, colors: np.ndarray, masks: np.ndarray, depths: np.ndarray, features: np.ndarray | None = None
+) -> None:
     """``view_XX.exr`` from colours [V, H, W, 3], masks [V, H, W] bool and depths [V, H, W] (metres, 0 = none), and
     ``features_XX.exr`` from ``features`` [V, H, W, F] when given."""
     folder = Path(folder)
@@ -78,5 +106,11 @@ def load_virtual_views(folder):
     depths [V, H, W] camera z metres (0 = none), features [V, H, W, F] or None)."""
     cams, baseline = read_views(Path(folder) / "views.parquet")
     chans, feats = read_view_channels(folder, "view", len(cams))
-    return (cams, baseline, np.stack([np.stack([ch["R"], ch["G"], ch["B"]], -1) for ch in chans]),
-            np.stack([ch["A"] > 0.5 for ch in chans]), np.stack([ch["Z"] for ch in chans]), feats)
+    return (
+        cams,
+        baseline,
+        np.stack([np.stack([ch["R"], ch["G"], ch["B"]], -1) for ch in chans]),
+        np.stack([ch["A"] > 0.5 for ch in chans]),
+        np.stack([ch["Z"] for ch in chans]),
+        feats,
+    )

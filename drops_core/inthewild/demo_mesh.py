@@ -22,12 +22,12 @@ def demo_frame0_parts(seed: int = 0) -> list[trimesh.Trimesh]:
     from drops_core.scene._creature import PARTS, ellipsoid_mesh, part_texture
     from drops_core.scene.demo import _seeds, demo_part_poses
 
-    poses = demo_part_poses(seed, 2)[0]                        # [P, 4, 4] link → world at frame 0
+    poses = demo_part_poses(seed, 2)[0]  # [P, 4, 4] link → world at frame 0
     rng = _seeds(seed)["texture"]
     out = []
     for part, pose in zip(PARTS, poses):
         v, f, _, uv = ellipsoid_mesh(part.radii, part.centre)
-        tex = part_texture(part.pattern, rng)                  # same draw order as Creature(...)
+        tex = part_texture(part.pattern, rng)  # same draw order as Creature(...)
         world = v @ pose[:3, :3].T + pose[:3, 3]
         vis = trimesh.visual.TextureVisuals(uv=uv, image=Image.fromarray(tex))
         out.append(trimesh.Trimesh(world, f, visual=vis, process=False))
@@ -38,11 +38,15 @@ def random_similarity(rng: np.random.Generator, extent: float, scale_range=(0.5,
     """A random 4×4 similarity: uniform random rotation (any angle), translation uniform in ±``extent`` per
     axis, scale log-uniform in ``scale_range``."""
     q = rng.normal(size=4)
-    q /= np.linalg.norm(q)                                     # uniform on SO(3)
+    q /= np.linalg.norm(q)  # uniform on SO(3)
     x, y, z, w = q
-    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                  [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    R = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
     s = float(np.exp(rng.uniform(np.log(scale_range[0]), np.log(scale_range[1]))))
     t = rng.uniform(-extent, extent, 3)
     return similarity(R, t, s)

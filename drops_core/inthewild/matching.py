@@ -49,8 +49,9 @@ def auto_upscale(mask: np.ndarray | None, target_px: int = 240, max_factor: floa
     return float(np.clip(target_px / side, 1.0, max_factor))
 
 
-def sift_features(img: np.ndarray, mask: np.ndarray | None = None, upscale: float = 1.0, dilate: int = 2,
-                  max_features: int = 4000):
+def sift_features(
+    img: np.ndarray, mask: np.ndarray | None = None, upscale: float = 1.0, dilate: int = 2, max_features: int = 4000
+):
     """SIFT keypoints (x, y) [N, 2] in input-pixel coordinates and descriptors [N, 128] float32 (RootSIFT), inside
     the (dilated) mask when given. ``img``: [H, W, 3] uint8 RGB or [H, W] grey."""
     g = _gray(img)
@@ -62,7 +63,7 @@ def sift_features(img: np.ndarray, mask: np.ndarray | None = None, upscale: floa
         m = mask.astype(np.uint8) * 255
         if dilate > 0:
             m = cv2.dilate(m, np.ones((2 * dilate + 1, 2 * dilate + 1), np.uint8))
-        ys, xs = np.nonzero(m)                                   # crop to the object (+ a margin) first
+        ys, xs = np.nonzero(m)  # crop to the object (+ a margin) first
         pad = 8
         x0, y0 = max(xs.min() - pad, 0), max(ys.min() - pad, 0)
         x1, y1 = min(xs.max() + pad + 1, g.shape[1]), min(ys.max() + pad + 1, g.shape[0])
@@ -79,7 +80,7 @@ def sift_features(img: np.ndarray, mask: np.ndarray | None = None, upscale: floa
         return np.zeros((0, 2)), np.zeros((0, 128), np.float32)
     xy = np.array([k.pt for k in kps], dtype=np.float64)
     xy = (xy + 0.5) / np.array([g.shape[1] / w, g.shape[0] / h]) - 0.5 + np.array([x0, y0])
-    desc = desc / np.maximum(desc.sum(1, keepdims=True), 1e-12)   # RootSIFT: L1-normalise, sqrt
+    desc = desc / np.maximum(desc.sum(1, keepdims=True), 1e-12)  # RootSIFT: L1-normalise, sqrt
     return xy, np.sqrt(desc).astype(np.float32)
 
 
@@ -112,7 +113,7 @@ def verify_fundamental(m: Matches, threshold_px: float = 1.5, confidence: float 
         return keep
     try:
         F, inl = cv2.findFundamentalMat(m.a, m.b, cv2.USAC_MAGSAC, threshold_px, confidence, 10000)
-    except cv2.error:                                            # degenerate sample sets (e.g. all collinear)
+    except cv2.error:  # degenerate sample sets (e.g. all collinear)
         F, inl = cv2.findFundamentalMat(m.a, m.b, cv2.FM_RANSAC, threshold_px, confidence)
     if F is None or inl is None:
         return keep
@@ -131,7 +132,7 @@ class SiftMatcher:
     def __call__(self, img_a, mask_a, img_b, mask_b) -> Matches:
         f = self.upscale if self.upscale is not None else auto_upscale(mask_a)
         key = (img_a.tobytes(), None if mask_a is None else mask_a.tobytes(), f)
-        if self._cache_key != key:                              # image A (the video frame) is reused
+        if self._cache_key != key:  # image A (the video frame) is reused
             self._cache_key, self._cache = key, sift_features(img_a, mask_a, f)
         xa, da = self._cache
         xb, db = sift_features(img_b, mask_b, f)
@@ -146,14 +147,20 @@ class Mast3rMatcher:
     name = "mast3r"
 
     def __init__(self, checkpoint, device: str = "cpu", size: int = 512, max_matches: int = 5000):
-        p = require_checkpoint(checkpoint, "matcher 'mast3r'",
-                               "a MASt3R checkpoint (e.g. MASt3R_ViTLarge_BaseDecoder_512_catmlpdpt_metric.pth)",
-                               "https://github.com/naver/mast3r", "--mast3r-checkpoint /path/to/file")
+        p = require_checkpoint(
+            checkpoint,
+            "matcher 'mast3r'",
+            "a MASt3R checkpoint (e.g. MASt3R_ViTLarge_BaseDecoder_512_catmlpdpt_metric.pth)",
+            "https://github.com/naver/mast3r",
+            "--mast3r-checkpoint /path/to/file",
+        )
         try:
             from mast3r.model import AsymmetricMASt3R
         except ImportError as e:
-            raise DropsError("matcher 'mast3r' needs the Python package 'mast3r' (install it from "
-                             f"https://github.com/naver/mast3r, e.g. `pip install -e <clone>`): {e}") from e
+            raise DropsError(
+                "matcher 'mast3r' needs the Python package 'mast3r' (install it from "
+                f"https://github.com/naver/mast3r, e.g. `pip install -e <clone>`): {e}"
+            ) from e
         self.model = AsymmetricMASt3R.from_pretrained(str(p)).to(device).eval()
         self.device, self.size, self.max_matches = device, size, max_matches
 
@@ -162,6 +169,7 @@ class Mast3rMatcher:
         from dust3r.inference import inference
         from dust3r.utils.image import load_images
         from mast3r.fast_nn import fast_reciprocal_NNs
+
         with tempfile.TemporaryDirectory() as d:
             paths = []
             for i, im in enumerate((img_a, img_b)):
@@ -172,8 +180,9 @@ class Mast3rMatcher:
             out = inference([tuple(images)], self.model, self.device, batch_size=1, verbose=False)
         desc1 = out["pred1"]["desc"].squeeze(0).detach()
         desc2 = out["pred2"]["desc"].squeeze(0).detach()
-        xa, xb = fast_reciprocal_NNs(desc1, desc2, subsample_or_initxy1=8, device=self.device, dist="dot",
-                                     block_size=2 ** 13)
+        xa, xb = fast_reciprocal_NNs(
+            desc1, desc2, subsample_or_initxy1=8, device=self.device, dist="dot", block_size=2**13
+        )
         # network pixels → input pixels: dust3r's load_images scales the long side to ``size`` (W', H'), then
         # centre-crops to multiples of 16 around (W' // 2, H' // 2)
         res = []

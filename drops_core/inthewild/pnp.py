@@ -17,9 +17,9 @@ from drops_core.cameras import Camera, invert_rigid
 
 @dataclass
 class PnPResult:
-    pose: np.ndarray          # [4, 4] mesh → camera
-    inliers: np.ndarray       # [N] bool
-    errors_px: np.ndarray     # [N] reprojection error of every correspondence, pixels
+    pose: np.ndarray  # [4, 4] mesh → camera
+    inliers: np.ndarray  # [N] bool
+    errors_px: np.ndarray  # [N] reprojection error of every correspondence, pixels
 
     @property
     def num_inliers(self) -> int:
@@ -28,7 +28,7 @@ class PnPResult:
     @property
     def rms_px(self) -> float:
         e = self.errors_px[self.inliers]
-        return float(np.sqrt(np.mean(e ** 2))) if len(e) else float("inf")
+        return float(np.sqrt(np.mean(e**2))) if len(e) else float("inf")
 
     @property
     def median_px(self) -> float:
@@ -72,8 +72,15 @@ def reprojection_errors(pose: np.ndarray, X: np.ndarray, xy: np.ndarray, K: np.n
     return np.where(pc[:, 2] > 0, e, np.inf)
 
 
-def solve_pnp(X: np.ndarray, xy: np.ndarray, K: np.ndarray, guess: np.ndarray | None = None,
-              ransac_px: float = 2.0, iterations: int = 5000, confidence: float = 0.9999) -> PnPResult | None:
+def solve_pnp(
+    X: np.ndarray,
+    xy: np.ndarray,
+    K: np.ndarray,
+    guess: np.ndarray | None = None,
+    ransac_px: float = 2.0,
+    iterations: int = 5000,
+    confidence: float = 0.9999,
+) -> PnPResult | None:
     """Mesh pose from 2D–3D correspondences: ``cv2.solvePnPRansac`` (EPnP minimal solver, or the ``guess`` pose
     [4, 4] as a start), then ``cv2.solvePnPRefineLM`` on the inliers, twice (inliers re-selected in between).
     X [N, 3] mesh points, xy [N, 2] pixels, K [3, 3]. None with fewer than 6 correspondences or no solution."""
@@ -81,13 +88,13 @@ def solve_pnp(X: np.ndarray, xy: np.ndarray, K: np.ndarray, guess: np.ndarray | 
     xy = np.ascontiguousarray(xy, dtype=np.float64).reshape(-1, 2)
     if len(X) < 6:
         return None
-    kw = dict(iterationsCount=iterations, reprojectionError=ransac_px, confidence=confidence,
-              flags=cv2.SOLVEPNP_EPNP)
+    kw = dict(iterationsCount=iterations, reprojectionError=ransac_px, confidence=confidence, flags=cv2.SOLVEPNP_EPNP)
     if guess is not None:
         rv0 = cv2.Rodrigues(guess[:3, :3])[0]
         tv0 = guess[:3, 3].reshape(3, 1).copy()
-        ok, rvec, tvec, inl = cv2.solvePnPRansac(X, xy, K, None, rv0, tv0, useExtrinsicGuess=True,
-                                                 **{**kw, "flags": cv2.SOLVEPNP_ITERATIVE})
+        ok, rvec, tvec, inl = cv2.solvePnPRansac(
+            X, xy, K, None, rv0, tv0, useExtrinsicGuess=True, **{**kw, "flags": cv2.SOLVEPNP_ITERATIVE}
+        )
     else:
         ok, rvec, tvec, inl = cv2.solvePnPRansac(X, xy, K, None, **kw)
     if not ok or inl is None or len(inl) < 4:
@@ -97,8 +104,9 @@ def solve_pnp(X: np.ndarray, xy: np.ndarray, K: np.ndarray, guess: np.ndarray | 
     for _ in range(2):
         if inliers.sum() < 4:
             return None
-        rvec, tvec = cv2.solvePnPRefineLM(X[inliers], xy[inliers], K, None, rvec, tvec,
-                                          (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 100, 1e-10))
+        rvec, tvec = cv2.solvePnPRefineLM(
+            X[inliers], xy[inliers], K, None, rvec, tvec, (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 100, 1e-10)
+        )
         pose = pose_from_rvec(rvec, tvec)
         err = reprojection_errors(pose, X, xy, K)
         inliers = err < ransac_px

@@ -30,8 +30,15 @@ REPORT_NAME = "alignment_report.json"
 MIN_VIEWS = 60
 
 
-def prescan_cameras(like: Camera, centre: np.ndarray, radius: float, n: int, up: np.ndarray,
-                    distance: float | None = None, margin: float = 1.15) -> list[Camera]:
+def prescan_cameras(
+    like: Camera,
+    centre: np.ndarray,
+    radius: float,
+    n: int,
+    up: np.ndarray,
+    distance: float | None = None,
+    margin: float = 1.15,
+) -> list[Camera]:
     """``n`` cameras with ``like``'s intrinsics / size on a Fibonacci sphere around ``centre`` [3] (world), looking
     at it, image-up ≈ ``up``. Distance: ``distance`` but at least where the bounding sphere (``radius``) fits the
     narrower field of view with ``margin``."""
@@ -39,8 +46,10 @@ def prescan_cameras(like: Camera, centre: np.ndarray, radius: float, n: int, up:
     fit = margin * radius / np.sin(half)
     d = max(fit, distance or 0.0)
     up = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
-    return [Camera(like.fx, like.fy, like.cx, like.cy, look_at(centre + d * u, centre, up), like.width, like.height)
-            for u in fibonacci_sphere(n, up=up)]
+    return [
+        Camera(like.fx, like.fy, like.cx, like.cy, look_at(centre + d * u, centre, up), like.width, like.height)
+        for u in fibonacci_sphere(n, up=up)
+    ]
 
 
 def default_out(scene_root: Path) -> Path:
@@ -61,8 +70,17 @@ def _json(obj):
     return obj
 
 
-def prepare_mesh_prescan(mesh, scene, out=None, views: int = 64, matcher: str = "sift", checkpoint=None,
-                         cfg: AlignConfig | None = None, up: str = "camera", log=None) -> tuple[Path, Alignment]:
+def prepare_mesh_prescan(
+    mesh,
+    scene,
+    out=None,
+    views: int = 64,
+    matcher: str = "sift",
+    checkpoint=None,
+    cfg: AlignConfig | None = None,
+    up: str = "camera",
+    log=None,
+) -> tuple[Path, Alignment]:
     """Align ``mesh`` (a mesh file) to frame 0 of ``scene`` (name or folder) and write the new scene to ``out``
     (default ``<scene>_meshprescan`` beside it). ``up``: the pre-scan sphere's up axis — ``camera`` (frame 0's
     image-up) or a world axis ``x | y | z``. Returns (scene folder, alignment)."""
@@ -84,29 +102,49 @@ def prepare_mesh_prescan(mesh, scene, out=None, views: int = 64, matcher: str = 
 
     with MeshRenderer(parts) as renderer:
         al = _align_or_write_failure(renderer, frame0, v0.camera, m, cfg, mesh, root, out, log)
-        centre = al.mesh_to_world[:3, :3] @ renderer.centre + al.mesh_to_world[:3, 3]   # [3] world
+        centre = al.mesh_to_world[:3, :3] @ renderer.centre + al.mesh_to_world[:3, 3]  # [3] world
         radius = al.s * renderer.radius
-        cams = prescan_cameras(v0.camera, centre, radius, views, _sphere_up(up, v0.camera),
-                               distance=float(np.linalg.norm(v0.camera.center - centre)))
+        cams = prescan_cameras(
+            v0.camera,
+            centre,
+            radius,
+            views,
+            _sphere_up(up, v0.camera),
+            distance=float(np.linalg.norm(v0.camera.center - centre)),
+        )
         with SceneBuilder(out) as b:
             _add_prescan_renders(b, renderer, cams, al, sc.background)
             _link_other_rows(b, sc, root)
-            report = dict(al.report, mesh=str(mesh), scene=str(root), prescan_views=views,
-                          prescan_distance=float(np.linalg.norm(cams[0].center - centre)))
+            report = dict(
+                al.report,
+                mesh=str(mesh),
+                scene=str(root),
+                prescan_views=views,
+                prescan_distance=float(np.linalg.norm(cams[0].center - centre)),
+            )
             (b.tmp / REPORT_NAME).write_text(json.dumps(_json(report), indent=2) + "\n")
             fixed = {"format", "version", "name", "fps", "units", "num_frames", "background"}
             extra = {k: v for k, v in sc.meta.items() if k not in fixed}
-            extra["mesh_prescan"] = {"tool": "drops prepare mesh-prescan", "mesh": str(mesh), "source_scene": str(root),
-                                     "matcher": m.name, "mesh_to_world": al.mesh_to_world.tolist(),
-                                     "inliers": al.report["inliers"], "report": REPORT_NAME}
+            extra["mesh_prescan"] = {
+                "tool": "drops prepare mesh-prescan",
+                "mesh": str(mesh),
+                "source_scene": str(root),
+                "matcher": m.name,
+                "mesh_to_world": al.mesh_to_world.tolist(),
+                "inliers": al.report["inliers"],
+                "report": REPORT_NAME,
+            }
             path = b.finish(out.name, sc.fps, sc.num_frames, sc.background, extra_meta=extra)
-    log(f"wrote {path} ({views} pre-scan views; {al.report['inliers']} inliers, "
-        f"{al.report['reprojection_rms_px']:.2f} px RMS, scale {al.s:.4f})")
+    log(
+        f"wrote {path} ({views} pre-scan views; {al.report['inliers']} inliers, "
+        f"{al.report['reprojection_rms_px']:.2f} px RMS, scale {al.s:.4f})"
+    )
     return path, al
 
 
-def _align_or_write_failure(renderer, frame0, camera: Camera, matcher, cfg: AlignConfig, mesh, root: Path, out: Path,
-                            log) -> Alignment:
+def _align_or_write_failure(
+    renderer, frame0, camera: Camera, matcher, cfg: AlignConfig, mesh, root: Path, out: Path, log
+) -> Alignment:
     """:func:`align_mesh` on video frame 0 (``frame0`` = image, mask, depth); on failure write
     ``<out>.failed_alignment_report.json`` and re-raise the AlignmentError naming it."""
     img, vmask, vdepth = frame0
@@ -123,7 +161,7 @@ def _align_or_write_failure(renderer, frame0, camera: Camera, matcher, cfg: Alig
 def _sphere_up(up: str, camera: Camera) -> np.ndarray:
     """The pre-scan sphere's up axis [3] (world): frame 0's image-up for ``camera``, else the named world axis."""
     if up == "camera":
-        return -camera.c2w[:3, 1]                       # frame 0's image-up in the world
+        return -camera.c2w[:3, 1]  # frame 0's image-up in the world
     if up in ("x", "y", "z"):
         return np.eye(3)["xyz".index(up)]
     raise InputError(f"up must be 'camera', 'x', 'y' or 'z', got {up!r}")
@@ -148,17 +186,31 @@ def _link_other_rows(builder, sc, root: Path) -> None:
     for v in sc.views:
         if v.split == "prescan":
             continue
-        row = dict(split=v.split, frame=v.frame, view=v.view, image=None, mask=None, depth=None,
-                   width=v.camera.width, height=v.camera.height, fx=v.camera.fx, fy=v.camera.fy,
-                   cx=v.camera.cx, cy=v.camera.cy, w2c=v.camera.w2c)
+        row = dict(
+            split=v.split,
+            frame=v.frame,
+            view=v.view,
+            image=None,
+            mask=None,
+            depth=None,
+            width=v.camera.width,
+            height=v.camera.height,
+            fx=v.camera.fx,
+            fy=v.camera.fy,
+            cx=v.camera.cx,
+            cy=v.camera.cy,
+            w2c=v.camera.w2c,
+        )
         for col in ("image", "mask", "depth"):
             src = getattr(v, col)
             if src is None:
                 continue
             rel = src.relative_to(root).as_posix()
             if rel in taken:
-                raise InputError(f"{root}: {v.split} row (frame {v.frame}, view {v.view}) uses {rel}, "
-                                 f"which collides with a generated pre-scan file")
+                raise InputError(
+                    f"{root}: {v.split} row (frame {v.frame}, view {v.view}) uses {rel}, "
+                    f"which collides with a generated pre-scan file"
+                )
             link_or_copy(src, builder.tmp / rel)
             row[col] = rel
         builder.rows.append(row)

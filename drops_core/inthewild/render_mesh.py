@@ -72,15 +72,22 @@ class MeshRenderer:
     """A pybullet DIRECT client holding one mesh (all its parts); :meth:`render` images it from an OpenCV camera
     with the mesh placed by a similarity. Use as a context manager (or call :meth:`close`)."""
 
-    def __init__(self, parts: list[trimesh.Trimesh], light_direction=(0.4, -0.3, 1.0), ambient: float = 0.62,
-                 diffuse: float = 0.35, supersample: int = 3, background=(255, 255, 255)):
+    def __init__(
+        self,
+        parts: list[trimesh.Trimesh],
+        light_direction=(0.4, -0.3, 1.0),
+        ambient: float = 0.62,
+        diffuse: float = 0.35,
+        supersample: int = 3,
+        background=(255, 255, 255),
+    ):
         from drops_core.datasets.meshseq import MeshAppearance
         from drops_core.scene._pybullet import TinyRenderer, p
 
         self._p = p
         self.centre, self.radius = parts_bounds(parts)
         self.light_world = np.asarray(light_direction, dtype=np.float64)
-        self.supersample = int(supersample)                       # colour anti-aliasing (as the demo's camera)
+        self.supersample = int(supersample)  # colour anti-aliasing (as the demo's camera)
         self.background = np.asarray(background, dtype=np.uint8)  # [3] RGB behind the mesh
         self._r = TinyRenderer(light_direction=light_direction, ambient=ambient, diffuse=diffuse)
         self.bodies = []
@@ -91,13 +98,25 @@ class MeshRenderer:
                 look = MeshAppearance(mesh, d)
                 tex = p.loadTexture(str(look.texture_png), physicsClientId=self._r.client)
                 v, idx, n, uv = look.geometry(np.asarray(mesh.vertices, dtype=np.float64))
-                vs = p.createVisualShape(p.GEOM_MESH, vertices=np.asarray(v).tolist(),
-                                         indices=np.asarray(idx).tolist(), normals=np.asarray(n).tolist(),
-                                         uvs=np.asarray(uv).tolist(), physicsClientId=self._r.client)
-                body = p.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=vs,
-                                         physicsClientId=self._r.client)
-                p.changeVisualShape(body, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1],
-                                    specularColor=[0, 0, 0], physicsClientId=self._r.client)
+                vs = p.createVisualShape(
+                    p.GEOM_MESH,
+                    vertices=np.asarray(v).tolist(),
+                    indices=np.asarray(idx).tolist(),
+                    normals=np.asarray(n).tolist(),
+                    uvs=np.asarray(uv).tolist(),
+                    physicsClientId=self._r.client,
+                )
+                body = p.createMultiBody(
+                    baseMass=0.0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=vs, physicsClientId=self._r.client
+                )
+                p.changeVisualShape(
+                    body,
+                    -1,
+                    textureUniqueId=tex,
+                    rgbaColor=[1, 1, 1, 1],
+                    specularColor=[0, 0, 0],
+                    physicsClientId=self._r.client,
+                )
                 self.bodies.append(body)
 
     def close(self) -> None:
@@ -109,8 +128,9 @@ class MeshRenderer:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def render(self, camera: Camera, mesh_to_world: np.ndarray | None = None, light_mesh=None,
-               supersample: int | None = None):
+    def render(
+        self, camera: Camera, mesh_to_world: np.ndarray | None = None, light_mesh=None, supersample: int | None = None
+    ):
         """Render the mesh placed by ``mesh_to_world`` (4×4 similarity, default identity) from ``camera`` →
         (rgb [H, W, 3] uint8 on ``background``, depth [H, W] float32 metric z with 0 off the
         mesh, mask [H, W] bool). The light is the world one unless ``light_mesh`` [3] gives it in mesh axes.

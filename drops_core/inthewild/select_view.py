@@ -29,15 +29,15 @@ class Candidate:
     """One scored candidate render (camera in mesh coordinates; images [H, W, ...])."""
 
     index: int
-    direction: np.ndarray     # [3] unit vector from the mesh centre to the camera, mesh frame
+    direction: np.ndarray  # [3] unit vector from the mesh centre to the camera, mesh frame
     camera: Camera
     rgb: np.ndarray
     depth: np.ndarray
     mask: np.ndarray
-    matches: Matches          # ratio-test matches: a = video frame 0 pixels, b = render pixels
-    f_inliers: int            # fundamental-matrix RANSAC inliers among them
-    pnp: PnPResult | None     # PnP of the lifted matches (pose: mesh → video camera), None if it failed
-    score: int                # f_inliers or pnp inliers (``score_by``)
+    matches: Matches  # ratio-test matches: a = video frame 0 pixels, b = render pixels
+    f_inliers: int  # fundamental-matrix RANSAC inliers among them
+    pnp: PnPResult | None  # PnP of the lifted matches (pose: mesh → video camera), None if it failed
+    score: int  # f_inliers or pnp inliers (``score_by``)
     silhouette_iou: float = 0.0  # frame-0 mask IoU after distance / roll / centroid normalisation
 
 
@@ -50,7 +50,7 @@ def fibonacci_sphere(n: int, hemisphere: bool = False, up=(0.0, 0.0, 1.0)) -> np
     d = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
     u = np.asarray(up, dtype=np.float64)
     u = u / np.linalg.norm(u)
-    a = np.cross([0.0, 0.0, 1.0], u)                         # rotate +z onto up (Rodrigues)
+    a = np.cross([0.0, 0.0, 1.0], u)  # rotate +z onto up (Rodrigues)
     s, c = np.linalg.norm(a), float(u[2])
     if s < 1e-9:
         return d if c > 0 else d * np.array([1.0, -1.0, -1.0])
@@ -64,8 +64,9 @@ def orbit_camera(like: Camera, centre: np.ndarray, direction: np.ndarray, distan
     """A camera with ``like``'s intrinsics and size at ``centre + distance · direction`` looking at ``centre``."""
     d = np.asarray(direction, dtype=np.float64)
     up = np.array([0.0, 0.0, 1.0]) if abs(d[2]) < 0.95 else np.array([1.0, 0.0, 0.0])
-    return Camera(like.fx, like.fy, like.cx, like.cy, look_at(centre + distance * d, centre, up),
-                  like.width, like.height)
+    return Camera(
+        like.fx, like.fy, like.cx, like.cy, look_at(centre + distance * d, centre, up), like.width, like.height
+    )
 
 
 def matching_distance(renderer: MeshRenderer, like: Camera, target_area: float | None, probes: int = 8) -> float:
@@ -75,8 +76,10 @@ def matching_distance(renderer: MeshRenderer, like: Camera, target_area: float |
     d0 = renderer.radius * f / (0.3 * min(like.width, like.height))
     if target_area is None or target_area <= 0:
         return d0
-    areas = [renderer.render(orbit_camera(like, renderer.centre, d, d0), supersample=1)[2].sum()
-             for d in fibonacci_sphere(probes)]
+    areas = [
+        renderer.render(orbit_camera(like, renderer.centre, d, d0), supersample=1)[2].sum()
+        for d in fibonacci_sphere(probes)
+    ]
     a0 = float(np.mean(areas))
     return max(d0 * np.sqrt(a0 / target_area), 1.2 * renderer.radius) if a0 > 0 else d0
 
@@ -131,8 +134,9 @@ def silhouette_iou(mask: np.ndarray, ref: np.ndarray, ref_centroid: np.ndarray) 
     return float((m & ref).sum() / u) if u else 0.0
 
 
-def normalised_views(renderer: MeshRenderer, like: Camera, direction: np.ndarray, dist: float,
-                     video_mask: np.ndarray | None):
+def normalised_views(
+    renderer: MeshRenderer, like: Camera, direction: np.ndarray, dist: float, video_mask: np.ndarray | None
+):
     """Cameras for one candidate direction, normalised to frame 0's silhouette: the distance makes the rendered
     area equal the frame-0 mask area and the roll aligns the silhouettes' major axes (two options, 180° apart).
     → [(camera, silhouette IoU after centroid alignment)] (one un-normalised camera without a mask)."""
@@ -152,10 +156,22 @@ def normalised_views(renderer: MeshRenderer, like: Camera, direction: np.ndarray
     return out
 
 
-def score_candidates(renderer: MeshRenderer, video_img: np.ndarray, video_mask: np.ndarray | None, like: Camera,
-                     matcher, n: int = 96, hemisphere: bool = False, up=(0.0, 0.0, 1.0),
-                     ransac_px: float = 1.5, refine_top: int = 8, ring: int = 6, score_by: str = "pnp",
-                     pnp_px: float = 2.0, match_top: int = 24) -> list[Candidate]:
+def score_candidates(
+    renderer: MeshRenderer,
+    video_img: np.ndarray,
+    video_mask: np.ndarray | None,
+    like: Camera,
+    matcher,
+    n: int = 96,
+    hemisphere: bool = False,
+    up=(0.0, 0.0, 1.0),
+    ransac_px: float = 1.5,
+    refine_top: int = 8,
+    ring: int = 6,
+    score_by: str = "pnp",
+    pnp_px: float = 2.0,
+    match_top: int = 24,
+) -> list[Candidate]:
     """Candidate views, coarse to fine, best first.
 
     1. ``n`` directions on the sphere (hemisphere), each normalised to frame 0's silhouette (distance for equal
@@ -166,7 +182,7 @@ def score_candidates(renderer: MeshRenderer, video_img: np.ndarray, video_mask: 
         raise ValueError(f"score_by must be 'pnp' or 'fundamental', got {score_by!r}")
     area = None if video_mask is None else float(video_mask.sum())
     dist = matching_distance(renderer, like, area)
-    options = []                                                 # (iou, direction index, direction, camera)
+    options = []  # (iou, direction index, direction, camera)
 
     def add(d):
         k = len({o[1] for o in options})

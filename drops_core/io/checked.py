@@ -32,8 +32,10 @@ def free_space(path) -> str:
 
 
 def disk_write_error(path, detail: str) -> DiskWriteError:
-    return DiskWriteError(f"cannot write {path}: {detail} ({free_space(path)} on its file system); nothing was "
-                          "cached — free some space and re-run")
+    return DiskWriteError(
+        f"cannot write {path}: {detail} ({free_space(path)} on its file system); nothing was "
+        "cached — free some space and re-run"
+    )
 
 
 def is_disk_full(e: BaseException) -> bool:

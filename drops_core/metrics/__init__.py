@@ -3,5 +3,13 @@
 from drops_core.metrics.image import masked_psnr, masked_ssim, psnr, ssim, ssim_map
 from drops_core.metrics.tracking import TrackingResult, match_tracks, tracking_metrics
 
-__all__ = ["psnr", "masked_psnr", "ssim", "ssim_map", "masked_ssim", "match_tracks", "tracking_metrics",
-           "TrackingResult"]
+__all__ = [
+    "psnr",
+    "masked_psnr",
+    "ssim",
+    "ssim_map",
+    "masked_ssim",
+    "match_tracks",
+    "tracking_metrics",
+    "TrackingResult",
+]

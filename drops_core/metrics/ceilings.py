@@ -16,7 +16,7 @@ from drops_core.dynamic import DynamicModel
 from drops_core.motion.rigid import motion_from_tracks
 from drops_core.quaternion import quat_from_matrix, quat_multiply, quat_normalize
 
-ORACLE_K = 8                 # GT tracks per Gaussian
+ORACLE_K = 8  # GT tracks per Gaussian
 ORACLE_ROBUST_FRACTION = 0.01  # robust residual scale, in units of the canonical bbox diagonal
 
 
@@ -37,9 +37,10 @@ def motion_oracle_model(model: DynamicModel, gt_xyz: np.ndarray) -> DynamicModel
     weight = defined.to(torch.float64)
     means = c.means.detach().cpu()
     diag = float((means.max(0).values - means.min(0).values).norm()) if len(means) else 1.0
-    motion = motion_from_tracks(means, torch.nan_to_num(xyz), weight, k=ORACLE_K,
-                                robust_scale=ORACLE_ROBUST_FRACTION * diag)
-    moved = motion.apply(means)                                                       # [T, N, 3]
+    motion = motion_from_tracks(
+        means, torch.nan_to_num(xyz), weight, k=ORACLE_K, robust_scale=ORACLE_ROBUST_FRACTION * diag
+    )
+    moved = motion.apply(means)  # [T, N, 3]
     quats = quat_normalize(quat_multiply(quat_from_matrix(motion.rot), c.quats.detach().cpu()[None]))
     if T < model.num_frames:  # frames the GT does not cover keep the fit's own poses
         moved = torch.cat([moved, model.means[T:].cpu()])

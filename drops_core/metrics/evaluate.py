@@ -28,18 +28,18 @@ from drops_core.params.evaluate import Params
 DEFINITIONS = {
     "psnr": "masked PSNR (dB): 10 log10(1/MSE), MSE over GT-mask pixels x channels, images in [0,1]; mean over views",
     "ssim": "masked SSIM: mean over GT-mask pixels of the SSIM map (Gaussian window sigma=1.5, population "
-            "covariance, data range 1, skimage-equivalent, 5 px border excluded); mean over views",
+    "covariance, data range 1, skimage-equivalent, 5 px border excluded); mean over views",
     "psnr_full": "PSNR (dB) over the full image; mean over views",
     "ssim_full": "SSIM over the full image (= skimage structural_similarity); mean over views",
     "lpips": "masked LPIPS-AlexNet v0.1: mean of the spatial LPIPS map over GT-mask pixels; mean over views",
     "clip": "CLIP score: cosine similarity of CLIP image embeddings of render and GT (full images); mean over views",
     "epe": "3D end-point error (m) over all (track, frame) cells, occluded included; track = trajectory of the "
-           "Gaussian nearest the GT track's first-frame position",
+    "Gaussian nearest the GT track's first-frame position",
     "delta_0.05": "fraction of (track, frame) cells with error < 0.05 m, all frames",
     "delta_0.1": "fraction of (track, frame) cells with error < 0.1 m, all frames",
     "*_vis": "the same over the frames the GT marks visible",
     "ceilings": "the same metrics for reference models with this canonical model: static = no motion; "
-                "motion_oracle = each Gaussian follows the rigid motion of its nearest GT tracks (needs GT tracks)",
+    "motion_oracle = each Gaussian follows the rigid motion of its nearest GT tracks (needs GT tracks)",
 }
 
 VIEW_COLUMNS = ("split", "view", "frame", "psnr", "ssim", "psnr_full", "ssim_full", "lpips", "clip", "mask_fraction")
@@ -71,8 +71,16 @@ def json_ready(d):
     return d
 
 
-def _view_rows(model: DynamicModel, views, bg, backend: str, learned=(None, None), progress=None, desc="evaluate",
-               keep_previews=frozenset()):
+def _view_rows(
+    model: DynamicModel,
+    views,
+    bg,
+    backend: str,
+    learned=(None, None),
+    progress=None,
+    desc="evaluate",
+    keep_previews=frozenset(),
+):
     """Render every view at its frame; per-view metric columns (VIEW_COLUMNS) and the previews of ``keep_previews``."""
     lp, clip = learned
     cols = {c: [] for c in VIEW_COLUMNS}
@@ -83,15 +91,23 @@ def _view_rows(model: DynamicModel, views, bg, backend: str, learned=(None, None
         gt = v.load_image_float()
         mask = v.load_mask()
         smap = ssim_map(r.rgb, gt)
-        row = {"split": v.split, "view": v.view, "frame": v.frame, "psnr_full": psnr(r.rgb, gt),
-               "ssim_full": float(smap.mean())}
+        row = {
+            "split": v.split,
+            "view": v.view,
+            "frame": v.frame,
+            "psnr_full": psnr(r.rgb, gt),
+            "ssim_full": float(smap.mean()),
+        }
         if mask is not None:
-            row.update(psnr=masked_psnr(r.rgb, gt, mask), ssim=masked_ssim(r.rgb, gt, mask, smap),
-                       mask_fraction=float(mask.mean()))
+            row.update(
+                psnr=masked_psnr(r.rgb, gt, mask),
+                ssim=masked_ssim(r.rgb, gt, mask, smap),
+                mask_fraction=float(mask.mean()),
+            )
         else:
             row.update(psnr=float("nan"), ssim=float("nan"), mask_fraction=float("nan"))
-        row["lpips"] = (lp.score(r.rgb, gt, mask) if lp is not None else None)
-        row["clip"] = (clip.score(r.rgb, gt) if clip is not None else None)
+        row["lpips"] = lp.score(r.rgb, gt, mask) if lp is not None else None
+        row["clip"] = clip.score(r.rgb, gt) if clip is not None else None
         for c in VIEW_COLUMNS:
             cols[c].append(row[c])
         if i in keep_previews:
@@ -146,8 +162,9 @@ def evaluate_model(model: DynamicModel, scene, cfg: Params, device="cpu", progre
     views = [v for v in scene.split(cfg.split) if v.frame < model.num_frames]
     skipped = len(scene.split(cfg.split)) - len(views)
     if skipped and log:
-        log.warning("evaluate: %d %s view(s) lie beyond the model's %d frames; skipped", skipped, cfg.split,
-                    model.num_frames)
+        log.warning(
+            "evaluate: %d %s view(s) lie beyond the model's %d frames; skipped", skipped, cfg.split, model.num_frames
+        )
     bg = scene.background if scene.background is not None else (0.0, 0.0, 0.0)
     n_prev = cfg.num_previews
     pick = set(np.linspace(0, len(views) - 1, min(n_prev, len(views))).round().astype(int).tolist()) if views else set()

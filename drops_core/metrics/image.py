@@ -67,8 +67,9 @@ def _mse_numpy(pred, gt, mask) -> float | None:
     return float(((a - b) ** 2)[m].mean())  # [n, C]
 
 
-def psnr(pred, gt, mask=None, *, arithmetic: str = "torch", mse_floor: float | None = None,
-         negated_log: bool = False) -> float:
+def psnr(
+    pred, gt, mask=None, *, arithmetic: str = "torch", mse_floor: float | None = None, negated_log: bool = False
+) -> float:
     """PSNR in dB of ``pred`` against ``gt`` ([H, W, C] in [0, 1], numpy or torch), with the MSE over the ``mask``
     pixels ([H, W] bool) × channels if given: ``nan`` for an empty mask, ``inf`` for identical images.
 
@@ -115,7 +116,7 @@ def ssim_map(pred, gt) -> np.ndarray:
     vx = _filt(a * a) - ux * ux
     vy = _filt(b * b) - uy * uy
     vxy = _filt(a * b) - ux * uy
-    c1, c2 = SSIM_K1 ** 2, SSIM_K2 ** 2
+    c1, c2 = SSIM_K1**2, SSIM_K2**2
     return ((2 * ux * uy + c1) * (2 * vxy + c2)) / ((ux * ux + uy * uy + c1) * (vx + vy + c2))
 
 

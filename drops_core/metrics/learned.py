@@ -40,8 +40,10 @@ def resolve_checkpoint(value, param: str) -> Path | None:
         return None
     p = Path(str(value)).expanduser()
     if not p.is_file():
-        raise MissingCheckpointError(f"{param}: checkpoint {p} does not exist (set it to a local file, or leave it "
-                                     f"empty to report the metric as '{UNAVAILABLE}')")
+        raise MissingCheckpointError(
+            f"{param}: checkpoint {p} does not exist (set it to a local file, or leave it "
+            f"empty to report the metric as '{UNAVAILABLE}')"
+        )
     return p
 
 
@@ -66,11 +68,19 @@ class LPIPS(nn.Module):
     def __init__(self):
         super().__init__()
         self.features = nn.Sequential(
-            nn.Conv2d(3, 64, 11, 4, 2), nn.ReLU(), nn.MaxPool2d(3, 2),
-            nn.Conv2d(64, 192, 5, padding=2), nn.ReLU(), nn.MaxPool2d(3, 2),
-            nn.Conv2d(192, 384, 3, padding=1), nn.ReLU(),
-            nn.Conv2d(384, 256, 3, padding=1), nn.ReLU(),
-            nn.Conv2d(256, 256, 3, padding=1), nn.ReLU())
+            nn.Conv2d(3, 64, 11, 4, 2),
+            nn.ReLU(),
+            nn.MaxPool2d(3, 2),
+            nn.Conv2d(64, 192, 5, padding=2),
+            nn.ReLU(),
+            nn.MaxPool2d(3, 2),
+            nn.Conv2d(192, 384, 3, padding=1),
+            nn.ReLU(),
+            nn.Conv2d(384, 256, 3, padding=1),
+            nn.ReLU(),
+            nn.Conv2d(256, 256, 3, padding=1),
+            nn.ReLU(),
+        )
         self.lins = nn.ModuleList([nn.Conv2d(c, 1, 1, bias=False) for c in _ALEX_CH])
         self.register_buffer("shift", torch.tensor([-0.030, -0.088, -0.188]).view(1, 3, 1, 1))
         self.register_buffer("scale", torch.tensor([0.458, 0.448, 0.450]).view(1, 3, 1, 1))
@@ -90,8 +100,9 @@ class LPIPS(nn.Module):
         m = cls()
         missing = [k for k in m.state_dict() if k not in mine and k not in ("shift", "scale")]
         if missing:
-            raise MissingCheckpointError(f"lpips_checkpoint {path} is not an LPIPS-AlexNet state dict "
-                                         f"(missing {', '.join(missing[:4])}...)")
+            raise MissingCheckpointError(
+                f"lpips_checkpoint {path} is not an LPIPS-AlexNet state dict (missing {', '.join(missing[:4])}...)"
+            )
         m.load_state_dict(mine, strict=False)
         return m.to(device).eval()
 
@@ -140,8 +151,9 @@ class ClipScorer:
         try:
             model = torch.jit.load(str(path), map_location=device).eval()
         except RuntimeError as e:
-            raise MissingCheckpointError(f"clip_checkpoint {path} is not a TorchScript CLIP archive "
-                                         f"(an OpenAI CLIP .pt): {e}") from e
+            raise MissingCheckpointError(
+                f"clip_checkpoint {path} is not a TorchScript CLIP archive (an OpenAI CLIP .pt): {e}"
+            ) from e
         if str(device) == "cpu":
             model = model.float()
         size = getattr(getattr(model, "visual", None), "input_resolution", 224)
@@ -151,11 +163,12 @@ class ClipScorer:
         x = _image_tensor(img, self.device)
         H, W = x.shape[-2:]
         s = self.size / min(H, W)
-        x = F.interpolate(x, size=(max(self.size, round(H * s)), max(self.size, round(W * s))), mode="bicubic",
-                          align_corners=False).clamp(0, 1)
+        x = F.interpolate(
+            x, size=(max(self.size, round(H * s)), max(self.size, round(W * s))), mode="bicubic", align_corners=False
+        ).clamp(0, 1)
         h, w = x.shape[-2:]
         t, l = (h - self.size) // 2, (w - self.size) // 2
-        x = x[..., t:t + self.size, l:l + self.size]
+        x = x[..., t : t + self.size, l : l + self.size]
         return (x - self.mean) / self.std
 
     @torch.no_grad()
@@ -170,5 +183,7 @@ def load_learned(lpips_checkpoint, clip_checkpoint, device="cpu"):
     (None or empty: not configured; :func:`resolve_checkpoint`)."""
     lp = resolve_checkpoint(lpips_checkpoint, "lpips_checkpoint")
     cp = resolve_checkpoint(clip_checkpoint, "clip_checkpoint")
-    return (None if lp is None else LPIPS.from_checkpoint(lp, device),
-            None if cp is None else ClipScorer.from_checkpoint(cp, device))
+    return (
+        None if lp is None else LPIPS.from_checkpoint(lp, device),
+        None if cp is None else ClipScorer.from_checkpoint(cp, device),
+    )

@@ -56,8 +56,9 @@ def _stats(err: np.ndarray, sel: np.ndarray, suffix: str) -> dict:
     return d
 
 
-def tracking_metrics(gt_xyz: np.ndarray, gt_visible: np.ndarray | None, pred_means: np.ndarray,
-                     candidates: np.ndarray | None = None) -> TrackingResult:
+def tracking_metrics(
+    gt_xyz: np.ndarray, gt_visible: np.ndarray | None, pred_means: np.ndarray, candidates: np.ndarray | None = None
+) -> TrackingResult:
     """gt_xyz [T, K, 3] metres (NaN = missing), gt_visible [T, K] bool or None, pred_means [T', N, 3] with T' ≥ T
     (frames beyond the model's are missing). See the module docstring for the definitions."""
     gt_xyz = np.asarray(gt_xyz, np.float64)

@@ -25,8 +25,14 @@ class MotionModel(nn.Module):
 
     kind = "base"
 
-    def __init__(self, means: Tensor, num_frames: int, center: Tensor | None = None,
-                 scale: float | None = None, quats: Tensor | None = None):
+    def __init__(
+        self,
+        means: Tensor,
+        num_frames: int,
+        center: Tensor | None = None,
+        scale: float | None = None,
+        quats: Tensor | None = None,
+    ):
         super().__init__()
         means = torch.as_tensor(means, dtype=torch.float32)
         self.num_frames = int(num_frames)
@@ -43,8 +49,12 @@ class MotionModel(nn.Module):
         self.scale = float(scale)
         self.register_buffer("center", torch.as_tensor(center, dtype=torch.float32).reshape(3).clone())
         self.register_buffer("canon_means", means.clone())
-        self.register_buffer("canon_quats", identity_quats(self.num_gaussians) if quats is None
-                             else torch.as_tensor(quats, dtype=torch.float32).clone())
+        self.register_buffer(
+            "canon_quats",
+            identity_quats(self.num_gaussians)
+            if quats is None
+            else torch.as_tensor(quats, dtype=torch.float32).clone(),
+        )
 
     def t_norm(self, t_index: int) -> float:
         return float(t_index) / max(self.num_frames - 1, 1)
@@ -73,17 +83,24 @@ class DMPMotion(MotionModel):
 
     kind = "dmp"
 
-    def __init__(self, grids: CanonicalGrids, num_frames: int, options: DMPOptions, center: Tensor | None = None,
-                 scale: float | None = None):
+    def __init__(
+        self,
+        grids: CanonicalGrids,
+        num_frames: int,
+        options: DMPOptions,
+        center: Tensor | None = None,
+        scale: float | None = None,
+    ):
         c, diag = grids.bbox()
         center = c if center is None else center
         scale = 0.5 * diag if scale is None else scale
         super().__init__(grids.flat_positions(), num_frames, center=center, scale=scale)
         # grid buffers are derived from ``grids``: not saved in state_dict (canon_means is)
-        self.register_buffer("pos_grid", grids.positions.permute(0, 3, 1, 2).contiguous().float(),
-                             persistent=False)                                    # [V,3,H,W]
+        self.register_buffer(
+            "pos_grid", grids.positions.permute(0, 3, 1, 2).contiguous().float(), persistent=False
+        )  # [V,3,H,W]
         self.register_buffer("mask_grid", grids.mask[:, None].float(), persistent=False)  # [V,1,H,W]
-        self.register_buffer("valid", grids.mask.clone(), persistent=False)              # [V,H,W]
+        self.register_buffer("valid", grids.mask.clone(), persistent=False)  # [V,H,W]
         self.net = DeepMotionPrior(options, in_pos=3, center=self.center, scale=self.scale)
 
     def forward_grid(self, t_index: int) -> tuple[Tensor, Tensor]:
@@ -92,6 +109,6 @@ class DMPMotion(MotionModel):
 
     def forward_frame(self, t_index: int) -> tuple[Tensor, Tensor]:
         quat, trans = self.forward_grid(t_index)
-        q = quat.permute(0, 2, 3, 1)[self.valid]                          # [N, 4]
-        d = trans.permute(0, 2, 3, 1)[self.valid]                         # [N, 3]
+        q = quat.permute(0, 2, 3, 1)[self.valid]  # [N, 4]
+        d = trans.permute(0, 2, 3, 1)[self.valid]  # [N, 3]
         return q, d

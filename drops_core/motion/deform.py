@@ -7,8 +7,9 @@ from torch import Tensor
 from drops_core.quaternion import quat_multiply, quat_rotate
 
 
-def deform(means: Tensor, quats_canon: Tensor, dq: Tensor, dt: Tensor,
-           center: Tensor | None = None) -> tuple[Tensor, Tensor]:
+def deform(
+    means: Tensor, quats_canon: Tensor, dq: Tensor, dt: Tensor, center: Tensor | None = None
+) -> tuple[Tensor, Tensor]:
     """Apply per-Gaussian rigid motions.
 
     means [N, 3] canonical positions (world), quats_canon [N, 4] canonical orientations,
@@ -22,9 +23,9 @@ def deform(means: Tensor, quats_canon: Tensor, dq: Tensor, dt: Tensor,
     from the origin; ``center=None`` gives the paper's form.
     """
     if center is None:
-        means_t = quat_rotate(dq, means) + dt                          # [N, 3]
+        means_t = quat_rotate(dq, means) + dt  # [N, 3]
     else:
         c = center.to(means)
-        means_t = quat_rotate(dq, means - c) + c + dt                  # [N, 3]
-    quats_t = quat_multiply(dq, quats_canon)                           # [N, 4]
+        means_t = quat_rotate(dq, means - c) + c + dt  # [N, 3]
+    quats_t = quat_multiply(dq, quats_canon)  # [N, 4]
     return means_t, quats_t

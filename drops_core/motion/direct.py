@@ -30,8 +30,8 @@ class DirectMotion(MotionModel):
 
     def forward_frame(self, t_index: int) -> tuple[Tensor, Tensor]:
         q = self.quats[t_index]
-        quat = q / q.norm(dim=-1, keepdim=True).clamp(min=1e-12)          # [N, 4]
-        return quat, self.trans[t_index] * self.scale                     # [N, 3]
+        quat = q / q.norm(dim=-1, keepdim=True).clamp(min=1e-12)  # [N, 4]
+        return quat, self.trans[t_index] * self.scale  # [N, 3]
 
     @torch.no_grad()
     def load_motion(self, dq: Tensor, dt: Tensor) -> bool:

@@ -20,28 +20,32 @@ MOTION_MODELS = Registry("motion model")
 
 
 @MOTION_MODELS.register("dmp")
-def dmp_motion(grids: CanonicalGrids, num_frames: int, options: DMPOptions, center: Tensor,
-               scale: float) -> MotionModel:
+def dmp_motion(
+    grids: CanonicalGrids, num_frames: int, options: DMPOptions, center: Tensor, scale: float
+) -> MotionModel:
     """The Deep Motion Prior: a partial-convolution U-Net over the virtual-view grids."""
     return DMPMotion(grids, num_frames, options, center=center, scale=scale)
 
 
 @MOTION_MODELS.register("mlp")
-def mlp_motion(grids: CanonicalGrids, num_frames: int, options: MLPOptions, center: Tensor,
-               scale: float) -> MotionModel:
+def mlp_motion(
+    grids: CanonicalGrids, num_frames: int, options: MLPOptions, center: Tensor, scale: float
+) -> MotionModel:
     """Ablation: a per-Gaussian MLP on (PE(position), gamma(t))."""
     return MotionMLP(grids.flat_positions(), num_frames, options, center=center, scale=scale)
 
 
 @MOTION_MODELS.register("direct")
-def direct_motion(grids: CanonicalGrids, num_frames: int, options: DirectOptions, center: Tensor,
-                  scale: float) -> MotionModel:
+def direct_motion(
+    grids: CanonicalGrids, num_frames: int, options: DirectOptions, center: Tensor, scale: float
+) -> MotionModel:
     """Ablation: free per-Gaussian, per-frame rotations and translations (``options`` has no fields)."""
     return DirectMotion(grids.flat_positions(), num_frames, center=center, scale=scale)
 
 
-def build_motion_model(kind: str, canonical_grids: CanonicalGrids, num_frames: int,
-                       options: ModelOptions) -> MotionModel:
+def build_motion_model(
+    kind: str, canonical_grids: CanonicalGrids, num_frames: int, options: ModelOptions
+) -> MotionModel:
     """The motion model ``kind`` (a name in ``MOTION_MODELS``) over the grids' N valid Gaussians, with the options
     of that variant (``options.<kind>``). Rotations act about the canonical bbox centre; the networks' positions
     and translations are normalised by half its diagonal."""

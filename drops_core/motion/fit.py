@@ -39,13 +39,21 @@ def depth_edges(depth: np.ndarray, fx: float, footprints: float) -> np.ndarray:
     H, W = d.shape
     for dy in (-1, 0, 1):
         for dx in (-1, 0, 1):
-            nb = pad[1 + dy:1 + dy + H, 1 + dx:1 + dx + W]
+            nb = pad[1 + dy : 1 + dy + H, 1 + dx : 1 + dx + W]
             jump = np.maximum(jump, np.where(nb > 0, np.abs(nb - d), 0.0))
     return (d > 0) & (jump > footprints * d / fx)
 
 
-def build_frames(images, masks, depths, cameras, tracks=None, background=None, device="cpu",
-                 depth_edge_footprints: float | None = None) -> list[FrameData]:
+def build_frames(
+    images,
+    masks,
+    depths,
+    cameras,
+    tracks=None,
+    background=None,
+    device="cpu",
+    depth_edge_footprints: float | None = None,
+) -> list[FrameData]:
     """Supervision for every video frame.
 
     images: list of [H, W, 3] float in [0, 1]; masks: list of [H, W] (float/bool) or None; depths: {t: [H, W]}
@@ -66,9 +74,15 @@ def build_frames(images, masks, depths, cameras, tracks=None, background=None, d
         if mask is not None:
             image = torch.where(mask[..., None], image, bg)
         depth = depths.get(t) if depths else None
-        frame = FrameData(t=t, image=image, K=torch.tensor(cam.K, dtype=torch.float32),
-                          w2c=torch.tensor(cam.w2c, dtype=torch.float32), mask=mask,
-                          depth=None if depth is None else torch.as_tensor(depth, dtype=torch.float32), background=bg)
+        frame = FrameData(
+            t=t,
+            image=image,
+            K=torch.tensor(cam.K, dtype=torch.float32),
+            w2c=torch.tensor(cam.w2c, dtype=torch.float32),
+            mask=mask,
+            depth=None if depth is None else torch.as_tensor(depth, dtype=torch.float32),
+            background=bg,
+        )
         if depth is not None and depth_edge_footprints is not None:
             frame.depth_edges = torch.as_tensor(depth_edges(depth, float(cam.K[0, 0]), float(depth_edge_footprints)))
         if tracks is not None:
@@ -107,9 +121,17 @@ def _resume(trainer: MotionTrainer, ckpt: Path | None) -> list[dict]:
     return state["history"]
 
 
-def fit(trainer: MotionTrainer, frames: list[FrameData], iterations: int, render_fn: Callable,
-        checkpoint_dir: Path | None = None, checkpoint_every: int | None = None, progress: Callable | None = None,
-        stop_after: int | None = None, on_step: Callable[[MotionTrainer], None] | None = None) -> list[dict]:
+def fit(
+    trainer: MotionTrainer,
+    frames: list[FrameData],
+    iterations: int,
+    render_fn: Callable,
+    checkpoint_dir: Path | None = None,
+    checkpoint_every: int | None = None,
+    progress: Callable | None = None,
+    stop_after: int | None = None,
+    on_step: Callable[[MotionTrainer], None] | None = None,
+) -> list[dict]:
     """Run ``iterations`` steps (resuming from ``checkpoint_dir`` if a checkpoint is there; with a folder, a
     checkpoint is written every ``checkpoint_every`` steps and at the end).
 
@@ -143,8 +165,9 @@ def fit(trainer: MotionTrainer, frames: list[FrameData], iterations: int, render
 
 
 @torch.no_grad()
-def export_dynamic(trainer: MotionTrainer, grids: CanonicalGrids, dedup_set: int | None,
-                   splats: CanonicalGrids | None = None) -> DynamicModel:
+def export_dynamic(
+    trainer: MotionTrainer, grids: CanonicalGrids, dedup_set: int | None, splats: CanonicalGrids | None = None
+) -> DynamicModel:
     """The fitted model as a DynamicModel: the Gaussians kept by de-duplication set ``dedup_set`` (the fixed,
     documented export set; None = all) and their poses at every frame. Scales and opacities are the trainer's, or
     those of ``splats`` (the same grids with other splats, e.g. refined ones after a fit with the nominal ones)."""
@@ -162,7 +185,12 @@ def export_dynamic(trainer: MotionTrainer, grids: CanonicalGrids, dedup_set: int
         scales = splats.flat_scales().to(keep.device)[:, None].expand(-1, 3)
         o = splats.flat_opacities()
         opacities = o.to(keep.device) if o is not None else opacities
-    canonical = GaussianSet(means=model.canon_means[keep], quats=model.canon_quats[keep],
-                            scales=scales[keep].contiguous(), opacities=opacities[keep],
-                            colors=trainer.colors[keep].clamp(0, 1), fg=torch.ones(n, device=keep.device))
+    canonical = GaussianSet(
+        means=model.canon_means[keep],
+        quats=model.canon_quats[keep],
+        scales=scales[keep].contiguous(),
+        opacities=opacities[keep],
+        colors=trainer.colors[keep].clamp(0, 1),
+        fg=torch.ones(n, device=keep.device),
+    )
     return DynamicModel(canonical.detach().to("cpu"), torch.stack(means).cpu(), torch.stack(quats).cpu())

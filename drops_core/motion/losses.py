@@ -35,8 +35,9 @@ def photometric_loss(pred: Tensor, gt: Tensor, mask: Tensor | None = None, *, ss
     return loss
 
 
-def track_loss(pred_xy: Tensor, gt_xy: Tensor, visible: Tensor | None = None,
-               confidence: Tensor | None = None, scale: float = 1.0) -> Tensor:
+def track_loss(
+    pred_xy: Tensor, gt_xy: Tensor, visible: Tensor | None = None, confidence: Tensor | None = None, scale: float = 1.0
+) -> Tensor:
     """Weighted mean over K tracks of ||pred - gt||_1 / scale (pixels by default).
 
     pred_xy, gt_xy [K, 2]; visible [K] bool; confidence [K] in [0, 1].  Weight
@@ -47,18 +48,22 @@ def track_loss(pred_xy: Tensor, gt_xy: Tensor, visible: Tensor | None = None,
         w = w * visible.to(w.dtype)
     if confidence is not None:
         w = w * confidence.to(w.dtype)
-    err = (pred_xy - gt_xy).abs().sum(-1) / scale                     # [K]
+    err = (pred_xy - gt_xy).abs().sum(-1) / scale  # [K]
     return _masked_mean(err, w)
 
 
-def depth_loss(pred_depth: Tensor, gt_depth: Tensor, pred_alpha: Tensor, gt_mask: Tensor,
-               alpha_thresh: float = 0.5) -> Tensor:
+def depth_loss(
+    pred_depth: Tensor, gt_depth: Tensor, pred_alpha: Tensor, gt_mask: Tensor, alpha_thresh: float = 0.5
+) -> Tensor:
     """Mean |pred - gt| over M_FG = gt_mask & (pred_alpha > alpha_thresh) & (gt_depth > 0).
 
     All maps [H, W] or [H, W, 1]; pred_depth is the rasteriser's alpha-normalised depth.
     """
-    pd, gd, pa = pred_depth.reshape(gt_mask.shape[:2]), gt_depth.reshape(gt_mask.shape[:2]), \
-        pred_alpha.reshape(gt_mask.shape[:2])
+    pd, gd, pa = (
+        pred_depth.reshape(gt_mask.shape[:2]),
+        gt_depth.reshape(gt_mask.shape[:2]),
+        pred_alpha.reshape(gt_mask.shape[:2]),
+    )
     m = (gt_mask.reshape(pd.shape).bool() & (pa > alpha_thresh) & (gd > 0)).to(pd.dtype)
     return _masked_mean((pd - gd).abs(), m)
 
@@ -71,10 +76,11 @@ def sample_map(img: Tensor, xy: Tensor) -> Tensor:
     H, W = im.shape[:2]
     gx = xy[:, 0] / max(W - 1, 1) * 2 - 1
     gy = xy[:, 1] / max(H - 1, 1) * 2 - 1
-    grid = torch.stack([gx, gy], dim=-1).to(im.dtype)[None, :, None]   # [1, K, 1, 2]
-    out = F.grid_sample(im.permute(2, 0, 1)[None], grid, mode="bilinear",
-                        padding_mode="zeros", align_corners=True)      # [1, C, K, 1]
-    out = out[0, :, :, 0].T                                           # [K, C]
+    grid = torch.stack([gx, gy], dim=-1).to(im.dtype)[None, :, None]  # [1, K, 1, 2]
+    out = F.grid_sample(
+        im.permute(2, 0, 1)[None], grid, mode="bilinear", padding_mode="zeros", align_corners=True
+    )  # [1, C, K, 1]
+    out = out[0, :, :, 0].T  # [K, C]
     return out[:, 0] if squeeze else out
 
 
@@ -93,9 +99,14 @@ def sample_depth(depth: Tensor, xy: Tensor, min_valid_weight: float = 0.5) -> tu
     return torch.where(valid, num / den.clamp(min=1e-12), torch.zeros_like(num)), valid
 
 
-def reprojected_depth_loss(pred_z: Tensor, gt_depth_map: Tensor, tracked_xy: Tensor,
-                           visible: Tensor | None = None, confidence: Tensor | None = None,
-                           min_valid_weight: float = 0.5) -> Tensor:
+def reprojected_depth_loss(
+    pred_z: Tensor,
+    gt_depth_map: Tensor,
+    tracked_xy: Tensor,
+    visible: Tensor | None = None,
+    confidence: Tensor | None = None,
+    min_valid_weight: float = 0.5,
+) -> Tensor:
     """Mean over tracks of |D_t[p_k^t] - z_k|.
 
     pred_z [K]: camera-t z of the point rendered at the query pixel in frame 0;
@@ -122,13 +133,12 @@ def _isometry(means_canon: Tensor, means_t: Tensor, nb: Neighbours, d0: Tensor |
     if nb.k == 0 or nb.anchors.numel() == 0:
         return means_t.sum() * 0.0
     if d0 is None:
-        d0 = neighbour_distances(means_canon, nb)                    # [P, k]
+        d0 = neighbour_distances(means_canon, nb)  # [P, k]
     dt = neighbour_distances(means_t, nb)
     return (nb.weight * (d0 - dt).abs()).sum() / (nb.anchors.numel() * nb.length_scale)
 
 
-def coarse_isometry_loss(means_canon: Tensor, means_t: Tensor, nb: Neighbours,
-                         d0: Tensor | None = None) -> Tensor:
+def coarse_isometry_loss(means_canon: Tensor, means_t: Tensor, nb: Neighbours, d0: Tensor | None = None) -> Tensor:
     """sum_{i in P, j in NN(i)} w_ij / |P| * | ||mu_i - mu_j|| - ||mu_i^t - mu_j^t|| |.
 
     means [N, 3]; ``nb`` from ``build_coarse_neighbours`` (DINO cosine weights, 1 without
@@ -139,8 +149,7 @@ def coarse_isometry_loss(means_canon: Tensor, means_t: Tensor, nb: Neighbours,
     return _isometry(means_canon, means_t, nb, d0)
 
 
-def dense_isometry_loss(means_canon: Tensor, means_t: Tensor, nb: Neighbours,
-                        d0: Tensor | None = None) -> Tensor:
+def dense_isometry_loss(means_canon: Tensor, means_t: Tensor, nb: Neighbours, d0: Tensor | None = None) -> Tensor:
     """Same sum over every Gaussian and its k nearest neighbours (the paper: 200), weights exp(-beta d^2).
 
     The paper's beta (2000) is in its (unnormalised) scene units; here d is measured in units of
@@ -158,8 +167,8 @@ def rigidity_loss(quats_t: Tensor, nb: Neighbours) -> Tensor:
     """
     if nb.k == 0 or nb.anchors.numel() == 0:
         return quats_t.sum() * 0.0
-    qi = quats_t[nb.anchors][:, None]                                # [P, 1, 4]
-    qj = quats_t[nb.index]                                           # [P, k, 4]
+    qi = quats_t[nb.anchors][:, None]  # [P, 1, 4]
+    qj = quats_t[nb.index]  # [P, k, 4]
     d = torch.minimum((qi - qj).abs().sum(-1), (qi + qj).abs().sum(-1))
     return (nb.weight * d).sum() / nb.anchors.numel()
 

@@ -37,16 +37,16 @@ class MotionMLP(MotionModel):
 
     def _run(self, pos_enc: Tensor, g: Tensor) -> Tensor:
         x = torch.cat([pos_enc, g.expand(pos_enc.shape[0], -1)], dim=-1)  # [n, cin]
-        return self.head(self.body(x))                                    # [n, 7]
+        return self.head(self.body(x))  # [n, 7]
 
     def forward_frame(self, t_index: int) -> tuple[Tensor, Tensor]:
-        x = (self.canon_means - self.center) / self.scale                 # [N, 3]
-        pe = positional_encoding(x, self.pos_freqs)                       # [N, 3 + 6F]
+        x = (self.canon_means - self.center) / self.scale  # [N, 3]
+        pe = positional_encoding(x, self.pos_freqs)  # [N, 3 + 6F]
         g = time_encoding(self.t_norm(t_index), self.num_freqs, device=x.device, dtype=x.dtype)[None]
         if self.chunk is None or self.chunk >= pe.shape[0]:
             out = self._run(pe, g)
         else:
             out = torch.cat([self._run(p, g) for p in pe.split(self.chunk)], dim=0)
         q = out[:, :4] + out.new_tensor([1.0, 0.0, 0.0, 0.0])
-        quat = q / q.norm(dim=-1, keepdim=True).clamp(min=1e-12)          # [N, 4]
-        return quat, out[:, 4:] * self.scale                              # [N, 3]
+        quat = q / q.norm(dim=-1, keepdim=True).clamp(min=1e-12)  # [N, 4]
+        return quat, out[:, 4:] * self.scale  # [N, 3]

@@ -15,9 +15,9 @@ class Neighbours:
     """Anchor i = ``anchors[a]`` has neighbours ``index[a, :]`` (flat Gaussian ids) with
     weights ``weight[a, :]``; ``length_scale`` is the unit of distance the losses use."""
 
-    anchors: Tensor        # [P] int64
-    index: Tensor          # [P, k] int64
-    weight: Tensor         # [P, k] float32
+    anchors: Tensor  # [P] int64
+    index: Tensor  # [P, k] int64
+    weight: Tensor  # [P, k] float32
     length_scale: float = 1.0
 
     @property
@@ -25,29 +25,33 @@ class Neighbours:
         return self.index.shape[1]
 
     def to(self, device) -> Neighbours:
-        return Neighbours(self.anchors.to(device), self.index.to(device), self.weight.to(device),
-                          self.length_scale)
+        return Neighbours(self.anchors.to(device), self.index.to(device), self.weight.to(device), self.length_scale)
 
 
 def knn(positions: Tensor, k: int, subset: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
     """k nearest neighbours (excluding self) of each point of ``subset`` among ``subset``
     (all points if None).  Returns (anchors [P], index [P, k] flat ids, dist [P, k])."""
     pos = positions.detach().cpu().double().numpy()
-    anchors = (torch.arange(pos.shape[0]) if subset is None else torch.as_tensor(subset).long().cpu())
+    anchors = torch.arange(pos.shape[0]) if subset is None else torch.as_tensor(subset).long().cpu()
     cand = pos[anchors.numpy()]
     P = cand.shape[0]
     k = int(min(k, P - 1))
     if k < 1:
         return anchors, torch.zeros(P, 0, dtype=torch.long), torch.zeros(P, 0)
     d, j = cKDTree(cand).query(cand, k=k + 1)
-    d, j = np.atleast_2d(d)[:, 1:], np.atleast_2d(j)[:, 1:]          # drop self
-    index = anchors[torch.from_numpy(j.astype(np.int64))]            # [P, k]
+    d, j = np.atleast_2d(d)[:, 1:], np.atleast_2d(j)[:, 1:]  # drop self
+    index = anchors[torch.from_numpy(j.astype(np.int64))]  # [P, k]
     return anchors, index, torch.from_numpy(d).float()
 
 
-def build_neighbours(positions: Tensor, k: int, subset: Tensor | None = None,
-                     features: Tensor | None = None, beta: float | None = None,
-                     length_scale: float = 1.0) -> Neighbours:
+def build_neighbours(
+    positions: Tensor,
+    k: int,
+    subset: Tensor | None = None,
+    features: Tensor | None = None,
+    beta: float | None = None,
+    length_scale: float = 1.0,
+) -> Neighbours:
     """Neighbour structure over ``positions`` [N, 3] (metres).
 
     Weights: ``features`` [N, F] given -> cosine similarity clamped at 0 (coarse terms);
@@ -58,7 +62,7 @@ def build_neighbours(positions: Tensor, k: int, subset: Tensor | None = None,
     w = torch.ones_like(dist)
     if features is not None:
         f = torch.nn.functional.normalize(features.detach().float().cpu(), dim=-1)
-        cos = (f[anchors][:, None, :] * f[index]).sum(-1)             # [P, k]
+        cos = (f[anchors][:, None, :] * f[index]).sum(-1)  # [P, k]
         w = w * cos.clamp(min=0.0)
     if beta is not None:
         w = w * torch.exp(-beta * (dist / length_scale) ** 2)
@@ -72,9 +76,17 @@ def coarse_subset(n: int, fraction: float, min_points: int, generator: torch.Gen
     return torch.randperm(n, generator=generator)[:P].sort().values
 
 
-def build_coarse_neighbours(positions: Tensor, features: Tensor | None = None, *, fraction: float, min_points: int,
-                            k_fraction: float, min_k: int, length_scale: float = 1.0,
-                            generator: torch.Generator | None = None) -> Neighbours:
+def build_coarse_neighbours(
+    positions: Tensor,
+    features: Tensor | None = None,
+    *,
+    fraction: float,
+    min_points: int,
+    k_fraction: float,
+    min_k: int,
+    length_scale: float = 1.0,
+    generator: torch.Generator | None = None,
+) -> Neighbours:
     """The coarse set: ``fraction`` of the Gaussians (at least ``min_points``; the paper: 1 %), each with
     k = ``k_fraction`` of the subset as neighbours (at least ``min_k``; the paper: 1 %), DINO cosine weights (1
     without features)."""

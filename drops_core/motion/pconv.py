@@ -20,8 +20,12 @@ from torch import Tensor, nn
 class PartialConv2d(nn.Conv2d):
     """nn.Conv2d with the partial-convolution rule; ``forward(x, mask | count=) -> (out, new_mask)``."""
 
-    def forward(self, x: Tensor, mask: Tensor | None = None,  # type: ignore[override]
-                count: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    def forward(
+        self,
+        x: Tensor,
+        mask: Tensor | None = None,  # type: ignore[override]
+        count: Tensor | None = None,
+    ) -> tuple[Tensor, Tensor]:
         """x [B, C_in, H, W]; mask [B, 1, H, W] or [B, C_in, H, W] in {0, 1}; or instead ``count``
         [B, 1, H, W], the number of valid input channels per pixel, for an ``x`` that is already zero
         wherever its per-channel mask is 0 (the result equals passing that per-channel mask, without
@@ -42,18 +46,16 @@ class PartialConv2d(nn.Conv2d):
                 m1 = mask
             elif mask.shape[1] == x.shape[1]:
                 win = float(x.shape[1] * kh * kw)
-                m1 = mask.sum(dim=1, keepdim=True)                        # [B, 1, H, W]
+                m1 = mask.sum(dim=1, keepdim=True)  # [B, 1, H, W]
             else:
                 raise ValueError(f"mask must have 1 or {x.shape[1]} channels, got {mask.shape[1]}")
             xm = x * mask
         with torch.no_grad():
             ones = torch.ones(1, 1, kh, kw, device=x.device, dtype=x.dtype)
-            S = F.conv2d(m1, ones, stride=self.stride, padding=self.padding,
-                         dilation=self.dilation)                       # [B, 1, H', W']
-            new_mask = (S > 0.5).to(x.dtype)                            # S is an integer count
-            ratio = win / S.clamp(min=1.0) * new_mask                   # [B, 1, H', W']
-        raw = F.conv2d(xm, self.weight, None, self.stride, self.padding,
-                       self.dilation)                                   # [B, C_out, H', W']
+            S = F.conv2d(m1, ones, stride=self.stride, padding=self.padding, dilation=self.dilation)  # [B, 1, H', W']
+            new_mask = (S > 0.5).to(x.dtype)  # S is an integer count
+            ratio = win / S.clamp(min=1.0) * new_mask  # [B, 1, H', W']
+        raw = F.conv2d(xm, self.weight, None, self.stride, self.padding, self.dilation)  # [B, C_out, H', W']
         out = raw * ratio
         if self.bias is not None:
             out = out + self.bias.view(1, -1, 1, 1)
@@ -83,9 +85,9 @@ class MaskedBatchNorm2d(nn.Module):
             self.register_parameter("bias", None)
 
     def forward(self, x: Tensor, mask: Tensor) -> Tensor:
-        m = mask.to(x.dtype)                                            # [B, 1, H, W]
+        m = mask.to(x.dtype)  # [B, 1, H, W]
         n = m.sum().clamp(min=1.0)
-        mean = (x * m).sum(dim=(0, 2, 3), keepdim=True) / n             # [1, C, 1, 1]
+        mean = (x * m).sum(dim=(0, 2, 3), keepdim=True) / n  # [1, C, 1, 1]
         var = (((x - mean) * m) ** 2).sum(dim=(0, 2, 3), keepdim=True) / n
         y = (x - mean) / torch.sqrt(var + self.eps)
         if self.weight is not None:

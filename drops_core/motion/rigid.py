@@ -28,13 +28,13 @@ def weighted_procrustes(src: Tensor, dst: Tensor, weight: Tensor, prior: float =
     weighted points) towards the identity and leaves a well-posed one practically unchanged. A batch row with no
     weight gets the identity.
     """
-    w = weight.clamp(min=0)[..., None]                                   # [B, k, 1]
-    wsum = w.sum(1).clamp(min=1e-12)                                     # [B, 1]
-    src_mean = (w * src).sum(1) / wsum                                   # [B, 3]
+    w = weight.clamp(min=0)[..., None]  # [B, k, 1]
+    wsum = w.sum(1).clamp(min=1e-12)  # [B, 1]
+    src_mean = (w * src).sum(1) / wsum  # [B, 3]
     dst_mean = (w * dst).sum(1) / wsum
     a, b = src - src_mean[:, None], dst - dst_mean[:, None]
-    cov = torch.einsum("bki,bkj->bij", w * b, a)                         # [B, 3, 3]: sum w b a^T
-    spread = (w * a * a).sum((1, 2)) / wsum[:, 0]                        # [B]
+    cov = torch.einsum("bki,bkj->bij", w * b, a)  # [B, 3, 3]: sum w b a^T
+    spread = (w * a * a).sum((1, 2)) / wsum[:, 0]  # [B]
     eye = torch.eye(3, dtype=src.dtype, device=src.device)
     cov = cov + (prior * spread + 1e-12)[:, None, None] * eye
     u, _, vh = torch.linalg.svd(cov)
@@ -68,9 +68,17 @@ class TrackMotion:
         return quat_from_matrix(self.rot), dt
 
 
-def local_rigid(points: Tensor, src: Tensor, dst: Tensor, weight: Tensor, k: int = 16, sigma_rank: int = 4,
-                robust_scale: float | None = None, robust_iterations: int = 2,
-                prior: float = 1e-3) -> tuple[Tensor, Tensor, Tensor]:
+def local_rigid(
+    points: Tensor,
+    src: Tensor,
+    dst: Tensor,
+    weight: Tensor,
+    k: int = 16,
+    sigma_rank: int = 4,
+    robust_scale: float | None = None,
+    robust_iterations: int = 2,
+    prior: float = 1e-3,
+) -> tuple[Tensor, Tensor, Tensor]:
     """The rigid motion near each of N ``points`` from M correspondences src -> dst ([M, 3] each, weight [M] > 0).
 
     Each point takes the weighted Procrustes motion of its ``k`` nearest ``src`` points, weighted by
@@ -84,7 +92,7 @@ def local_rigid(points: Tensor, src: Tensor, dst: Tensor, weight: Tensor, k: int
     dist, nn = cKDTree(src.numpy()).query(points.numpy(), k=kk)
     dist, nn = torch.from_numpy(np.asarray(dist).reshape(N, kk)), torch.from_numpy(np.asarray(nn).reshape(N, kk))
     s = dist[:, min(sigma_rank, kk) - 1].clamp(min=1e-9)[:, None]
-    w = weight[nn] * torch.exp(-0.5 * (dist / s) ** 2)                   # [N, kk]
+    w = weight[nn] * torch.exp(-0.5 * (dist / s) ** 2)  # [N, kk]
     a, b = src[nn], dst[nn]
     rot, trans = weighted_procrustes(a, b, w, prior)
     for _ in range(robust_iterations if robust_scale else 0):
@@ -93,9 +101,16 @@ def local_rigid(points: Tensor, src: Tensor, dst: Tensor, weight: Tensor, k: int
     return rot, trans, w.sum(1)
 
 
-def motion_from_tracks(points: Tensor, tracks_xyz: Tensor, weight: Tensor, k: int = 16, sigma_rank: int = 4,
-                       robust_scale: float | None = None, robust_iterations: int = 2,
-                       prior: float = 1e-3) -> TrackMotion:
+def motion_from_tracks(
+    points: Tensor,
+    tracks_xyz: Tensor,
+    weight: Tensor,
+    k: int = 16,
+    sigma_rank: int = 4,
+    robust_scale: float | None = None,
+    robust_iterations: int = 2,
+    prior: float = 1e-3,
+) -> TrackMotion:
     """Rigid motion of each of N ``points`` (their frame-0 positions) from K 3D tracks, frame by frame.
 
     tracks_xyz [T, K, 3]: track positions (frame 0 = where the tracks start, compared with ``points``); weight
@@ -117,6 +132,15 @@ def motion_from_tracks(points: Tensor, tracks_xyz: Tensor, weight: Tensor, k: in
         ids = torch.nonzero(both).reshape(-1)
         if len(ids) == 0:
             continue
-        rot[t], trans[t], support[t] = local_rigid(pts, xyz[0, ids], xyz[t, ids], wt[t, ids] * wt[0, ids], k,
-                                                   sigma_rank, robust_scale, robust_iterations, prior)
+        rot[t], trans[t], support[t] = local_rigid(
+            pts,
+            xyz[0, ids],
+            xyz[t, ids],
+            wt[t, ids] * wt[0, ids],
+            k,
+            sigma_rank,
+            robust_scale,
+            robust_iterations,
+            prior,
+        )
     return TrackMotion(rot.float(), trans.float(), support.float())

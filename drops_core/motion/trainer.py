@@ -42,19 +42,19 @@ class FrameData:
     """Supervision for frame t (scene pixel convention, OpenCV cameras, metres)."""
 
     t: int
-    image: Tensor                       # [H, W, 3] in [0, 1]
-    K: Tensor                           # [3, 3] camera t
-    w2c: Tensor                         # [4, 4] camera t
-    mask: Tensor | None = None          # [H, W] bool GT foreground
-    depth: Tensor | None = None         # [H, W] metres, 0 = invalid
-    depth_edges: Tensor | None = None   # [H, W] bool: depth discontinuities, left out of the depth loss
-    K_ref: Tensor | None = None         # [3, 3] reference camera (frame 0); None -> skip tracks
-    w2c_ref: Tensor | None = None       # [4, 4]
-    query_xy: Tensor | None = None      # [K, 2] query pixels at the reference frame
-    track_xy: Tensor | None = None      # [K, 2] tracked pixels at frame t
-    visible: Tensor | None = None       # [K] bool
-    confidence: Tensor | None = None    # [K] in [0, 1]
-    background: Tensor | None = None    # [3] render background (None = black)
+    image: Tensor  # [H, W, 3] in [0, 1]
+    K: Tensor  # [3, 3] camera t
+    w2c: Tensor  # [4, 4] camera t
+    mask: Tensor | None = None  # [H, W] bool GT foreground
+    depth: Tensor | None = None  # [H, W] metres, 0 = invalid
+    depth_edges: Tensor | None = None  # [H, W] bool: depth discontinuities, left out of the depth loss
+    K_ref: Tensor | None = None  # [3, 3] reference camera (frame 0); None -> skip tracks
+    w2c_ref: Tensor | None = None  # [4, 4]
+    query_xy: Tensor | None = None  # [K, 2] query pixels at the reference frame
+    track_xy: Tensor | None = None  # [K, 2] tracked pixels at frame t
+    visible: Tensor | None = None  # [K] bool
+    confidence: Tensor | None = None  # [K] in [0, 1]
+    background: Tensor | None = None  # [3] render background (None = black)
 
 
 def track_scale_pixels(track_scale: float | str, image_size: tuple[int, int] | None) -> float:
@@ -86,9 +86,18 @@ class MotionTrainer:
     which a pixel counts as covered (depth loss, track queries).
     """
 
-    def __init__(self, model: MotionModel, grids: CanonicalGrids, config: Params,
-                 image_size: tuple[int, int] | None = None, *, length_scale: float | None = None,
-                 photometric_mask: bool = False, detach_reference: bool = True, alpha_thresh: float = 0.5):
+    def __init__(
+        self,
+        model: MotionModel,
+        grids: CanonicalGrids,
+        config: Params,
+        image_size: tuple[int, int] | None = None,
+        *,
+        length_scale: float | None = None,
+        photometric_mask: bool = False,
+        detach_reference: bool = True,
+        alpha_thresh: float = 0.5,
+    ):
         self.model, self.grids = model, grids
         self.weights = asdict(config.weights)
         self.seed = int(config.seed)
@@ -111,31 +120,43 @@ class MotionTrainer:
         """Colours, scales [N, 3] and opacities of the rendered Gaussians: the grids' own, else fixed values."""
         grids, dev = self.grids, self.model.canon_means.device
         num_gaussians = self.model.canon_means.shape[0]
-        self.colors = (grids.flat_colors() if grids.colors is not None
-                       else torch.full((num_gaussians, 3), 0.5)).to(dev)
-        flat_scales = (grids.flat_scales() if grids.scales is not None
-                       else torch.full((num_gaussians,), 0.01 * self.length_scale))
-        self.scales = flat_scales.to(dev)[:, None].expand(-1, 3).contiguous()   # [N, 3]
-        flat_opacities = grids.flat_opacities()                                 # refined per Gaussian, or None
-        self.opacities = (flat_opacities.to(dev).contiguous() if flat_opacities is not None
-                          else torch.full((num_gaussians,), opacity, device=dev))
+        self.colors = (grids.flat_colors() if grids.colors is not None else torch.full((num_gaussians, 3), 0.5)).to(dev)
+        flat_scales = (
+            grids.flat_scales() if grids.scales is not None else torch.full((num_gaussians,), 0.01 * self.length_scale)
+        )
+        self.scales = flat_scales.to(dev)[:, None].expand(-1, 3).contiguous()  # [N, 3]
+        flat_opacities = grids.flat_opacities()  # refined per Gaussian, or None
+        self.opacities = (
+            flat_opacities.to(dev).contiguous()
+            if flat_opacities is not None
+            else torch.full((num_gaussians,), opacity, device=dev)
+        )
 
     def _init_neighbours(self, config: Params) -> None:
         """The coarse (isometry, rigidity) and dense (isometry) neighbour structures the weights need, and their
         canonical distances (constant: computed once, not every step)."""
-        means, dev = self.model.canon_means, self.model.canon_means.device    # [N, 3]
+        means, dev = self.model.canon_means, self.model.canon_means.device  # [N, 3]
         self.coarse = self.dense = None
         if self.weights["coarse_iso"] or self.weights["rigid"]:
             self.coarse = build_coarse_neighbours(
-                means, features=self.grids.flat_features(), fraction=config.coarse_fraction,
-                min_points=config.coarse_min_points, k_fraction=config.coarse_k_fraction,
-                min_k=config.coarse_min_k, length_scale=self.length_scale,
-                generator=torch.Generator().manual_seed(self.seed + 1)).to(dev)
+                means,
+                features=self.grids.flat_features(),
+                fraction=config.coarse_fraction,
+                min_points=config.coarse_min_points,
+                k_fraction=config.coarse_k_fraction,
+                min_k=config.coarse_min_k,
+                length_scale=self.length_scale,
+                generator=torch.Generator().manual_seed(self.seed + 1),
+            ).to(dev)
         if self.weights["dense_iso"]:
-            self.dense = build_dense_neighbours(means, k=config.dense_k, beta=config.beta,
-                                                length_scale=self.length_scale).to(dev)
-        self._d0 = {name: neighbour_distances(means, nb) for name, nb in
-                    (("coarse", self.coarse), ("dense", self.dense)) if nb is not None}
+            self.dense = build_dense_neighbours(
+                means, k=config.dense_k, beta=config.beta, length_scale=self.length_scale
+            ).to(dev)
+        self._d0 = {
+            name: neighbour_distances(means, nb)
+            for name, nb in (("coarse", self.coarse), ("dense", self.dense))
+            if nb is not None
+        }
 
     # -- sampling ------------------------------------------------------------------------
     def sample_frame(self) -> int:
@@ -144,8 +165,18 @@ class MotionTrainer:
 
     # -- one step ------------------------------------------------------------------------
     def _render(self, render_fn, means, quats, active, K, w2c, W, H, background):
-        return render_fn(means[active], quats[active], self.scales[active], self.opacities[active],
-                         self.colors[active], K, w2c, W, H, background=background)
+        return render_fn(
+            means[active],
+            quats[active],
+            self.scales[active],
+            self.opacities[active],
+            self.colors[active],
+            K,
+            w2c,
+            W,
+            H,
+            background=background,
+        )
 
     def losses(self, frame: FrameData, render_fn: Callable) -> dict[str, Tensor]:
         """The weighted-loss terms of one frame (unweighted values), for the current model.
@@ -155,7 +186,7 @@ class MotionTrainer:
         model = self.model
         _, active = self.grids.sample_dedup(self.generator)
         active = active.to(model.canon_means.device)
-        dq, dt = model.forward_frame(frame.t)                         # [N, 4], [N, 3]
+        dq, dt = model.forward_frame(frame.t)  # [N, 4], [N, 3]
         means_t, quats_t = deform(model.canon_means, model.canon_quats, dq, dt, center=model.center)
         out: dict[str, Tensor] = {}
         self._image_terms(out, frame, render_fn, means_t, quats_t, active)
@@ -172,7 +203,7 @@ class MotionTrainer:
             return
         H, W = frame.image.shape[:2]
         rendered = self._render(render_fn, means_t, quats_t, active, frame.K, frame.w2c, W, H, frame.background)
-        pred = rendered.features[0]                                   # [H, W, 3]
+        pred = rendered.features[0]  # [H, W, 3]
         pmask = frame.mask if (self.photometric_mask and frame.mask is not None) else None
         if w["l1"] or w["ssim"]:
             out["l1"] = photometric_loss(pred, frame.image, pmask, ssim_weight=0.0)
@@ -195,12 +226,22 @@ class MotionTrainer:
             means_0, quats_0 = self.model.deformed(0)
         H, W = frame.image.shape[:2]
         fmap, amap = render_track_features(
-            render_fn, means_0[active], quats_0[active], self.scales[active],
-            self.opacities[active], means_t[active], frame.K_ref, frame.w2c_ref, frame.w2c, W, H)
+            render_fn,
+            means_0[active],
+            quats_0[active],
+            self.scales[active],
+            self.opacities[active],
+            means_t[active],
+            frame.K_ref,
+            frame.w2c_ref,
+            frame.w2c,
+            W,
+            H,
+        )
         xy, z = predicted_tracks(fmap, frame.K, frame.query_xy)
         # a query the model does not cover at frame 0 (rendered alpha <= alpha_thresh) has no point to move:
         # it is left out instead of projecting an empty (zero) feature
-        covered = sample_map(amap, frame.query_xy).reshape(-1).detach() > self.alpha_thresh   # [K]
+        covered = sample_map(amap, frame.query_xy).reshape(-1).detach() > self.alpha_thresh  # [K]
         usable = covered if frame.visible is None else covered & frame.visible.bool()
         if w["track"] and frame.track_xy is not None:
             out["track"] = track_loss(xy, frame.track_xy, usable, frame.confidence, scale=self.track_scale)
@@ -243,8 +284,9 @@ class MotionTrainer:
     def current_weights(self) -> dict[str, float]:
         """The loss weights at the current step (``anneal`` applied)."""
         c = self._progress()
-        return {k: w * (f + (1.0 - f) * c) if (f := self.anneal.get(k)) is not None else w
-                for k, w in self.weights.items()}
+        return {
+            k: w * (f + (1.0 - f) * c) if (f := self.anneal.get(k)) is not None else w for k, w in self.weights.items()
+        }
 
     def current_lr(self) -> float:
         f = self.lr_final_factor
@@ -270,14 +312,21 @@ class MotionTrainer:
 
     # -- exact resume --------------------------------------------------------------------
     def state_dict(self) -> dict:
-        return {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
-                "generator": self.generator.get_state(), "step": self.step_count,
-                "seed": self.seed, "weights": dict(self.weights)}
+        return {
+            "model": self.model.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "generator": self.generator.get_state(),
+            "step": self.step_count,
+            "seed": self.seed,
+            "weights": dict(self.weights),
+        }
 
     def load_state_dict(self, state: dict) -> None:
         if int(state["seed"]) != self.seed:
-            raise ValueError(f"checkpoint seed {state['seed']} != trainer seed {self.seed} "
-                             "(the coarse neighbour subset depends on it)")
+            raise ValueError(
+                f"checkpoint seed {state['seed']} != trainer seed {self.seed} "
+                "(the coarse neighbour subset depends on it)"
+            )
         self.model.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.generator.set_state(state["generator"])

@@ -53,8 +53,9 @@ class PConvBlock(nn.Module):
     (conditional BatchNorm, de Vries et al. 2017).
     """
 
-    def __init__(self, cin: int, cout: int, kernel: int = 3, stride: int = 1, *, negative_slope: float,
-                 cond_dim: int = 0):
+    def __init__(
+        self, cin: int, cout: int, kernel: int = 3, stride: int = 1, *, negative_slope: float, cond_dim: int = 0
+    ):
         super().__init__()
         self.conv = PartialConv2d(cin, cout, kernel, stride=stride, padding=kernel // 2, bias=True)
         self.bn = MaskedBatchNorm2d(cout)
@@ -65,12 +66,13 @@ class PConvBlock(nn.Module):
             nn.init.zeros_(self.film.weight)
             nn.init.zeros_(self.film.bias)
 
-    def forward(self, x: Tensor, mask: Tensor | None, cond: Tensor | None = None,
-                count: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    def forward(
+        self, x: Tensor, mask: Tensor | None, cond: Tensor | None = None, count: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
         y, m = self.conv(x, mask, count=count)
         y = self.bn(y, m)
         if self.film is not None and cond is not None:
-            s, b = self.film(cond).view(1, -1, 1, 1).chunk(2, dim=1)         # [1, C, 1, 1] each
+            s, b = self.film(cond).view(1, -1, 1, 1).chunk(2, dim=1)  # [1, C, 1, 1] each
             y = y * (1 + s) + b
         y = F.leaky_relu(y, self.negative_slope) * m
         return y, m
@@ -97,8 +99,12 @@ class DeepMotionPrior(nn.Module):
         time_film = options.time_film
         self.num_freqs = num_freqs
         self.enc_widths = enc
-        self.register_buffer("center", torch.zeros(in_pos) if center is None
-                             else torch.as_tensor(center, dtype=torch.float32).reshape(in_pos).clone())
+        self.register_buffer(
+            "center",
+            torch.zeros(in_pos)
+            if center is None
+            else torch.as_tensor(center, dtype=torch.float32).reshape(in_pos).clone(),
+        )
         self.scale = float(scale)
         cin = in_pos + 1 + 2 * num_freqs
         cd = 2 * num_freqs if time_film else 0
@@ -106,8 +112,9 @@ class DeepMotionPrior(nn.Module):
         self.encoder = nn.ModuleList()
         self.skips = nn.ModuleList()
         for i, c in enumerate(enc):
-            self.encoder.append(PConvBlock(cin, c, 3, stride=1 if i == 0 else 2,
-                                           negative_slope=negative_slope, cond_dim=cd))
+            self.encoder.append(
+                PConvBlock(cin, c, 3, stride=1 if i == 0 else 2, negative_slope=negative_slope, cond_dim=cd)
+            )
             self.skips.append(PConvBlock(c, skip, 1, negative_slope=negative_slope, cond_dim=cd))
             cin = c
         self.decoder = nn.ModuleList()
@@ -121,12 +128,12 @@ class DeepMotionPrior(nn.Module):
 
     def forward(self, pos_grid: Tensor, mask: Tensor, t_norm) -> tuple[Tensor, Tensor]:
         V, _, H, W = pos_grid.shape
-        m = mask.to(pos_grid.dtype)                                       # [V, 1, H, W]
+        m = mask.to(pos_grid.dtype)  # [V, 1, H, W]
         pos = (pos_grid - self.center.view(1, -1, 1, 1).to(pos_grid)) / self.scale
         g = time_encoding(t_norm, self.num_freqs, device=pos.device, dtype=pos.dtype)  # [2F]
         cond = g if self.time_film else None
         g = g.reshape(1, -1, 1, 1).expand(V, -1, H, W)
-        x = torch.cat([pos, m, g], dim=1) * m                             # [V, 4 + 2F, H, W]
+        x = torch.cat([pos, m, g], dim=1) * m  # [V, 4 + 2F, H, W]
 
         feats, masks, skips = [], [], []
         for blk, sk in zip(self.encoder, self.skips):
@@ -144,10 +151,10 @@ class DeepMotionPrior(nn.Module):
             if k > 0:  # upsample the previous level's concatenated output to level i
                 size = feats[i].shape[-2:]
                 d, mc = _up(d, size), _up(mc, size)
-            d, dm = blk(d, md if mc is None else None, cond, count=mc)          # [V, enc[i], h, w]
-            mc = d.shape[1] * dm + skips[i].shape[1] * masks[i]                 # [V, 1, h, w]
+            d, dm = blk(d, md if mc is None else None, cond, count=mc)  # [V, enc[i], h, w]
+            mc = d.shape[1] * dm + skips[i].shape[1] * masks[i]  # [V, 1, h, w]
             d = torch.cat([d, skips[i]], dim=1)
-        out, _ = self.head(d, count=mc)                                   # [V, 7, H, W]
+        out, _ = self.head(d, count=mc)  # [V, 7, H, W]
         ident = out.new_tensor([1.0, 0.0, 0.0, 0.0]).view(1, 4, 1, 1)
         q = out[:, :4] + ident
         quat = q / q.norm(dim=1, keepdim=True).clamp(min=1e-12)

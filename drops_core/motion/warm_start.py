@@ -41,7 +41,7 @@ def _unproject(xy: Tensor, z: Tensor, K: Tensor, w2c: Tensor) -> Tensor:
     y = (xy[:, 1] - K[1, 2]) / K[1, 1] * z
     cam = torch.stack([x, y, z], -1)
     rot, t = w2c[:3, :3], w2c[:3, 3]
-    return (cam - t) @ rot                                               # R^T (cam - t)
+    return (cam - t) @ rot  # R^T (cam - t)
 
 
 def _lift_frame(frame, xy: Tensor, trust: Tensor) -> tuple[Tensor, Tensor]:
@@ -79,12 +79,19 @@ def warm_start_motion(model: MotionModel, frames, length_scale: float, config: P
     tracks = lift_tracks(frames)
     if tracks is None:
         return None
-    return motion_from_tracks(model.canon_means, tracks.xyz, tracks.weight, k=config.warm_k,
-                              robust_scale=config.warm_robust * length_scale, prior=config.warm_rotation_prior)
+    return motion_from_tracks(
+        model.canon_means,
+        tracks.xyz,
+        tracks.weight,
+        k=config.warm_k,
+        robust_scale=config.warm_robust * length_scale,
+        prior=config.warm_rotation_prior,
+    )
 
 
-def distillation_loss(model: MotionModel, t: int, target_means: Tensor, target_quats: Tensor,
-                      length_scale: float) -> Tensor:
+def distillation_loss(
+    model: MotionModel, t: int, target_means: Tensor, target_quats: Tensor, length_scale: float
+) -> Tensor:
     """At frame t: mean over Gaussians of ||mu_t - target_mu_t||_1 / length_scale + (1 - |<dq_t, target_dq_t>|).
 
     target_means [N, 3] world metres, target_quats [N, 4] unit (the sign of a quaternion does not matter)."""
@@ -95,8 +102,16 @@ def distillation_loss(model: MotionModel, t: int, target_means: Tensor, target_q
     return position + rotation
 
 
-def distill(model: MotionModel, motion: TrackMotion, iterations: int, lr: float, length_scale: float, *,
-            seed: int, progress=None) -> list[float]:
+def distill(
+    model: MotionModel,
+    motion: TrackMotion,
+    iterations: int,
+    lr: float,
+    length_scale: float,
+    *,
+    seed: int,
+    progress=None,
+) -> list[float]:
     """Fit ``model`` to ``motion`` by regression (:func:`distillation_loss`), one frame per Adam step, frames in
     a seeded random order without repetition within each pass; the step size decays from ``lr`` to lr / 10
     (cosine), so the last steps settle instead of oscillating between frames. A model that can hold any motion exactly
@@ -105,10 +120,11 @@ def distill(model: MotionModel, motion: TrackMotion, iterations: int, lr: float,
     dq, dt = dq.to(model.canon_means.device), dt.to(model.canon_means.device)
     if model.load_motion(dq, dt):
         return []
-    targets = motion.apply(model.canon_means).to(model.canon_means.device)   # [T, N, 3]
+    targets = motion.apply(model.canon_means).to(model.canon_means.device)  # [T, N, 3]
     optimizer = torch.optim.Adam(model.parameters(), lr=lr)
     schedule = torch.optim.lr_scheduler.LambdaLR(
-        optimizer, lambda i: 0.1 + 0.45 * (1 + math.cos(math.pi * min(i / max(iterations, 1), 1.0))))
+        optimizer, lambda i: 0.1 + 0.45 * (1 + math.cos(math.pi * min(i / max(iterations, 1), 1.0)))
+    )
     generator = torch.Generator().manual_seed(int(seed))
     order: list[int] = []
     history = []

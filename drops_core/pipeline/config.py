@@ -191,10 +191,18 @@ def load_pipeline(path=None, profile: str = "cpu", overrides=None) -> PipelineCo
         cls = _params_class(path, n, s["module"])
         layers = [("pipeline.yaml", s.get("params") or {}), (f"profile '{profile}'", prof_params.get(n) or {})]
         params, sources = _resolve_params(path, n, cls, layers, [(d, v) for st, d, v in sets if st == n])
-        stages[n] = StageSpec(name=n, module=s["module"], needs=list(s.get("needs") or []), params=params,
-                              outs=list(s.get("outs") or []), publish=list(s.get("publish") or []),
-                              code=list(s.get("code") or []), description=str(s.get("description", "")),
-                              params_class=cls, param_sources=sources)
+        stages[n] = StageSpec(
+            name=n,
+            module=s["module"],
+            needs=list(s.get("needs") or []),
+            params=params,
+            outs=list(s.get("outs") or []),
+            publish=list(s.get("publish") or []),
+            code=list(s.get("code") or []),
+            description=str(s.get("description", "")),
+            params_class=cls,
+            param_sources=sources,
+        )
     return PipelineConfig(path=path, profile=profile, device=str(prof.get("device", "auto")), stages=stages)
 
 

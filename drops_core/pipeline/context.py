@@ -42,8 +42,10 @@ class StageContext:
 
     def input(self, name: str) -> Path:
         if name not in self.inputs:
-            raise MissingArtifactError(f"stage '{self.stage}' asked for '{name}', which is not among its needs "
-                                       f"({', '.join(self.inputs) or 'none'}) in pipeline.yaml")
+            raise MissingArtifactError(
+                f"stage '{self.stage}' asked for '{name}', which is not among its needs "
+                f"({', '.join(self.inputs) or 'none'}) in pipeline.yaml"
+            )
         return self.inputs[name]
 
     def input_info(self, name: str) -> dict:

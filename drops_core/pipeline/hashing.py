@@ -61,8 +61,13 @@ class FileDigestCache:
         key = str(file)
         stamp = [st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino]
         hit = self._data.get(key)
-        if not self.rehash and hit and len(hit) == 6 and hit[:4] == stamp \
-                and max(st.st_mtime_ns, st.st_ctime_ns) + RACY_WINDOW_NS < hit[4]:
+        if (
+            not self.rehash
+            and hit
+            and len(hit) == 6
+            and hit[:4] == stamp
+            and max(st.st_mtime_ns, st.st_ctime_ns) + RACY_WINDOW_NS < hit[4]
+        ):
             return hit[5]
         d = sha256_file(file)
         self._data[key] = stamp + [time.time_ns(), d]
@@ -106,8 +111,12 @@ def _source_digest(path: Path) -> str:
     for node in ast.walk(tree):
         if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)):
             body = node.body
-            if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant) \
-                    and isinstance(body[0].value.value, str):
+            if (
+                body
+                and isinstance(body[0], ast.Expr)
+                and isinstance(body[0].value, ast.Constant)
+                and isinstance(body[0].value.value, str)
+            ):
                 node.body = body[1:] or [ast.Pass()]
     return hashlib.sha256(ast.dump(tree, include_attributes=False).encode()).hexdigest()
 

@@ -58,8 +58,9 @@ class SceneLock:
                 msg = f"another {self.held_by()}"
                 if not wait:
                     os.close(fd)
-                    raise StoreBusyError(f"{msg}; wait for it to finish, or pass --wait (drops run / drops stage) "
-                                         "to queue behind it")
+                    raise StoreBusyError(
+                        f"{msg}; wait for it to finish, or pass --wait (drops run / drops stage) to queue behind it"
+                    )
                 if not announced:
                     import logging
 

@@ -77,8 +77,10 @@ def build(cls, values: dict, where: str):
     for f in dataclasses.fields(cls):
         hint = _hints(cls)[f.name]
         if f.name not in values:
-            raise DropsError(f"{where}: param '{f.name}' has no value; it has no default, so set it in "
-                             f"pipeline.yaml under the stage's params")
+            raise DropsError(
+                f"{where}: param '{f.name}' has no value; it has no default, so set it in "
+                f"pipeline.yaml under the stage's params"
+            )
         value = values[f.name]
         if is_params_class(hint):
             kwargs[f.name] = build(hint, value or {}, f"{where}.{f.name}")
@@ -164,8 +166,12 @@ def field_help(cls) -> dict[str, str]:
     tokens = tokenize.generate_tokens(io.StringIO(source).readline)
     line_of_field: dict[int, str] = {}
     for tok in tokens:
-        if tok.type == tokenize.NAME and tok.start[1] == 4 and tok.string in names and tok.line.strip().startswith(
-                tok.string + ":"):
+        if (
+            tok.type == tokenize.NAME
+            and tok.start[1] == 4
+            and tok.string in names
+            and tok.line.strip().startswith(tok.string + ":")
+        ):
             line_of_field[tok.start[0]] = tok.string
             if above:
                 out[tok.string] = " ".join(above)
@@ -194,9 +200,16 @@ def describe(cls, resolved: dict, sources: dict[str, str] | None = None, prefix:
         if is_params_class(hint):
             rows += describe(hint, resolved.get(f.name, {}), sources, name + ".")
             continue
-        rows.append({"name": name, "value": resolved.get(f.name), "default": defaults.get(f.name, MISSING),
-                     "source": (sources or {}).get(name, "default" if f.name in defaults else "pipeline.yaml"),
-                     "type": _type_name(hint), "help": helps.get(f.name, "")})
+        rows.append(
+            {
+                "name": name,
+                "value": resolved.get(f.name),
+                "default": defaults.get(f.name, MISSING),
+                "source": (sources or {}).get(name, "default" if f.name in defaults else "pipeline.yaml"),
+                "type": _type_name(hint),
+                "help": helps.get(f.name, ""),
+            }
+        )
     return rows
 
 

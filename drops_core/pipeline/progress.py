@@ -45,9 +45,19 @@ def _fmt_value(v) -> str:
 class LogProgress:
     """A tqdm stand-in that logs (see the module docstring). ``clock``: seconds, monotonic (tests pass a fake)."""
 
-    def __init__(self, iterable=None, total=None, desc: str | None = None, log: logging.Logger | None = None,
-                 initial: int = 0, steps: int = 20, every_s: float = 60.0, min_interval_s: float = 10.0,
-                 clock=time.monotonic, **_tqdm_kw):
+    def __init__(
+        self,
+        iterable=None,
+        total=None,
+        desc: str | None = None,
+        log: logging.Logger | None = None,
+        initial: int = 0,
+        steps: int = 20,
+        every_s: float = 60.0,
+        min_interval_s: float = 10.0,
+        clock=time.monotonic,
+        **_tqdm_kw,
+    ):
         if total is None and iterable is not None and hasattr(iterable, "__len__"):
             total = len(iterable)
         self.iterable, self.total, self.desc = iterable, total, desc or "progress"

@@ -59,15 +59,27 @@ class StageStatus:
     info: dict = field(default_factory=dict)
 
     def as_dict(self):
-        return {"stage": self.stage, "state": self.state, "key": self.key, "reasons": self.reasons,
-                "folder": None if self.folder is None else str(self.folder), "info": self.info}
+        return {
+            "stage": self.stage,
+            "state": self.state,
+            "key": self.key,
+            "reasons": self.reasons,
+            "folder": None if self.folder is None else str(self.folder),
+            "info": self.info,
+        }
 
 
 class Runner:
     """Runs the stages of ``config`` on one scene, caching in ``store``."""
 
-    def __init__(self, config: PipelineConfig, scene: str | Path | Scene, store: ArtifactStore | None = None,
-                 show_progress: bool = True, rehash_scene: bool = False):
+    def __init__(
+        self,
+        config: PipelineConfig,
+        scene: str | Path | Scene,
+        store: ArtifactStore | None = None,
+        show_progress: bool = True,
+        rehash_scene: bool = False,
+    ):
         self.config = config
         self.scene = scene if isinstance(scene, Scene) else load_scene(scene)
         self.store = store or ArtifactStore()
@@ -140,8 +152,10 @@ class Runner:
                     if bad:
                         moved = self.store.quarantine(self.scene.name, name, key)
                         state = "stale"
-                        reasons = [f"artifact altered on disk ({'; '.join(bad)}); moved to {moved.name}, "
-                                   "the next run rebuilds it"]
+                        reasons = [
+                            f"artifact altered on disk ({'; '.join(bad)}); moved to {moved.name}, "
+                            "the next run rebuilds it"
+                        ]
             else:
                 last = self.store.last(self.scene.name, name)
                 if last is None:
@@ -192,11 +206,13 @@ class Runner:
 
     def _check_stage(self, name):
         if name not in self.config.stages:
-            raise DropsError(f"unknown stage '{name}' (stages in {self.config.path.name}: "
-                             f"{', '.join(self.config.stages)})")
+            raise DropsError(
+                f"unknown stage '{name}' (stages in {self.config.path.name}: {', '.join(self.config.stages)})"
+            )
 
-    def run(self, until: str | None = None, force: tuple[str, ...] = (), only: str | None = None,
-            wait: bool = False) -> dict[str, dict]:
+    def run(
+        self, until: str | None = None, force: tuple[str, ...] = (), only: str | None = None, wait: bool = False
+    ) -> dict[str, dict]:
         """Run every stage not cached (``force`` re-runs the named ones). ``only`` runs one stage and requires its
         upstream artifacts to exist. Holds the scene's store lock throughout: when another run holds it, raise
         StoreBusyError naming it, or with ``wait`` queue behind it.
@@ -217,7 +233,8 @@ class Runner:
                 if not self.store.is_complete(self.scene.name, d, self._keys[d]):
                     raise MissingArtifactError(
                         f"stage '{only}' needs the '{d}' artifact for the current params/code/scene, which is not "
-                        f"in {self.store.root}; run `drops stage {d} {self.scene.name}` first or pass --with-deps")
+                        f"in {self.store.root}; run `drops stage {d} {self.scene.name}` first or pass --with-deps"
+                    )
         summary = {}
         out_dir = outputs_root() / self.scene.name
         for name in todo:
@@ -231,8 +248,12 @@ class Runner:
                 summary[name] = self._execute(name, out_dir)
             self._publish(name, out_dir)
         if all(s["cached"] for s in summary.values()):
-            log.info("nothing to do: all %d stage(s) cached for scene '%s' (profile %s)", len(summary),
-                     self.scene.name, self.config.profile)
+            log.info(
+                "nothing to do: all %d stage(s) cached for scene '%s' (profile %s)",
+                len(summary),
+                self.scene.name,
+                self.config.profile,
+            )
         return summary
 
     def _execute(self, name: str, out_dir: Path) -> dict:
@@ -248,10 +269,19 @@ class Runner:
         tmp = self.store.begin(self.scene.name, name, key)
         scratch = self.store.scratch_dir(self.scene.name, name, key)
         out_dir.mkdir(parents=True, exist_ok=True)
-        ctx = StageContext(stage=name, scene=self.scene, params=spec.params, config=spec.typed_params(), out=tmp,
-                           outputs_dir=out_dir,
-                           device=resolve_device(self.config.device), inputs=inputs, profile=self.config.profile,
-                           scratch=scratch, show_progress=self.show_progress and sys.stderr.isatty())
+        ctx = StageContext(
+            stage=name,
+            scene=self.scene,
+            params=spec.params,
+            config=spec.typed_params(),
+            out=tmp,
+            outputs_dir=out_dir,
+            device=resolve_device(self.config.device),
+            inputs=inputs,
+            profile=self.config.profile,
+            scratch=scratch,
+            show_progress=self.show_progress and sys.stderr.isatty(),
+        )
         log.info("[%s] start (key %s)", name, key)
         t0 = time.time()
         try:

@@ -141,7 +141,6 @@ class ArtifactStore:
         """The (not yet acquired) lock of ``scene``'s folder in this store."""
         return SceneLock(self.root / check_safe_name(scene), what=what)
 
-
     def refs(self, scene: str, stage: str) -> dict[str, str]:
         """{profile: key} of the last successful run per profile (what ``drops gc`` keeps)."""
         return _read_json(self.stage_dir(scene, stage) / "refs.json") or {}
@@ -224,8 +223,10 @@ def claim_for_scene(folder: Path, name: str, scene_root: Path, env: str):
         except (OSError, ValueError):
             other_name = None
         if other_name == name:
-            raise DropsError(f"scene name '{name}' is already used in {folder.parent} by the scene {other} (this one "
-                             f"is {mine}): give one of them another \"name\" in scene.json, or set {env} to another "
-                             "folder")
+            raise DropsError(
+                f"scene name '{name}' is already used in {folder.parent} by the scene {other} (this one "
+                f'is {mine}): give one of them another "name" in scene.json, or set {env} to another '
+                "folder"
+            )
     if other != mine:
         write_json_atomic(claim, {"root": mine, "name": name})

@@ -17,22 +17,35 @@ from drops_core.errors import DropsError, MissingCheckpointError
 
 # name → (what the file is, where it comes from, the --set key that takes its path)
 CHECKPOINTS = {
-    "sam2": ("a SAM2 checkpoint (e.g. sam2.1_hiera_large.pt)", "https://github.com/facebookresearch/sam2",
-             "masks.sam2_checkpoint"),
-    "cotracker": ("a CoTracker3 checkpoint (e.g. scaled_offline.pth)", "https://github.com/facebookresearch/co-tracker",
-                  "tracks.checkpoint"),
-    "alltracker": ("an AllTracker checkpoint (e.g. alltracker.pth)", "https://github.com/aharley/alltracker",
-                   "tracks.checkpoint"),
-    "foundationstereo": ("a FoundationStereo checkpoint folder or model_best_bp2.pth (with its cfg.yaml beside it)",
-                         "https://github.com/NVlabs/FoundationStereo", "depth.checkpoint"),
+    "sam2": (
+        "a SAM2 checkpoint (e.g. sam2.1_hiera_large.pt)",
+        "https://github.com/facebookresearch/sam2",
+        "masks.sam2_checkpoint",
+    ),
+    "cotracker": (
+        "a CoTracker3 checkpoint (e.g. scaled_offline.pth)",
+        "https://github.com/facebookresearch/co-tracker",
+        "tracks.checkpoint",
+    ),
+    "alltracker": (
+        "an AllTracker checkpoint (e.g. alltracker.pth)",
+        "https://github.com/aharley/alltracker",
+        "tracks.checkpoint",
+    ),
+    "foundationstereo": (
+        "a FoundationStereo checkpoint folder or model_best_bp2.pth (with its cfg.yaml beside it)",
+        "https://github.com/NVlabs/FoundationStereo",
+        "depth.checkpoint",
+    ),
 }
 
 
 def require_checkpoint(name: str, path) -> Path:
     """The checkpoint path for adapter ``name``, or MissingCheckpointError naming the file and how to provide it."""
     what, where, key = CHECKPOINTS[name]
-    return checkpoints.require_checkpoint(path, f"provider '{name}'", what, where,
-                                          f"--set {key}=/path/to/file (or set {key} in pipeline.yaml)")
+    return checkpoints.require_checkpoint(
+        path, f"provider '{name}'", what, where, f"--set {key}=/path/to/file (or set {key} in pipeline.yaml)"
+    )
 
 
 def _import(module: str, name: str):
@@ -42,8 +55,10 @@ def _import(module: str, name: str):
         return importlib.import_module(module)
     except ImportError as e:
         where = CHECKPOINTS[name][1]
-        raise DropsError(f"provider '{name}' needs the Python package providing '{module}' (install it from {where}, "
-                         f"e.g. `pip install -e <clone>`): {e}") from e
+        raise DropsError(
+            f"provider '{name}' needs the Python package providing '{module}' (install it from {where}, "
+            f"e.g. `pip install -e <clone>`): {e}"
+        ) from e
 
 
 def _torch_load(p: Path):
@@ -51,8 +66,9 @@ def _torch_load(p: Path):
 
 
 # --- masks --------------------------------------------------------------------------------------------------------
-def sam2_video_masks(frames, first_mask: np.ndarray, checkpoint, config: str | None = None,
-                     device: str = "cpu") -> np.ndarray:
+def sam2_video_masks(
+    frames, first_mask: np.ndarray, checkpoint, config: str | None = None, device: str = "cpu"
+) -> np.ndarray:
     """SAM2 video predictor prompted with frame 0's mask → [T, H, W] float32. ``config``: the model's yaml name
     (default inferred from the checkpoint file name, e.g. ``configs/sam2.1/sam2.1_hiera_l.yaml``)."""
     import tempfile
@@ -127,8 +143,10 @@ def foundationstereo_disparity(left: np.ndarray, right: np.ndarray, checkpoint, 
     ckpt = p / "model_best_bp2.pth" if p.is_dir() else p
     cfg_path = ckpt.parent / "cfg.yaml"
     if not ckpt.is_file() or not cfg_path.is_file():
-        raise MissingCheckpointError(f"provider 'foundationstereo': expected {ckpt} and {cfg_path} (the release "
-                                     "folder holds both); pass --set depth.checkpoint=<that folder>")
+        raise MissingCheckpointError(
+            f"provider 'foundationstereo': expected {ckpt} and {cfg_path} (the release "
+            "folder holds both); pass --set depth.checkpoint=<that folder>"
+        )
     mod = _import("core.foundation_stereo", "foundationstereo")
     import yaml
     from omegaconf import OmegaConf

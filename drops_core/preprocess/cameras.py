@@ -54,11 +54,20 @@ def colmap_cameras(scene, cfg: CamerasParams, log):
     missing = [image_name(v) for v in views if image_name(v) not in w2c]
     video_missing = [n for n in missing if n.startswith("video")]
     if video_missing:
-        log.warning("cameras: %d video frame(s) not registered by SfM: %s", len(video_missing),
-                    ", ".join(video_missing))
-    return posed, dict(provider="colmap", mapper=cfg.mapper, similarity="fixed" if how != "unknown" else "unknown",
-                       scale_source=how, scale=scale, registered=len(posed), images=len(views),
-                       unregistered=missing[:50], points3d=res.num_points3d)
+        log.warning(
+            "cameras: %d video frame(s) not registered by SfM: %s", len(video_missing), ", ".join(video_missing)
+        )
+    return posed, dict(
+        provider="colmap",
+        mapper=cfg.mapper,
+        similarity="fixed" if how != "unknown" else "unknown",
+        scale_source=how,
+        scale=scale,
+        registered=len(posed),
+        images=len(views),
+        unregistered=missing[:50],
+        points3d=res.num_points3d,
+    )
 
 
 def _run_sfm(views, cfg: CamerasParams, log):
@@ -70,8 +79,16 @@ def _run_sfm(views, cfg: CamerasParams, log):
         log.warning("cameras: no video masks in the scene; the moving object is not masked out for SfM")
     intrinsics = {image_name(v): (v.camera.fx, v.camera.fy, v.camera.cx, v.camera.cy) for v in views}
     log.info("cameras: pycolmap SfM on %d images (this takes a minute)", len(images))
-    return run_sfm(images, intrinsics, ignore, upsample=cfg.upsample, num_threads=cfg.threads,
-                   max_features=cfg.max_features, mapper=cfg.mapper, min_inliers=cfg.min_inliers)
+    return run_sfm(
+        images,
+        intrinsics,
+        ignore,
+        upsample=cfg.upsample,
+        num_threads=cfg.threads,
+        max_features=cfg.max_features,
+        mapper=cfg.mapper,
+        min_inliers=cfg.min_inliers,
+    )
 
 
 def sfm_scale(res, views, cfg: CamerasParams, log):

@@ -20,19 +20,36 @@ SGBM_BLOCK = 5  # SGBM block size, pixels
 DEPTH = Registry("depth")
 
 
-def sgbm_disparity(left_gray: np.ndarray, right_gray: np.ndarray, max_disparity: int,
-                   block: int = SGBM_BLOCK) -> np.ndarray:
+def sgbm_disparity(
+    left_gray: np.ndarray, right_gray: np.ndarray, max_disparity: int, block: int = SGBM_BLOCK
+) -> np.ndarray:
     """Semi-global block matching on a rectified pair of [H, W] uint8 images → disparity [H, W] float32 in pixels
     (left view; ≤ 0 = invalid)."""
     nd = max(16, int(np.ceil(max_disparity / 16)) * 16)
-    sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=nd, blockSize=block, P1=8 * block * block,
-                                 P2=32 * block * block, disp12MaxDiff=1, uniquenessRatio=10, speckleWindowSize=50,
-                                 speckleRange=2, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+    sgbm = cv2.StereoSGBM_create(
+        minDisparity=0,
+        numDisparities=nd,
+        blockSize=block,
+        P1=8 * block * block,
+        P2=32 * block * block,
+        disp12MaxDiff=1,
+        uniquenessRatio=10,
+        speckleWindowSize=50,
+        speckleRange=2,
+        mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+    )
     return sgbm.compute(left_gray, right_gray).astype(np.float32) / 16.0
 
 
-def stereo_depth(left: np.ndarray, right: np.ndarray, cam_l: Camera, cam_r: Camera, max_disparity: int,
-                 block: int = SGBM_BLOCK, disparity_fn=None) -> np.ndarray:
+def stereo_depth(
+    left: np.ndarray,
+    right: np.ndarray,
+    cam_l: Camera,
+    cam_r: Camera,
+    max_disparity: int,
+    block: int = SGBM_BLOCK,
+    disparity_fn=None,
+) -> np.ndarray:
     """Depth [H, W] (metres, left view, 0 = invalid) from two [H, W, 3] uint8 images of calibrated cameras.
 
     The pair is rectified (cv2.stereoRectify), matched (SGBM, or ``disparity_fn(left_rect, right_rect)`` → disparity
@@ -41,8 +58,9 @@ def stereo_depth(left: np.ndarray, right: np.ndarray, cam_l: Camera, cam_r: Came
     rel = cam_r.w2c @ np.linalg.inv(cam_l.w2c)  # left-camera coords → right-camera coords
     R, T = rel[:3, :3].copy(), rel[:3, 3].reshape(3, 1).copy()
     dist = np.zeros(5)
-    R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(cam_l.K, dist, cam_r.K, dist, (w, h), R, T, alpha=-1,
-                                                flags=cv2.CALIB_ZERO_DISPARITY)
+    R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(
+        cam_l.K, dist, cam_r.K, dist, (w, h), R, T, alpha=-1, flags=cv2.CALIB_ZERO_DISPARITY
+    )
     m1 = cv2.initUndistortRectifyMap(cam_l.K, dist, R1, P1, (w, h), cv2.CV_32FC1)
     m2 = cv2.initUndistortRectifyMap(cam_r.K, dist, R2, P2, (w, h), cv2.CV_32FC1)
     lr = cv2.remap(left, *m1, cv2.INTER_LINEAR)
@@ -50,8 +68,9 @@ def stereo_depth(left: np.ndarray, right: np.ndarray, cam_l: Camera, cam_r: Came
     if P2[0, 3] > 0:  # right camera is to the rectified left: swap roles so disparities are positive
         raise ValueError("stereo pair is ordered right-left; pass the left camera first")
     if disparity_fn is None:
-        disp = sgbm_disparity(cv2.cvtColor(lr, cv2.COLOR_RGB2GRAY), cv2.cvtColor(rr, cv2.COLOR_RGB2GRAY),
-                              max_disparity, block)
+        disp = sgbm_disparity(
+            cv2.cvtColor(lr, cv2.COLOR_RGB2GRAY), cv2.cvtColor(rr, cv2.COLOR_RGB2GRAY), max_disparity, block
+        )
     else:
         disp = np.asarray(disparity_fn(lr, rr), np.float32)
     valid = disp > 0.5
@@ -82,14 +101,22 @@ def stereo_pairs(scene) -> dict:
 
 def _require_pairs(name: str, pairs: dict, num_frames: int) -> None:
     if len(pairs) < num_frames:
-        raise InputError(f"depth provider '{name}' needs a stereo pair (video rows view 0 and view 1) for every "
-                         f"frame; the scene has {len(pairs)} of {num_frames}")
+        raise InputError(
+            f"depth provider '{name}' needs a stereo pair (video rows view 0 and view 1) for every "
+            f"frame; the scene has {len(pairs)} of {num_frames}"
+        )
 
 
 def _pair_depth(pair, max_disparity: int, disparity_fn=None) -> np.ndarray:
     left, right = pair
-    return stereo_depth(left.load_image(), right.load_image(), left.camera, right.camera,
-                        max_disparity=max_disparity, disparity_fn=disparity_fn)
+    return stereo_depth(
+        left.load_image(),
+        right.load_image(),
+        left.camera,
+        right.camera,
+        max_disparity=max_disparity,
+        disparity_fn=disparity_fn,
+    )
 
 
 @DEPTH.register("scene")
@@ -97,8 +124,10 @@ def scene_depth(video, pairs, cfg: DepthParams, device, log):
     """The scene's depth maps (every video frame must have one)."""
     missing = sum(v.depth is None for v in video)
     if missing:
-        raise InputError("depth provider 'scene': the scene lacks depth for some video frames "
-                         f"({missing} of {len(video)}); use provider auto/stereo/none")
+        raise InputError(
+            "depth provider 'scene': the scene lacks depth for some video frames "
+            f"({missing} of {len(video)}); use provider auto/stereo/none"
+        )
     return "scene", lambda t: video[t].load_depth()
 
 
@@ -135,6 +164,8 @@ def auto_depth(video, pairs, cfg: DepthParams, device, log):
         return scene_depth(video, pairs, cfg, device, log)
     if len(pairs) == len(video):
         return sgbm_stereo_depth(video, pairs, cfg, device, log)
-    log.warning("depth: the scene has neither video depth maps nor stereo pairs -> provider 'none': the "
-                "depth and reprojection losses are DISABLED downstream")
+    log.warning(
+        "depth: the scene has neither video depth maps nor stereo pairs -> provider 'none': the "
+        "depth and reprojection losses are DISABLED downstream"
+    )
     return "none", None

@@ -54,10 +54,18 @@ class FlowEstimator:
             for _ in range(self.iterations - 1):  # residual flow of a against b warped back by the estimate
                 flow = flow + self._dis.calc(ga, backward_warp_gray(gb, flow), None)
         else:
-            flow = cv2.calcOpticalFlowFarneback(ga, gb, None if init is None else init.astype(np.float32).copy(),
-                                                pyr_scale=0.5, levels=4, winsize=9, iterations=5, poly_n=5,
-                                                poly_sigma=1.1,
-                                                flags=0 if init is None else cv2.OPTFLOW_USE_INITIAL_FLOW)
+            flow = cv2.calcOpticalFlowFarneback(
+                ga,
+                gb,
+                None if init is None else init.astype(np.float32).copy(),
+                pyr_scale=0.5,
+                levels=4,
+                winsize=9,
+                iterations=5,
+                poly_n=5,
+                poly_sigma=1.1,
+                flags=0 if init is None else cv2.OPTFLOW_USE_INITIAL_FLOW,
+            )
         return flow.astype(np.float32)  # [H, W, 2]
 
 
@@ -101,8 +109,9 @@ def compose(f_ab: np.ndarray, f_bc: np.ndarray) -> np.ndarray:
     h, w = f_ab.shape[:2]
     xx, yy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
     mx, my = xx + f_ab[..., 0], yy + f_ab[..., 1]
-    f2 = cv2.remap(np.ascontiguousarray(f_bc, dtype=np.float32), mx, my, cv2.INTER_LINEAR,
-                   borderMode=cv2.BORDER_REPLICATE)
+    f2 = cv2.remap(
+        np.ascontiguousarray(f_bc, dtype=np.float32), mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+    )
     return f_ab + f2
 
 
@@ -110,5 +119,11 @@ def backward_warp(image: np.ndarray, flow_ba: np.ndarray, interpolation=cv2.INTE
     """Resample ``image`` (of frame a) into frame b using the b→a flow: out(p) = image(p + F_ba(p))."""
     h, w = flow_ba.shape[:2]
     xx, yy = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
-    return cv2.remap(np.ascontiguousarray(image, dtype=np.float32), xx + flow_ba[..., 0], yy + flow_ba[..., 1],
-                     interpolation, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return cv2.remap(
+        np.ascontiguousarray(image, dtype=np.float32),
+        xx + flow_ba[..., 0],
+        yy + flow_ba[..., 1],
+        interpolation,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=0,
+    )

@@ -55,8 +55,15 @@ def mask_from_box(image: np.ndarray, box, iterations: int = 5) -> np.ndarray:
     x0, y0, x1, y1 = [int(round(v)) for v in box]
     gc = np.zeros(image.shape[:2], np.uint8)
     bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
-    cv2.grabCut(np.ascontiguousarray(image[:, :, ::-1]), gc, (x0, y0, x1 - x0, y1 - y0), bgd, fgd, iterations,
-                cv2.GC_INIT_WITH_RECT)
+    cv2.grabCut(
+        np.ascontiguousarray(image[:, :, ::-1]),
+        gc,
+        (x0, y0, x1 - x0, y1 - y0),
+        bgd,
+        fgd,
+        iterations,
+        cv2.GC_INIT_WITH_RECT,
+    )
     return (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
 
 
@@ -77,8 +84,14 @@ def mask_from_background(image: np.ndarray, background, tol: float = 0.08, refin
     return grabcut_refine(image, m.astype(np.float32)) if refine else m > 0
 
 
-def propagate_masks(frames, first_mask: np.ndarray, method: str = MasksParams.flow_method,
-                    refine: bool = MasksParams.refine, band: int = 3, progress=None):
+def propagate_masks(
+    frames,
+    first_mask: np.ndarray,
+    method: str = MasksParams.flow_method,
+    refine: bool = MasksParams.refine,
+    band: int = 3,
+    progress=None,
+):
     """Propagate ``first_mask`` ([H, W], frame 0) through ``frames`` (T [H, W, 3] uint8).
 
     Each frame's prior is the previous mask backward-warped with the flow t→t−1; GrabCut (``refine``) snaps it to
@@ -92,7 +105,7 @@ def propagate_masks(frames, first_mask: np.ndarray, method: str = MasksParams.fl
     out[0] = np.asarray(first_mask, np.float32) > 0.5
     conf = np.ones(T, np.float32)
     steps = range(1, T)
-    for t in (progress(steps, total=T - 1, desc="masks") if progress else steps):
+    for t in progress(steps, total=T - 1, desc="masks") if progress else steps:
         f_back = flow(frames[t], frames[t - 1])  # t → t−1
         f_fwd = flow(frames[t - 1], frames[t])
         prior = F.backward_warp(out[t - 1], f_back)  # soft [H, W]
@@ -123,8 +136,10 @@ def first_mask(view0, cfg: MasksParams):
     if cfg.first_box is not None:
         return mask_from_box(view0.load_image(), cfg.first_box).astype(np.float32), "box"
     if view0.mask is None:
-        raise InputError(f"masks provider '{cfg.provider}' needs frame 0's video mask (scene row "
-                         f"video/{view0.frame}/{view0.view} has none) or a box: --set masks.first_box=[x0,y0,x1,y1]")
+        raise InputError(
+            f"masks provider '{cfg.provider}' needs frame 0's video mask (scene row "
+            f"video/{view0.frame}/{view0.view} has none) or a box: --set masks.first_box=[x0,y0,x1,y1]"
+        )
     return view0.load_mask().astype(np.float32), "scene"
 
 
@@ -161,8 +176,10 @@ def auto_video_masks(views, cfg: MasksParams, device, log, progress):
     """The scene's masks when every video frame has one, else ``flow`` (with a warning)."""
     if all(v.mask is not None for v in views):
         return _scene_masks(views)
-    log.warning("masks: the scene has no masks for every video frame; propagating frame 0's mask by "
-                "optical flow (provider flow)")
+    log.warning(
+        "masks: the scene has no masks for every video frame; propagating frame 0's mask by "
+        "optical flow (provider flow)"
+    )
     return flow_video_masks(views, cfg, device, log, progress)
 
 
@@ -174,10 +191,15 @@ def prescan_masks(views, background, scene_only: bool, log, progress):
     if scene_only:
         raise InputError("masks provider 'scene': the scene lacks pre-scan masks; use provider auto/flow")
     if background is None:
-        raise InputError("masks: the scene has no pre-scan masks and no plain background colour to key out; add "
-                         "masks to cameras.parquet or use provider sam2")
+        raise InputError(
+            "masks: the scene has no pre-scan masks and no plain background colour to key out; add "
+            "masks to cameras.parquet or use provider sam2"
+        )
     log.warning("masks: no pre-scan masks in the scene; keying out the plain background %s", background)
-    out = [v.load_mask().astype(np.float32) if v.mask is not None
-           else mask_from_background(v.load_image(), background).astype(np.float32)
-           for v in progress(views, desc="masks prescan")]
+    out = [
+        v.load_mask().astype(np.float32)
+        if v.mask is not None
+        else mask_from_background(v.load_image(), background).astype(np.float32)
+        for v in progress(views, desc="masks prescan")
+    ]
     return out, np.ones(len(views), np.float32), "background key"

@@ -34,11 +34,14 @@ def track_metrics(pred_xy, pred_vis, gt_xy, gt_vis, threshold_px: float = 3.0, s
     err = np.linalg.norm(p - g, axis=-1)  # [T, K]
     m = gv.astype(bool) & np.isfinite(err)
     e = err[m]
-    return {"median_px": float(np.median(e)) if e.size else float("nan"),
-            "mean_px": float(np.mean(e)) if e.size else float("nan"),
-            f"within_{threshold_px:g}px": float((e <= threshold_px).mean()) if e.size else float("nan"),
-            "visibility_accuracy": float((pv.astype(bool) == gv.astype(bool)).mean()),
-            "pairs_visible": int(m.sum()), "pairs": int(gv.size)}
+    return {
+        "median_px": float(np.median(e)) if e.size else float("nan"),
+        "mean_px": float(np.mean(e)) if e.size else float("nan"),
+        f"within_{threshold_px:g}px": float((e <= threshold_px).mean()) if e.size else float("nan"),
+        "visibility_accuracy": float((pv.astype(bool) == gv.astype(bool)).mean()),
+        "pairs_visible": int(m.sum()),
+        "pairs": int(gv.size),
+    }
 
 
 def mask_metrics(pred, gt) -> dict:
@@ -58,7 +61,7 @@ def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool = True):
     if np.linalg.det(U) * np.linalg.det(Vt) < 0:
         S[2, 2] = -1
     R = U @ S @ Vt
-    var = (xs ** 2).sum() / len(src)
+    var = (xs**2).sum() / len(src)
     s = float(np.trace(np.diag(D) @ S) / var) if with_scale and var > 0 else 1.0
     return s, R, mu_d - s * R @ mu_s
 
@@ -78,8 +81,9 @@ def rotation_angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
 
-def camera_metrics(est_w2c: dict, gt_w2c: dict, rot_thresh_deg: float = 1.0, centre_thresh: float = 0.02,
-                   extent: float | None = None) -> dict:
+def camera_metrics(
+    est_w2c: dict, gt_w2c: dict, rot_thresh_deg: float = 1.0, centre_thresh: float = 0.02, extent: float | None = None
+) -> dict:
     """Pose accuracy of estimated cameras (``{key: w2c 4×4}``) against GT on their common keys, after the
     similarity (Umeyama on camera centres) that best aligns them. Centre errors are relative to the scene extent
     (default: the largest distance between GT centres). Images missing from ``est`` count as failures."""
@@ -98,7 +102,14 @@ def camera_metrics(est_w2c: dict, gt_w2c: dict, rot_thresh_deg: float = 1.0, cen
         cen_err.append(float(np.linalg.norm(s * R @ c_e + t - c_g)) / extent)
     rot_err, cen_err = np.array(rot_err), np.array(cen_err)
     ok = (rot_err <= rot_thresh_deg) & (cen_err <= centre_thresh)
-    return {"registered": len(keys), "images": len(gt_w2c), "scale": s, "extent": extent,
-            "rot_err_median_deg": float(np.median(rot_err)), "rot_err_max_deg": float(rot_err.max()),
-            "centre_err_median_rel": float(np.median(cen_err)), "centre_err_max_rel": float(cen_err.max()),
-            "fraction_ok": float(ok.sum() / len(gt_w2c))}
+    return {
+        "registered": len(keys),
+        "images": len(gt_w2c),
+        "scale": s,
+        "extent": extent,
+        "rot_err_median_deg": float(np.median(rot_err)),
+        "rot_err_max_deg": float(rot_err.max()),
+        "centre_err_median_rel": float(np.median(cen_err)),
+        "centre_err_max_rel": float(cen_err.max()),
+        "fraction_ok": float(ok.sum() / len(gt_w2c)),
+    }

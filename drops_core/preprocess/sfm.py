@@ -31,9 +31,19 @@ class SfMResult:
     num_images: int = 0
 
 
-def run_sfm(images: dict, intrinsics, ignore_masks: dict | None = None, workdir=None, *, upsample: int,
-            num_threads: int, max_features: int = CamerasParams.max_features, seed: int = 0,
-            min_inliers: int = CamerasParams.min_inliers, mapper: str = CamerasParams.mapper) -> SfMResult:
+def run_sfm(
+    images: dict,
+    intrinsics,
+    ignore_masks: dict | None = None,
+    workdir=None,
+    *,
+    upsample: int,
+    num_threads: int,
+    max_features: int = CamerasParams.max_features,
+    seed: int = 0,
+    min_inliers: int = CamerasParams.min_inliers,
+    mapper: str = CamerasParams.mapper,
+) -> SfMResult:
     """Reconstruct ``images`` ({name: RGB}) taken by pinholes with ``intrinsics`` ({name: (fx, fy, cx, cy)} in
     pixels of the given images, or one shared tuple). ``upsample`` enlarges images (and intrinsics) before
     extraction, which helps SIFT on tiny images (keypoints are mapped back to the given pixels). ``min_inliers``:
@@ -50,8 +60,9 @@ def run_sfm(images: dict, intrinsics, ignore_masks: dict | None = None, workdir=
     tmp = tempfile.TemporaryDirectory() if workdir is None else None
     root = Path(workdir or tmp.name)
     s = int(upsample)
-    db, img_dir = extract_and_match(images, intrinsics, root, ignore_masks, upsample=s, num_threads=num_threads,
-                                    max_features=max_features)
+    db, img_dir = extract_and_match(
+        images, intrinsics, root, ignore_masks, upsample=s, num_threads=num_threads, max_features=max_features
+    )
     out = root / "sparse"
     out.mkdir(exist_ok=True)
     recs = {}
@@ -60,13 +71,16 @@ def run_sfm(images: dict, intrinsics, ignore_masks: dict | None = None, workdir=
         if not recs:
             log.warning("sfm: global mapping reconstructed nothing; trying incremental mapping")
     if not recs:
-        recs = pycolmap.incremental_mapping(db, img_dir, out, options=_incremental_options(num_threads, seed,
-                                                                                            min_inliers))
+        recs = pycolmap.incremental_mapping(
+            db, img_dir, out, options=_incremental_options(num_threads, seed, min_inliers)
+        )
     if tmp is not None:
         tmp.cleanup()
     if not recs:
-        raise DropsError("structure from motion failed: COLMAP registered no images (too few features or "
-                         "matches; try `drops prepare demo --background textured` or a larger image size)")
+        raise DropsError(
+            "structure from motion failed: COLMAP registered no images (too few features or "
+            "matches; try `drops prepare demo --background textured` or a larger image size)"
+        )
     rec = max(recs.values(), key=lambda r: r.num_reg_images())
     res = SfMResult({}, {}, rec.num_points3D(), rec.num_reg_images())
     for img in rec.images.values():
@@ -85,8 +99,16 @@ def run_sfm(images: dict, intrinsics, ignore_masks: dict | None = None, workdir=
     return res
 
 
-def extract_and_match(images: dict, intrinsics, root, ignore_masks: dict | None = None, *, upsample: int,
-                      num_threads: int, max_features: int) -> tuple[Path, Path]:
+def extract_and_match(
+    images: dict,
+    intrinsics,
+    root,
+    ignore_masks: dict | None = None,
+    *,
+    upsample: int,
+    num_threads: int,
+    max_features: int,
+) -> tuple[Path, Path]:
     """Write ``images`` ({name: RGB}) as ``root/images/<name>.png`` (``upsample``-times enlarged) with their
     ignore-masks, extract SIFT features (one PINHOLE COLMAP camera per distinct ``intrinsics`` — OpenCV (fx, fy,
     cx, cy) of the given images, or one shared tuple — held as given) and match every pair exhaustively.
@@ -132,9 +154,15 @@ def extract_and_match(images: dict, intrinsics, root, ignore_masks: dict | None 
         eo.max_image_size = max(4096, 128 * s)
         eo.sift.max_num_features = max_features
         eo.sift.peak_threshold = 0.004  # low-contrast small images: keep more features
-        pycolmap.extract_features(db, img_dir, image_names=[f"{n}.png" for n in members],
-                                  camera_mode=pycolmap.CameraMode.SINGLE, reader_options=ro, extraction_options=eo,
-                                  device=pycolmap.Device.cpu)
+        pycolmap.extract_features(
+            db,
+            img_dir,
+            image_names=[f"{n}.png" for n in members],
+            camera_mode=pycolmap.CameraMode.SINGLE,
+            reader_options=ro,
+            extraction_options=eo,
+            device=pycolmap.Device.cpu,
+        )
     mo = pycolmap.FeatureMatchingOptions()
     mo.num_threads = num_threads
     mo.use_gpu = False

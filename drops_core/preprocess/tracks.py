@@ -128,8 +128,9 @@ def opencv_tracks(inp: TrackingInput, cfg: TracksParams) -> Tracked:
     if depth and all(t in depth for t in range(num_frames)):
         cams = [inp.scene.video_frame(t).camera for t in range(num_frames)]
         intrinsics = [(c.fx, c.fy, c.cx, c.cy) for c in cams]
-        r = track_points_depth(frames, queries, [depth[t] for t in range(num_frames)], intrinsics, cfg,
-                               masks=masks, progress=inp.progress)
+        r = track_points_depth(
+            frames, queries, [depth[t] for t in range(num_frames)], intrinsics, cfg, masks=masks, progress=inp.progress
+        )
         mode = "depth"
     else:
         r = track_points(frames, queries, cfg, masks=masks, progress=inp.progress)
@@ -226,8 +227,11 @@ def _mask_distance(mask):
 def _flow_ok(err, disp, moved, size, mask_dist, cfg: TracksParams):
     """Flow vectors that pass the forward–backward test (round-trip ``err``, displacement ``disp``) and land
     inside the image (``size`` = (w, h)) and on, or within ``mask_margin`` of, the object mask (``mask_dist``)."""
-    return (F.fb_consistent(err, disp, cfg.fb_abs, cfg.fb_rel) & _inside(moved, *size)
-            & _mask_ok(mask_dist, moved, cfg.mask_margin))
+    return (
+        F.fb_consistent(err, disp, cfg.fb_abs, cfg.fb_rel)
+        & _inside(moved, *size)
+        & _mask_ok(mask_dist, moved, cfg.mask_margin)
+    )
 
 
 # --- 2D tracker ---------------------------------------------------------------------------------------------------
@@ -329,6 +333,7 @@ def _refind(video: _FlowVideo, a, t: int, seen_xy, warm, mask_dist, step):
 # ---------------------------------------------------------------------------------------------------------------
 # depth-aware tracking: local rigid 3D motion + depth test (points in each frame's camera coordinates, metres)
 
+
 def _depth_at(depth, pts):
     """Nearest-pixel depth [N] at points [N, 2] (0 outside the image or where invalid)."""
     h, w = depth.shape
@@ -351,8 +356,9 @@ def _depth_bilinear(depth, pts, rel: float = 0.02):
     ys = np.clip(np.stack([y0, y0, y0 + 1, y0 + 1], 1), 0, h - 1)
     d = depth[ys, xs]  # [N, 4]
     wts = np.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy], 1)
-    ok = ((x0 >= 0) & (y0 >= 0) & (x0 + 1 < w) & (y0 + 1 < h) & (d > 0).all(1)
-          & ((d.max(1) - d.min(1)) <= rel * d.max(1)))
+    ok = (
+        (x0 >= 0) & (y0 >= 0) & (x0 + 1 < w) & (y0 + 1 < h) & (d > 0).all(1) & ((d.max(1) - d.min(1)) <= rel * d.max(1))
+    )
     return np.where(ok, (wts * d).sum(1), _depth_at(depth, pts)).astype(np.float32)
 
 
@@ -415,7 +421,7 @@ def _visible_probability(depth, points, u, intrinsics, tol_fp, sigma):
         return ((d > 0) & (np.abs(d - points[:, 2]) < tol)).astype(np.float64)
     g = np.linspace(-1.5, 1.5, 5) * sigma
     offs = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
-    wts = np.exp(-(offs ** 2).sum(1) / (2 * sigma ** 2))
+    wts = np.exp(-(offs**2).sum(1) / (2 * sigma**2))
     wts /= wts.sum()
     p = np.zeros(len(points))
     for off, wt in zip(offs, wts):
@@ -517,8 +523,9 @@ class _MotionSamples:
     dst: np.ndarray
 
 
-def track_points_depth(frames, queries, depths, intrinsics, cfg: TracksParams, masks=None,
-                       progress=None) -> TrackResult:
+def track_points_depth(
+    frames, queries, depths, intrinsics, cfg: TracksParams, masks=None, progress=None
+) -> TrackResult:
     """:func:`track_points` with metric depth maps (T [H, W] z metres, 0 = invalid) and pinhole ``intrinsics``
     ((fx, fy, cx, cy), or one tuple per frame). Every point carries a 3D position in the current camera's frame.
     The options are the flow fields of ``cfg`` and its ``depth_tracker`` group (below).
@@ -564,20 +571,28 @@ def _depth_video(frames, depths, intrinsics, masks, dt: DepthTracker) -> _DepthV
     """The per-frame inputs: intrinsics per frame, depths cleaned, masks as bool, edge distances, grey levels."""
     num_frames = len(frames)
     h, w = frames[0].shape[:2]
-    per_frame = ([tuple(map(float, intrinsics))] * num_frames if np.ndim(intrinsics[0]) == 0
-                 else [tuple(map(float, k)) for k in intrinsics])
+    per_frame = (
+        [tuple(map(float, intrinsics))] * num_frames
+        if np.ndim(intrinsics[0]) == 0
+        else [tuple(map(float, k)) for k in intrinsics]
+    )
     clean = [np.nan_to_num(np.asarray(d, np.float32), nan=0.0, posinf=0.0, neginf=0.0) for d in depths]
     clean = [np.where(d > 0, d, 0.0).astype(np.float32) for d in clean]
-    bool_masks = [None if masks is None or masks[t] is None else np.asarray(masks[t]) > 0.5
-                  for t in range(num_frames)]
+    bool_masks = [None if masks is None or masks[t] is None else np.asarray(masks[t]) > 0.5 for t in range(num_frames)]
     r = int(dt.window)
     window = np.stack(np.meshgrid(np.arange(-r, r + 1), np.arange(-r, r + 1)), -1).reshape(-1, 2)  # [n, 2]
     yy, xx = np.mgrid[:h, :w]
     return _DepthVideo(
-        frames=frames, grays=[F.to_gray(f).astype(np.float32) for f in frames], depths=clean, masks=bool_masks,
+        frames=frames,
+        grays=[F.to_gray(f).astype(np.float32) for f in frames],
+        depths=clean,
+        masks=bool_masks,
         edges=[_edge_distance(clean[t], bool_masks[t], per_frame[t], dt.edge_fp) for t in range(num_frames)],
-        intrinsics=per_frame, pixels=np.stack([xx, yy], -1).astype(np.float32), window=window,
-        window_radius=np.linalg.norm(window, axis=1))
+        intrinsics=per_frame,
+        pixels=np.stack([xx, yy], -1).astype(np.float32),
+        window=window,
+        window_radius=np.linalg.norm(window, axis=1),
+    )
 
 
 def _start_depth_tracks(res: TrackResult, q, video: _DepthVideo) -> _DepthTracks:
@@ -587,8 +602,9 @@ def _start_depth_tracks(res: TrackResult, q, video: _DepthVideo) -> _DepthTracks
     history = np.zeros((num_frames, num_points, 3))
     history[0] = positions
     order = np.argsort(np.linalg.norm(positions[:, None] - positions[None], axis=2), axis=1)[:, 1:]
-    return _DepthTracks(res, positions, history, last_seen=np.zeros(num_points, np.int64),
-                        trust=np.ones(num_points), order=order)
+    return _DepthTracks(
+        res, positions, history, last_seen=np.zeros(num_points, np.int64), trust=np.ones(num_points), order=order
+    )
 
 
 def _depth_step(video: _DepthVideo, state: _DepthTracks, t: int, flow, cfg: TracksParams) -> None:
@@ -610,8 +626,7 @@ def _depth_step(video: _DepthVideo, state: _DepthTracks, t: int, flow, cfg: Trac
     u = _proj(moved, cam)
     u = np.where(np.isfinite(u), u, cur)
     prob = _visible_probability(video.depths[t + 1], moved, u, cam, dt.depth_tol, dt.position_sigma)
-    ok = (_inside(u, *video.size) & (moved[:, 2] > 0) & (prob >= 0.5)
-          & _mask_ok(mask_dist, u, cfg.mask_margin))
+    ok = _inside(u, *video.size) & (moved[:, 2] > 0) & (prob >= 0.5) & _mask_ok(mask_dist, u, cfg.mask_margin)
     if dt.reacquire_trust:
         _reacquire(video, state, t, u, ok)
     _snap_to_depth(video, t, moved, u, ok, dt.snap_px)
@@ -631,19 +646,18 @@ def _motion_samples(video: _DepthVideo, t: int, f_fw, f_bw, cfg: TracksParams) -
     d0, d1 = video.depths[t], video.depths[t + 1]
     tgt = pix + f_fw
     back = tgt + F.sample(f_bw, tgt.reshape(-1, 2)).reshape(h, w, 2)
-    fb_ok = F.fb_consistent(np.linalg.norm(back - pix, axis=-1), np.linalg.norm(f_fw, axis=-1),
-                            cfg.fb_abs, cfg.fb_rel)
+    fb_ok = F.fb_consistent(np.linalg.norm(back - pix, axis=-1), np.linalg.norm(f_fw, axis=-1), cfg.fb_abs, cfg.fb_rel)
     z1 = _depth_bilinear(d1, tgt.reshape(-1, 2)).reshape(h, w)
     e1 = F.sample(video.edges[t + 1], tgt.reshape(-1, 2)).reshape(h, w)
-    g_back = cv2.remap(video.grays[t + 1], tgt[..., 0], tgt[..., 1], cv2.INTER_LINEAR,
-                       borderMode=cv2.BORDER_REPLICATE)
+    g_back = cv2.remap(video.grays[t + 1], tgt[..., 0], tgt[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     photo = cv2.blur(np.abs(video.grays[t] - g_back), (5, 5)) <= cfg.photo_tol
     ok = (video.edges[t] >= cfg.depth_tracker.interior_px) & fb_ok & photo & (z1 > 0) & (e1 >= 1.0) & (d0 > 0)
     return _MotionSamples(ok, _lift(pix, d0, video.intrinsics[t]), _lift(tgt, z1, video.intrinsics[t + 1]))
 
 
-def _local_rigid_motion(video: _DepthVideo, state: _DepthTracks, t: int, samples: _MotionSamples, moved,
-                        dt: DepthTracker):
+def _local_rigid_motion(
+    video: _DepthVideo, state: _DepthTracks, t: int, samples: _MotionSamples, moved, dt: DepthTracker
+):
     """Points with at least ``min_samples`` motion samples on their surface (depth within ``surface_fp`` +
     ``surface_slope`` · offset footprints of theirs) in their window move by the samples' rigid fit: written into
     ``moved``. Returns [K] bool, the points so moved."""
@@ -656,8 +670,9 @@ def _local_rigid_motion(video: _DepthVideo, state: _DepthTracks, t: int, samples
     window = np.clip(window, 0, [w - 1, h - 1])
     px, py = window[..., 0], window[..., 1]
     footprint = np.maximum(positions[:, 2], 1e-6) / video.intrinsics[t][0]
-    same = (np.abs(depth[py, px] - positions[:, 2:3])
-            <= footprint[:, None] * (dt.surface_fp + dt.surface_slope * video.window_radius[None]))
+    same = np.abs(depth[py, px] - positions[:, 2:3]) <= footprint[:, None] * (
+        dt.surface_fp + dt.surface_slope * video.window_radius[None]
+    )
     weights = (in_image & samples.ok[py, px] & same).astype(np.float64)
     R, cs, cd = _kabsch(samples.src[py, px], samples.dst[py, px], weights)
     local = ((weights > 0).sum(1) >= dt.min_samples) & (positions[:, 2] > 0)
@@ -681,15 +696,18 @@ def _own_flow(video: _DepthVideo, state: _DepthTracks, t: int, f_fw, f_bw, moved
     z_target = _depth_bilinear(d1, target)
     z_start = _depth_bilinear(d0, cur[own])
     consistent = F.fb_consistent(err, disp, cfg.fb_abs, cfg.fb_rel) & (z_target > 0) & _inside(target, *video.size)
-    consistent[consistent] &= _photo_ok(video.grays[t], cur[own[consistent]], video.grays[t + 1],
-                                        target[consistent], cfg.photo_tol)
+    consistent[consistent] &= _photo_ok(
+        video.grays[t], cur[own[consistent]], video.grays[t + 1], target[consistent], cfg.photo_tol
+    )
     own_points = _lift(target, z_target + np.where(z_start > 0, state.positions[own, 2] - z_start, 0.0), cam)
-    nbr_points, has = _neighbour_motion(own, placed & was, moved, state.history, state.res.visible,
-                                        state.last_seen, state.order, dt.long_neighbours)
+    nbr_points, has = _neighbour_motion(
+        own, placed & was, moved, state.history, state.res.visible, state.last_seen, state.order, dt.long_neighbours
+    )
     ref_z = np.where(has, nbr_points[:, 2], state.positions[own, 2])
     image_agrees = np.linalg.norm(_proj(own_points, cam) - _proj(nbr_points, cam), axis=1) <= dt.agree_px
-    agree = ((consistent & (~has | image_agrees))
-             & (np.abs(own_points[:, 2] - ref_z) <= dt.agree_fp * np.maximum(ref_z, 1e-6) / cam[0]))
+    agree = (consistent & (~has | image_agrees)) & (
+        np.abs(own_points[:, 2] - ref_z) <= dt.agree_fp * np.maximum(ref_z, 1e-6) / cam[0]
+    )
     moved[own[agree]] = own_points[agree]
     placed[own[agree]] = True
 
@@ -702,14 +720,16 @@ def _move_with_neighbours(state: _DepthTracks, t: int, samples: _MotionSamples, 
     if not len(rest):
         return
     was = state.res.visible[t]
-    nbr_points, has = _neighbour_motion(rest, placed & was, moved, state.history, state.res.visible,
-                                        state.last_seen, state.order, dt.long_neighbours)
+    nbr_points, has = _neighbour_motion(
+        rest, placed & was, moved, state.history, state.res.visible, state.last_seen, state.order, dt.long_neighbours
+    )
     moved[rest[has]] = nbr_points[has]
     lone = rest[~has]
     if len(lone) and samples.ok.any():
         ys, xs = np.nonzero(samples.ok)
-        moved[lone] = _sample_motion(state.positions[lone], samples.src[ys, xs], samples.dst[ys, xs],
-                                     dt.long_neighbours * 2)
+        moved[lone] = _sample_motion(
+            state.positions[lone], samples.src[ys, xs], samples.dst[ys, xs], dt.long_neighbours * 2
+        )
 
 
 def _reacquire(video: _DepthVideo, state: _DepthTracks, t: int, u, ok) -> None:

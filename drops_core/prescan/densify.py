@@ -31,24 +31,25 @@ class DensityController:
 
     def _reset_stats(self, n: int):
         self.grad_accum = torch.zeros(n, device=self.device)  # [N] sum of NDC gradient norms
-        self.denom = torch.zeros(n, device=self.device)       # [N] number of visible iterations
-        self.max_radii = torch.zeros(n, device=self.device)   # [N] largest 3σ radius seen, pixels
+        self.denom = torch.zeros(n, device=self.device)  # [N] number of visible iterations
+        self.max_radii = torch.zeros(n, device=self.device)  # [N] largest 3σ radius seen, pixels
 
     @torch.no_grad()
     def accumulate(self, means2d_grad: torch.Tensor, radii: torch.Tensor, width: int, height: int):
         """Add one iteration's statistics: ``means2d_grad`` [C, N, 2] (∂L/∂pixel), ``radii`` [C, N, 2] px (3σ)."""
-        rad = radii.max(-1).values if radii.dim() == 3 else radii         # [C, N] (gsplat may give [C, N])
-        vis = rad > 0                                                     # [C, N]
+        rad = radii.max(-1).values if radii.dim() == 3 else radii  # [C, N] (gsplat may give [C, N])
+        vis = rad > 0  # [C, N]
         g = means2d_grad * torch.tensor([width / 2.0, height / 2.0], device=means2d_grad.device)
-        norm = g.norm(dim=-1) * vis                                       # [C, N]
+        norm = g.norm(dim=-1) * vis  # [C, N]
         self.grad_accum += norm.sum(0).to(self.grad_accum.dtype)
         self.denom += vis.sum(0).to(self.denom.dtype)
         r = (rad * vis).max(0).values.to(self.max_radii.dtype)
         self.max_radii = torch.maximum(self.max_radii, r)
 
     @torch.no_grad()
-    def densify_and_prune(self, params: dict, opt: torch.optim.Optimizer, width: int, height: int,
-                          prune_big: bool) -> dict:
+    def densify_and_prune(
+        self, params: dict, opt: torch.optim.Optimizer, width: int, height: int, prune_big: bool
+    ) -> dict:
         """Clone, split, then prune; returns counts {cloned, split, pruned, n}."""
         cfg = self.cfg
         n = params["means"].shape[0]
@@ -74,10 +75,10 @@ class DensityController:
         # split: SPLIT_COUNT samples from the Gaussian, scales / (0.8 · SPLIT_COUNT)
         k = SPLIT_COUNT
         if split.any():
-            s = params["log_scales"][split].exp()                        # [S, 3]
+            s = params["log_scales"][split].exp()  # [S, 3]
             q = torch.nn.functional.normalize(params["quats"][split], dim=-1)
-            R = unit_quat_to_matrix(q)                                          # [S, 3, 3]
-            samples = torch.randn(k, *s.shape, device=s.device) * s        # [k, S, 3]
+            R = unit_quat_to_matrix(q)  # [S, 3, 3]
+            samples = torch.randn(k, *s.shape, device=s.device) * s  # [k, S, 3]
             offs = torch.einsum("sij,ksj->ksi", R, samples)
             sp = {name: params[name][split].repeat(k, *([1] * (params[name].dim() - 1))) for name in PARAM_NAMES}
             sp["means"] = (params["means"][split][None] + offs).reshape(-1, 3)
@@ -140,8 +141,13 @@ def append_params(params: dict, opt: torch.optim.Optimizer, new: dict):
     """Append rows ``new[name]`` to every parameter (Adam moments of the new rows start at zero)."""
     for name in PARAM_NAMES:
         add = new[name].detach()
-        _swap(opt, name, params, torch.cat([params[name].detach(), add]),
-              lambda m, a=add: torch.cat([m, torch.zeros_like(a)]))
+        _swap(
+            opt,
+            name,
+            params,
+            torch.cat([params[name].detach(), add]),
+            lambda m, a=add: torch.cat([m, torch.zeros_like(a)]),
+        )
 
 
 def keep_params(params: dict, opt: torch.optim.Optimizer, keep: torch.Tensor):

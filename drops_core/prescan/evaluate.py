@@ -17,27 +17,43 @@ from drops_core.prescan.views import PrescanView
 def psnr(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = None) -> float:
     """PSNR (dB) of [H, W, 3] images in [0, 1], optionally over the pixels where ``mask`` [H, W] is true:
     :func:`drops_core.metrics.image.psnr` with this stage's arithmetic (numpy, MSE floor 1e-12, −10 log10 MSE)."""
-    return image_metrics.psnr(pred, gt, mask, arithmetic="numpy", mse_floor=image_metrics.PSNR_MSE_FLOOR,
-                              negated_log=True)
+    return image_metrics.psnr(
+        pred, gt, mask, arithmetic="numpy", mse_floor=image_metrics.PSNR_MSE_FLOOR, negated_log=True
+    )
 
 
 def evaluate(g: GaussianSet, views: list[PrescanView], background, backend: str, device) -> dict:
     """Per-view and mean PSNR / masked PSNR / fg IoU (rendered fg > 0.5 vs mask > 0.5), plus the renders."""
     if not views:
-        return {"psnr": float("nan"), "masked_psnr": float("nan"), "fg_iou": float("nan"), "per_view": [],
-                "renders": None}
+        return {
+            "psnr": float("nan"),
+            "masked_psnr": float("nan"),
+            "fg_iou": float("nan"),
+            "per_view": [],
+            "renders": None,
+        }
     rgb, fg, alpha, _ = render_views(g, [v.camera for v in views], background, backend, device)
     rows = []
     for i, v in enumerate(views):
         m = v.mask > 0.5
         pf = fg[i].numpy() > 0.5
         union = (m | pf).sum()
-        rows.append({"key": list(v.key), "psnr": psnr(rgb[i].numpy(), v.image),
-                     "masked_psnr": psnr(rgb[i].numpy(), v.image, m),
-                     "fg_iou": float((m & pf).sum() / union) if union else float("nan")})
+        rows.append(
+            {
+                "key": list(v.key),
+                "psnr": psnr(rgb[i].numpy(), v.image),
+                "masked_psnr": psnr(rgb[i].numpy(), v.image, m),
+                "fg_iou": float((m & pf).sum() / union) if union else float("nan"),
+            }
+        )
     mean = lambda k: float(np.nanmean([r[k] for r in rows]))  # noqa: E731
-    return {"psnr": mean("psnr"), "masked_psnr": mean("masked_psnr"), "fg_iou": mean("fg_iou"),
-            "per_view": rows, "renders": (rgb, fg, alpha)}
+    return {
+        "psnr": mean("psnr"),
+        "masked_psnr": mean("masked_psnr"),
+        "fg_iou": mean("fg_iou"),
+        "per_view": rows,
+        "renders": (rgb, fg, alpha),
+    }
 
 
 def preview_sheet(views: list[PrescanView], renders, max_rows: int = 6) -> np.ndarray:

@@ -18,8 +18,22 @@ import torch
 from drops_core.errors import InputError
 from drops_core.gaussians import GaussianSet
 
-REQUIRED = ("x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity", "scale_0", "scale_1", "scale_2",
-            "rot_0", "rot_1", "rot_2", "rot_3")
+REQUIRED = (
+    "x",
+    "y",
+    "z",
+    "f_dc_0",
+    "f_dc_1",
+    "f_dc_2",
+    "opacity",
+    "scale_0",
+    "scale_1",
+    "scale_2",
+    "rot_0",
+    "rot_1",
+    "rot_2",
+    "rot_3",
+)
 
 
 def sh_degree(num_rest: int) -> int | None:
@@ -47,8 +61,10 @@ def load_3dgs_ply(path) -> tuple[GaussianSet, int]:
     names = set(ply["vertex"].data.dtype.names)
     missing = [k for k in REQUIRED if k not in names]
     if missing:
-        raise InputError(f"{path}: not a 3DGS PLY (missing {', '.join(missing)}; the INRIA layout has x y z "
-                         f"f_dc_0..2 f_rest_* opacity scale_0..2 rot_0..3)")
+        raise InputError(
+            f"{path}: not a 3DGS PLY (missing {', '.join(missing)}; the INRIA layout has x y z "
+            f"f_dc_0..2 f_rest_* opacity scale_0..2 rot_0..3)"
+        )
     rest = sum(1 for n in names if n.startswith("f_rest_"))
     degree = sh_degree(rest)
     if degree is None:

@@ -36,13 +36,19 @@ def make_gaussians(points, colors, fg, opacity: float = INIT_OPACITY) -> Gaussia
     f32 = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
     quats = torch.zeros(m, 4)
     quats[:, 0] = 1
-    return GaussianSet(means=f32(points), quats=quats, scales=f32(np.repeat(s[:, None], 3, 1)),
-                       opacities=torch.full((m,), float(opacity)), colors=f32(colors).clamp(0, 1),
-                       fg=f32(fg).clamp(0, 1))
+    return GaussianSet(
+        means=f32(points),
+        quats=quats,
+        scales=f32(np.repeat(s[:, None], 3, 1)),
+        opacities=torch.full((m,), float(opacity)),
+        colors=f32(colors).clamp(0, 1),
+        fg=f32(fg).clamp(0, 1),
+    )
 
 
-def init_from_depth(views: list[PrescanView], budget: int, rng: np.random.Generator,
-                    fg_share: float = 0.7) -> GaussianSet:
+def init_from_depth(
+    views: list[PrescanView], budget: int, rng: np.random.Generator, fg_share: float = 0.7
+) -> GaussianSet:
     """Back-project every valid depth pixel of every view, then subsample to ``budget`` points. Foreground
     (mask > 0.5) and background pixels are drawn separately so that at most ``1 - fg_share`` of the budget goes
     to the background when there is foreground to spend it on. Colours and fg come from the pixels."""
@@ -66,8 +72,7 @@ def init_from_depth(views: list[PrescanView], budget: int, rng: np.random.Genera
     return make_gaussians(pts[pick], cols[pick], fgs[pick])
 
 
-def _carve(views: list[PrescanView], lo: np.ndarray, hi: np.ndarray, res: int, min_fraction: float,
-           min_views: int):
+def _carve(views: list[PrescanView], lo: np.ndarray, hi: np.ndarray, res: int, min_fraction: float, min_views: int):
     """Voxel centres [R, R, R, 3] of the box [lo, hi] and the kept mask [R, R, R]: a voxel is kept when it
     projects inside the mask in ≥ ``min_fraction`` of the views whose image it falls in (and at least
     ``min_views`` views see it)."""
@@ -148,8 +153,14 @@ def _hull_colors(views: list[PrescanView], pts: np.ndarray, centre: np.ndarray) 
     return cols
 
 
-def init_from_hull(views: list[PrescanView], budget: int, rng: np.random.Generator, resolution: int,
-                   min_fraction: float, background_points: int = 0) -> GaussianSet:
+def init_from_hull(
+    views: list[PrescanView],
+    budget: int,
+    rng: np.random.Generator,
+    resolution: int,
+    min_fraction: float,
+    background_points: int = 0,
+) -> GaussianSet:
     """``budget`` Gaussians on the surface voxels of the masks' visual hull (jittered within their voxel, fg = 1), plus
     ``background_points`` fg = 0 Gaussians on a sphere enclosing the cameras (for scenes whose background is not
     a plain colour), coloured with the images' mean background colour."""
@@ -163,16 +174,24 @@ def init_from_hull(views: list[PrescanView], budget: int, rng: np.random.Generat
         d = rng.normal(size=(background_points, 3))
         d /= np.linalg.norm(d, axis=1, keepdims=True)
         bg_pts = centre + d * radius * 2.0
-        bg_col = np.mean([v.image[v.mask <= 0.5].mean(0) if (v.mask <= 0.5).any() else np.full(3, 0.5)
-                          for v in views], axis=0)
+        bg_col = np.mean(
+            [v.image[v.mask <= 0.5].mean(0) if (v.mask <= 0.5).any() else np.full(3, 0.5) for v in views], axis=0
+        )
         pts = np.concatenate([pts, bg_pts])
         cols = np.concatenate([cols, np.repeat(bg_col[None], background_points, 0)])
         fg = np.concatenate([fg, np.zeros(background_points)])
     return make_gaussians(pts, cols, fg)
 
 
-def initialise(views: list[PrescanView], mode: str, budget: int, rng: np.random.Generator, plain_background: bool,
-               hull_resolution: int, hull_min_fraction: float) -> tuple[GaussianSet, str]:
+def initialise(
+    views: list[PrescanView],
+    mode: str,
+    budget: int,
+    rng: np.random.Generator,
+    plain_background: bool,
+    hull_resolution: int,
+    hull_min_fraction: float,
+) -> tuple[GaussianSet, str]:
     """Pick the initialisation (``auto``: depth when every view has depth, else hull) → (at most ``budget``
     Gaussians, the mode used). Without a ``plain_background`` a hull spends a fifth of the budget on background
     Gaussians."""

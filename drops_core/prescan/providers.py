@@ -34,21 +34,21 @@ PRESCAN = Registry("prescan_3dgs")
 class PrescanInputs:
     """What a provider may use besides the params."""
 
-    views: list[PrescanView]       # every pre-scan view, sorted by (frame, view)
-    train: list[PrescanView]       # the views a model may be fitted to (the held-out ones are not)
-    background: tuple              # [3] the colour behind the Gaussians (the scene's, else black)
-    plain_background: bool         # the scene declares a backdrop colour (a hull init needs no background points)
-    scale: float                   # the scene's metres per model unit (a PLY's positions and sizes are scaled)
+    views: list[PrescanView]  # every pre-scan view, sorted by (frame, view)
+    train: list[PrescanView]  # the views a model may be fitted to (the held-out ones are not)
+    background: tuple  # [3] the colour behind the Gaussians (the scene's, else black)
+    plain_background: bool  # the scene declares a backdrop colour (a hull init needs no background points)
+    scale: float  # the scene's metres per model unit (a PLY's positions and sizes are scaled)
     device: str
-    progress: Callable | None      # wraps the fit's iteration range (a progress bar)
+    progress: Callable | None  # wraps the fit's iteration range (a progress bar)
     log: logging.Logger
 
 
 @dataclass
 class PrescanModel:
     gaussians: GaussianSet
-    facts: dict          # what the provider did, for metrics.json (init and fit, or the PLY read)
-    record: dict         # the facts shown by ``drops status`` (the manifest's info)
+    facts: dict  # what the provider did, for metrics.json (init and fit, or the PLY read)
+    record: dict  # the facts shown by ``drops status`` (the manifest's info)
     history: list[dict]  # the loss curve, rows {it, loss, l1, fg_bce, n} ([] without a fit)
 
 
@@ -59,13 +59,26 @@ def fit_3dgs(cfg: Params, inputs: PrescanInputs) -> PrescanModel:
     t0 = time.time()
     _, extent = camera_extent([v.camera for v in inputs.views])
     rng = np.random.default_rng(cfg.seed)
-    init, mode = initialise(inputs.train, cfg.init, cfg.init_points, rng, plain_background=inputs.plain_background,
-                            hull_resolution=cfg.hull_resolution, hull_min_fraction=cfg.hull_min_fraction)
+    init, mode = initialise(
+        inputs.train,
+        cfg.init,
+        cfg.init_points,
+        rng,
+        plain_background=inputs.plain_background,
+        hull_resolution=cfg.hull_resolution,
+        hull_min_fraction=cfg.hull_min_fraction,
+    )
     inputs.log.info("prescan_3dgs: init %s with %d Gaussians, extent %.3f m", mode, len(init), extent)
-    g, history = fit(inputs.train, init, cfg, inputs.background, extent=extent, device=inputs.device,
-                     progress=inputs.progress)
-    facts = {"init": mode, "init_gaussians": len(init), "iterations": cfg.iterations, "extent_m": extent,
-             "fit_s": time.time() - t0}
+    g, history = fit(
+        inputs.train, init, cfg, inputs.background, extent=extent, device=inputs.device, progress=inputs.progress
+    )
+    facts = {
+        "init": mode,
+        "init_gaussians": len(init),
+        "iterations": cfg.iterations,
+        "extent_m": extent,
+        "fit_s": time.time() - t0,
+    }
     return PrescanModel(g, facts, {"init": mode}, history)
 
 
@@ -75,13 +88,13 @@ def read_3dgs_ply(cfg: Params, inputs: PrescanInputs) -> PrescanModel:
     SH bands above degree 0 are dropped (with a warning)."""
     if not cfg.path:
         raise InputError("prescan_3dgs.provider=ply needs the PLY: --set prescan_3dgs.path=/path/point_cloud.ply")
-    g, degree = gaussians_from_ply(cfg.path, [v.camera for v in inputs.views], [v.mask for v in inputs.views],
-                                   inputs.scale)
+    g, degree = gaussians_from_ply(
+        cfg.path, [v.camera for v in inputs.views], [v.mask for v in inputs.views], inputs.scale
+    )
     note = None
     if degree > 0:
         note = f"SH degree {degree} in the PLY: the DC colour is used, bands 1..{degree} are dropped"
         inputs.log.warning("prescan_3dgs: %s (drops' Gaussians are view-independent)", note)
     inputs.log.info("prescan_3dgs: PLY %s, %d Gaussians", cfg.path, len(g))
-    facts = {"provider": "ply", "path": str(cfg.path), "sh_degree_source": degree, "note": note,
-             "scale": inputs.scale}
+    facts = {"provider": "ply", "path": str(cfg.path), "sh_degree_source": degree, "note": note, "scale": inputs.scale}
     return PrescanModel(g, facts, {"sh_degree": degree}, [])

@@ -31,9 +31,14 @@ def _logit(p: torch.Tensor, eps: float = 1e-4) -> torch.Tensor:
 
 def to_params(g: GaussianSet, device) -> dict:
     """GaussianSet → dict of leaf parameters (see densify.PARAM_NAMES)."""
-    t = {"means": g.means, "log_scales": g.scales.clamp(min=1e-12).log(),
-         "quats": torch.nn.functional.normalize(g.quats, dim=-1), "opacity_logits": _logit(g.opacities),
-         "colors": (g.colors - 0.5) / SH_C0, "fg_logits": _logit(g.fg.float(), 1e-2)}
+    t = {
+        "means": g.means,
+        "log_scales": g.scales.clamp(min=1e-12).log(),
+        "quats": torch.nn.functional.normalize(g.quats, dim=-1),
+        "opacity_logits": _logit(g.opacities),
+        "colors": (g.colors - 0.5) / SH_C0,
+        "fg_logits": _logit(g.fg.float(), 1e-2),
+    }
     return {k: torch.nn.Parameter(v.detach().float().to(device).contiguous()) for k, v in t.items()}
 
 
@@ -43,10 +48,14 @@ def rgb_of(params: dict) -> torch.Tensor:  # [N, 3]
 
 def to_gaussians(params: dict) -> GaussianSet:
     with torch.no_grad():
-        return GaussianSet(means=params["means"].detach().clone(), quats=torch.nn.functional.normalize(
-            params["quats"].detach(), dim=-1), scales=params["log_scales"].detach().exp(),
-            opacities=torch.sigmoid(params["opacity_logits"].detach()), colors=rgb_of(params).detach().clamp(0, 1),
-            fg=torch.sigmoid(params["fg_logits"].detach())).to("cpu")
+        return GaussianSet(
+            means=params["means"].detach().clone(),
+            quats=torch.nn.functional.normalize(params["quats"].detach(), dim=-1),
+            scales=params["log_scales"].detach().exp(),
+            opacities=torch.sigmoid(params["opacity_logits"].detach()),
+            colors=rgb_of(params).detach().clamp(0, 1),
+            fg=torch.sigmoid(params["fg_logits"].detach()),
+        ).to("cpu")
 
 
 def render_views(g: GaussianSet, cams: list, background, backend: str, device):
@@ -59,8 +68,19 @@ def render_views(g: GaussianSet, cams: list, background, backend: str, device):
         for cam in cams:
             K = torch.as_tensor(cam.K, dtype=torch.float32, device=device)
             w2c = torch.as_tensor(cam.w2c, dtype=torch.float32, device=device)
-            out = rasterize(g.means, g.quats, g.scales, g.opacities, feats, K, w2c, cam.width, cam.height,
-                            background=bg, backend=backend)
+            out = rasterize(
+                g.means,
+                g.quats,
+                g.scales,
+                g.opacities,
+                feats,
+                K,
+                w2c,
+                cam.width,
+                cam.height,
+                background=bg,
+                backend=backend,
+            )
             rgbs.append(out.features[0, ..., :3].clamp(0, 1))
             fgs.append(out.features[0, ..., 3].clamp(0, 1))
             alphas.append(out.alpha[0, ..., 0])
@@ -72,8 +92,16 @@ def camera_extent_of(views: list[PrescanView]) -> float:
     return camera_extent([v.camera for v in views])[1]
 
 
-def fit(views: list[PrescanView], init: GaussianSet, cfg: Params, background, extent: float | None = None,
-        device="cpu", progress=None, log_every: int = LOG_EVERY):
+def fit(
+    views: list[PrescanView],
+    init: GaussianSet,
+    cfg: Params,
+    background,
+    extent: float | None = None,
+    device="cpu",
+    progress=None,
+    log_every: int = LOG_EVERY,
+):
     """Optimise ``init`` on ``views`` (the training views only) with the schedule, loss weights and densification
     of ``cfg``. Returns (GaussianSet, history).
 
@@ -98,10 +126,10 @@ def fit(views: list[PrescanView], init: GaussianSet, cfg: Params, background, ex
 class TrainingViews:
     """The training views as tensors on the fit's device."""
 
-    images: torch.Tensor      # [V, H, W, 3] in [0, 1]
-    masks: torch.Tensor       # [V, H, W] foreground probability
-    Ks: torch.Tensor          # [V, 3, 3]
-    w2cs: torch.Tensor        # [V, 4, 4] world-to-camera
+    images: torch.Tensor  # [V, H, W, 3] in [0, 1]
+    masks: torch.Tensor  # [V, H, W] foreground probability
+    Ks: torch.Tensor  # [V, 3, 3]
+    w2cs: torch.Tensor  # [V, 4, 4] world-to-camera
     width: int
     height: int
     background: torch.Tensor  # [4]: the RGB background, then 0 for the fg channel
@@ -121,8 +149,14 @@ def _training_views(views: list[PrescanView], background, dev: torch.device) -> 
 
 def _optimiser(params: dict, cfg: Params, lr_means: float) -> torch.optim.Adam:
     """Adam with one param group per name (``group["name"]``, in the order of PARAM_NAMES: ``means`` first)."""
-    lrs = {"means": lr_means, "log_scales": cfg.lr_scales, "quats": cfg.lr_quats,
-           "opacity_logits": cfg.lr_opacity, "colors": cfg.lr_colors, "fg_logits": cfg.lr_fg}
+    lrs = {
+        "means": lr_means,
+        "log_scales": cfg.lr_scales,
+        "quats": cfg.lr_quats,
+        "opacity_logits": cfg.lr_opacity,
+        "colors": cfg.lr_colors,
+        "fg_logits": cfg.lr_fg,
+    }
     return torch.optim.Adam([{"params": [params[k]], "lr": lrs[k], "name": k} for k in PARAM_NAMES], eps=1e-15)
 
 
@@ -130,13 +164,23 @@ def _loss(params: dict, data: TrainingViews, idx: torch.Tensor, cfg: Params, den
     """Render the views ``idx`` → (loss, l1, fg BCE, rasteriser output); while ``densifying`` the projected means
     keep their gradient for the density controller."""
     feats = torch.cat([rgb_of(params), torch.sigmoid(params["fg_logits"])[:, None]], 1)  # [N, 4]
-    out = rasterize(params["means"], params["quats"], params["log_scales"].exp(),
-                    torch.sigmoid(params["opacity_logits"]), feats, data.Ks[idx], data.w2cs[idx], data.width,
-                    data.height, background=data.background, backend=cfg.backend)
+    out = rasterize(
+        params["means"],
+        params["quats"],
+        params["log_scales"].exp(),
+        torch.sigmoid(params["opacity_logits"]),
+        feats,
+        data.Ks[idx],
+        data.w2cs[idx],
+        data.width,
+        data.height,
+        background=data.background,
+        backend=cfg.backend,
+    )
     means2d = out.meta["means2d"]
     if densifying and means2d.requires_grad:
         means2d.retain_grad()
-    pred = out.features[..., :3]                          # [C, H, W, 3]
+    pred = out.features[..., :3]  # [C, H, W, 3]
     fg_pred = out.features[..., 3].clamp(1e-5, 1 - 1e-5)  # [C, H, W]
     gt = data.images[idx]
     l1 = (pred - gt).abs().mean()
@@ -149,8 +193,9 @@ def _loss(params: dict, data: TrainingViews, idx: torch.Tensor, cfg: Params, den
 
 
 @torch.no_grad()
-def _step(params: dict, opt, ctl: DensityController, out, data: TrainingViews, cfg: Params, it: int,
-          densifying: bool) -> int:
+def _step(
+    params: dict, opt, ctl: DensityController, out, data: TrainingViews, cfg: Params, it: int, densifying: bool
+) -> int:
     """After the backward pass of iteration ``it``: gradient statistics, the Adam step, then densification and
     opacity reset when they are due. Returns the number of Gaussians before densifying."""
     if densifying and out.meta["means2d"].grad is not None:

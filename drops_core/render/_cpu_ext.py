@@ -21,8 +21,16 @@ import threading
 from pathlib import Path
 
 _SRC = Path(__file__).with_name("_cpu_kernel.cpp")
-_FLAGS = ["-O3", "-std=c++17", "-shared", "-fPIC", "-pthread", "-ffp-contract=off",
-          "-fno-math-errno", "-fvisibility=hidden"]
+_FLAGS = [
+    "-O3",
+    "-std=c++17",
+    "-shared",
+    "-fPIC",
+    "-pthread",
+    "-ffp-contract=off",
+    "-fno-math-errno",
+    "-fvisibility=hidden",
+]
 _ABI = 1
 
 _lock = threading.Lock()

@@ -38,8 +38,9 @@ def _tile_ranges(m: Tensor, r: Tensor, size: int, ts: int, nt: int):
 
 
 @torch.no_grad()
-def bin_torch(means2d: Tensor, radii: Tensor, depths: Tensor, width: int, height: int,
-              tile_size: int) -> tuple[Tensor, Tensor]:
+def bin_torch(
+    means2d: Tensor, radii: Tensor, depths: Tensor, width: int, height: int, tile_size: int
+) -> tuple[Tensor, Tensor]:
     C, N = depths.shape
     ntx, nty = tile_grid(width, height, tile_size)
     ntiles = ntx * nty
@@ -49,11 +50,11 @@ def bin_torch(means2d: Tensor, radii: Tensor, depths: Tensor, width: int, height
     ok = okx & oky
     wx = x1 - x0 + 1
     cnt = torch.where(ok, wx * (y1 - y0 + 1), torch.zeros_like(wx))  # [C, N]
-    order = depth_order(depths)                                       # [C, N]
+    order = depth_order(depths)  # [C, N]
     flat = (order + torch.arange(C, device=dev)[:, None] * N).reshape(-1)  # c*N+n, by depth
     cnt_o = cnt.reshape(-1)[flat]
     total = int(cnt_o.sum())
-    rep = torch.repeat_interleave(flat, cnt_o)                       # [total] c*N+n
+    rep = torch.repeat_interleave(flat, cnt_o)  # [total] c*N+n
     start = torch.cumsum(cnt_o, 0) - cnt_o
     local = torch.arange(total, device=dev) - torch.repeat_interleave(start, cnt_o)
     wxr = wx.reshape(-1)[rep]
@@ -77,8 +78,9 @@ def _suffix(dtype: torch.dtype) -> str:
 
 
 @torch.no_grad()
-def bin_cpp(means2d: Tensor, radii: Tensor, depths: Tensor, width: int, height: int,
-            tile_size: int) -> tuple[Tensor, Tensor]:
+def bin_cpp(
+    means2d: Tensor, radii: Tensor, depths: Tensor, width: int, height: int, tile_size: int
+) -> tuple[Tensor, Tensor]:
     lib = _cpu_ext.load()
     if lib is None:
         raise RuntimeError(f"C++ rasteriser kernel unavailable: {_cpu_ext.error()}")
@@ -90,12 +92,22 @@ def bin_cpp(means2d: Tensor, radii: Tensor, depths: Tensor, width: int, height: 
     rad = radii.to(torch.int32).contiguous()
     order = depth_order(depths).contiguous()
     counts = torch.zeros(C * ntiles, dtype=torch.int64)
-    getattr(lib, f"drops_bin_count_{suf}")(C, N, xy.data_ptr(), rad.data_ptr(), width, height,
-                                          tile_size, counts.data_ptr())
+    getattr(lib, f"drops_bin_count_{suf}")(
+        C, N, xy.data_ptr(), rad.data_ptr(), width, height, tile_size, counts.data_ptr()
+    )
     offsets = torch.zeros(C * ntiles + 1, dtype=torch.int64)
     offsets[1:] = torch.cumsum(counts, 0)
     isect = torch.empty(int(offsets[-1]), dtype=torch.int32)
-    getattr(lib, f"drops_bin_fill_{suf}")(C, N, xy.data_ptr(), rad.data_ptr(), order.data_ptr(),
-                                         width, height, tile_size, offsets.data_ptr(),
-                                         isect.data_ptr())
+    getattr(lib, f"drops_bin_fill_{suf}")(
+        C,
+        N,
+        xy.data_ptr(),
+        rad.data_ptr(),
+        order.data_ptr(),
+        width,
+        height,
+        tile_size,
+        offsets.data_ptr(),
+        isect.data_ptr(),
+    )
     return offsets, isect

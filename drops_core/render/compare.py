@@ -16,8 +16,16 @@ from .testing import hard_scene
 KEYS = ("means", "quats", "scales", "opacities", "features")
 GRAD_KEYS = KEYS + ("background",)
 # hard_scene's Gaussian kinds (index % 8): which subset makes each edge case
-CASE_KINDS = {"random": (0,), "behind_camera": (0, 1), "off_screen": (0, 2, 3), "huge": (0, 4),
-              "tiny": (0, 5), "anisotropic": (0, 6), "overlap": (0, 7), "all": tuple(range(8))}
+CASE_KINDS = {
+    "random": (0,),
+    "behind_camera": (0, 1),
+    "off_screen": (0, 2, 3),
+    "huge": (0, 4),
+    "tiny": (0, 5),
+    "anisotropic": (0, 6),
+    "overlap": (0, 7),
+    "all": tuple(range(8)),
+}
 DEPTH_ALPHA_MIN = 0.05
 #: float32 against float32/float64: values off by > abs (x max(1, max |ref|)) on at most frac_over of them, none by
 #: > max_rel; gradients within grad_rel_l2 (relative L2). Measured cpp float32 vs the float64 reference: <= 1 pixel
@@ -25,8 +33,16 @@ DEPTH_ALPHA_MIN = 0.05
 TOLERANCES = {"abs": 1e-3, "frac_over": 1e-3, "max_rel": 0.05, "grad_rel_l2": 1e-2}
 
 
-def case_scene(case: str, n: int = 800, width: int = 64, height: int = 48, seed: int = 0, cameras: int = 2,
-               d: int = 3, dtype=torch.float32) -> dict:
+def case_scene(
+    case: str,
+    n: int = 800,
+    width: int = 64,
+    height: int = 48,
+    seed: int = 0,
+    cameras: int = 2,
+    d: int = 3,
+    dtype=torch.float32,
+) -> dict:
     """hard_scene's Gaussians of the kinds ``CASE_KINDS[case]`` (kind 0 = ordinary on-screen ones, so no case renders
     an empty image), on CPU in ``dtype``."""
     if case not in CASE_KINDS:
@@ -55,8 +71,12 @@ def render_with_grads(render, scene: dict, background: torch.Tensor | None, devi
     if bg is not None:
         grads["background"] = bg.grad
     cpu = lambda t: (torch.zeros(()) if t is None else t.detach()).to("cpu", torch.float64)  # noqa: E731
-    return {"features": cpu(feats), "depth": cpu(depth), "alpha": cpu(alpha),
-            "grads": {k: cpu(v) for k, v in grads.items()}}
+    return {
+        "features": cpu(feats),
+        "depth": cpu(depth),
+        "alpha": cpu(alpha),
+        "grads": {k: cpu(v) for k, v in grads.items()},
+    }
 
 
 def _max_abs(a: torch.Tensor, b: torch.Tensor) -> float:
@@ -76,8 +96,13 @@ def _image_errors(a: torch.Tensor, ref: torch.Tensor, tol_abs: float) -> dict:
     err = (a - ref).abs()
     scale = max(1.0, float(ref.abs().max()))
     n_over = int((err > tol_abs * scale).sum())
-    return {"max_abs": float(err.max()), "max_rel": float(err.max()) / scale, "frac_over": n_over / ref.numel(),
-            "n_over": n_over, "values": int(ref.numel())}
+    return {
+        "max_abs": float(err.max()),
+        "max_rel": float(err.max()) / scale,
+        "frac_over": n_over / ref.numel(),
+        "n_over": n_over,
+        "values": int(ref.numel()),
+    }
 
 
 def compare_renders(a: dict, ref: dict, tol: dict = TOLERANCES) -> dict:
@@ -86,9 +111,11 @@ def compare_renders(a: dict, ref: dict, tol: dict = TOLERANCES) -> dict:
     out["depth_x_alpha"] = _image_errors(a["depth"] * a["alpha"], ref["depth"] * ref["alpha"], tol["abs"])
     well = (ref["alpha"] >= DEPTH_ALPHA_MIN) & (a["alpha"] >= DEPTH_ALPHA_MIN)
     out["depth"] = _image_errors(a["depth"][well], ref["depth"][well], tol["abs"])
-    out["grads"] = {k: {"rel_l2": _rel_l2(a["grads"][k], ref["grads"][k]),
-                        "max_abs": _max_abs(a["grads"][k], ref["grads"][k])}
-                    for k in ref["grads"] if k in a["grads"]}
+    out["grads"] = {
+        k: {"rel_l2": _rel_l2(a["grads"][k], ref["grads"][k]), "max_abs": _max_abs(a["grads"][k], ref["grads"][k])}
+        for k in ref["grads"]
+        if k in a["grads"]
+    }
     return out
 
 
@@ -102,8 +129,11 @@ def failures(errors: dict, tol: dict = TOLERANCES) -> list[str]:
         e = errors[k]
         if e["n_over"] > max(2.0, tol["frac_over"] * e["values"]) or e["max_rel"] > tol["max_rel"]:
             bad.append(f"{k}: {e['frac_over']:.2%} of values off by > {tol['abs']:g}, max {e['max_abs']:.3g}")
-    bad += [f"grad {k} rel L2 {e['rel_l2']:.3g} > {tol['grad_rel_l2']:g}"
-            for k, e in errors["grads"].items() if not e["rel_l2"] <= tol["grad_rel_l2"]]
+    bad += [
+        f"grad {k} rel L2 {e['rel_l2']:.3g} > {tol['grad_rel_l2']:g}"
+        for k, e in errors["grads"].items()
+        if not e["rel_l2"] <= tol["grad_rel_l2"]
+    ]
     return bad
 
 
@@ -116,4 +146,5 @@ def renderer(name: str):
     def run(**kw):
         out = rasterize(**kw, backend=name)
         return out.features, out.depth, out.alpha
+
     return run

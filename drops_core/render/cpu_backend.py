@@ -32,9 +32,25 @@ class _CompositeCpp(torch.autograd.Function):
         out_T = torch.empty(C, height, width, dtype=xy.dtype)
         out_last = torch.empty(C, height, width, dtype=torch.int32)
         getattr(lib, f"drops_forward_{suf}")(
-            C, N, D, width, height, tile_size, _ptr(xy), _ptr(conic), _ptr(opac), _ptr(feat),
-            _ptr(depth), _ptr(offsets), _ptr(isect), _ptr(out_feat), _ptr(out_depth),
-            _ptr(out_T), _ptr(out_last), torch.get_num_threads())
+            C,
+            N,
+            D,
+            width,
+            height,
+            tile_size,
+            _ptr(xy),
+            _ptr(conic),
+            _ptr(opac),
+            _ptr(feat),
+            _ptr(depth),
+            _ptr(offsets),
+            _ptr(isect),
+            _ptr(out_feat),
+            _ptr(out_depth),
+            _ptr(out_T),
+            _ptr(out_last),
+            torch.get_num_threads(),
+        )
         ctx.save_for_backward(xy, conic, opac, feat, depth, offsets, isect, out_T, out_last)
         ctx.geom = (width, height, tile_size)
         ctx.mark_non_differentiable(out_last)
@@ -55,19 +71,51 @@ class _CompositeCpp(torch.autograd.Function):
         v_depth = torch.zeros_like(depth)
         v_feat = torch.zeros_like(feat)
         getattr(lib, f"drops_backward_{suf}")(
-            C, N, D, width, height, tile_size, _ptr(xy), _ptr(conic), _ptr(opac), _ptr(feat),
-            _ptr(depth), _ptr(offsets), _ptr(isect), _ptr(out_T), _ptr(out_last), _ptr(g_feat),
-            _ptr(g_depth), _ptr(g_T), _ptr(slots), _ptr(v_xy), _ptr(v_conic), _ptr(v_opac),
-            _ptr(v_depth), _ptr(v_feat), torch.get_num_threads())
+            C,
+            N,
+            D,
+            width,
+            height,
+            tile_size,
+            _ptr(xy),
+            _ptr(conic),
+            _ptr(opac),
+            _ptr(feat),
+            _ptr(depth),
+            _ptr(offsets),
+            _ptr(isect),
+            _ptr(out_T),
+            _ptr(out_last),
+            _ptr(g_feat),
+            _ptr(g_depth),
+            _ptr(g_T),
+            _ptr(slots),
+            _ptr(v_xy),
+            _ptr(v_conic),
+            _ptr(v_opac),
+            _ptr(v_depth),
+            _ptr(v_feat),
+            torch.get_num_threads(),
+        )
         return v_xy, v_conic, v_opac, v_feat, v_depth, None, None, None, None, None
 
 
-def composite_cpp(means2d: Tensor, conics: Tensor, opac: Tensor, feat: Tensor, depths: Tensor,
-                  radii: Tensor, width: int, height: int, tile_size: int = 16):
+def composite_cpp(
+    means2d: Tensor,
+    conics: Tensor,
+    opac: Tensor,
+    feat: Tensor,
+    depths: Tensor,
+    radii: Tensor,
+    width: int,
+    height: int,
+    tile_size: int = 16,
+):
     """Returns (accum [C,H,W,D], depth_acc [C,H,W], T_final [C,H,W], n_isects)."""
     if means2d.device.type != "cpu":
         raise ValueError("the C++ rasteriser runs on CPU tensors only")
     offsets, isect = bin_cpp(means2d, radii, depths, width, height, tile_size)
     out_feat, out_depth, out_T, _ = _CompositeCpp.apply(
-        means2d, conics, opac, feat, depths, offsets, isect, width, height, tile_size)
+        means2d, conics, opac, feat, depths, offsets, isect, width, height, tile_size
+    )
     return out_feat, out_depth, out_T, int(isect.numel())

@@ -53,8 +53,9 @@ def unavailable_reason() -> str:
     return _import_error or ""
 
 
-def gsplat_arguments(means, quats, scales, opacities, features, K, w2c, width, height,
-                     background: Tensor | None) -> dict:
+def gsplat_arguments(
+    means, quats, scales, opacities, features, K, w2c, width, height, background: Tensor | None
+) -> dict:
     """The keyword arguments of ``gsplat.rasterization`` for one :func:`rasterize` call (any device):
     float32 tensors, K in gsplat's pixel convention, background [C, D] (no depth column)."""
     f32 = GSPLAT_DTYPE
@@ -64,10 +65,23 @@ def gsplat_arguments(means, quats, scales, opacities, features, K, w2c, width, h
     if background is not None:
         bgs = background.to(f32)[None].expand(C, D).contiguous()
     return dict(
-        means=means.to(f32), quats=quats.to(f32), scales=scales.to(f32), opacities=opacities.to(f32),
-        colors=features.to(f32), viewmats=w2c.to(f32), Ks=scene_K_to_gsplat(K.to(f32)),
-        width=int(width), height=int(height), near_plane=NEAR_PLANE, far_plane=FAR_PLANE, eps2d=EPS2D,
-        packed=False, render_mode="RGB+ED", rasterize_mode="classic", backgrounds=bgs, absgrad=False,
+        means=means.to(f32),
+        quats=quats.to(f32),
+        scales=scales.to(f32),
+        opacities=opacities.to(f32),
+        colors=features.to(f32),
+        viewmats=w2c.to(f32),
+        Ks=scene_K_to_gsplat(K.to(f32)),
+        width=int(width),
+        height=int(height),
+        near_plane=NEAR_PLANE,
+        far_plane=FAR_PLANE,
+        eps2d=EPS2D,
+        packed=False,
+        render_mode="RGB+ED",
+        rasterize_mode="classic",
+        backgrounds=bgs,
+        absgrad=False,
         sh_degree=None,
     )
 
@@ -76,7 +90,7 @@ def split_render(render: Tensor, alphas: Tensor, D: int, dtype: torch.dtype):
     """gsplat's [C, H, W, D + 1] RGB+ED render and [C, H, W, 1] alphas -> (features, depth, alpha) in
     ``dtype``; depth is 0 where alpha == 0 (gsplat divides ED by alpha clamped at 1e-10)."""
     feats = render[..., :D]
-    depth = render[..., D:D + 1]
+    depth = render[..., D : D + 1]
     depth = torch.where(alphas > 0, depth, torch.zeros_like(depth))
     return feats.to(dtype), depth.to(dtype), alphas.to(dtype)
 
@@ -88,15 +102,17 @@ def per_axis_radii(radii: Tensor) -> Tensor:
     return radii.to(torch.int32)
 
 
-def rasterize_gsplat(means, quats, scales, opacities, features, K, w2c, width, height,
-                     background: Tensor | None):
+def rasterize_gsplat(means, quats, scales, opacities, features, K, w2c, width, height, background: Tensor | None):
     gs = _load()
     if gs is None or not torch.cuda.is_available():
-        raise RuntimeError(f"backend='gsplat' unavailable: {unavailable_reason()} "
-                           "(install gsplat on a CUDA machine, or use backend='cpp'/'torch')")
+        raise RuntimeError(
+            f"backend='gsplat' unavailable: {unavailable_reason()} "
+            "(install gsplat on a CUDA machine, or use backend='cpp'/'torch')"
+        )
     D = features.shape[1]
-    render, alphas, info = gs.rasterization(**gsplat_arguments(
-        means, quats, scales, opacities, features, K, w2c, width, height, background))
+    render, alphas, info = gs.rasterization(
+        **gsplat_arguments(means, quats, scales, opacities, features, K, w2c, width, height, background)
+    )
     feats, depth, alpha = split_render(render, alphas, D, means.dtype)
     means2d = info["means2d"]
     meta = {

@@ -28,9 +28,9 @@ EPS2D = 0.3
 @dataclass
 class Projected:
     means2d: Tensor  # [C, N, 2] scene pixel coordinates (in the autograd graph)
-    conics: Tensor   # [C, N, 3] (a, b, c) of the inverse 2D covariance
-    depths: Tensor   # [C, N] camera-space z
-    radii: Tensor    # [C, N, 2] int32 half-extent in px; 0 = culled
+    conics: Tensor  # [C, N, 3] (a, b, c) of the inverse 2D covariance
+    depths: Tensor  # [C, N] camera-space z
+    radii: Tensor  # [C, N, 2] int32 half-extent in px; 0 = culled
     covars2d: Tensor  # [C, N, 2, 2] 2D covariance incl. eps2d
 
 
@@ -41,11 +41,11 @@ def covariance_3d(quats: Tensor, scales: Tensor) -> Tensor:
 
 
 def project_gaussians(
-    means: Tensor,    # [N, 3] world
-    quats: Tensor,    # [N, 4] (w, x, y, z)
-    scales: Tensor,   # [N, 3]
-    K: Tensor,        # [C, 3, 3] scene convention
-    w2c: Tensor,      # [C, 4, 4]
+    means: Tensor,  # [N, 3] world
+    quats: Tensor,  # [N, 4] (w, x, y, z)
+    scales: Tensor,  # [N, 3]
+    K: Tensor,  # [C, 3, 3] scene convention
+    w2c: Tensor,  # [C, 4, 4]
     width: int,
     height: int,
     eps2d: float = EPS2D,
@@ -55,16 +55,16 @@ def project_gaussians(
     """Project N Gaussians into C cameras: 2D means, conics, depths and integer radii (0 = culled).
 
     Written component-wise (no batched 3x3 matmuls): much faster on CPU for large N."""
-    R = quat_to_matrix(quats, eps=None)                             # [N, 3, 3]
+    R = quat_to_matrix(quats, eps=None)  # [N, 3, 3]
     M = [[R[:, i, k] * scales[:, k] for k in range(3)] for i in range(3)]  # M = R S, [N] each
-    Rc = w2c[:, :3, :3]                                     # [C, 3, 3]
-    tc = w2c[:, :3, 3]                                      # [C, 3]
+    Rc = w2c[:, :3, :3]  # [C, 3, 3]
+    tc = w2c[:, :3, 3]  # [C, 3]
     mc = torch.einsum("cij,nj->cni", Rc, means) + tc[:, None, :]  # [C, N, 3]
-    x, y, z = mc.unbind(-1)                                 # [C, N]
+    x, y, z = mc.unbind(-1)  # [C, N]
     valid_z = (z > near_plane) & (z < far_plane)
-    zs = torch.where(valid_z, z, torch.ones_like(z))        # safe divisor for culled ones
+    zs = torch.where(valid_z, z, torch.ones_like(z))  # safe divisor for culled ones
 
-    fx, fy = K[:, 0, 0, None], K[:, 1, 1, None]             # [C, 1]
+    fx, fy = K[:, 0, 0, None], K[:, 1, 1, None]  # [C, 1]
     cx, cy = K[:, 0, 2, None], K[:, 1, 2, None]
     rz = 1.0 / zs
     ux, uy = _clamped_tangents(x, y, rz, fx, fy, cx, cy, width, height)

@@ -48,8 +48,8 @@ TILE_SIZE = {"cpp": 8, "torch": 16}  # measured: 8 is faster for the C++ kernel 
 @dataclass
 class RasterOutput:
     features: Tensor  # [C, H, W, D] = sum_i w_i f_i + T_final * background
-    depth: Tensor     # [C, H, W, 1] alpha-normalised expected camera z (0 where alpha == 0)
-    alpha: Tensor     # [C, H, W, 1] = 1 - T_final
+    depth: Tensor  # [C, H, W, 1] alpha-normalised expected camera z (0 where alpha == 0)
+    alpha: Tensor  # [C, H, W, 1] = 1 - T_final
     meta: dict = field(default_factory=dict)
 
 
@@ -67,13 +67,13 @@ def resolve_backend(backend: str, device: torch.device) -> str:
 
 
 def rasterize(
-    means: Tensor,       # [N, 3] world
-    quats: Tensor,       # [N, 4] (w, x, y, z), need not be normalised
-    scales: Tensor,      # [N, 3] std-devs, world units, > 0
-    opacities: Tensor,   # [N] in [0, 1]
-    features: Tensor,    # [N, D], D >= 1
-    K: Tensor,           # [C, 3, 3] (or [3, 3]) scene convention
-    w2c: Tensor,         # [C, 4, 4] (or [4, 4]) world-to-camera
+    means: Tensor,  # [N, 3] world
+    quats: Tensor,  # [N, 4] (w, x, y, z), need not be normalised
+    scales: Tensor,  # [N, 3] std-devs, world units, > 0
+    opacities: Tensor,  # [N] in [0, 1]
+    features: Tensor,  # [N, D], D >= 1
+    K: Tensor,  # [C, 3, 3] (or [3, 3]) scene convention
+    w2c: Tensor,  # [C, 4, 4] (or [4, 4]) world-to-camera
     width: int,
     height: int,
     background: Tensor | None = None,  # [D] or None (zeros)
@@ -102,11 +102,11 @@ def rasterize(
     name = resolve_backend(backend, means.device)
     if name == "gsplat":
         feats, depth, alpha, meta = gsplat_backend.rasterize_gsplat(
-            means, quats, scales, opacities, features, K, w2c, width, height, background)
+            means, quats, scales, opacities, features, K, w2c, width, height, background
+        )
         meta["backend"] = "gsplat"
         return RasterOutput(feats, depth, alpha, meta)
-    return _rasterize_cpu(name, means, quats, scales, opacities, features, K, w2c, width, height, background,
-                          tile_size)
+    return _rasterize_cpu(name, means, quats, scales, opacities, features, K, w2c, width, height, background, tile_size)
 
 
 def _check_shapes(means, quats, scales, opacities, features, K, w2c, background) -> None:
@@ -114,8 +114,12 @@ def _check_shapes(means, quats, scales, opacities, features, K, w2c, background)
     N = means.shape[0]
     if features.dim() != 2 or features.shape[0] != N or features.shape[1] < 1:
         raise ValueError(f"features must be [N, D>=1], got {tuple(features.shape)}")
-    for name, t, shape in (("means", means, (N, 3)), ("quats", quats, (N, 4)),
-                           ("scales", scales, (N, 3)), ("opacities", opacities, (N,))):
+    for name, t, shape in (
+        ("means", means, (N, 3)),
+        ("quats", quats, (N, 4)),
+        ("scales", scales, (N, 3)),
+        ("opacities", opacities, (N,)),
+    ):
         if tuple(t.shape) != shape:
             raise ValueError(f"{name} must be {shape}, got {tuple(t.shape)}")
     C = K.shape[0]
@@ -126,8 +130,20 @@ def _check_shapes(means, quats, scales, opacities, features, K, w2c, background)
         raise ValueError(f"background must be [D]={D}, got {tuple(background.shape)}")
 
 
-def _rasterize_cpu(name: str, means, quats, scales, opacities, features, K, w2c, width: int, height: int,
-                   background, tile_size: int | None) -> RasterOutput:
+def _rasterize_cpu(
+    name: str,
+    means,
+    quats,
+    scales,
+    opacities,
+    features,
+    K,
+    w2c,
+    width: int,
+    height: int,
+    background,
+    tile_size: int | None,
+) -> RasterOutput:
     """Project with :func:`project_gaussians`, then composite with the ``name`` ("cpp" or "torch") kernel."""
     N, D, C = means.shape[0], features.shape[1], K.shape[0]
     dt = means.dtype
@@ -141,13 +157,21 @@ def _rasterize_cpu(name: str, means, quats, scales, opacities, features, K, w2c,
     else:
         comp = composite_torch
     tile_size = int(tile_size or TILE_SIZE[name])
-    acc, accd, T, n_isects = comp(proj.means2d, proj.conics, opac_c, feat_c, proj.depths,
-                                  proj.radii, width, height, tile_size)
-    T = T[..., None]                                   # [C,H,W,1]
+    acc, accd, T, n_isects = comp(
+        proj.means2d, proj.conics, opac_c, feat_c, proj.depths, proj.radii, width, height, tile_size
+    )
+    T = T[..., None]  # [C,H,W,1]
     alpha = 1 - T
     feats = acc if background is None else acc + T * background.to(dt)
     depth = torch.where(alpha > 0, accd[..., None] / alpha.clamp(min=1e-10), torch.zeros_like(alpha))
-    meta = {"means2d": proj.means2d, "means2d_scene": proj.means2d.detach(), "depths": proj.depths,
-            "radii": proj.radii, "conics": proj.conics, "backend": name, "n_isects": n_isects,
-            "pixel_convention": "scene"}
+    meta = {
+        "means2d": proj.means2d,
+        "means2d_scene": proj.means2d.detach(),
+        "depths": proj.depths,
+        "radii": proj.radii,
+        "conics": proj.conics,
+        "backend": name,
+        "n_isects": n_isects,
+        "pixel_convention": "scene",
+    }
     return RasterOutput(feats, depth, alpha, meta)

@@ -24,13 +24,14 @@ def look_at_w2c(eye, target, up=(0.0, -1.0, 0.0), dtype=torch.float64) -> torch.
 
 def intrinsics(width, height, fov_deg=60.0, dtype=torch.float64, shift=(0.0, 0.0)) -> torch.Tensor:
     f = 0.5 * width / math.tan(math.radians(fov_deg) / 2)
-    return torch.tensor([[f, 0, (width - 1) / 2 + shift[0]],
-                         [0, f, (height - 1) / 2 + shift[1]],
-                         [0, 0, 1]], dtype=dtype)
+    return torch.tensor(
+        [[f, 0, (width - 1) / 2 + shift[0]], [0, f, (height - 1) / 2 + shift[1]], [0, 0, 1]], dtype=dtype
+    )
 
 
-def hard_scene(n: int = 300, d: int = 3, width: int = 40, height: int = 32, seed: int = 0,
-               cameras: int = 1, dtype=torch.float64):
+def hard_scene(
+    n: int = 300, d: int = 3, width: int = 40, height: int = 32, seed: int = 0, cameras: int = 1, dtype=torch.float64
+):
     """Scene mixing every hard case: behind the camera / near plane, off-screen, straddling
     the border, huge, sub-pixel, strongly anisotropic, heavily overlapping opaque stacks.
     Camera at the origin looking down +z (plus extra cameras slightly rotated)."""
@@ -49,12 +50,14 @@ def hard_scene(n: int = 300, d: int = 3, width: int = 40, height: int = 32, seed
     for k in range(8):
         m = kinds == k
         cnt = int(m.sum())
-        if k == 1:    # behind camera / around the near plane
+        if k == 1:  # behind camera / around the near plane
             z[m] = torch.cat([-3 * r(cnt - cnt // 2), 0.02 * r(cnt // 2) - 0.005])[:cnt]
         elif k == 2:  # far off-screen
             u[m] = width * (3 + 2 * r(cnt)) * torch.sign(rn(cnt))
         elif k == 3:  # straddling the border
-            u[m] = torch.where(r(cnt) < 0.5, torch.zeros(cnt, dtype=dtype) - 0.5, torch.full((cnt,), width - 0.5, dtype=dtype)) + rn(cnt)
+            u[m] = torch.where(
+                r(cnt) < 0.5, torch.zeros(cnt, dtype=dtype) - 0.5, torch.full((cnt,), width - 0.5, dtype=dtype)
+            ) + rn(cnt)
         elif k == 4:  # huge
             px_sigma[m] = width * (0.3 + r(cnt))
         elif k == 5:  # sub-pixel
@@ -78,12 +81,20 @@ def hard_scene(n: int = 300, d: int = 3, width: int = 40, height: int = 32, seed
     w2cs = [torch.eye(4, dtype=dtype)]
     for c in range(1, cameras):
         w2cs.append(look_at_w2c((0.3 * c, -0.2 * c, 0.0), (0.0, 0.0, 4.0), dtype=dtype))
-    return dict(means=means, quats=quats, scales=scales, opacities=opac, features=feats,
-                K=Ks, w2c=torch.stack(w2cs), width=width, height=height)
+    return dict(
+        means=means,
+        quats=quats,
+        scales=scales,
+        opacities=opac,
+        features=feats,
+        K=Ks,
+        w2c=torch.stack(w2cs),
+        width=width,
+        height=height,
+    )
 
 
-def bench_scene(n: int, width: int, height: int, d: int = 3, seed: int = 0,
-                dtype=torch.float32):
+def bench_scene(n: int, width: int, height: int, d: int = 3, seed: int = 0, dtype=torch.float32):
     """N Gaussians with on-screen footprints of 1-3 px std-dev, uniform over the image."""
     g = torch.Generator().manual_seed(seed)
     r = lambda *s: torch.rand(*s, generator=g, dtype=torch.float64)  # noqa: E731
@@ -97,8 +108,15 @@ def bench_scene(n: int, width: int, height: int, d: int = 3, seed: int = 0,
     quats = torch.randn(n, 4, generator=g, dtype=torch.float64)
     opac = 0.1 + 0.8 * r(n)
     feats = r(n, d)
-    out = dict(means=means, quats=quats, scales=scales, opacities=opac, features=feats,
-               K=K[None], w2c=torch.eye(4, dtype=torch.float64)[None])
+    out = dict(
+        means=means,
+        quats=quats,
+        scales=scales,
+        opacities=opac,
+        features=feats,
+        K=K[None],
+        w2c=torch.eye(4, dtype=torch.float64)[None],
+    )
     out = {k: t.to(dtype) for k, t in out.items()}
     out.update(width=width, height=height)
     return out

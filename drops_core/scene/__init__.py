@@ -11,5 +11,13 @@ from drops_core.scene.format import (
     write_scene,
 )
 
-__all__ = ["CAMERA_SCHEMA", "GT_TRACK_SCHEMA", "SPLITS", "Scene", "SceneView", "load_scene", "resolve_scene",
-           "write_scene"]
+__all__ = [
+    "CAMERA_SCHEMA",
+    "GT_TRACK_SCHEMA",
+    "SPLITS",
+    "Scene",
+    "SceneView",
+    "load_scene",
+    "resolve_scene",
+    "write_scene",
+]

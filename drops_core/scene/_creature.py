@@ -23,25 +23,24 @@ class PartSpec:
     """One rigid part: an ellipsoid in its link frame, hung from its parent by a revolute joint."""
 
     name: str
-    parent: int                      # index into PARTS, −1 for the root (torso)
-    joint_origin: tuple              # [3] link-frame origin in the parent's link frame, metres
-    joint_axis: tuple                # [3] revolute axis in the link frame
-    amplitude_deg: tuple             # (min, max) range the seeded amplitude is drawn from, degrees
-    radii: tuple                     # [3] ellipsoid semi-axes, metres
-    centre: tuple                    # [3] ellipsoid centre in the link frame, metres
-    pattern: str                     # texture pattern: "checker" | "stripes" | "rings" | "spots"
+    parent: int  # index into PARTS, −1 for the root (torso)
+    joint_origin: tuple  # [3] link-frame origin in the parent's link frame, metres
+    joint_axis: tuple  # [3] revolute axis in the link frame
+    amplitude_deg: tuple  # (min, max) range the seeded amplitude is drawn from, degrees
+    radii: tuple  # [3] ellipsoid semi-axes, metres
+    centre: tuple  # [3] ellipsoid centre in the link frame, metres
+    pattern: str  # texture pattern: "checker" | "stripes" | "rings" | "spots"
 
 
 PARTS: tuple[PartSpec, ...] = (
     PartSpec("torso", -1, (0, 0, 0), (0, 0, 1), (0, 0), (0.26, 0.16, 0.14), (0, 0, 0), "checker"),
     PartSpec("head", 0, (0.24, 0, 0.07), (0, 0, 1), (30, 45), (0.13, 0.10, 0.09), (0.11, 0, 0.02), "spots"),
-    PartSpec("left_upper_arm", 0, (0.04, 0.13, 0.02), (1, 0, 0), (35, 55), (0.055, 0.12, 0.05), (0, 0.11, 0),
-             "rings"),
+    PartSpec("left_upper_arm", 0, (0.04, 0.13, 0.02), (1, 0, 0), (35, 55), (0.055, 0.12, 0.05), (0, 0.11, 0), "rings"),
     PartSpec("left_forearm", 2, (0, 0.22, 0), (0, 0, 1), (35, 55), (0.045, 0.11, 0.04), (0, 0.10, 0), "stripes"),
-    PartSpec("right_upper_arm", 0, (0.04, -0.13, 0.02), (1, 0, 0), (35, 55), (0.055, 0.12, 0.05), (0, -0.11, 0),
-             "rings"),
-    PartSpec("right_forearm", 4, (0, -0.22, 0), (0, 0, 1), (35, 55), (0.045, 0.11, 0.04), (0, -0.10, 0),
-             "stripes"),
+    PartSpec(
+        "right_upper_arm", 0, (0.04, -0.13, 0.02), (1, 0, 0), (35, 55), (0.055, 0.12, 0.05), (0, -0.11, 0), "rings"
+    ),
+    PartSpec("right_forearm", 4, (0, -0.22, 0), (0, 0, 1), (35, 55), (0.045, 0.11, 0.04), (0, -0.10, 0), "stripes"),
     PartSpec("tail", 0, (-0.24, 0, 0.03), (0, 0, 1), (40, 60), (0.17, 0.045, 0.04), (-0.15, 0, 0.02), "checker"),
 )
 
@@ -52,9 +51,9 @@ def ellipsoid_mesh(radii, centre, n_lon: int = 32, n_lat: int = 16):
     u runs around the long axis' equator (longitude / 2π), v from the +z pole (0) to the −z pole (1); the seam
     column is duplicated so textures wrap without a smear. Degenerate pole triangles are dropped."""
     a = np.asarray(radii, dtype=np.float64)
-    lon = np.linspace(0.0, 2.0 * np.pi, n_lon + 1)                 # [n_lon + 1]
-    lat = np.linspace(0.0, np.pi, n_lat + 1)                       # [n_lat + 1] polar angle
-    th, ph = np.meshgrid(lat, lon, indexing="ij")                  # [n_lat + 1, n_lon + 1]
+    lon = np.linspace(0.0, 2.0 * np.pi, n_lon + 1)  # [n_lon + 1]
+    lat = np.linspace(0.0, np.pi, n_lat + 1)  # [n_lat + 1] polar angle
+    th, ph = np.meshgrid(lat, lon, indexing="ij")  # [n_lat + 1, n_lon + 1]
     unit = np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], axis=-1).reshape(-1, 3)
     verts = unit * a + np.asarray(centre, dtype=np.float64)
     normals = unit / a
@@ -105,10 +104,10 @@ def part_texture(pattern: str, rng: np.random.Generator, size: int = 128) -> np.
         sel = ((np.floor(u * 2 * k) + np.floor(v * k)) % 2).astype(bool)
     elif pattern == "stripes":
         k = int(rng.integers(5, 9))
-        sel = (np.sin(2 * np.pi * (u * k + 2.0 * v)) > 0)
+        sel = np.sin(2 * np.pi * (u * k + 2.0 * v)) > 0
     elif pattern == "rings":
         k = int(rng.integers(6, 10))
-        sel = (np.sin(2 * np.pi * v * k) > 0)
+        sel = np.sin(2 * np.pi * v * k) > 0
     elif pattern == "spots":
         sel = _smooth_noise(rng, size, 8) > 0.55
     else:
@@ -126,10 +125,10 @@ class Motion:
     """Seeded smooth articulation: per joint ``θ_j(s) = A_j sin(2π c_j s + φ_j)`` with ``s = t / (T − 1)`` in
     [0, 1], plus a small root bob (z, metres) and yaw (radians) of the same form."""
 
-    amplitude: np.ndarray   # [J] radians
-    cycles: np.ndarray      # [J] cycles over the clip
-    phase: np.ndarray       # [J] radians
-    root: np.ndarray        # [2, 3]: rows (bob, yaw), columns (amplitude, cycles, phase)
+    amplitude: np.ndarray  # [J] radians
+    cycles: np.ndarray  # [J] cycles over the clip
+    phase: np.ndarray  # [J] radians
+    root: np.ndarray  # [2, 3]: rows (bob, yaw), columns (amplitude, cycles, phase)
 
     @staticmethod
     def sample(rng: np.random.Generator) -> Motion:
@@ -137,8 +136,12 @@ class Motion:
         amp = np.array([np.deg2rad(rng.uniform(*j.amplitude_deg)) for j in joints])
         cyc = rng.uniform(0.5, 0.8, len(joints))
         ph = rng.uniform(0.0, 2.0 * np.pi, len(joints))
-        root = np.array([[0.03, rng.uniform(0.5, 0.8), rng.uniform(0, 2 * np.pi)],
-                         [np.deg2rad(10.0), rng.uniform(0.3, 0.6), rng.uniform(0, 2 * np.pi)]])
+        root = np.array(
+            [
+                [0.03, rng.uniform(0.5, 0.8), rng.uniform(0, 2 * np.pi)],
+                [np.deg2rad(10.0), rng.uniform(0.3, 0.6), rng.uniform(0, 2 * np.pi)],
+            ]
+        )
         return Motion(amp, cyc, ph, root)
 
     def at(self, t: int, num_frames: int):
@@ -152,20 +155,30 @@ class Motion:
 class Creature:
     """The creature loaded into a pybullet client (body id ``body``; part i is pybullet link i − 1)."""
 
-    def __init__(self, client: int, texture_rng: np.random.Generator | None = None,
-                 texture_dir: Path | None = None):
+    def __init__(self, client: int, texture_rng: np.random.Generator | None = None, texture_dir: Path | None = None):
         """Build the multibody in ``client``; with ``texture_rng`` and ``texture_dir`` also texture it (PNG files
         are written to ``texture_dir``), otherwise it is untextured (for kinematics only)."""
         self.client = client
         visual = []
         for part in PARTS:
             v, f, n, uv = ellipsoid_mesh(part.radii, part.centre)
-            visual.append(p.createVisualShape(p.GEOM_MESH, vertices=v.tolist(), indices=f.reshape(-1).tolist(),
-                                              normals=n.tolist(), uvs=uv.tolist(), physicsClientId=client))
+            visual.append(
+                p.createVisualShape(
+                    p.GEOM_MESH,
+                    vertices=v.tolist(),
+                    indices=f.reshape(-1).tolist(),
+                    normals=n.tolist(),
+                    uvs=uv.tolist(),
+                    physicsClientId=client,
+                )
+            )
         links = PARTS[1:]
         self.body = p.createMultiBody(
-            baseMass=0.0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=visual[0],
-            linkMasses=[1.0] * len(links), linkCollisionShapeIndices=[-1] * len(links),
+            baseMass=0.0,
+            baseCollisionShapeIndex=-1,
+            baseVisualShapeIndex=visual[0],
+            linkMasses=[1.0] * len(links),
+            linkCollisionShapeIndices=[-1] * len(links),
             linkVisualShapeIndices=visual[1:],
             linkPositions=[list(j.joint_origin) for j in links],
             linkOrientations=[[0, 0, 0, 1]] * len(links),
@@ -174,7 +187,8 @@ class Creature:
             linkParentIndices=[j.parent for j in links],  # pybullet: 0 = base, k = link k − 1 = PARTS[k]
             linkJointTypes=[p.JOINT_REVOLUTE] * len(links),
             linkJointAxis=[list(j.joint_axis) for j in links],
-            physicsClientId=client)
+            physicsClientId=client,
+        )
         if texture_rng is None:
             return
         texture_dir.mkdir(parents=True, exist_ok=True)
@@ -182,8 +196,14 @@ class Creature:
             png = texture_dir / f"{part.name}.png"
             cv2.imwrite(str(png), part_texture(part.pattern, texture_rng)[:, :, ::-1])
             tex = p.loadTexture(str(png), physicsClientId=client)
-            p.changeVisualShape(self.body, i - 1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1],
-                                specularColor=[0, 0, 0], physicsClientId=client)
+            p.changeVisualShape(
+                self.body,
+                i - 1,
+                textureUniqueId=tex,
+                rgbaColor=[1, 1, 1, 1],
+                specularColor=[0, 0, 0],
+                physicsClientId=client,
+            )
 
     @staticmethod
     def part_meshes() -> list[trimesh.Trimesh]:
@@ -196,8 +216,9 @@ class Creature:
 
     def set_pose(self, angles: np.ndarray, root_position: np.ndarray, root_quaternion: np.ndarray) -> None:
         """Joint angles [J] radians; root position [3] metres; root orientation quaternion [4] (x, y, z, w)."""
-        p.resetBasePositionAndOrientation(self.body, root_position.tolist(), root_quaternion.tolist(),
-                                          physicsClientId=self.client)
+        p.resetBasePositionAndOrientation(
+            self.body, root_position.tolist(), root_quaternion.tolist(), physicsClientId=self.client
+        )
         for j, a in enumerate(angles):
             p.resetJointState(self.body, j, float(a), physicsClientId=self.client)
 
@@ -218,5 +239,5 @@ class Creature:
 
 def transform(poses: np.ndarray, part: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Link-frame points [N, 3] of parts ``part`` [N] → world [N, 3] with link-to-world ``poses`` [P, 4, 4]."""
-    R = poses[part, :3, :3]                                        # [N, 3, 3]
+    R = poses[part, :3, :3]  # [N, 3, 3]
     return np.einsum("nij,nj->ni", R, points) + poses[part, :3, 3]

@@ -57,8 +57,9 @@ def w2c_from_view_matrix(view: list[float]) -> np.ndarray:
     return _CV_TO_GL @ gl
 
 
-def projection_matrix(fx: float, fy: float, cx: float, cy: float, width: int, height: int,
-                      near: float, far: float) -> list[float]:
+def projection_matrix(
+    fx: float, fy: float, cx: float, cy: float, width: int, height: int, near: float, far: float
+) -> list[float]:
     """OpenGL projection (16 floats, column-major) such that TinyRenderer's pixel (row, col) images the OpenCV
     ray through pixel centre (u=col, v=row) of the pinhole (fx, fy, cx, cy) [pixels]. near/far in metres."""
     P = np.zeros((4, 4))
@@ -84,8 +85,14 @@ class TinyRenderer:
     Lighting is ambient-heavy Lambertian with no specular term and no shadows, so colours are view-independent.
     """
 
-    def __init__(self, near: float = 0.05, far: float = 20.0, light_direction=(0.4, -0.3, 1.0),
-                 ambient: float = 0.62, diffuse: float = 0.35):
+    def __init__(
+        self,
+        near: float = 0.05,
+        far: float = 20.0,
+        light_direction=(0.4, -0.3, 1.0),
+        ambient: float = 0.62,
+        diffuse: float = 0.35,
+    ):
         self.client = p.connect(p.DIRECT)
         self.near, self.far = near, far
         self.light_direction = [float(x) for x in light_direction]
@@ -125,15 +132,20 @@ class TinyRenderer:
     def _render_once(self, camera: Camera):
         w, h = camera.width, camera.height
         _, _, rgba, buf, seg = p.getCameraImage(
-            w, h,
+            w,
+            h,
             viewMatrix=view_matrix_from_w2c(camera.w2c),
-            projectionMatrix=projection_matrix(camera.fx, camera.fy, camera.cx, camera.cy, w, h,
-                                               self.near, self.far),
-            lightDirection=self.light_direction, lightColor=[1.0, 1.0, 1.0],
-            lightAmbientCoeff=self.ambient, lightDiffuseCoeff=self.diffuse, lightSpecularCoeff=0.0,
-            shadow=0, renderer=p.ER_TINY_RENDERER,
+            projectionMatrix=projection_matrix(camera.fx, camera.fy, camera.cx, camera.cy, w, h, self.near, self.far),
+            lightDirection=self.light_direction,
+            lightColor=[1.0, 1.0, 1.0],
+            lightAmbientCoeff=self.ambient,
+            lightDiffuseCoeff=self.diffuse,
+            lightSpecularCoeff=0.0,
+            shadow=0,
+            renderer=p.ER_TINY_RENDERER,
             flags=p.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX,
-            physicsClientId=self.client)
+            physicsClientId=self.client,
+        )
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(h, w, 4)[:, :, :3].copy()
         seg = np.asarray(seg, dtype=np.int64).reshape(h, w)
         depth = metric_depth(np.asarray(buf).reshape(h, w), self.near, self.far)

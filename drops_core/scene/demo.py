@@ -27,9 +27,9 @@ from drops_core.scene._pybullet import TinyRenderer, p, segmentation_body
 from drops_core.scene.format import write_scene
 
 FPS = 30.0
-FOV_DEG = 36.0                 # horizontal = vertical field of view (square images)
-CAMERA_DISTANCE = 2.1          # metres to the look-at target; the bounding sphere (r ≤ 0.57 m) stays in frame
-TARGET = np.zeros(3)           # look-at point (torso centre at rest)
+FOV_DEG = 36.0  # horizontal = vertical field of view (square images)
+CAMERA_DISTANCE = 2.1  # metres to the look-at target; the bounding sphere (r ≤ 0.57 m) stays in frame
+TARGET = np.zeros(3)  # look-at point (torso centre at rest)
 VIDEO_ARC_DEG = (-20.0, 90.0)  # video camera azimuth from start to end (0° = in front of the creature, +x)
 VIDEO_ELEVATION_DEG = 15.0
 TEST_ELEVATION_DEG = 10.0
@@ -37,8 +37,8 @@ TEST_AZIMUTHS = {"front": 0.0, "left": 90.0, "back": 180.0, "right": 270.0}  # v
 PLAIN_BACKGROUND = (1.0, 1.0, 1.0)  # TinyRenderer's clear colour
 NUM_TRACKS = 800
 SUPERSAMPLE = 3  # colour is area-averaged over 3x3 samples per pixel (anti-aliased, like a real sensor)
-ROOM_FLOOR_Z = -1.0            # textured variant: floor height, metres
-ROOM_HALF_SIZE = 4.5           # textured variant: walls at x, y = ±4.5 m
+ROOM_FLOOR_Z = -1.0  # textured variant: floor height, metres
+ROOM_HALF_SIZE = 4.5  # textured variant: walls at x, y = ±4.5 m
 ROOM_TOP_Z = 3.0
 TEXTURED_MIN_ELEVATION_DEG = -15.0  # textured pre-scan stays above the floor
 
@@ -50,8 +50,7 @@ def intrinsics(res: int) -> tuple[float, float, float, float]:
     return f, f, c, c
 
 
-def orbit_w2c(azimuth_deg: float, elevation_deg: float, distance: float = CAMERA_DISTANCE,
-              target=TARGET) -> np.ndarray:
+def orbit_w2c(azimuth_deg: float, elevation_deg: float, distance: float = CAMERA_DISTANCE, target=TARGET) -> np.ndarray:
     """World-to-camera 4×4 for a camera on a sphere around ``target`` (default TARGET), looking at it, image-up
     towards world +z."""
     az, el = np.deg2rad(azimuth_deg), np.deg2rad(elevation_deg)
@@ -187,16 +186,23 @@ def _add_room(client: int, rng: np.random.Generator, texture_dir: Path) -> None:
         verts, faces, uvs = _grid_quad(corner, eu, ev)
         normal = np.cross(eu, ev)
         normal /= np.linalg.norm(normal)
-        vs = p.createVisualShape(p.GEOM_MESH, vertices=verts.tolist(), indices=faces.reshape(-1).tolist(),
-                                 normals=np.tile(normal, (len(verts), 1)).tolist(), uvs=uvs.tolist(),
-                                 physicsClientId=client)
-        body = p.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=vs,
-                                 physicsClientId=client)
+        vs = p.createVisualShape(
+            p.GEOM_MESH,
+            vertices=verts.tolist(),
+            indices=faces.reshape(-1).tolist(),
+            normals=np.tile(normal, (len(verts), 1)).tolist(),
+            uvs=uvs.tolist(),
+            physicsClientId=client,
+        )
+        body = p.createMultiBody(
+            baseMass=0.0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=vs, physicsClientId=client
+        )
         png = texture_dir / f"{name}.png"
         cv2.imwrite(str(png), _dead_leaves(rng, 512)[:, :, ::-1])
         tex = p.loadTexture(str(png), physicsClientId=client)
-        p.changeVisualShape(body, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1], specularColor=[0, 0, 0],
-                            physicsClientId=client)
+        p.changeVisualShape(
+            body, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1], specularColor=[0, 0, 0], physicsClientId=client
+        )
 
 
 def _sample_tracks(rng: np.random.Generator, n: int):
@@ -225,8 +231,7 @@ def track_visibility(points: np.ndarray, camera: Camera, depth: np.ndarray, mask
 def _prepare_destination(out: Path) -> Path:
     """A fresh temporary sibling folder of ``out``; refuses to later replace a non-scene folder."""
     if out.exists() and not (out / "scene.json").is_file() and any(out.iterdir()):
-        raise InputError(f"{out} exists and is not a scene folder (no scene.json); "
-                         f"choose another --out or remove it")
+        raise InputError(f"{out} exists and is not a scene folder (no scene.json); choose another --out or remove it")
     out.parent.mkdir(parents=True, exist_ok=True)
     return Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
 
@@ -242,8 +247,15 @@ def _move_into_place(tmp: Path, out: Path) -> None:
         shutil.rmtree(old, ignore_errors=True)
 
 
-def generate_demo(out, res: int = 128, frames: int = 30, seed: int = 0, background: str = "plain",
-                  prescan_views: int = 64, progress: bool = True) -> Path:
+def generate_demo(
+    out,
+    res: int = 128,
+    frames: int = 30,
+    seed: int = 0,
+    background: str = "plain",
+    prescan_views: int = 64,
+    progress: bool = True,
+) -> Path:
     """Render the demo scene into ``out`` (replacing a previous scene there) and return its path.
 
     ``background``: "plain" (uniform white, scene.json background [1, 1, 1]) or "textured" (static textured
@@ -252,8 +264,10 @@ def generate_demo(out, res: int = 128, frames: int = 30, seed: int = 0, backgrou
     if background not in ("plain", "textured"):
         raise InputError(f"demo background must be 'plain' or 'textured', got {background!r}")
     if res < 16 or frames < 2 or prescan_views < 1:
-        raise InputError(f"demo needs res >= 16, frames >= 2 and prescan_views >= 1 "
-                         f"(got res={res}, frames={frames}, prescan_views={prescan_views})")
+        raise InputError(
+            f"demo needs res >= 16, frames >= 2 and prescan_views >= 1 "
+            f"(got res={res}, frames={frames}, prescan_views={prescan_views})"
+        )
     out = Path(out)
     rngs = _seeds(seed)
     motion = Motion.sample(rngs["motion"])
@@ -269,10 +283,16 @@ def generate_demo(out, res: int = 128, frames: int = 30, seed: int = 0, backgrou
             bar = tqdm(layout, desc=f"demo scene {out.name}", unit="img", disable=not progress)
             rows, track_cols = _render_layout(tmp, renderer, creature, motion, frames, bar, background, tracks)
             bar.close()
-        write_scene(tmp, name=out.name, fps=FPS, num_frames=frames,
-                    background=PLAIN_BACKGROUND if background == "plain" else None,
-                    rows=rows, gt_tracks=track_cols, extra_meta={"generator": _description(
-                        res, frames, seed, background, prescan_views, motion)})
+        write_scene(
+            tmp,
+            name=out.name,
+            fps=FPS,
+            num_frames=frames,
+            background=PLAIN_BACKGROUND if background == "plain" else None,
+            rows=rows,
+            gt_tracks=track_cols,
+            extra_meta={"generator": _description(res, frames, seed, background, prescan_views, motion)},
+        )
         _move_into_place(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -294,13 +314,15 @@ def _render_layout(tmp: Path, renderer, creature, motion: Motion, frames: int, l
             poses = creature.part_poses()
             posed_frame = t
         rgb, depth, seg = renderer.render(
-            cam, supersample=SUPERSAMPLE,
-            background_rgb=np.round(bg * 255).astype(np.uint8) if background == "plain" else None)
-        mask = segmentation_body(seg) == creature.body          # [H, W] object only
-        depth = np.where(mask, depth, 0.0).astype(np.float32)   # [H, W] metres, 0 = background
+            cam,
+            supersample=SUPERSAMPLE,
+            background_rgb=np.round(bg * 255).astype(np.uint8) if background == "plain" else None,
+        )
+        mask = segmentation_body(seg) == creature.body  # [H, W] object only
+        depth = np.where(mask, depth, 0.0).astype(np.float32)  # [H, W] metres, 0 = background
         rows.append(_write_view(tmp, split, t, view, cam, rgb, mask, depth))
         if split == "video":
-            world = transform(poses, track_part, track_local)   # [K, 3]
+            world = transform(poses, track_part, track_local)  # [K, 3]
             vis = track_visibility(world, cam, depth, mask)
             track_cols["track"] += list(range(len(world)))
             track_cols["frame"] += [t] * len(world)
@@ -316,17 +338,35 @@ def _write_view(tmp: Path, split: str, t: int, view: int, cam: Camera, rgb, mask
     write_png(tmp / (stem.format("rgb") + ".png"), rgb)
     write_png(tmp / (stem.format("mask") + ".png"), mask)
     write_exr(tmp / (stem.format("depth") + ".exr"), depth)
-    return dict(split=split, frame=t, view=view, image=stem.format("rgb") + ".png",
-                mask=stem.format("mask") + ".png", depth=stem.format("depth") + ".exr",
-                width=cam.width, height=cam.height, fx=cam.fx, fy=cam.fy, cx=cam.cx, cy=cam.cy, w2c=cam.w2c)
+    return dict(
+        split=split,
+        frame=t,
+        view=view,
+        image=stem.format("rgb") + ".png",
+        mask=stem.format("mask") + ".png",
+        depth=stem.format("depth") + ".exr",
+        width=cam.width,
+        height=cam.height,
+        fx=cam.fx,
+        fy=cam.fy,
+        cx=cam.cx,
+        cy=cam.cy,
+        w2c=cam.w2c,
+    )
 
 
 def _description(res, frames, seed, background, prescan_views, motion: Motion) -> dict:
     """Informational scene.json extras (the pipeline never reads them)."""
     return {
-        "tool": "drops prepare demo", "renderer": "pybullet TinyRenderer", "seed": seed, "res": res,
-        "frames": frames, "background": background, "prescan_views": prescan_views,
+        "tool": "drops prepare demo",
+        "renderer": "pybullet TinyRenderer",
+        "seed": seed,
+        "res": res,
+        "frames": frames,
+        "background": background,
+        "prescan_views": prescan_views,
         "parts": [part.name for part in PARTS],
-        "joint_amplitude_deg": {part.name: round(float(np.rad2deg(a)), 2)
-                                for part, a in zip(PARTS[1:], motion.amplitude)},
+        "joint_amplitude_deg": {
+            part.name: round(float(np.rad2deg(a)), 2) for part, a in zip(PARTS[1:], motion.amplitude)
+        },
     }

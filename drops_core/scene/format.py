@@ -44,30 +44,35 @@ def check_safe_name(name, what: str = "scene name") -> str:
         raise InputError(f"{what} {ascii(name)} is not allowed: use {SAFE_NAME_RULE} (it names a folder)")
     return name
 
-CAMERA_SCHEMA = pa.schema([
-    ("split", pa.string()),
-    ("frame", pa.int32()),
-    ("view", pa.int32()),
-    ("image", pa.string()),
-    ("mask", pa.string()),
-    ("depth", pa.string()),
-    ("width", pa.int32()),
-    ("height", pa.int32()),
-    ("fx", pa.float64()),
-    ("fy", pa.float64()),
-    ("cx", pa.float64()),
-    ("cy", pa.float64()),
-    ("w2c", pa.list_(pa.float64())),
-])
 
-GT_TRACK_SCHEMA = pa.schema([
-    ("track", pa.int32()),
-    ("frame", pa.int32()),
-    ("x", pa.float64()),
-    ("y", pa.float64()),
-    ("z", pa.float64()),
-    ("visible", pa.bool_()),
-])
+CAMERA_SCHEMA = pa.schema(
+    [
+        ("split", pa.string()),
+        ("frame", pa.int32()),
+        ("view", pa.int32()),
+        ("image", pa.string()),
+        ("mask", pa.string()),
+        ("depth", pa.string()),
+        ("width", pa.int32()),
+        ("height", pa.int32()),
+        ("fx", pa.float64()),
+        ("fy", pa.float64()),
+        ("cx", pa.float64()),
+        ("cy", pa.float64()),
+        ("w2c", pa.list_(pa.float64())),
+    ]
+)
+
+GT_TRACK_SCHEMA = pa.schema(
+    [
+        ("track", pa.int32()),
+        ("frame", pa.int32()),
+        ("x", pa.float64()),
+        ("y", pa.float64()),
+        ("z", pa.float64()),
+        ("visible", pa.bool_()),
+    ]
+)
 
 
 @dataclass(frozen=True)
@@ -183,26 +188,63 @@ def load_scene(seq, validate: bool = True) -> Scene:
     tab = read_table(root / "cameras.parquet").to_pylist()
     views = []
     for r in tab:
-        cam = Camera(float(r["fx"]), float(r["fy"]), float(r["cx"]), float(r["cy"]),
-                     np.asarray(r["w2c"], dtype=np.float64).reshape(4, 4), int(r["width"]), int(r["height"]))
-        views.append(SceneView(r["split"], int(r["frame"]), int(r["view"]), cam, root / r["image"],
-                               _rel(root, r.get("mask")), _rel(root, r.get("depth"))))
+        cam = Camera(
+            float(r["fx"]),
+            float(r["fy"]),
+            float(r["cx"]),
+            float(r["cy"]),
+            np.asarray(r["w2c"], dtype=np.float64).reshape(4, 4),
+            int(r["width"]),
+            int(r["height"]),
+        )
+        views.append(
+            SceneView(
+                r["split"],
+                int(r["frame"]),
+                int(r["view"]),
+                cam,
+                root / r["image"],
+                _rel(root, r.get("mask")),
+                _rel(root, r.get("depth")),
+            )
+        )
     order = {s: i for i, s in enumerate(SPLITS)}
     views.sort(key=lambda v: (order.get(v.split, 99), v.frame, v.view))
     bg = meta.get("background")
-    return Scene(root=root, name=str(meta.get("name", root.name)), fps=float(meta.get("fps", 30.0)),
-                 num_frames=int(meta["num_frames"]), background=None if bg is None else tuple(map(float, bg)),
-                 views=views, meta=meta)
+    return Scene(
+        root=root,
+        name=str(meta.get("name", root.name)),
+        fps=float(meta.get("fps", 30.0)),
+        num_frames=int(meta["num_frames"]),
+        background=None if bg is None else tuple(map(float, bg)),
+        views=views,
+        meta=meta,
+    )
 
 
-def write_scene(root, name: str, fps: float, num_frames: int, background, rows: list[dict],
-                gt_tracks: dict | None = None, extra_meta: dict | None = None) -> Path:
+def write_scene(
+    root,
+    name: str,
+    fps: float,
+    num_frames: int,
+    background,
+    rows: list[dict],
+    gt_tracks: dict | None = None,
+    extra_meta: dict | None = None,
+) -> Path:
     """Write scene.json, cameras.parquet (rows: dicts with the CAMERA_SCHEMA columns, ``w2c`` a 4×4 or 16 list)
     and optionally gt_tracks.parquet (dict of GT_TRACK_SCHEMA columns). Image files are the caller's."""
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
-    meta = {"format": FORMAT_NAME, "version": FORMAT_VERSION, "name": name, "fps": float(fps), "units": "meters",
-            "num_frames": int(num_frames), "background": None if background is None else [float(c) for c in background]}
+    meta = {
+        "format": FORMAT_NAME,
+        "version": FORMAT_VERSION,
+        "name": name,
+        "fps": float(fps),
+        "units": "meters",
+        "num_frames": int(num_frames),
+        "background": None if background is None else [float(c) for c in background],
+    }
     if extra_meta:
         meta.update({k: v for k, v in extra_meta.items() if k not in meta})
     (root / "scene.json").write_text(json.dumps(meta, indent=2) + "\n")
@@ -216,6 +258,8 @@ def write_scene(root, name: str, fps: float, num_frames: int, background, rows: 
     write_table(root / "cameras.parquet", cols, CAMERA_SCHEMA)
     if gt_tracks is not None:
         cols = dict(gt_tracks)
-        schema = GT_TRACK_SCHEMA if "visible" in cols else pa.schema([f for f in GT_TRACK_SCHEMA if f.name != "visible"])
+        schema = (
+            GT_TRACK_SCHEMA if "visible" in cols else pa.schema([f for f in GT_TRACK_SCHEMA if f.name != "visible"])
+        )
         write_table(root / "gt_tracks.parquet", cols, schema)
     return root

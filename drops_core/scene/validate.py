@@ -34,7 +34,7 @@ ROTATION_TOLERANCE = 1e-4
 _INT_COLUMNS = ("frame", "view", "width", "height")
 _FLOAT_COLUMNS = ("fx", "fy", "cx", "cy")
 _STRING_COLUMNS = ("split", "image")
-_OPTIONAL_PATH_COLUMNS = ("mask", "depth")          # may be missing entirely (= all null)
+_OPTIONAL_PATH_COLUMNS = ("mask", "depth")  # may be missing entirely (= all null)
 _REQUIRED_CAMERA_COLUMNS = ("split", "frame", "view", "image", "width", "height", "fx", "fy", "cx", "cy", "w2c")
 
 
@@ -60,6 +60,7 @@ def validate_scene(root, raise_on_error: bool = False, check_files: bool = True)
 
 # ---------------------------------------------------------------------------------------------------- scene.json
 
+
 def _is_int(v) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
 
@@ -73,8 +74,10 @@ def _check_scene_json(root: Path, problems: list[str]) -> dict:
     path = root / "scene.json"
     where = "scene.json"
     if not path.is_file():
-        problems.append(f"{where}: missing (expected {{\"format\": \"{FORMAT_NAME}\", \"version\": {FORMAT_VERSION}, "
-                        f"\"name\", \"fps\", \"units\": \"meters\", \"num_frames\", \"background\"}})")
+        problems.append(
+            f'{where}: missing (expected {{"format": "{FORMAT_NAME}", "version": {FORMAT_VERSION}, '
+            f'"name", "fps", "units": "meters", "num_frames", "background"}})'
+        )
         return {}
     try:
         meta = json.loads(path.read_text())
@@ -95,8 +98,10 @@ def _check_scene_json(root: Path, problems: list[str]) -> dict:
     if "name" in meta and not isinstance(meta["name"], str):
         problems.append(f"{where}: 'name' is {meta['name']!r}, expected a string")
     elif "name" in meta and not is_safe_name(meta["name"]):
-        problems.append(f"{where}: 'name' is {ascii(meta['name'])}, expected {SAFE_NAME_RULE} (it names the scene's "
-                        "folders in the artifact store and outputs)")
+        problems.append(
+            f"{where}: 'name' is {ascii(meta['name'])}, expected {SAFE_NAME_RULE} (it names the scene's "
+            "folders in the artifact store and outputs)"
+        )
     if "units" in meta and meta["units"] != "meters":
         problems.append(f"{where}: 'units' is {meta['units']!r}, expected 'meters'")
     if "fps" in meta:
@@ -109,14 +114,18 @@ def _check_scene_json(root: Path, problems: list[str]) -> dict:
             problems.append(f"{where}: 'num_frames' is {n!r}, expected an integer > 0 (at most {MAX_NUM_FRAMES})")
     if "background" in meta:
         bg = meta["background"]
-        ok = bg is None or (isinstance(bg, list) and len(bg) == 3
-                            and all(_is_number(c) and math.isfinite(c) and 0.0 <= c <= 1.0 for c in bg))
+        ok = bg is None or (
+            isinstance(bg, list)
+            and len(bg) == 3
+            and all(_is_number(c) and math.isfinite(c) and 0.0 <= c <= 1.0 for c in bg)
+        )
         if not ok:
             problems.append(f"{where}: 'background' is {bg!r}, expected null or [r, g, b] with values in 0..1")
     return meta
 
 
 # ------------------------------------------------------------------------------------------------ cameras.parquet
+
 
 def _kind_ok(typ: pa.DataType, kind: str) -> bool:
     """Whether an Arrow column type is acceptable for ``kind`` (int, float, string, path, matrix)."""
@@ -129,16 +138,19 @@ def _kind_ok(typ: pa.DataType, kind: str) -> bool:
     if kind in ("string", "path"):
         return pa.types.is_string(typ) or pa.types.is_large_string(typ)
     if kind == "matrix":
-        return ((pa.types.is_list(typ) or pa.types.is_large_list(typ) or pa.types.is_fixed_size_list(typ))
-                and (pa.types.is_floating(typ.value_type) or pa.types.is_integer(typ.value_type)))
+        return (pa.types.is_list(typ) or pa.types.is_large_list(typ) or pa.types.is_fixed_size_list(typ)) and (
+            pa.types.is_floating(typ.value_type) or pa.types.is_integer(typ.value_type)
+        )
     raise ValueError(kind)
 
 
-_EXPECTED = {**{c: ("int", "an integer (int32)") for c in _INT_COLUMNS},
-             **{c: ("float", "a float (float64)") for c in _FLOAT_COLUMNS},
-             **{c: ("string", "a string") for c in _STRING_COLUMNS},
-             **{c: ("path", "a string or null") for c in _OPTIONAL_PATH_COLUMNS},
-             "w2c": ("matrix", "a list of 16 float64")}
+_EXPECTED = {
+    **{c: ("int", "an integer (int32)") for c in _INT_COLUMNS},
+    **{c: ("float", "a float (float64)") for c in _FLOAT_COLUMNS},
+    **{c: ("string", "a string") for c in _STRING_COLUMNS},
+    **{c: ("path", "a string or null") for c in _OPTIONAL_PATH_COLUMNS},
+    "w2c": ("matrix", "a list of 16 float64"),
+}
 
 
 def _read_or_report(path: Path, where: str, problems: list[str]):
@@ -206,9 +218,11 @@ def _usable_camera_columns(table: pa.Table, where: str, problems: list[str]) -> 
 
 def _row_labeller(cols: dict, where: str):
     """``row_label(i)``: 'cameras.parquet row i (split=…, frame=…, view=…)' with the key columns that exist."""
+
     def row_label(i: int) -> str:
         parts = [f"{k}={cols[k][i]}" for k in ("split", "frame", "view") if k in cols]
         return f"{where} row {i} ({', '.join(parts)})" if parts else f"{where} row {i}"
+
     return row_label
 
 
@@ -237,8 +251,10 @@ def _check_keys(cols: dict, num_frames: int | None, n: int, row_label, problems:
             elif f < 0:
                 problems.append(f"{row_label(i)}: frame {f} is negative")
             if cols.get("split", [None] * n)[i] == "prescan" and f != 0:
-                problems.append(f"{row_label(i)}: prescan rows must have frame 0 (the object at rest in the pose "
-                                f"of video frame 0), got {f}")
+                problems.append(
+                    f"{row_label(i)}: prescan rows must have frame 0 (the object at rest in the pose "
+                    f"of video frame 0), got {f}"
+                )
     if "view" in cols:
         for i, v in enumerate(cols["view"]):
             if v is not None and v < 0:
@@ -283,8 +299,9 @@ def _check_unique_keys(cols: dict, usable: set[str], row_label, problems: list[s
                 seen[key] = i
 
 
-def _check_splits_present(cols: dict, num_frames: int | None, where: str, known_before_rows: int,
-                          problems: list[str]) -> None:
+def _check_splits_present(
+    cols: dict, num_frames: int | None, where: str, known_before_rows: int, problems: list[str]
+) -> None:
     """At least one prescan and one video row, and a video row for every frame (checked only when no row
     problem was found, so that a bad row is not reported twice)."""
     if "split" in cols:
@@ -334,8 +351,10 @@ def _frame_coverage(cols: dict, num_frames: int, where: str) -> list[str]:
     if not missing:
         return []
     shown = ", ".join(map(str, missing[:10])) + (f", … ({len(missing)} in all)" if len(missing) > 10 else "")
-    return [f"{where}: no video row for frame(s) {shown} of num_frames={num_frames} (scene.json); every frame "
-            f"0..{num_frames - 1} needs at least one video row"]
+    return [
+        f"{where}: no video row for frame(s) {shown} of num_frames={num_frames} (scene.json); every frame "
+        f"0..{num_frames - 1} needs at least one video row"
+    ]
 
 
 def _matrix_problems(m) -> list[str]:
@@ -478,6 +497,7 @@ def _depth_problems(path: Path, width, height) -> list[str]:
 
 # --------------------------------------------------------------------------------------------- gt_tracks.parquet
 
+
 def _check_gt_tracks(root: Path, num_frames: int | None, problems: list[str]) -> None:
     """Validate gt_tracks.parquet when present: columns and types, no nulls, finite x/y/z, frames in range,
     unique (track, frame)."""
@@ -493,15 +513,19 @@ def _check_gt_tracks(root: Path, num_frames: int | None, problems: list[str]) ->
     usable = set()
     for col, kind in expected.items():
         if col not in names:
-            problems.append(f"{where}: missing column '{col}' "
-                            f"({'an integer (int32)' if kind == 'int' else 'a float (float64), world metres'})")
+            problems.append(
+                f"{where}: missing column '{col}' "
+                f"({'an integer (int32)' if kind == 'int' else 'a float (float64), world metres'})"
+            )
             continue
         typ = table.schema.field(col).type
         if _kind_ok(typ, kind):
             usable.add(col)
         else:
-            problems.append(f"{where}: column '{col}' has type {typ}, expected "
-                            f"{'an integer (int32)' if kind == 'int' else 'a float (float64)'}")
+            problems.append(
+                f"{where}: column '{col}' has type {typ}, expected "
+                f"{'an integer (int32)' if kind == 'int' else 'a float (float64)'}"
+            )
     if "visible" in names and not pa.types.is_boolean(table.schema.field("visible").type):
         problems.append(f"{where}: column 'visible' has type {table.schema.field('visible').type}, expected bool")
     elif "visible" in names and table.column("visible").null_count:
@@ -521,8 +545,9 @@ def _check_gt_tracks(root: Path, num_frames: int | None, problems: list[str]) ->
             out = np.nonzero((v < 0) | (v >= upper))[0]
             if len(out):
                 allowed = f"0..{num_frames - 1}" if num_frames is not None else ">= 0"
-                problems.append(f"{where}: {len(out)} rows have a frame outside {allowed} "
-                                f"(first: row {out[0]}, frame {v[out[0]]})")
+                problems.append(
+                    f"{where}: {len(out)} rows have a frame outside {allowed} (first: row {out[0]}, frame {v[out[0]]})"
+                )
     if {"track", "frame"} <= usable and not table.column("track").null_count and not table.column("frame").null_count:
         t = table.column("track").to_numpy().astype(np.int64)
         f = table.column("frame").to_numpy().astype(np.int64)
@@ -531,5 +556,7 @@ def _check_gt_tracks(root: Path, num_frames: int | None, problems: list[str]) ->
         dup = counts > 1
         if dup.any():
             i = int(np.sort(first[dup])[0])
-            problems.append(f"{where}: {int((counts[dup] - 1).sum())} duplicate (track, frame) rows "
-                            f"(first: track {t[i]}, frame {f[i]})")
+            problems.append(
+                f"{where}: {int((counts[dup] - 1).sum())} duplicate (track, frame) rows "
+                f"(first: track {t[i]}, frame {f[i]})"
+            )

@@ -89,20 +89,31 @@ def load_results(folder, seq: str | None = None) -> ViewerData:
     seq = seq or root.name
     missing = [f for f in ("canonical.ply", "trajectories.parquet") if not (root / f).is_file()]
     if missing:
-        raise MissingArtifactError(f"no fitted model in {root}/ ({' and '.join(missing)} missing): run "
-                                   f"`drops run {seq}` first (or `drops export {seq}` if the fit is cached)")
+        raise MissingArtifactError(
+            f"no fitted model in {root}/ ({' and '.join(missing)} missing): run "
+            f"`drops run {seq}` first (or `drops export {seq}` if the fit is cached)"
+        )
     canonical = GaussianSet.load_ply(root / "canonical.ply")
     means, quats = read_trajectories(root / "trajectories.parquet")
     if means.shape[1] != len(canonical):
-        raise InputError(f"{root / 'canonical.ply'} has {len(canonical)} Gaussians but {root / 'trajectories.parquet'}"
-                         f" has {means.shape[1]}: they come from different runs; re-run `drops export {seq}`")
+        raise InputError(
+            f"{root / 'canonical.ply'} has {len(canonical)} Gaussians but {root / 'trajectories.parquet'}"
+            f" has {means.shape[1]}: they come from different runs; re-run `drops export {seq}`"
+        )
     info, notes = _read_info(root)
     cameras = _read_cameras(root, notes)
     gt = _read_gt_tracks(root / GT_TRACKS_FILE, int(means.shape[0]))
     bg = info.get("background")
-    return ViewerData(root=root, name=str(info.get("scene", root.name)), fps=float(info.get("fps", DEFAULT_FPS)),
-                      background=None if bg is None else tuple(float(c) for c in bg),
-                      model=DynamicModel(canonical, means, quats), cameras=cameras, gt_tracks=gt, notes=notes)
+    return ViewerData(
+        root=root,
+        name=str(info.get("scene", root.name)),
+        fps=float(info.get("fps", DEFAULT_FPS)),
+        background=None if bg is None else tuple(float(c) for c in bg),
+        model=DynamicModel(canonical, means, quats),
+        cameras=cameras,
+        gt_tracks=gt,
+        notes=notes,
+    )
 
 
 def _read_info(root: Path) -> tuple[dict, list[str]]:
@@ -126,8 +137,15 @@ def _read_cameras(root: Path, notes: list[str]) -> list[CameraRow]:
     rows = []
     for i in range(len(t["frame"])):
         w2c = np.asarray(t["w2c"][i], np.float64).reshape(4, 4)
-        cam = Camera(float(t["fx"][i]), float(t["fy"][i]), float(t["cx"][i]), float(t["cy"][i]), w2c,
-                     int(t["width"][i]), int(t["height"][i]))
+        cam = Camera(
+            float(t["fx"][i]),
+            float(t["fy"][i]),
+            float(t["cx"][i]),
+            float(t["cy"][i]),
+            w2c,
+            int(t["width"][i]),
+            int(t["height"][i]),
+        )
         rows.append(CameraRow(str(t["split"][i]), int(t["frame"][i]), int(t["view"][i]), cam))
     return rows
 

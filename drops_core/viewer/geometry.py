@@ -13,10 +13,14 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     q = np.asarray(q, np.float64)
     q = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12)
     w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
 
 
 def covariances(quats: np.ndarray, scales: np.ndarray) -> np.ndarray:
@@ -33,10 +37,12 @@ def splats(model, frame: int | None) -> dict:
         means, quats = c.means, c.quats
     else:
         means, quats = model.means[frame], model.quats[frame]
-    return {"centers": means.numpy().astype(np.float32),
-            "covariances": covariances(quats.numpy(), c.scales.numpy()).astype(np.float32),
-            "rgbs": c.colors.numpy().astype(np.float32),
-            "opacities": c.opacities.numpy().astype(np.float32)[:, None]}
+    return {
+        "centers": means.numpy().astype(np.float32),
+        "covariances": covariances(quats.numpy(), c.scales.numpy()).astype(np.float32),
+        "rgbs": c.colors.numpy().astype(np.float32),
+        "opacities": c.opacities.numpy().astype(np.float32)[:, None],
+    }
 
 
 def track_paths(model, num: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -60,7 +66,7 @@ def tail_segments(paths: np.ndarray, colours: np.ndarray, frame: int, tail: int)
     [S, 2, 3], colours [S, 2, 3] uint8). Segments with a missing (NaN) end are left out."""
     frame = int(np.clip(frame, 0, paths.shape[0] - 1))
     start = max(0, frame - max(0, int(tail)))
-    a, b = paths[start:frame], paths[start + 1:frame + 1]  # [L, M, 3] each
+    a, b = paths[start:frame], paths[start + 1 : frame + 1]  # [L, M, 3] each
     seg = np.stack([a, b], 2).reshape(-1, 2, 3)  # frame-major: segment (l, m)
     col = np.broadcast_to(np.asarray(colours, np.uint8)[None, :, None, :], (a.shape[0], a.shape[1], 2, 3))
     col = col.reshape(-1, 2, 3)
@@ -75,8 +81,12 @@ def frustum(camera: Camera) -> dict:
 
     c2w = camera.c2w
     fov = 2.0 * np.arctan2(camera.height / 2.0, camera.fy)
-    return {"fov": float(fov), "aspect": camera.width / camera.height,
-            "wxyz": SO3.from_matrix(c2w[:3, :3]).wxyz, "position": c2w[:3, 3].copy()}
+    return {
+        "fov": float(fov),
+        "aspect": camera.width / camera.height,
+        "wxyz": SO3.from_matrix(c2w[:3, :3]).wxyz,
+        "position": c2w[:3, 3].copy(),
+    }
 
 
 def cameras_at(rows, split: str, frame: int) -> list:

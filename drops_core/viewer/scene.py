@@ -10,9 +10,16 @@ import numpy as np
 
 from drops_core.viewer import geometry as geo
 
-NODES = {"deformed": "/gaussians/deformed", "canonical": "/gaussians/canonical", "tracks": "/tracks/fitted",
-         "gt_tracks": "/tracks/gt", "video": "/cameras/video", "video_path": "/cameras/video_path",
-         "test": "/cameras/test", "prescan": "/cameras/prescan"}
+NODES = {
+    "deformed": "/gaussians/deformed",
+    "canonical": "/gaussians/canonical",
+    "tracks": "/tracks/fitted",
+    "gt_tracks": "/tracks/gt",
+    "video": "/cameras/video",
+    "video_path": "/cameras/video_path",
+    "test": "/cameras/test",
+    "prescan": "/cameras/prescan",
+}
 START_FOV_DEG = 45.0  # vertical field of view of the start view
 COLOURS = {"video": (230, 120, 20), "test": (40, 110, 220), "prescan": (150, 150, 150), "gt": (20, 20, 20)}
 
@@ -50,14 +57,23 @@ class FourDScene:
     def _add_gaussians(self):
         m = self.data.model
         self.nodes["deformed"] = self.api.add_gaussian_splats(NODES["deformed"], **geo.splats(m, 0))
-        self.nodes["canonical"] = self.api.add_gaussian_splats(NODES["canonical"], **geo.splats(m, None),
-                                                               visible=self.opt.show_canonical)
+        self.nodes["canonical"] = self.api.add_gaussian_splats(
+            NODES["canonical"], **geo.splats(m, None), visible=self.opt.show_canonical
+        )
 
     def _frustum(self, name, row, colour, visible=True):
         f = geo.frustum(row.camera)
-        return self.api.add_camera_frustum(name, f["fov"], f["aspect"], scale=self.frustum_scale,
-                                           thickness=self.line_width, color=colour, wxyz=f["wxyz"],
-                                           position=f["position"], visible=visible)
+        return self.api.add_camera_frustum(
+            name,
+            f["fov"],
+            f["aspect"],
+            scale=self.frustum_scale,
+            thickness=self.line_width,
+            color=colour,
+            wxyz=f["wxyz"],
+            position=f["position"],
+            visible=visible,
+        )
 
     def _add_cameras(self):
         rows = self.data.cameras
@@ -68,11 +84,15 @@ class FourDScene:
             if len(centres) > 1:
                 seg = np.stack([centres[:-1], centres[1:]], 1).astype(np.float32)
                 self.nodes["video_path"] = self.api.add_line_segments(
-                    NODES["video_path"], seg, COLOURS["video"], thickness=0.5 * self.line_width)
-        self.nodes["test"] = [self._frustum(f"{NODES['test']}/{r.view:03d}", r, COLOURS["test"])
-                              for r in geo.cameras_at(rows, "test", 0)]
-        self.nodes["prescan"] = [self._frustum(f"{NODES['prescan']}/{r.view:03d}", r, COLOURS["prescan"],
-                                               self.opt.show_prescan) for r in geo.cameras_at(rows, "prescan", 0)]
+                    NODES["video_path"], seg, COLOURS["video"], thickness=0.5 * self.line_width
+                )
+        self.nodes["test"] = [
+            self._frustum(f"{NODES['test']}/{r.view:03d}", r, COLOURS["test"]) for r in geo.cameras_at(rows, "test", 0)
+        ]
+        self.nodes["prescan"] = [
+            self._frustum(f"{NODES['prescan']}/{r.view:03d}", r, COLOURS["prescan"], self.opt.show_prescan)
+            for r in geo.cameras_at(rows, "prescan", 0)
+        ]
 
     def _set_lines(self, key, paths, colours):
         seg, col = geo.tail_segments(paths, colours, self.frame, self.opt.tail)

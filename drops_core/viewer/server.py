@@ -30,16 +30,19 @@ def check_port_free(host: str, port: int) -> None:
             s.bind((host, port))
         except OSError as e:
             if e.errno in (errno.EADDRINUSE, errno.EACCES):
-                raise PortInUseError(f"port {port} on {host} is in use (another `drops view`?): "
-                                     f"pick a free one with --port, e.g. --port {port + 1}") from e
+                raise PortInUseError(
+                    f"port {port} on {host} is in use (another `drops view`?): "
+                    f"pick a free one with --port, e.g. --port {port + 1}"
+                ) from e
             raise DropsError(f"cannot listen on {host}:{port} ({e.strerror}): check --host") from e
 
 
 class Viewer:
     """The live viewer: a ViserServer, a FourDScene on it, the GUI and a playback thread."""
 
-    def __init__(self, data, host: str = "127.0.0.1", port: int = 8080, options: SceneOptions | None = None,
-                 play: bool = True):
+    def __init__(
+        self, data, host: str = "127.0.0.1", port: int = 8080, options: SceneOptions | None = None, play: bool = True
+    ):
         import viser
 
         check_port_free(host, port)
@@ -73,11 +76,21 @@ class Viewer:
             self._toggle("Canonical model", "canonical", opt.show_canonical)
         with gui.add_folder("3D tracks"):
             self._toggle("Fitted tracks", "tracks", True)
-            tail = gui.add_slider("Tail (frames)", min=0, max=max(d.num_frames - 1, 1), step=1,
-                                  initial_value=min(opt.tail, max(d.num_frames - 1, 1)))
+            tail = gui.add_slider(
+                "Tail (frames)",
+                min=0,
+                max=max(d.num_frames - 1, 1),
+                step=1,
+                initial_value=min(opt.tail, max(d.num_frames - 1, 1)),
+            )
             tail.on_update(lambda _: self._locked(self.scene.set_tail, tail.value))
-            count = gui.add_slider("Tracks shown", min=1, max=max(min(d.num_gaussians, MAX_TRACKS), 1),
-                                   step=1, initial_value=min(opt.num_tracks, d.num_gaussians))
+            count = gui.add_slider(
+                "Tracks shown",
+                min=1,
+                max=max(min(d.num_gaussians, MAX_TRACKS), 1),
+                step=1,
+                initial_value=min(opt.num_tracks, d.num_gaussians),
+            )
             count.on_update(lambda _: self._locked(self.scene.set_num_tracks, count.value))
             if d.gt_tracks is not None:
                 self._toggle("GT tracks (black)", "gt_tracks", True)
@@ -125,8 +138,10 @@ class Viewer:
 def serve(data, host: str, port: int, options: SceneOptions | None = None, play: bool = True, echo=print) -> None:
     """Run the viewer until Ctrl-C."""
     v = Viewer(data, host, port, options, play=play)
-    echo(f"drops view: {data.name} ({data.num_gaussians} Gaussians, {data.num_frames} frames) at {v.url}  "
-         f"(Ctrl-C to stop)")
+    echo(
+        f"drops view: {data.name} ({data.num_gaussians} Gaussians, {data.num_frames} frames) at {v.url}  "
+        f"(Ctrl-C to stop)"
+    )
     try:
         while True:
             time.sleep(3600)

@@ -26,12 +26,12 @@ def plot_loss_curves(log: dict, path, title: str = "", smooth: int = 25) -> Path
         ax.plot(it[ok], v[ok], alpha=0.25, lw=0.8)
         if ok.sum() > smooth:
             kern = np.ones(smooth) / smooth
-            ax.plot(it[ok][smooth - 1:], np.convolve(v[ok], kern, mode="valid"), lw=1.5)
+            ax.plot(it[ok][smooth - 1 :], np.convolve(v[ok], kern, mode="valid"), lw=1.5)
         ax.set_title(k, fontsize=9)
         if ok.any() and np.all(v[ok] > 0):
             ax.set_yscale("log")
         ax.tick_params(labelsize=7)
-    for ax in list(axes.flat)[len(terms):]:
+    for ax in list(axes.flat)[len(terms) :]:
         ax.axis("off")
     if title:
         fig.suptitle(title, fontsize=10)

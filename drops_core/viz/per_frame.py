@@ -47,8 +47,15 @@ def _psnr_key(per_view: dict | None) -> str | None:
 def _plot_psnr(ax, per_view: dict | None):
     key = _psnr_key(per_view)
     if key is None:
-        ax.text(0.5, 0.5, "no PSNR to plot (no test views or no finite value)", ha="center", va="center",
-                transform=ax.transAxes, fontsize=8)
+        ax.text(
+            0.5,
+            0.5,
+            "no PSNR to plot (no test views or no finite value)",
+            ha="center",
+            va="center",
+            transform=ax.transAxes,
+            fontsize=8,
+        )
         ax.set_ylabel("PSNR (dB)", fontsize=8)
         return
     frames, values = _column(per_view, "frame"), _column(per_view, key)
@@ -56,8 +63,16 @@ def _plot_psnr(ax, per_view: dict | None):
     splits = np.asarray(per_view.get("split", [""] * len(frames)))
     for i, (s, v) in enumerate(sorted(set(zip(splits.tolist(), views.tolist())))):
         sel = (splits == s) & (views == v)
-        ax.plot(frames[sel], values[sel], color="C0", alpha=0.25, lw=0.8, marker=".", ms=3,
-                label="per view" if i == 0 else None)
+        ax.plot(
+            frames[sel],
+            values[sel],
+            color="C0",
+            alpha=0.25,
+            lw=0.8,
+            marker=".",
+            ms=3,
+            label="per view" if i == 0 else None,
+        )
     f, m = frame_means(frames, values)
     ax.plot(f, m, color="C0", lw=1.6, marker="o", ms=3, label="mean over views")
     ax.set_ylabel("masked PSNR (dB)" if key == "psnr" else "PSNR, full image (dB; no masks)", fontsize=8)
@@ -95,8 +110,9 @@ def _has_epe_reference(references: dict) -> bool:
     return any(r.get("epe") is not None for r in references.values())
 
 
-def plot_per_frame(per_view: dict | None, tracking: dict | None, path, title: str = "",
-                   references: dict[str, dict] | None = None) -> Path:
+def plot_per_frame(
+    per_view: dict | None, tracking: dict | None, path, title: str = "", references: dict[str, dict] | None = None
+) -> Path:
     """Write the per-frame figure (see the module docstring) as a PNG at ``path``; returns ``path``.
 
     per_view: ``per_view.parquet`` columns (frame, view, split, psnr, psnr_full, ...; None/NaN allowed);

@@ -11,13 +11,22 @@ from pathlib import Path
 
 import numpy as np
 
-METRIC_ROWS = [("psnr", "PSNR (masked) ↑", "dB"), ("ssim", "SSIM (masked) ↑", ""), ("lpips", "LPIPS (masked) ↓", ""),
-               ("clip", "CLIP score ↑", ""), ("psnr_full", "PSNR (full image) ↑", "dB"),
-               ("ssim_full", "SSIM (full image) ↑", ""), ("epe", "EPE, all frames ↓", "m"),
-               ("delta_0.05", "δ0.05, all frames ↑", ""), ("delta_0.1", "δ0.1, all frames ↑", ""),
-               ("epe_vis", "EPE, visible frames ↓", "m"), ("delta_0.05_vis", "δ0.05, visible frames ↑", ""),
-               ("delta_0.1_vis", "δ0.1, visible frames ↑", ""), ("num_views", "test views", ""),
-               ("num_tracks", "GT tracks", "")]
+METRIC_ROWS = [
+    ("psnr", "PSNR (masked) ↑", "dB"),
+    ("ssim", "SSIM (masked) ↑", ""),
+    ("lpips", "LPIPS (masked) ↓", ""),
+    ("clip", "CLIP score ↑", ""),
+    ("psnr_full", "PSNR (full image) ↑", "dB"),
+    ("ssim_full", "SSIM (full image) ↑", ""),
+    ("epe", "EPE, all frames ↓", "m"),
+    ("delta_0.05", "δ0.05, all frames ↑", ""),
+    ("delta_0.1", "δ0.1, all frames ↑", ""),
+    ("epe_vis", "EPE, visible frames ↓", "m"),
+    ("delta_0.05_vis", "δ0.05, visible frames ↑", ""),
+    ("delta_0.1_vis", "δ0.1, visible frames ↑", ""),
+    ("num_views", "test views", ""),
+    ("num_tracks", "GT tracks", ""),
+]
 
 
 def png_data_uri(image) -> str:
@@ -78,10 +87,12 @@ img{image-rendering:pixelated;max-width:100%}figcaption{font-size:12px;color:#55
 
 def _per_frame_section(per_frame) -> str:
     src = per_frame if str(per_frame).startswith("data:") else file_data_uri(per_frame)
-    return (f"<h2>Per-frame quality</h2><img src='{src}' alt='per-frame quality'>"
-            "<p><small>masked PSNR of the test views per frame (mean solid, each view faint) and 3D tracking EPE per "
-            "frame (cm), when the scene has GT tracks; the static and motion-oracle references where evaluated"
-            "</small></p>")
+    return (
+        f"<h2>Per-frame quality</h2><img src='{src}' alt='per-frame quality'>"
+        "<p><small>masked PSNR of the test views per frame (mean solid, each view faint) and 3D tracking EPE per "
+        "frame (cm), when the scene has GT tracks; the static and motion-oracle references where evaluated"
+        "</small></p>"
+    )
 
 
 def _ceilings_table(metrics: dict) -> str:
@@ -90,24 +101,31 @@ def _ceilings_table(metrics: dict) -> str:
     if not refs:
         return ""
     cols = [("psnr", "masked PSNR (dB)"), ("ssim", "masked SSIM"), ("epe", "EPE (m)"), ("delta_0.05", "δ0.05")]
-    rows = [("this fit", metrics)] + [(name.replace("_", " "), refs[name]) for name in ("motion_oracle", "static")
-                                      if name in refs]
+    rows = [("this fit", metrics)] + [
+        (name.replace("_", " "), refs[name]) for name in ("motion_oracle", "static") if name in refs
+    ]
     head = "".join(f"<th>{html.escape(label)}</th>" for _, label in cols)
-    body = "".join(f"<tr><td>{html.escape(name)}</td>" + "".join(f"<td>{_fmt(m.get(k))}</td>" for k, _ in cols)
-                   + "</tr>" for name, m in rows)
-    return ("<h3>Against the references</h3><p><small>motion oracle: this canonical model moved by the ground-truth "
-            "motion (each Gaussian follows its nearest GT tracks), the best any motion fit can reach with it; "
-            "static: no motion</small></p>"
-            f"<table><tr><th></th>{head}</tr>{body}</table>")
+    body = "".join(
+        f"<tr><td>{html.escape(name)}</td>" + "".join(f"<td>{_fmt(m.get(k))}</td>" for k, _ in cols) + "</tr>"
+        for name, m in rows
+    )
+    return (
+        "<h3>Against the references</h3><p><small>motion oracle: this canonical model moved by the ground-truth "
+        "motion (each Gaussian follows its nearest GT tracks), the best any motion fit can reach with it; "
+        "static: no motion</small></p>"
+        f"<table><tr><th></th>{head}</tr>{body}</table>"
+    )
 
 
 def _viewer_section(viewer: str | None, folder: Path) -> str:
     """The 4D viewer: a link to the offline recording (when written) and the live viewer's command."""
     cmd = "<code>drops view FOLDER</code> (FOLDER: this report's folder, or the scene's name)"
     if viewer and (folder / viewer).is_file():
-        return (f"<h2>4D viewer</h2><p><a href='{html.escape(viewer)}'>Open the 4D recording</a> (self-contained, "
-                f"opens from disk: turn the object, play / pause, scrub time). Live viewer with time slider, "
-                f"track and camera controls: {cmd}.</p>")
+        return (
+            f"<h2>4D viewer</h2><p><a href='{html.escape(viewer)}'>Open the 4D recording</a> (self-contained, "
+            f"opens from disk: turn the object, play / pause, scrub time). Live viewer with time slider, "
+            f"track and camera controls: {cmd}.</p>"
+        )
     return f"<h2>4D viewer</h2><p>Live viewer with time slider, track and camera controls: {cmd}.</p>"
 
 
@@ -125,16 +143,25 @@ def _metrics_section(metrics: dict | None) -> list[str]:
     out.append(_ceilings_table(metrics))
     defs = metrics.get("definitions")
     if defs:
-        out.append("<details><summary>definitions</summary><ul>" + "".join(
-            f"<li><b>{html.escape(k)}</b>: {html.escape(str(v))}</li>" for k, v in defs.items()) + "</ul></details>")
+        out.append(
+            "<details><summary>definitions</summary><ul>"
+            + "".join(f"<li><b>{html.escape(k)}</b>: {html.escape(str(v))}</li>" for k, v in defs.items())
+            + "</ul></details>"
+        )
     return out
 
 
 def _run_section(extra: dict) -> str:
     """The "Run" table: one row per ``extra`` item (non-string values as JSON)."""
-    return "<h2>Run</h2><table>" + "".join(
-        f"<tr><td>{html.escape(str(k))}</td><td>{html.escape(json.dumps(v) if not isinstance(v, str) else v)}"
-        f"</td></tr>" for k, v in extra.items()) + "</table>"
+    return (
+        "<h2>Run</h2><table>"
+        + "".join(
+            f"<tr><td>{html.escape(str(k))}</td><td>{html.escape(json.dumps(v) if not isinstance(v, str) else v)}"
+            f"</td></tr>"
+            for k, v in extra.items()
+        )
+        + "</table>"
+    )
 
 
 def _previews_section(previews) -> list[str]:
@@ -142,9 +169,11 @@ def _previews_section(previews) -> list[str]:
     out = ["<h2>Test views: render | ground truth</h2><div class='grid'>"]
     for cap, render, gt in previews:
         pair = np.concatenate([np.asarray(render, np.float32), np.asarray(gt, np.float32)], axis=1)
-        out.append(f"<figure><img src='{png_data_uri(pair)}' alt='{html.escape(cap)}' "
-                   f"style='width:{2 * max(256, pair.shape[0]) }px'>"
-                   f"<figcaption>{html.escape(cap)}</figcaption></figure>")
+        out.append(
+            f"<figure><img src='{png_data_uri(pair)}' alt='{html.escape(cap)}' "
+            f"style='width:{2 * max(256, pair.shape[0])}px'>"
+            f"<figcaption>{html.escape(cap)}</figcaption></figure>"
+        )
     out.append("</div>")
     return out
 
@@ -153,16 +182,27 @@ def _videos_section(vids: list[tuple[str, str]]) -> list[str]:
     """One looping ``<video>`` per (caption, file name beside the report)."""
     out = ["<h2>Videos</h2><div class='grid'>"]
     for cap, f in vids:
-        out.append(f"<figure><video src='{html.escape(f)}' controls loop muted autoplay width='384'></video>"
-                   f"<figcaption>{html.escape(cap)} (<a href='{html.escape(f)}'>{html.escape(f)}</a>)"
-                   f"</figcaption></figure>")
+        out.append(
+            f"<figure><video src='{html.escape(f)}' controls loop muted autoplay width='384'></video>"
+            f"<figcaption>{html.escape(cap)} (<a href='{html.escape(f)}'>{html.escape(f)}</a>)"
+            f"</figcaption></figure>"
+        )
     out.append("</div>")
     return out
 
 
-def write_report(path, title: str, metrics: dict | None, previews=(), loss_curve: str | None = None,
-                 tracks_png=None, videos: dict | None = None, extra: dict | None = None, per_frame=None,
-                 viewer: str | None = None) -> Path:
+def write_report(
+    path,
+    title: str,
+    metrics: dict | None,
+    previews=(),
+    loss_curve: str | None = None,
+    tracks_png=None,
+    videos: dict | None = None,
+    extra: dict | None = None,
+    per_frame=None,
+    viewer: str | None = None,
+) -> Path:
     """Write the report.
 
     metrics: metrics.json content or None ("not evaluated"); previews: [(caption, render, gt)] images;
@@ -171,8 +211,10 @@ def write_report(path, title: str, metrics: dict | None, previews=(), loss_curve
     figure (a PNG path or a data URI; :func:`drops_core.viz.per_frame.plot_per_frame`) or None; viewer: the 4D
     recording's file name beside the report (``viewer.html``) or None."""
     path = Path(path)
-    out = [f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
-           f"<style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>"]
+    out = [
+        f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
+        f"<style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1>"
+    ]
     out += _metrics_section(metrics)
     if extra:
         out.append(_run_section(extra))

@@ -35,8 +35,15 @@ def track_colours(points0: np.ndarray) -> np.ndarray:
     return (40 + 200 * c).astype(np.uint8)
 
 
-def draw_tracks(image, camera: Camera, paths: np.ndarray, colours: np.ndarray, upto: int | None = None,
-                tail: int | None = None, thickness: int = 1) -> np.ndarray:
+def draw_tracks(
+    image,
+    camera: Camera,
+    paths: np.ndarray,
+    colours: np.ndarray,
+    upto: int | None = None,
+    tail: int | None = None,
+    thickness: int = 1,
+) -> np.ndarray:
     """Draw paths [T, M, 3] (world metres) onto ``image`` ([H, W, 3] float in [0, 1] or uint8) up to frame ``upto``
     (inclusive; all frames by default), the last ``tail`` frames only if given. Returns [H, W, 3] uint8."""
     img = image if image.dtype == np.uint8 else (np.clip(image, 0, 1) * 255 + 0.5).astype(np.uint8)
@@ -44,7 +51,7 @@ def draw_tracks(image, camera: Camera, paths: np.ndarray, colours: np.ndarray, u
     T, M, _ = paths.shape
     upto = T - 1 if upto is None else int(upto)
     start = 0 if tail is None else max(0, upto - tail)
-    uv, z = project(paths[start:upto + 1].reshape(-1, 3), camera.K, camera.w2c)
+    uv, z = project(paths[start : upto + 1].reshape(-1, 3), camera.K, camera.w2c)
     uv = uv.reshape(-1, M, 2)
     ok = (z.reshape(-1, M) > 0.01) & np.isfinite(uv).all(-1)
     shift = 4  # sub-pixel precision for cv2
@@ -59,8 +66,9 @@ def draw_tracks(image, camera: Camera, paths: np.ndarray, colours: np.ndarray, u
     return img
 
 
-def track_visualisation(model, camera: Camera, num_tracks: int, background, backend: str, tail: int | None,
-                        upscale: int, progress=None):
+def track_visualisation(
+    model, camera: Camera, num_tracks: int, background, backend: str, tail: int | None, upscale: int, progress=None
+):
     """(still [H, W, 3] uint8: all trajectories over the last frame's render, video frames [T × [H, W, 3] uint8]:
     the render at t with each trajectory up to t, its last ``tail`` frames only if given). ``upscale`` renders at a
     larger size for thinner lines."""

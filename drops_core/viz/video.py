@@ -30,9 +30,18 @@ def write_mp4(path, frames, fps: float = 10.0, quality_crf: int = 18) -> Path:
     frames = iter(frames)
     first = even_pad(to_uint8(next(frames)))
     h, w = first.shape[:2]
-    writer = imageio_ffmpeg.write_frames(str(path), (w, h), fps=float(fps), codec="libx264", pix_fmt_in="rgb24",
-                                         pix_fmt_out="yuv420p", macro_block_size=1, quality=None,
-                                         output_params=["-crf", str(int(quality_crf))], ffmpeg_log_level="error")
+    writer = imageio_ffmpeg.write_frames(
+        str(path),
+        (w, h),
+        fps=float(fps),
+        codec="libx264",
+        pix_fmt_in="rgb24",
+        pix_fmt_out="yuv420p",
+        macro_block_size=1,
+        quality=None,
+        output_params=["-crf", str(int(quality_crf))],
+        ffmpeg_log_level="error",
+    )
     writer.send(None)
     try:
         writer.send(np.ascontiguousarray(first))
