@@ -8,8 +8,8 @@ as a new scene. The video cameras they register are compared with the scene's ow
 With ``--graft`` the new scenes also get what a user capture does not have and the evaluation needs: the source's
 test views, GT tracks and video depth (the adapters keep the model's world, which here is the source's world, so
 these stay valid); ``--prescan-depth colmap nerfstudio`` also copies the source's pre-scan depth, which
-prescan_3dgs initialises from (a reconstruction brings none back). Then `drops run` on each scene gives test PSNR comparable with `drops run SCENE`; ``--compare``
-prints the three metrics.json side by side.
+prescan_3dgs initialises from (a reconstruction brings none back). Then `drops run` on each scene gives test PSNR
+comparable with `drops run SCENE`; ``--compare`` prints the three metrics.json side by side.
 
     python bench/byo_roundtrip.py scenes/demo_textured --graft   # -> scenes/demo_textured_{colmap,nerfstudio}
     drops run demo_textured_colmap          # (and _nerfstudio, and demo_textured; one at a time)

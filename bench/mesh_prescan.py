@@ -117,7 +117,7 @@ def main(argv=None) -> int:
             row.update(ok=False, failure=str(e), inliers=rep.get("inliers"), reproj_px=rep.get("reprojection_rms_px"))
         row["time_s"] = time.time() - t0
         rows.append(row)
-        f = lambda key, fmt: format(row[key], fmt) if row.get(key) is not None else "—"  # noqa: E731
+        f = lambda key, fmt, row=row: format(row[key], fmt) if row.get(key) is not None else "—"  # noqa: E731
         print(
             f"{k:>4} | {f('rot_deg', '9.3f')} | {f('trans_pct', '15.3f')} | {f('scale_pct', '11.3f')} | "
             f"{f('inliers', '>7')} | {f('reproj_px', '9.3f')} | {f('prescan_psnr', '12.2f')} | {row['time_s']:6.1f} | "

@@ -259,7 +259,7 @@ def test_anchor_pulls_the_frame0_pose_back_and_keeps_resume_exact():
     c = make_trainer(grids, len(frames), reference_refresh=2, weights={"anchor": 100.0})
     c.load_state_dict(b.state_dict())
     run(c, frames, 2)
-    for (n1, p1), (n2, p2) in zip(a.model.state_dict().items(), c.model.state_dict().items()):
+    for (n1, p1), (_, p2) in zip(a.model.state_dict().items(), c.model.state_dict().items()):
         assert torch.equal(p1, p2), n1
 
 

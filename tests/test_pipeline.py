@@ -232,7 +232,8 @@ def test_cli_status_json_and_run(toy, monkeypatch):
 
 
 def test_a_stage_thread_setting_does_not_leak_into_the_next_stage(toy):
-    """canonical_refine sets torch to 1 thread for itself; dmp_fit, run next in the same process, must not inherit it."""
+    """canonical_refine sets torch to 1 thread for itself; dmp_fit, run next in the same process, does not inherit
+    it."""
     import torch
 
     (toy.pkg / "a.py").write_text(

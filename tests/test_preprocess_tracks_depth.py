@@ -96,7 +96,7 @@ def test_reacquired_points_are_trusted_as_much_as_they_still_look_alike():
     q = sample_queries(masks[0], 128, seed=0, erode=3)
     gt = _gt(q, affs)
     changed = [f.copy() for f in frames]
-    for t, (a, b) in enumerate(spans):
+    for t, (a, _) in enumerate(spans):
         m = masks[t].copy()
         m[:, a:] = False  # object pixels the occluder has already passed over
         changed[t][m] = 255 - changed[t][m]

@@ -271,8 +271,8 @@ class Monitor:
                 state="unfinished",
                 job_state=state,
                 error=(
-                    f"scene '{t.spec['scene']}' (variant {t.spec['variant']}): job {t.job_id or '-'} still {state} when "
-                    f"--max-wait ({self.opts.max_wait_min:g} min) ran out; cancelled, a re-run resumes it"
+                    f"scene '{t.spec['scene']}' (variant {t.spec['variant']}): job {t.job_id or '-'} still {state} "
+                    f"when --max-wait ({self.opts.max_wait_min:g} min) ran out; cancelled, a re-run resumes it"
                 ),
             )
             t.result = row

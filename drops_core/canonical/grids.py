@@ -5,8 +5,9 @@ Back-projection (paper Sec. 3.1): pixel (x, y) of view j with depth D becomes an
 (f_j = fx of view j), identity rotation and opacity 0.98 (``canonical_refine`` may refine scale and opacity per
 Gaussian: the grids then carry them).
 
-``views.parquet`` (one row per virtual left camera, columns ``VIEW_SCHEMA`` of drops_core.formats.views) is written by ``virtual_stereo`` and
-again into the canonical artifact (drops_core.formats.grids, which holds that artifact's writer and reader).
+``views.parquet`` (one row per virtual left camera, columns ``VIEW_SCHEMA`` of drops_core.formats.views) is written
+by ``virtual_stereo`` and again into the canonical artifact (drops_core.formats.grids: that artifact's writer and
+reader).
 """
 
 from __future__ import annotations

@@ -104,7 +104,7 @@ def prepare_panoptic(
     video_w2c = []
     with SceneBuilder(out) as b:
         t0 = sel.start
-        for c, cid in enumerate(ids0):
+        for c in range(len(ids0)):
             b.add("prescan", 0, c, _camera(md, t0, c), image_file=image(t0, c), mask=seg(t0, c))
         for f, t in enumerate(sel):
             ids = camera_ids(md, t)

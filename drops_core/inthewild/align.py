@@ -64,7 +64,7 @@ def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
     return float((a & b).sum() / u) if u else 0.0
 
 
-@dataclass
+@dataclass(frozen=True)
 class AlignConfig:
     """Parameters of :func:`align_mesh` (pixels are video pixels)."""
 

@@ -60,7 +60,7 @@ class SceneLock:
                     os.close(fd)
                     raise StoreBusyError(
                         f"{msg}; wait for it to finish, or pass --wait (drops run / drops stage) to queue behind it"
-                    )
+                    ) from None
                 if not announced:
                     import logging
 
