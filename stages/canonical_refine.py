@@ -64,12 +64,7 @@ def run(ctx):
     diag = read_bbox(vs).box.diagonal
     if feats is None:
         ctx.log.info("canonical_refine: no DINO features (virtual_stereo has none): feature weights w_ij = 1")
-
-    # -- pre-scan views: training / held-out -----------------------------------------------------------------------
-    pre = ctx.scene.split("prescan")
-    held = [i for i in read_holdout(ctx.input("prescan_3dgs"), len(pre)) if 0 <= i < len(pre)]
-    train = [i for i in range(len(pre)) if i not in set(held)] or list(range(len(pre)))
-    prescan = load_prescan_views(pre, read_cameras(ctx.input("cameras")), ctx.scene.background, train, held)
+    pre, prescan, held = _prescan_views(ctx)
     report = CanonicalReport(prescan)
     prescan_3dgs = GaussianSet.load(ctx.input("prescan_3dgs") / "gaussians.parquet")
     report.add_psnr("prescan_3dgs", gaussian_set_renderer(prescan_3dgs, prescan.background))
@@ -93,8 +88,23 @@ def run(ctx):
     report.metrics.update(geometry_figures(fit.initial, grids, surface, diag))
     report.metrics["dedup"] = dedup_figures(grids, masks, fit.depth, cams, surface, diag)
     report.metrics["diagonal"] = diag
+    _write_artifact(ctx, fit, cams, baseline, report)
 
-    # -- write -----------------------------------------------------------------------------------------------------
+
+def _prescan_views(ctx):
+    """The scene's pre-scan views, split into training / held-out views (prescan_3dgs's holdout.json): (the views,
+    their PrescanViews, the held-out indices)."""
+    pre = ctx.scene.split("prescan")
+    held = [i for i in read_holdout(ctx.input("prescan_3dgs"), len(pre)) if 0 <= i < len(pre)]
+    train = [i for i in range(len(pre)) if i not in set(held)] or list(range(len(pre)))
+    prescan = load_prescan_views(pre, read_cameras(ctx.input("cameras")), ctx.scene.background, train, held)
+    return pre, prescan, held
+
+
+def _write_artifact(ctx, fit, cams, baseline: float, report) -> None:
+    """The canonical artifact, canonical.ply (dedup set 0), grids.png and metrics.json; one log line and the
+    manifest record."""
+    grids, dedup = fit.grids, fit.grids.dedup_masks
     save_canonical(ctx.out, grids, cams, baseline)
     to_gaussian_set(grids, dedup[0]).save_ply(ctx.out / "canonical.ply")
     write_png(ctx.out / "grids.png", contact_sheet(fit.colors, grids.mask.numpy(), fit.depth))
