@@ -12,6 +12,8 @@ from pathlib import Path
 import click
 
 from drops_core.errors import DropsError, SceneValidationError
+from drops_core.viewer.scene import SceneOptions
+from drops_core.viewer.server import DEFAULT_HOST, DEFAULT_PORT
 
 log = logging.getLogger("drops")
 
@@ -356,17 +358,22 @@ def export_cmd(seq, out_dir, per_frame_ply, profile, overrides, pipeline_path):
 
 @cli.command("view")
 @click.argument("seq")
-@click.option("--port", default=8080, show_default=True, help="Port of the web viewer.")
-@click.option("--host", default="127.0.0.1", show_default=True, help="Address to listen on (0.0.0.0: all).")
-@click.option("--tracks", "num_tracks", default=200, show_default=True, help="Fitted 3D tracks shown at first.")
-@click.option("--tail", default=10, show_default=True, help="Track tail length in frames at first.")
+@click.option("--port", default=DEFAULT_PORT, show_default=True, help="Port of the web viewer.")
+@click.option("--host", default=DEFAULT_HOST, show_default=True, help="Address to listen on (0.0.0.0: all).")
+@click.option(
+    "--tracks",
+    "num_tracks",
+    default=SceneOptions.num_tracks,
+    show_default=True,
+    help="Fitted 3D tracks shown at first.",
+)
+@click.option("--tail", default=SceneOptions.tail, show_default=True, help="Track tail length in frames at first.")
 @click.option("--paused", is_flag=True, help="Start paused at frame 0 (default: playing).")
 def view_cmd(seq, port, host, num_tracks, tail, paused):
     """Interactive 4D viewer of SEQ's results in the browser (viser): SEQ is a scene name, a scene folder or a
     results folder (outputs/<scene>/, also one copied from another machine). Reads canonical.ply,
     trajectories.parquet and, if there, cameras.parquet, scene_info.json, gt_tracks.parquet."""
     from drops_core.viewer.data import load_results, resolve_results
-    from drops_core.viewer.scene import SceneOptions
     from drops_core.viewer.server import serve
 
     data = load_results(resolve_results(seq), seq)

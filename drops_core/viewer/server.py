@@ -15,6 +15,8 @@ import time
 from drops_core.errors import DropsError
 from drops_core.viewer.scene import START_FOV_DEG, FourDScene, SceneOptions
 
+DEFAULT_HOST = "127.0.0.1"  # loopback only; 0.0.0.0 serves every interface
+DEFAULT_PORT = 8080
 MAX_TRACKS = 2000  # upper end of the "Tracks shown" slider
 
 
@@ -41,7 +43,12 @@ class Viewer:
     """The live viewer: a ViserServer, a FourDScene on it, the GUI and a playback thread."""
 
     def __init__(
-        self, data, host: str = "127.0.0.1", port: int = 8080, options: SceneOptions | None = None, play: bool = True
+        self,
+        data,
+        host: str = DEFAULT_HOST,
+        port: int = DEFAULT_PORT,
+        options: SceneOptions | None = None,
+        play: bool = True,
     ):
         import viser
 
