@@ -155,3 +155,21 @@ def test_every_drops_stage_has_documented_params():
         assert not undocumented, f"{name}: fields without a comment: {undocumented}"
     paper = load_pipeline(profile="paper")
     assert paper.stages["dmp_fit"].params["iterations"] == 50000
+
+
+def test_pipeline_yaml_writes_exactly_the_tuned_params():
+    """pipeline.yaml's stage params are the fields without a default, so no default is written twice."""
+    import dataclasses
+
+    import yaml
+
+    from drops_core.pipeline.config import DEFAULT_PIPELINE
+
+    raw = yaml.safe_load(DEFAULT_PIPELINE.read_text())["stages"]
+    for name, spec in load_pipeline().stages.items():
+        required = {
+            f.name
+            for f in dataclasses.fields(spec.params_class)
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+        }
+        assert set(raw[name].get("params") or {}) == required, name
