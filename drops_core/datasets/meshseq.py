@@ -145,20 +145,10 @@ def prepare_meshseq(
     """Render the mesh sequence folder ``src`` into the scene folder ``out``; returns its path."""
     from drops_core.scene._pybullet import TinyRenderer, p
 
-    files = list_mesh_files(src)
-    files = [files[i] for i in parse_frames(frames, len(files))]
-    if len(files) < 2:
-        raise InputError(f"{src}: --frames selects {len(files)} mesh(es); a sequence needs at least 2")
-    meshes = [load_mesh(f) for f in files]
-    check_topology(meshes, files)
-    verts = np.stack([np.asarray(m.vertices, dtype=np.float64) for m in meshes])  # [T, V, 3]
-    lo, hi = verts.reshape(-1, 3).min(0), verts.reshape(-1, 3).max(0)
-    centre = (lo + hi) / 2.0
-    radius = float(np.linalg.norm(verts - centre, axis=2).max())
+    files, meshes, verts = _load_sequence(src, frames)
+    centre, radius = _bounding_sphere(verts)
     layout = protocol_layout(centre, radius, res, len(files), prescan_views, fov_deg, up)
-    rng = np.random.default_rng(seed)
-    V = verts.shape[1]
-    ids = np.arange(V) if V <= max_tracks else np.sort(rng.choice(V, max_tracks, replace=False))
+    ids = _track_ids(verts.shape[1], max_tracks, seed)
     dist = np.linalg.norm(layout[0][3].center - centre)
 
     with (
@@ -168,34 +158,8 @@ def prepare_meshseq(
     ):
         look = MeshAppearance(meshes[0], Path(texdir))
         tex = p.loadTexture(str(look.texture_png), physicsClientId=r.client)
-        current = {"body": None}
-
-        def set_frame(t):
-            if current["body"] is not None:
-                p.removeBody(current["body"], physicsClientId=r.client)
-            v, idx, n, uv = look.geometry(verts[t])
-            vs = p.createVisualShape(
-                p.GEOM_MESH,
-                vertices=v.tolist(),
-                indices=idx.tolist(),
-                normals=n.tolist(),
-                uvs=uv.tolist(),
-                physicsClientId=r.client,
-            )
-            body = p.createMultiBody(
-                baseMass=0.0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=vs, physicsClientId=r.client
-            )
-            p.changeVisualShape(
-                body, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1], specularColor=[0, 0, 0], physicsClientId=r.client
-            )
-            current["body"] = body
-            return [body]
-
-        bar = None
-        if progress:
-            from tqdm import tqdm
-
-            bar = lambda it: tqdm(it, desc=f"meshseq {Path(out).name}", unit="img")  # noqa: E731
+        set_frame = _frame_setter(r.client, look, tex, verts)
+        bar = _progress_bar(progress, f"meshseq {Path(out).name}")
         xyz, vis = render_layout(b, r, layout, set_frame, tracks_at=lambda t: verts[t, ids], progress=bar)
         return b.finish(
             name or Path(out).name,
@@ -219,3 +183,70 @@ def prepare_meshseq(
                 }
             },
         )
+
+
+def _load_sequence(src, frames: str | None) -> tuple[list[Path], list[trimesh.Trimesh], np.ndarray]:
+    """(the ``frames`` selection of ``src``'s mesh files, their meshes, their vertices [T, V, 3]); at least 2
+    frames with constant topology, else InputError."""
+    files = list_mesh_files(src)
+    files = [files[i] for i in parse_frames(frames, len(files))]
+    if len(files) < 2:
+        raise InputError(f"{src}: --frames selects {len(files)} mesh(es); a sequence needs at least 2")
+    meshes = [load_mesh(f) for f in files]
+    check_topology(meshes, files)
+    verts = np.stack([np.asarray(m.vertices, dtype=np.float64) for m in meshes])  # [T, V, 3]
+    return files, meshes, verts
+
+
+def _bounding_sphere(verts: np.ndarray) -> tuple[np.ndarray, float]:
+    """(centre [3] = the middle of the bounding box of all frames, radius = the farthest vertex from it)."""
+    lo, hi = verts.reshape(-1, 3).min(0), verts.reshape(-1, 3).max(0)
+    centre = (lo + hi) / 2.0
+    radius = float(np.linalg.norm(verts - centre, axis=2).max())
+    return centre, radius
+
+
+def _track_ids(V: int, max_tracks: int, seed: int) -> np.ndarray:
+    """Vertex indices used as GT tracks: all ``V``, or a sorted seeded subset of ``max_tracks`` when there are more."""
+    rng = np.random.default_rng(seed)
+    return np.arange(V) if V <= max_tracks else np.sort(rng.choice(V, max_tracks, replace=False))
+
+
+def _frame_setter(client: int, look: MeshAppearance, tex: int, verts: np.ndarray):
+    """``set_frame(t)`` for :func:`render_layout`: replaces the previous frame's body in pybullet ``client`` by
+    frame ``t``'s mesh (``look``'s geometry, texture ``tex``) and returns [its body id]."""
+    from drops_core.scene._pybullet import p
+
+    current = {"body": None}
+
+    def set_frame(t):
+        if current["body"] is not None:
+            p.removeBody(current["body"], physicsClientId=client)
+        v, idx, n, uv = look.geometry(verts[t])
+        vs = p.createVisualShape(
+            p.GEOM_MESH,
+            vertices=v.tolist(),
+            indices=idx.tolist(),
+            normals=n.tolist(),
+            uvs=uv.tolist(),
+            physicsClientId=client,
+        )
+        body = p.createMultiBody(
+            baseMass=0.0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=vs, physicsClientId=client
+        )
+        p.changeVisualShape(
+            body, -1, textureUniqueId=tex, rgbaColor=[1, 1, 1, 1], specularColor=[0, 0, 0], physicsClientId=client
+        )
+        current["body"] = body
+        return [body]
+
+    return set_frame
+
+
+def _progress_bar(progress: bool, desc: str):
+    """A tqdm wrapper for :func:`render_layout`'s ``progress`` (counting images, labelled ``desc``), or None."""
+    if not progress:
+        return None
+    from tqdm import tqdm
+
+    return lambda it: tqdm(it, desc=desc, unit="img")

@@ -92,40 +92,14 @@ def prepare_panoptic(
             f"--video-cam {video_cam}: no such camera in {src / 'train_meta.json'} (cameras: {', '.join(ids0)})"
         )
 
-    def image(t, c):
-        p = src / "ims" / md["fn"][t][c]
-        if not p.is_file():
-            raise InputError(f"{p} not found (train_meta.json fn[{t}][{c}] = {md['fn'][t][c]!r})")
-        return p
-
-    def seg(t, c):
-        return read_seg(src / "seg" / str(Path(md["fn"][t][c]).with_suffix(".png")))
-
     video_w2c = []
     with SceneBuilder(out) as b:
         t0 = sel.start
         for c in range(len(ids0)):
-            b.add("prescan", 0, c, _camera(md, t0, c), image_file=image(t0, c), mask=seg(t0, c))
+            b.add("prescan", 0, c, _camera(md, t0, c), image_file=_image(src, md, t0, c), mask=_seg(src, md, t0, c))
         for f, t in enumerate(sel):
-            ids = camera_ids(md, t)
-            if video_cam not in ids:
-                raise InputError(f"{src / 'train_meta.json'}: camera {video_cam} is missing at frame {t}")
-            test_view = 0
-            for c, cid in enumerate(ids):
-                cam = _camera(md, t, c)
-                if cid == video_cam:
-                    b.add("video", f, 0, cam, image_file=image(t, c), mask=seg(t, c))
-                    video_w2c.append(cam.w2c)
-                else:
-                    b.add("test", f, test_view, cam, image_file=image(t, c), mask=seg(t, c))
-                    test_view += 1
-        gt = None
-        if tapvid3d is not None:
-            from drops_core.datasets.tapvid3d import load_tapvid3d, select_frames, tapvid3d_gt_tracks
-
-            data = select_frames(load_tapvid3d(tapvid3d), sel, len(md["fn"]), tapvid3d)
-            xyz, vis = tapvid3d_gt_tracks(data, np.stack(video_w2c))
-            gt = track_columns(xyz, vis)
+            _add_frame(b, src, md, f, t, video_cam, video_w2c)
+        gt = None if tapvid3d is None else _gt_tracks(tapvid3d, sel, len(md["fn"]), video_w2c)
         test_ids = [c for c in ids0 if c != video_cam]
         return b.finish(
             name or out.name,
@@ -145,3 +119,43 @@ def prepare_panoptic(
                 }
             },
         )
+
+
+def _image(src: Path, md: dict, t: int, c: int) -> Path:
+    """The image file of camera ``c`` at frame ``t`` (``ims/<fn[t][c]>``); InputError when it is missing."""
+    p = src / "ims" / md["fn"][t][c]
+    if not p.is_file():
+        raise InputError(f"{p} not found (train_meta.json fn[{t}][{c}] = {md['fn'][t][c]!r})")
+    return p
+
+
+def _seg(src: Path, md: dict, t: int, c: int) -> np.ndarray | None:
+    """The object mask of camera ``c`` at frame ``t`` (``seg/<fn[t][c]>`` as .png), None when absent."""
+    return read_seg(src / "seg" / str(Path(md["fn"][t][c]).with_suffix(".png")))
+
+
+def _add_frame(b: SceneBuilder, src: Path, md: dict, f: int, t: int, video_cam: str, video_w2c: list) -> None:
+    """Add frame ``t`` (scene frame ``f``) to ``b``: camera ``video_cam`` as the video row (its w2c appended to
+    ``video_w2c``), every other camera as a test view (numbered in order)."""
+    ids = camera_ids(md, t)
+    if video_cam not in ids:
+        raise InputError(f"{src / 'train_meta.json'}: camera {video_cam} is missing at frame {t}")
+    test_view = 0
+    for c, cid in enumerate(ids):
+        cam = _camera(md, t, c)
+        if cid == video_cam:
+            b.add("video", f, 0, cam, image_file=_image(src, md, t, c), mask=_seg(src, md, t, c))
+            video_w2c.append(cam.w2c)
+        else:
+            b.add("test", f, test_view, cam, image_file=_image(src, md, t, c), mask=_seg(src, md, t, c))
+            test_view += 1
+
+
+def _gt_tracks(tapvid3d, sel: range, num_frames: int, video_w2c: list):
+    """The TAP-Vid-3D npz ``tapvid3d``'s tracks for the frames ``sel`` (of ``num_frames``) as gt_tracks columns in
+    world coordinates (via the video cameras' w2c)."""
+    from drops_core.datasets.tapvid3d import load_tapvid3d, select_frames, tapvid3d_gt_tracks
+
+    data = select_frames(load_tapvid3d(tapvid3d), sel, num_frames, tapvid3d)
+    xyz, vis = tapvid3d_gt_tracks(data, np.stack(video_w2c))
+    return track_columns(xyz, vis)

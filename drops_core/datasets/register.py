@@ -91,11 +91,7 @@ def register_video(
     from drops_core.preprocess.sfm import extract_and_match
 
     s = int(upsample)
-    images = dict(ref_images)
-    images.update({f"video_{t:04d}": im for t, im in enumerate(frames)})
-    intr = {n: (c.fx, c.fy, c.cx, c.cy) for n, c in refs.items()}
-    intr.update({f"video_{t:04d}": tuple(intrinsics) for t in range(len(frames))})
-    masks = {f"video_{t:04d}": m for t, m in (ignore or {}).items() if m is not None}
+    images, intr, masks = _sfm_inputs(refs, ref_images, frames, intrinsics, ignore)
     with tempfile.TemporaryDirectory() as tmp:
         db_path, img_dir = extract_and_match(
             images, intr, tmp, masks, upsample=s, num_threads=threads, max_features=max_features
@@ -109,24 +105,9 @@ def register_video(
         db = pycolmap.Database.open(str(db_path))
         ref_ids = [db_images[n].image_id for n in refs]
         out = Registration({}, {}, rec.num_points3D(), [])
-        est = pycolmap.AbsolutePoseEstimationOptions()
-        est.ransac.max_error = max_error_px * s
-        est.ransac.random_seed = 0
-        ref_opt = pycolmap.AbsolutePoseRefinementOptions()
-        ref_opt.refine_focal_length = False
-        ref_opt.refine_extra_params = False
+        est, ref_opt = _pose_options(max_error_px * s)
         for t in range(len(frames)):
-            im = db_images[f"video_{t:04d}"]
-            p2d, p3d = _correspondences(db, rec, im.image_id, ref_ids)
-            res = None
-            if len(p2d) >= max(min_inliers, 4):
-                res = pycolmap.estimate_and_refine_absolute_pose(p2d, p3d, db.read_camera(im.camera_id), est, ref_opt)
-            if res is None or int(res["num_inliers"]) < min_inliers:
-                out.failed.append(t)
-                continue
-            T = np.eye(4)
-            T[:3, :4] = np.asarray(res["cam_from_world"].matrix())
-            out.w2c[t], out.inliers[t] = T, int(res["num_inliers"])
+            _register_frame(db, rec, db_images[f"video_{t:04d}"], ref_ids, t, min_inliers, est, ref_opt, out)
         db.close()
     log.info(
         "register: %d of %d video frames registered against %d 3D points (inliers min %s)",
@@ -136,6 +117,48 @@ def register_video(
         min(out.inliers.values()) if out.inliers else None,
     )
     return out
+
+
+def _sfm_inputs(refs: dict, ref_images: dict, frames: list, intrinsics: tuple, ignore: dict | None):
+    """(images {name: RGB}, intrinsics {name: (fx, fy, cx, cy)}, masks {name: [H, W] bool}) of the references and
+    the video frames (named ``video_<t:04d>``) for :func:`extract_and_match`; frames without a mask are left out."""
+    images = dict(ref_images)
+    images.update({f"video_{t:04d}": im for t, im in enumerate(frames)})
+    intr = {n: (c.fx, c.fy, c.cx, c.cy) for n, c in refs.items()}
+    intr.update({f"video_{t:04d}": tuple(intrinsics) for t in range(len(frames))})
+    masks = {f"video_{t:04d}": m for t, m in (ignore or {}).items() if m is not None}
+    return images, intr, masks
+
+
+def _pose_options(max_error: float):
+    """(RANSAC options with ``max_error`` COLMAP pixels and seed 0, refinement options with focal length and
+    distortion held fixed) for ``pycolmap.estimate_and_refine_absolute_pose``."""
+    import pycolmap
+
+    est = pycolmap.AbsolutePoseEstimationOptions()
+    est.ransac.max_error = max_error
+    est.ransac.random_seed = 0
+    ref_opt = pycolmap.AbsolutePoseRefinementOptions()
+    ref_opt.refine_focal_length = False
+    ref_opt.refine_extra_params = False
+    return est, ref_opt
+
+
+def _register_frame(db, rec, im, ref_ids: list[int], t: int, min_inliers: int, est, ref_opt, out: Registration):
+    """Register video frame ``t`` (database image ``im``) by 2D–3D RANSAC + refinement into ``out`` (w2c and
+    inlier count), or list it in ``out.failed`` with fewer than ``min_inliers`` inliers."""
+    import pycolmap
+
+    p2d, p3d = _correspondences(db, rec, im.image_id, ref_ids)
+    res = None
+    if len(p2d) >= max(min_inliers, 4):
+        res = pycolmap.estimate_and_refine_absolute_pose(p2d, p3d, db.read_camera(im.camera_id), est, ref_opt)
+    if res is None or int(res["num_inliers"]) < min_inliers:
+        out.failed.append(t)
+        return
+    T = np.eye(4)
+    T[:3, :4] = np.asarray(res["cam_from_world"].matrix())
+    out.w2c[t], out.inliers[t] = T, int(res["num_inliers"])
 
 
 def video_camera(intrinsics: tuple, w2c: np.ndarray, width: int, height: int) -> Camera:

@@ -164,29 +164,13 @@ def prepare_urdf(
     """Render URDF ``urdf`` moved by the motion spec file ``motion`` into the scene folder ``out``."""
     from drops_core.scene._pybullet import TinyRenderer
 
-    urdf = Path(urdf)
-    if not urdf.is_file():
-        raise InputError(f"URDF not found: {urdf}")
-    spec = load_motion(motion)
-    T = int(frames or spec["frames"])
-    fps = float(fps or spec["fps"])
-    if T < 2:
-        raise InputError(f"a URDF sequence needs at least 2 frames (got {T})")
+    urdf, spec, T, fps = _check_inputs(urdf, motion, frames, fps)
     r = TinyRenderer()
     try:
         art = Articulation(r.client, urdf)
-        unknown = [j for j in spec["joints"] if j not in art.joints]
-        if unknown:
-            raise InputError(
-                f"motion spec {motion}: joint(s) {', '.join(unknown)} not in {urdf.name} "
-                f"(joints: {', '.join(art.joints) or 'none'})"
-            )
+        _check_joints(art, spec, motion, urdf)
         tracks_at = _SurfaceTracks(art, spec, fps, urdf, num_tracks, seed)
-        world = np.stack([tracks_at(t) for t in range(T)])  # [T, K, 3] for framing
-        verts = world.reshape(-1, 3)
-        lo, hi = verts.min(0), verts.max(0)
-        centre = (lo + hi) / 2.0
-        radius = float(np.linalg.norm(verts - centre, axis=1).max())
+        centre, radius = _bounding_sphere(np.stack([tracks_at(t) for t in range(T)]))  # [T, K, 3] for framing
         layout = protocol_layout(centre, radius, res, T, prescan_views, fov_deg, "z")
         dist = np.linalg.norm(layout[0][3].center - centre)
         r.near, r.far = max(1e-3, 0.05 * dist), 10.0 * dist + radius
@@ -195,11 +179,7 @@ def prepare_urdf(
             art.set(tracks_at.joint_values(t))
             return [art.body]
 
-        bar = None
-        if progress:
-            from tqdm import tqdm
-
-            bar = lambda it: tqdm(it, desc=f"urdf {Path(out).name}", unit="img")  # noqa: E731
+        bar = _progress_bar(progress, f"urdf {Path(out).name}")
         with SceneBuilder(out) as b:
             xyz, vis = render_layout(b, r, layout, set_frame, tracks_at=tracks_at, progress=bar)
             return b.finish(
@@ -226,6 +206,49 @@ def prepare_urdf(
             )
     finally:
         r.close()
+
+
+def _check_inputs(urdf, motion, frames: int | None, fps: float | None) -> tuple[Path, dict, int, float]:
+    """(URDF path, parsed motion spec, frame count, fps): ``frames`` / ``fps`` override the spec's; the URDF must
+    exist and the sequence have at least 2 frames, else InputError."""
+    urdf = Path(urdf)
+    if not urdf.is_file():
+        raise InputError(f"URDF not found: {urdf}")
+    spec = load_motion(motion)
+    T = int(frames or spec["frames"])
+    fps = float(fps or spec["fps"])
+    if T < 2:
+        raise InputError(f"a URDF sequence needs at least 2 frames (got {T})")
+    return urdf, spec, T, fps
+
+
+def _check_joints(art: Articulation, spec: dict, motion, urdf: Path) -> None:
+    """Every joint the motion spec names must be one of the URDF's, else InputError listing the URDF's joints."""
+    unknown = [j for j in spec["joints"] if j not in art.joints]
+    if unknown:
+        raise InputError(
+            f"motion spec {motion}: joint(s) {', '.join(unknown)} not in {urdf.name} "
+            f"(joints: {', '.join(art.joints) or 'none'})"
+        )
+
+
+def _bounding_sphere(world: np.ndarray) -> tuple[np.ndarray, float]:
+    """(centre [3] = the middle of the bounding box of the points ``world`` [T, K, 3] of all frames, radius = the
+    farthest point from it)."""
+    verts = world.reshape(-1, 3)
+    lo, hi = verts.min(0), verts.max(0)
+    centre = (lo + hi) / 2.0
+    radius = float(np.linalg.norm(verts - centre, axis=1).max())
+    return centre, radius
+
+
+def _progress_bar(progress: bool, desc: str):
+    """A tqdm wrapper for :func:`render_layout`'s ``progress`` (counting images, labelled ``desc``), or None."""
+    if not progress:
+        return None
+    from tqdm import tqdm
+
+    return lambda it: tqdm(it, desc=desc, unit="img")
 
 
 class _SurfaceTracks:

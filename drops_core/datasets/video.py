@@ -132,28 +132,11 @@ def prepare_video(
     frames, video_fps = read_frames(video, every=max(1, int(every)))
     pre, dyn = _split_capture(frames, prescan, split_frame)
     H, W = _common_size(pre, dyn)
-    if focal is None:
-        focal = 1.2 * max(W, H)
-        log.warning("video: no --focal given, guessing %.1f px (1.2 · max(W, H)); SfM holds it fixed", focal)
-    intr = (float(focal), float(focal), (W - 1) / 2.0, (H - 1) / 2.0)
-
-    first = _first_mask(dyn[0], mask, box)
-    masks = None
-    if first is not None:
-        from drops_core.preprocess.masks import propagate_masks
-
-        masks = propagate_masks(dyn, first)[0] > 0.5  # [T, H, W] bool
-    else:
-        log.warning("video: no --mask/--box: no video masks, and SfM cannot mask out the moving object")
-
+    focal, intr = _intrinsics(focal, W, H)
+    first, masks = _video_masks(dyn, mask, box)
     provider = camera_provider or (lambda im, k, ig: colmap_cameras(im, k, ig, threads=threads, upsample=upsample))
     w2c, kept = _register(pre, dyn, masks, intr, provider)
-
-    def cam(key):
-        T = np.asarray(w2c[key], dtype=np.float64).copy()
-        if scale is not None:
-            T[:3, 3] *= float(scale)
-        return Camera(*intr, T, W, H)
+    cam = _camera_maker(w2c, intr, scale, W, H)
 
     with SceneBuilder(out) as b:
         for v, i in enumerate(kept):
@@ -181,6 +164,41 @@ def prepare_video(
                 }
             },
         )
+
+
+def _intrinsics(focal: float | None, W: int, H: int) -> tuple[float, tuple]:
+    """(focal, (fx, fy, cx, cy)): the given ``focal`` in pixels or a logged guess of 1.2 · max(W, H), principal
+    point at the image centre."""
+    if focal is None:
+        focal = 1.2 * max(W, H)
+        log.warning("video: no --focal given, guessing %.1f px (1.2 · max(W, H)); SfM holds it fixed", focal)
+    return focal, (float(focal), float(focal), (W - 1) / 2.0, (H - 1) / 2.0)
+
+
+def _video_masks(dyn: list, mask, box) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """(frame 0's mask from ``mask`` / ``box`` or None, the video masks [T, H, W] bool propagated from it or None;
+    without either a warning is logged)."""
+    first = _first_mask(dyn[0], mask, box)
+    masks = None
+    if first is not None:
+        from drops_core.preprocess.masks import propagate_masks
+
+        masks = propagate_masks(dyn, first)[0] > 0.5  # [T, H, W] bool
+    else:
+        log.warning("video: no --mask/--box: no video masks, and SfM cannot mask out the moving object")
+    return first, masks
+
+
+def _camera_maker(w2c: dict, intr: tuple, scale: float | None, W: int, H: int):
+    """``cam(name)``: the Camera (``intr``, W×H) of image ``name``, its w2c translation times ``scale`` if given."""
+
+    def cam(key):
+        T = np.asarray(w2c[key], dtype=np.float64).copy()
+        if scale is not None:
+            T[:3, 3] *= float(scale)
+        return Camera(*intr, T, W, H)
+
+    return cam
 
 
 def _split_capture(frames: list, prescan, split_frame: int | None) -> tuple[list, list]:

@@ -88,13 +88,7 @@ def prepare_mesh_prescan(
 
     log = log or (lambda msg: None)
     cfg = cfg or AlignConfig()
-    if views < MIN_VIEWS:
-        raise InputError(f"--views {views}: a pre-scan needs at least {MIN_VIEWS} views")
-    root = resolve_scene(scene)
-    sc = load_scene(root)
-    out = Path(out) if out is not None else default_out(root)
-    if out.resolve() == root.resolve():
-        raise InputError(f"--out {out} is the input scene; mesh-prescan never modifies its input, choose another")
+    root, sc, out = _input_and_out(scene, out, views)
     parts = load_mesh_parts(mesh)
     v0 = sc.video_frame(0)
     frame0 = (v0.load_image(), v0.load_mask(), v0.load_depth())
@@ -102,16 +96,7 @@ def prepare_mesh_prescan(
 
     with MeshRenderer(parts) as renderer:
         al = _align_or_write_failure(renderer, frame0, v0.camera, m, cfg, mesh, root, out, log)
-        centre = al.mesh_to_world[:3, :3] @ renderer.centre + al.mesh_to_world[:3, 3]  # [3] world
-        radius = al.s * renderer.radius
-        cams = prescan_cameras(
-            v0.camera,
-            centre,
-            radius,
-            views,
-            _sphere_up(up, v0.camera),
-            distance=float(np.linalg.norm(v0.camera.center - centre)),
-        )
+        centre, cams = _aligned_prescan_cameras(renderer, al, v0.camera, views, up)
         with SceneBuilder(out) as b:
             _add_prescan_renders(b, renderer, cams, al, sc.background)
             _link_other_rows(b, sc, root)
@@ -123,23 +108,59 @@ def prepare_mesh_prescan(
                 prescan_distance=float(np.linalg.norm(cams[0].center - centre)),
             )
             (b.tmp / REPORT_NAME).write_text(json.dumps(_json(report), indent=2) + "\n")
-            fixed = {"format", "version", "name", "fps", "units", "num_frames", "background"}
-            extra = {k: v for k, v in sc.meta.items() if k not in fixed}
-            extra["mesh_prescan"] = {
-                "tool": "drops prepare mesh-prescan",
-                "mesh": str(mesh),
-                "source_scene": str(root),
-                "matcher": m.name,
-                "mesh_to_world": al.mesh_to_world.tolist(),
-                "inliers": al.report["inliers"],
-                "report": REPORT_NAME,
-            }
+            extra = _mesh_prescan_meta(sc, mesh, root, m, al)
             path = b.finish(out.name, sc.fps, sc.num_frames, sc.background, extra_meta=extra)
     log(
         f"wrote {path} ({views} pre-scan views; {al.report['inliers']} inliers, "
         f"{al.report['reprojection_rms_px']:.2f} px RMS, scale {al.s:.4f})"
     )
     return path, al
+
+
+def _input_and_out(scene, out, views: int):
+    """(input scene folder, its loaded scene, output folder): ``views`` must be at least MIN_VIEWS and ``out``
+    (default ``<scene>_meshprescan``) must not be the input, else InputError."""
+    if views < MIN_VIEWS:
+        raise InputError(f"--views {views}: a pre-scan needs at least {MIN_VIEWS} views")
+    root = resolve_scene(scene)
+    sc = load_scene(root)
+    out = Path(out) if out is not None else default_out(root)
+    if out.resolve() == root.resolve():
+        raise InputError(f"--out {out} is the input scene; mesh-prescan never modifies its input, choose another")
+    return root, sc, out
+
+
+def _aligned_prescan_cameras(renderer, al: Alignment, camera: Camera, views: int, up: str):
+    """(the aligned mesh's bounding-sphere centre [3] in the world, ``views`` pre-scan cameras around it at least
+    as far as video frame 0's ``camera``)."""
+    centre = al.mesh_to_world[:3, :3] @ renderer.centre + al.mesh_to_world[:3, 3]  # [3] world
+    radius = al.s * renderer.radius
+    cams = prescan_cameras(
+        camera,
+        centre,
+        radius,
+        views,
+        _sphere_up(up, camera),
+        distance=float(np.linalg.norm(camera.center - centre)),
+    )
+    return centre, cams
+
+
+def _mesh_prescan_meta(sc, mesh, root: Path, matcher, al: Alignment) -> dict:
+    """scene.json extras of the new scene: the input's own extras plus a ``mesh_prescan`` entry (tool, mesh,
+    source scene, matcher, similarity mesh → world, inliers, report file)."""
+    fixed = {"format", "version", "name", "fps", "units", "num_frames", "background"}
+    extra = {k: v for k, v in sc.meta.items() if k not in fixed}
+    extra["mesh_prescan"] = {
+        "tool": "drops prepare mesh-prescan",
+        "mesh": str(mesh),
+        "source_scene": str(root),
+        "matcher": matcher.name,
+        "mesh_to_world": al.mesh_to_world.tolist(),
+        "inliers": al.report["inliers"],
+        "report": REPORT_NAME,
+    }
+    return extra
 
 
 def _align_or_write_failure(
