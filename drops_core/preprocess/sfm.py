@@ -53,7 +53,7 @@ def run_sfm(
     (COLMAP); intrinsics are held fixed in both. On small images the incremental mapper can register a few views
     consistently wrong (a bent branch of the model) that global averaging does not. The defaults of
     ``max_features``, ``min_inliers`` and ``mapper`` are the cameras stage's (drops_core.params.cameras)."""
-    import pycolmap
+    import pycolmap  # noqa: F401  (missing pycolmap fails here, before any work, as before the split)
 
     if mapper not in ("global", "incremental"):
         raise DropsError(f"unknown SfM mapper '{mapper}' (known: global, incremental)")
@@ -63,6 +63,22 @@ def run_sfm(
     db, img_dir = extract_and_match(
         images, intrinsics, root, ignore_masks, upsample=s, num_threads=num_threads, max_features=max_features
     )
+    recs = _map_sparse(db, img_dir, root, mapper, num_threads, seed, min_inliers)
+    if tmp is not None:
+        tmp.cleanup()
+    if not recs:
+        raise DropsError(
+            "structure from motion failed: COLMAP registered no images (too few features or "
+            "matches; try `drops prepare demo --background textured` or a larger image size)"
+        )
+    return _largest_result(recs, s)
+
+
+def _map_sparse(db, img_dir, root: Path, mapper: str, num_threads: int, seed: int, min_inliers: int) -> dict:
+    """Map into ``root/sparse`` with the global mapper (when ``mapper`` is "global") and, when that reconstructs
+    nothing or ``mapper`` is "incremental", with the incremental one; returns COLMAP's reconstructions."""
+    import pycolmap
+
     out = root / "sparse"
     out.mkdir(exist_ok=True)
     recs = {}
@@ -74,13 +90,12 @@ def run_sfm(
         recs = pycolmap.incremental_mapping(
             db, img_dir, out, options=_incremental_options(num_threads, seed, min_inliers)
         )
-    if tmp is not None:
-        tmp.cleanup()
-    if not recs:
-        raise DropsError(
-            "structure from motion failed: COLMAP registered no images (too few features or "
-            "matches; try `drops prepare demo --background textured` or a larger image size)"
-        )
+    return recs
+
+
+def _largest_result(recs: dict, s: int) -> SfMResult:
+    """The reconstruction with the most registered images as an SfMResult: OpenCV w2c per posed image and its
+    observations, COLMAP pixels (``upsample`` ``s``, centres at +0.5) mapped back to the given images' pixels."""
     rec = max(recs.values(), key=lambda r: r.num_reg_images())
     res = SfMResult({}, {}, rec.num_points3D(), rec.num_reg_images())
     for img in rec.images.values():
@@ -124,18 +139,7 @@ def extract_and_match(
         intrinsics = {n: intrinsics for n in names}
     s = int(upsample)
     for n in names:
-        im = images[n]
-        if s > 1:
-            im = cv2.resize(im, None, fx=s, fy=s, interpolation=cv2.INTER_CUBIC)
-        cv2.imwrite(str(img_dir / f"{n}.png"), im[:, :, ::-1])
-        m = (ignore_masks or {}).get(n)
-        keep = np.ones(im.shape[:2], np.uint8) * 255
-        if m is not None:
-            mm = cv2.dilate(np.asarray(m, np.uint8), np.ones((5, 5), np.uint8)) > 0
-            if s > 1:
-                mm = cv2.resize(mm.astype(np.uint8), None, fx=s, fy=s, interpolation=cv2.INTER_NEAREST) > 0
-            keep[mm] = 0
-        cv2.imwrite(str(mask_dir / f"{n}.png.png"), keep)  # COLMAP: <mask_path>/<image name>.png, 0 = ignore
+        _write_image_and_mask(images[n], (ignore_masks or {}).get(n), n, img_dir, mask_dir, s)
     db = root / "database.db"
     if db.exists():
         db.unlink()
@@ -144,23 +148,13 @@ def extract_and_match(
     for n in names:
         groups.setdefault(tuple(float(v) for v in intrinsics[n]), []).append(n)
     for (fx, fy, cx, cy), members in groups.items():
-        ro = pycolmap.ImageReaderOptions()
-        ro.camera_model = "PINHOLE"
-        ro.camera_params = f"{fx * s},{fy * s},{(cx + 0.5) * s},{(cy + 0.5) * s}"
-        ro.mask_path = str(mask_dir)
-        eo = pycolmap.FeatureExtractionOptions()
-        eo.num_threads = num_threads
-        eo.use_gpu = False
-        eo.max_image_size = max(4096, 128 * s)
-        eo.sift.max_num_features = max_features
-        eo.sift.peak_threshold = 0.004  # low-contrast small images: keep more features
         pycolmap.extract_features(
             db,
             img_dir,
             image_names=[f"{n}.png" for n in members],
             camera_mode=pycolmap.CameraMode.SINGLE,
-            reader_options=ro,
-            extraction_options=eo,
+            reader_options=_reader_options((fx, fy, cx, cy), s, mask_dir),
+            extraction_options=_extraction_options(num_threads, s, max_features),
             device=pycolmap.Device.cpu,
         )
     mo = pycolmap.FeatureMatchingOptions()
@@ -168,6 +162,47 @@ def extract_and_match(
     mo.use_gpu = False
     pycolmap.match_exhaustive(db, matching_options=mo, device=pycolmap.Device.cpu)
     return db, img_dir
+
+
+def _write_image_and_mask(im, m, n: str, img_dir: Path, mask_dir: Path, s: int) -> None:
+    """Write RGB image ``n`` ``s``-times enlarged (cubic) as ``img_dir/<n>.png`` and its COLMAP keep-mask (255 =
+    use, 0 = the ignore-mask ``m`` dilated by 5×5, enlarged nearest) as ``mask_dir/<n>.png.png``."""
+    if s > 1:
+        im = cv2.resize(im, None, fx=s, fy=s, interpolation=cv2.INTER_CUBIC)
+    cv2.imwrite(str(img_dir / f"{n}.png"), im[:, :, ::-1])
+    keep = np.ones(im.shape[:2], np.uint8) * 255
+    if m is not None:
+        mm = cv2.dilate(np.asarray(m, np.uint8), np.ones((5, 5), np.uint8)) > 0
+        if s > 1:
+            mm = cv2.resize(mm.astype(np.uint8), None, fx=s, fy=s, interpolation=cv2.INTER_NEAREST) > 0
+        keep[mm] = 0
+    cv2.imwrite(str(mask_dir / f"{n}.png.png"), keep)  # COLMAP: <mask_path>/<image name>.png, 0 = ignore
+
+
+def _reader_options(fxfycxcy: tuple, s: int, mask_dir: Path):
+    """COLMAP image-reader options: one PINHOLE camera with the OpenCV intrinsics enlarged ``s`` times and
+    shifted to COLMAP's +0.5 pixel centres, ignore-masks from ``mask_dir``."""
+    import pycolmap
+
+    fx, fy, cx, cy = fxfycxcy
+    ro = pycolmap.ImageReaderOptions()
+    ro.camera_model = "PINHOLE"
+    ro.camera_params = f"{fx * s},{fy * s},{(cx + 0.5) * s},{(cy + 0.5) * s}"
+    ro.mask_path = str(mask_dir)
+    return ro
+
+
+def _extraction_options(num_threads: int, s: int, max_features: int):
+    """COLMAP SIFT extraction options: CPU, at most ``max_features`` features, a low peak threshold."""
+    import pycolmap
+
+    eo = pycolmap.FeatureExtractionOptions()
+    eo.num_threads = num_threads
+    eo.use_gpu = False
+    eo.max_image_size = max(4096, 128 * s)
+    eo.sift.max_num_features = max_features
+    eo.sift.peak_threshold = 0.004  # low-contrast small images: keep more features
+    return eo
 
 
 def _incremental_options(num_threads: int, seed: int, min_inliers: int):

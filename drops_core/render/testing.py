@@ -29,24 +29,9 @@ def intrinsics(width, height, fov_deg=60.0, dtype=torch.float64, shift=(0.0, 0.0
     )
 
 
-def hard_scene(
-    n: int = 300, d: int = 3, width: int = 40, height: int = 32, seed: int = 0, cameras: int = 1, dtype=torch.float64
-):
-    """Scene mixing every hard case: behind the camera / near plane, off-screen, straddling
-    the border, huge, sub-pixel, strongly anisotropic, heavily overlapping opaque stacks.
-    Camera at the origin looking down +z (plus extra cameras slightly rotated)."""
-    g = torch.Generator().manual_seed(seed)
-    r = lambda *s: torch.rand(*s, generator=g, dtype=dtype)  # noqa: E731
-    rn = lambda *s: torch.randn(*s, generator=g, dtype=dtype)  # noqa: E731
-    K = intrinsics(width, height, 60.0, dtype)
-    f = float(K[0, 0])
-    kinds = torch.arange(n) % 8
-    z = 2 + 4 * r(n)
-    # image-plane targets in pixels, spread a bit beyond the image
-    u = (r(n) * 1.4 - 0.2) * width
-    v = (r(n) * 1.4 - 0.2) * height
-    px_sigma = 0.5 + 3 * r(n)
-    s_mult = torch.ones(n, 3, dtype=dtype)
+def _apply_hard_cases(kinds, z, u, v, px_sigma, s_mult, r, rn, width: int, height: int, dtype) -> None:
+    """Overwrite, in place, the depth / pixel target / pixel sigma / scale multiplier of each kind 1..7 of
+    :func:`hard_scene` (kind 0 stays ordinary), drawing from ``r`` (uniform) and ``rn`` (normal) kind by kind."""
     for k in range(8):
         m = kinds == k
         cnt = int(m.sum())
@@ -67,6 +52,27 @@ def hard_scene(
         elif k == 7:  # heavy overlap: stack at the image centre
             u[m] = width / 2 + rn(cnt)
             v[m] = height / 2 + rn(cnt)
+
+
+def hard_scene(
+    n: int = 300, d: int = 3, width: int = 40, height: int = 32, seed: int = 0, cameras: int = 1, dtype=torch.float64
+):
+    """Scene mixing every hard case: behind the camera / near plane, off-screen, straddling
+    the border, huge, sub-pixel, strongly anisotropic, heavily overlapping opaque stacks.
+    Camera at the origin looking down +z (plus extra cameras slightly rotated)."""
+    g = torch.Generator().manual_seed(seed)
+    r = lambda *s: torch.rand(*s, generator=g, dtype=dtype)  # noqa: E731
+    rn = lambda *s: torch.randn(*s, generator=g, dtype=dtype)  # noqa: E731
+    K = intrinsics(width, height, 60.0, dtype)
+    f = float(K[0, 0])
+    kinds = torch.arange(n) % 8
+    z = 2 + 4 * r(n)
+    # image-plane targets in pixels, spread a bit beyond the image
+    u = (r(n) * 1.4 - 0.2) * width
+    v = (r(n) * 1.4 - 0.2) * height
+    px_sigma = 0.5 + 3 * r(n)
+    s_mult = torch.ones(n, 3, dtype=dtype)
+    _apply_hard_cases(kinds, z, u, v, px_sigma, s_mult, r, rn, width, height, dtype)
     x = (u - K[0, 2]) * z / f
     y = (v - K[1, 2]) * z / f
     means = torch.stack([x, y, z], -1)

@@ -75,13 +75,7 @@ def composite_torch(
     lens = offsets[1:] - offsets[:-1]  # [C*ntiles]
     jobs = torch.argsort(lens, descending=True)
     jobs = jobs[lens[jobs] > 0]
-    flat = (
-        means2d.reshape(C * N, 2),
-        conics.reshape(C * N, 3),
-        opac.reshape(C * N),
-        feat.reshape(C * N, D),
-        depths.reshape(C * N),
-    )  # xy, conic, opacity, feature, depth per (camera, i)
+    flat = _flatten_cameras(means2d, conics, opac, feat, depths)
     pix_x, pix_y, pix_ok = _tile_pixels(width, height, ts, ntx, ntiles, dev)
     out_acc = torch.zeros(C * height * width, D, dtype=dt, device=dev)
     out_d = torch.zeros(C * height * width, dtype=dt, device=dev)
@@ -111,6 +105,18 @@ def composite_torch(
         out_d.reshape(C, height, width),
         out_T.reshape(C, height, width),
         int(isect.numel()),
+    )
+
+
+def _flatten_cameras(means2d: Tensor, conics: Tensor, opac: Tensor, feat: Tensor, depths: Tensor) -> tuple:
+    """The splats of all C cameras as one flat list of C*N: (xy, conic, opacity, feature, depth) per (camera, i)."""
+    C, N, D = feat.shape
+    return (
+        means2d.reshape(C * N, 2),
+        conics.reshape(C * N, 3),
+        opac.reshape(C * N),
+        feat.reshape(C * N, D),
+        depths.reshape(C * N),
     )
 
 

@@ -508,6 +508,14 @@ def _check_gt_tracks(root: Path, num_frames: int | None, problems: list[str]) ->
     table = _read_or_report(path, where, problems)
     if table is None:
         return
+    usable = _gt_track_columns(table, where, problems)
+    _check_gt_track_values(table, usable, num_frames, where, problems)
+    _check_gt_track_duplicates(table, usable, where, problems)
+
+
+def _gt_track_columns(table: pa.Table, where: str, problems: list[str]) -> set:
+    """Report missing or mistyped track/frame/x/y/z columns and a non-bool or null 'visible'; returns the
+    columns among track/frame/x/y/z that are present with the right type."""
     expected = {"track": "int", "frame": "int", "x": "float", "y": "float", "z": "float"}
     names = set(table.column_names)
     usable = set()
@@ -530,6 +538,14 @@ def _check_gt_tracks(root: Path, num_frames: int | None, problems: list[str]) ->
         problems.append(f"{where}: column 'visible' has type {table.schema.field('visible').type}, expected bool")
     elif "visible" in names and table.column("visible").null_count:
         problems.append(f"{where}: column 'visible' has {table.column('visible').null_count} null values")
+    return usable
+
+
+def _check_gt_track_values(
+    table: pa.Table, usable: set, num_frames: int | None, where: str, problems: list[str]
+) -> None:
+    """Report nulls in the usable columns, non-finite x/y/z and frames outside 0..num_frames-1 (negative ones
+    when num_frames is None)."""
     for col in usable:
         arr = table.column(col)
         if arr.null_count:
@@ -548,6 +564,10 @@ def _check_gt_tracks(root: Path, num_frames: int | None, problems: list[str]) ->
                 problems.append(
                     f"{where}: {len(out)} rows have a frame outside {allowed} (first: row {out[0]}, frame {v[out[0]]})"
                 )
+
+
+def _check_gt_track_duplicates(table: pa.Table, usable: set, where: str, problems: list[str]) -> None:
+    """Report (track, frame) pairs that occur more than once (when both columns are usable and null-free)."""
     if {"track", "frame"} <= usable and not table.column("track").null_count and not table.column("frame").null_count:
         t = table.column("track").to_numpy().astype(np.int64)
         f = table.column("frame").to_numpy().astype(np.int64)
