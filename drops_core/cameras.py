@@ -20,6 +20,20 @@ class Camera:
     width: int
     height: int
 
+    @classmethod
+    def from_row(cls, row) -> Camera:
+        """The camera of one row of a camera table (columns fx, fy, cx, cy, w2c as 16 row-major values, width,
+        height: the scene's cameras.parquet, the cameras artifact, views.parquet)."""
+        return cls(
+            float(row["fx"]),
+            float(row["fy"]),
+            float(row["cx"]),
+            float(row["cy"]),
+            np.asarray(row["w2c"], dtype=np.float64).reshape(4, 4),
+            int(row["width"]),
+            int(row["height"]),
+        )
+
     @property
     def K(self) -> np.ndarray:  # [3, 3]
         return intrinsics_matrix(self.fx, self.fy, self.cx, self.cy)

@@ -117,6 +117,24 @@ class SceneBuilder:
         return self.out
 
 
+def bounding_sphere(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """(centre [3] = the middle of the bounding box of ``points`` [..., 3] (e.g. every frame's), radius = the
+    farthest point from it)."""
+    flat = points.reshape(-1, 3)
+    lo, hi = flat.min(0), flat.max(0)
+    centre = (lo + hi) / 2.0
+    return centre, float(np.linalg.norm(flat - centre, axis=1).max())
+
+
+def image_progress(progress: bool, desc: str):
+    """A tqdm wrapper for :func:`render_layout`'s ``progress`` (counting images, labelled ``desc``), or None."""
+    if not progress:
+        return None
+    from tqdm import tqdm
+
+    return lambda it: tqdm(it, desc=desc, unit="img")
+
+
 def link_or_copy(src: Path, dst: Path) -> None:
     """Hard-link ``src`` to ``dst`` (same file system), else copy it. Never a symlink (scenes must be
     self-contained)."""

@@ -22,7 +22,15 @@ import cv2
 import numpy as np
 import trimesh
 
-from drops_core.datasets.common import SceneBuilder, parse_frames, protocol_layout, render_layout, track_columns
+from drops_core.datasets.common import (
+    SceneBuilder,
+    bounding_sphere,
+    image_progress,
+    parse_frames,
+    protocol_layout,
+    render_layout,
+    track_columns,
+)
 from drops_core.errors import InputError
 
 MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf")
@@ -146,7 +154,7 @@ def prepare_meshseq(
     from drops_core.scene._pybullet import TinyRenderer, p
 
     files, meshes, verts = _load_sequence(src, frames)
-    centre, radius = _bounding_sphere(verts)
+    centre, radius = bounding_sphere(verts)
     layout = protocol_layout(centre, radius, res, len(files), prescan_views, fov_deg, up)
     ids = _track_ids(verts.shape[1], max_tracks, seed)
     dist = np.linalg.norm(layout[0][3].center - centre)
@@ -159,7 +167,7 @@ def prepare_meshseq(
         look = MeshAppearance(meshes[0], Path(texdir))
         tex = p.loadTexture(str(look.texture_png), physicsClientId=r.client)
         set_frame = _frame_setter(r.client, look, tex, verts)
-        bar = _progress_bar(progress, f"meshseq {Path(out).name}")
+        bar = image_progress(progress, f"meshseq {Path(out).name}")
         xyz, vis = render_layout(b, r, layout, set_frame, tracks_at=lambda t: verts[t, ids], progress=bar)
         return b.finish(
             name or Path(out).name,
@@ -198,14 +206,6 @@ def _load_sequence(src, frames: str | None) -> tuple[list[Path], list[trimesh.Tr
     return files, meshes, verts
 
 
-def _bounding_sphere(verts: np.ndarray) -> tuple[np.ndarray, float]:
-    """(centre [3] = the middle of the bounding box of all frames, radius = the farthest vertex from it)."""
-    lo, hi = verts.reshape(-1, 3).min(0), verts.reshape(-1, 3).max(0)
-    centre = (lo + hi) / 2.0
-    radius = float(np.linalg.norm(verts - centre, axis=2).max())
-    return centre, radius
-
-
 def _track_ids(V: int, max_tracks: int, seed: int) -> np.ndarray:
     """Vertex indices used as GT tracks: all ``V``, or a sorted seeded subset of ``max_tracks`` when there are more."""
     rng = np.random.default_rng(seed)
@@ -241,12 +241,3 @@ def _frame_setter(client: int, look: MeshAppearance, tex: int, verts: np.ndarray
         return [body]
 
     return set_frame
-
-
-def _progress_bar(progress: bool, desc: str):
-    """A tqdm wrapper for :func:`render_layout`'s ``progress`` (counting images, labelled ``desc``), or None."""
-    if not progress:
-        return None
-    from tqdm import tqdm
-
-    return lambda it: tqdm(it, desc=desc, unit="img")

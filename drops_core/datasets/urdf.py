@@ -23,7 +23,14 @@ import numpy as np
 import trimesh
 import yaml
 
-from drops_core.datasets.common import SceneBuilder, protocol_layout, render_layout, track_columns
+from drops_core.datasets.common import (
+    SceneBuilder,
+    bounding_sphere,
+    image_progress,
+    protocol_layout,
+    render_layout,
+    track_columns,
+)
 from drops_core.errors import InputError
 
 
@@ -170,7 +177,7 @@ def prepare_urdf(
         art = Articulation(r.client, urdf)
         _check_joints(art, spec, motion, urdf)
         tracks_at = _SurfaceTracks(art, spec, fps, urdf, num_tracks, seed)
-        centre, radius = _bounding_sphere(np.stack([tracks_at(t) for t in range(T)]))  # [T, K, 3] for framing
+        centre, radius = bounding_sphere(np.stack([tracks_at(t) for t in range(T)]))  # [T, K, 3] for framing
         layout = protocol_layout(centre, radius, res, T, prescan_views, fov_deg, "z")
         dist = np.linalg.norm(layout[0][3].center - centre)
         r.near, r.far = max(1e-3, 0.05 * dist), 10.0 * dist + radius
@@ -179,7 +186,7 @@ def prepare_urdf(
             art.set(tracks_at.joint_values(t))
             return [art.body]
 
-        bar = _progress_bar(progress, f"urdf {Path(out).name}")
+        bar = image_progress(progress, f"urdf {Path(out).name}")
         with SceneBuilder(out) as b:
             xyz, vis = render_layout(b, r, layout, set_frame, tracks_at=tracks_at, progress=bar)
             return b.finish(
@@ -230,25 +237,6 @@ def _check_joints(art: Articulation, spec: dict, motion, urdf: Path) -> None:
             f"motion spec {motion}: joint(s) {', '.join(unknown)} not in {urdf.name} "
             f"(joints: {', '.join(art.joints) or 'none'})"
         )
-
-
-def _bounding_sphere(world: np.ndarray) -> tuple[np.ndarray, float]:
-    """(centre [3] = the middle of the bounding box of the points ``world`` [T, K, 3] of all frames, radius = the
-    farthest point from it)."""
-    verts = world.reshape(-1, 3)
-    lo, hi = verts.min(0), verts.max(0)
-    centre = (lo + hi) / 2.0
-    radius = float(np.linalg.norm(verts - centre, axis=1).max())
-    return centre, radius
-
-
-def _progress_bar(progress: bool, desc: str):
-    """A tqdm wrapper for :func:`render_layout`'s ``progress`` (counting images, labelled ``desc``), or None."""
-    if not progress:
-        return None
-    from tqdm import tqdm
-
-    return lambda it: tqdm(it, desc=desc, unit="img")
 
 
 class _SurfaceTracks:

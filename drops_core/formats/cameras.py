@@ -45,15 +45,4 @@ def write_cameras(folder, rows: list[dict]) -> None:
 def read_cameras(folder) -> dict[Key, Camera]:
     """``folder/cameras.parquet`` → {(split, frame, view): Camera}."""
     rows = read_table(Path(folder) / "cameras.parquet").to_pylist()
-    return {
-        (r["split"], int(r["frame"]), int(r["view"])): Camera(
-            float(r["fx"]),
-            float(r["fy"]),
-            float(r["cx"]),
-            float(r["cy"]),
-            np.asarray(r["w2c"], dtype=np.float64).reshape(4, 4),
-            int(r["width"]),
-            int(r["height"]),
-        )
-        for r in rows
-    }
+    return {(r["split"], int(r["frame"]), int(r["view"])): Camera.from_row(r) for r in rows}

@@ -59,18 +59,7 @@ def write_views(path, cams: list[Camera], baseline: float) -> Path:
 def read_views(path) -> tuple[list[Camera], float]:
     """views.parquet → (cameras sorted by view, baseline; 0 for an empty table)."""
     rows = sorted(read_table(path).to_pylist(), key=lambda r: r["view"])
-    cams = [
-        Camera(
-            r["fx"],
-            r["fy"],
-            r["cx"],
-            r["cy"],
-            np.asarray(r["w2c"], np.float64).reshape(4, 4),
-            int(r["width"]),
-            int(r["height"]),
-        )
-        for r in rows
-    ]
+    cams = [Camera.from_row(r) for r in rows]
     return cams, float(rows[0]["baseline"]) if rows else 0.0
 
 

@@ -188,15 +188,7 @@ def load_scene(seq, validate: bool = True) -> Scene:
     tab = read_table(root / "cameras.parquet").to_pylist()
     views = []
     for r in tab:
-        cam = Camera(
-            float(r["fx"]),
-            float(r["fy"]),
-            float(r["cx"]),
-            float(r["cy"]),
-            np.asarray(r["w2c"], dtype=np.float64).reshape(4, 4),
-            int(r["width"]),
-            int(r["height"]),
-        )
+        cam = Camera.from_row(r)
         views.append(
             SceneView(
                 r["split"],
