@@ -148,7 +148,7 @@ def stage(name, seq, profile, overrides, pipeline_path, with_deps, wait, help_pa
 
 def _echo_params(name, profile, overrides, pipeline_path, as_json=False):
     from drops_core.pipeline import load_pipeline
-    from drops_core.pipeline.params import describe
+    from drops_core.pipeline.params import MISSING, describe
 
     cfg = load_pipeline(pipeline_path, profile=profile, overrides=overrides)
     if name not in cfg.stages:
@@ -169,7 +169,10 @@ def _echo_params(name, profile, overrides, pipeline_path, as_json=False):
     click.echo(f"{name}: {spec.module}, params defined in {where}; profile {profile}")
     width = max((len(r["name"]) for r in rows), default=4)
     for r in rows:
-        shown = f"{r['value']!r}" if r["source"] == "default" else f"{r['value']!r}  ({r['source']})"
+        shown = f"{r['value']!r}"
+        if r["source"] != "default":
+            has_default = r["default"] is not MISSING
+            shown += f"  ({r['source']}; default {r['default']!r})" if has_default else f"  ({r['source']})"
         click.echo(f"  {r['name']:<{width}}  {shown}")
         if r["help"]:
             click.echo(f"  {'':<{width}}    {r['help']}")

@@ -87,6 +87,7 @@ def test_layers_resolve_in_order(toy):
         (["toy.iterations=many"], r"toy.*iterations: 'many' is not a int"),
         (["toy.mode=3"], r"mode: 3 is not a str or null"),
         (["other.x=1"], r"unknown stage 'other'"),
+        (["toy.weights={}"], r"'weights' is a param group; an empty one changes nothing"),
     ],
 )
 def test_bad_overrides_fail_loudly(toy, overrides, match):
@@ -118,7 +119,7 @@ def test_help_comes_from_the_source_comments(toy):
 def test_params_cli(toy):
     out = CliRunner().invoke(cli, ["params", "toy", "--pipeline", str(toy), "--set", "toy.lr=0.2"])
     assert out.exit_code == 0, out.output
-    assert "lr" in out.output and "0.2  (--set)" in out.output and "learning rate" in out.output
+    assert "lr" in out.output and "0.2  (--set; default 0.01)" in out.output and "learning rate" in out.output
     same = CliRunner().invoke(cli, ["stage", "toy", "--help-params", "--pipeline", str(toy), "--set", "toy.lr=0.2"])
     assert same.exit_code == 0 and same.output == out.output
     bad = CliRunner().invoke(cli, ["params", "nope", "--pipeline", str(toy)])

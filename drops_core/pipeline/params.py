@@ -55,6 +55,11 @@ def merge(base: dict, over: dict, cls, where: str) -> None:
         if key not in known:
             raise DropsError(f"{where}: unknown param '{key}' (known: {', '.join(sorted(known)) or '(none)'})")
         sub = _hints(cls)[key] if cls is not None else None
+        if is_params_class(sub) and value == {}:
+            raise DropsError(
+                f"{where}: '{key}' is a param group; an empty one changes nothing: set its fields instead "
+                f"(known: {', '.join(field_names(sub))}), e.g. {key}.{field_names(sub)[0]}=..."
+            )
         if isinstance(value, dict) and (is_params_class(sub) or isinstance(base.get(key), dict)):
             base.setdefault(key, {})
             merge(base[key], value, sub if is_params_class(sub) else None, f"{where}.{key}")
