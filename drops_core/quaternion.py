@@ -1,5 +1,5 @@
 """Quaternions: the one implementation of the rotation helpers used by the renderer, the 3DGS densifier and the
-motion models.
+motion models, and a NumPy rotation for the viewer.
 
 Conventions: quaternions are (w, x, y, z), Hamilton product, ``q ⊗ p`` applies ``p`` first; rotating a point is
 ``v' = q v q*``.  All functions broadcast over leading dims.
@@ -7,6 +7,7 @@ Conventions: quaternions are (w, x, y, z), Hamilton product, ``q ⊗ p`` applies
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -108,3 +109,19 @@ def identity_quats(n: int, device=None, dtype=torch.float32) -> Tensor:
     q = torch.zeros(n, 4, device=device, dtype=dtype)
     q[:, 0] = 1.0
     return q
+
+
+def quat_to_matrix_numpy(q: np.ndarray) -> np.ndarray:
+    """[..., 4] (w, x, y, z) quaternions (normalised here, norm clamped at ``NORM_EPS``) → [..., 3, 3] float64
+    rotation matrices, in NumPy: the viewer's (no autograd, float64 for viser)."""
+    q = np.asarray(q, np.float64)
+    q = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), NORM_EPS)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )

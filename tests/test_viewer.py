@@ -16,6 +16,7 @@ from toy_dynamic import make_toy_scene, toy_model
 from drops_core.cli import cli
 from drops_core.errors import InputError, MissingArtifactError
 from drops_core.export import per_frame_ply_wanted, write_viewer_inputs
+from drops_core.quaternion import quat_to_matrix_numpy
 from drops_core.scene import load_scene
 from drops_core.viewer import geometry as geo
 from drops_core.viewer.data import load_results, resolve_results
@@ -64,7 +65,7 @@ def test_splats_at_frame_are_the_trajectories(results, frame):
     assert s["rgbs"].shape == (400, 3) and s["opacities"].shape == (400, 1)
     np.testing.assert_allclose(s["centers"], _rows_at(out / "trajectories.parquet", frame), atol=1e-6)
     # covariance = R diag(s²) Rᵀ: symmetric, eigenvalues the squared scales, and R's axes as eigenvectors
-    R = geo.quat_to_matrix(d.model.quats[frame].numpy())
+    R = quat_to_matrix_numpy(d.model.quats[frame].numpy())
     sc = d.model.canonical.scales.numpy().astype(np.float64)
     np.testing.assert_allclose(s["covariances"], np.transpose(s["covariances"], (0, 2, 1)), atol=1e-9)
     np.testing.assert_allclose(
@@ -81,7 +82,7 @@ def test_canonical_splats_are_the_canonical_ply(results):
 
 def test_quat_to_matrix_rotates_about_z():
     a = 0.7
-    R = geo.quat_to_matrix(np.array([np.cos(a / 2), 0, 0, np.sin(a / 2)]))
+    R = quat_to_matrix_numpy(np.array([np.cos(a / 2), 0, 0, np.sin(a / 2)]))
     np.testing.assert_allclose(R @ [1, 0, 0], [np.cos(a), np.sin(a), 0], atol=1e-12)
 
 
@@ -119,7 +120,7 @@ def test_frustum_is_the_camera(results):
     cam = scene.video_frame(2).camera
     f = geo.frustum(row.camera)
     np.testing.assert_allclose(f["position"], cam.center, atol=1e-9)
-    R = geo.quat_to_matrix(np.asarray(f["wxyz"]))
+    R = quat_to_matrix_numpy(np.asarray(f["wxyz"]))
     np.testing.assert_allclose(R, cam.c2w[:3, :3], atol=1e-6)  # OpenCV axes: +z = viewing direction
     assert f["fov"] == pytest.approx(2 * np.arctan(cam.height / 2 / cam.fy)) and f["aspect"] == 1.0
     assert len(geo.cameras_at(d.cameras, "test", 3)) == 2

@@ -6,26 +6,12 @@ from __future__ import annotations
 import numpy as np
 
 from drops_core.cameras import Camera
-
-
-def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    """[..., 4] (w, x, y, z) quaternions (normalised here) → [..., 3, 3] rotation matrices."""
-    q = np.asarray(q, np.float64)
-    q = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        -2,
-    )
+from drops_core.quaternion import quat_to_matrix_numpy
 
 
 def covariances(quats: np.ndarray, scales: np.ndarray) -> np.ndarray:
     """[N, 4] orientations, [N, 3] standard deviations → [N, 3, 3] world covariances R diag(s²) Rᵀ."""
-    R = quat_to_matrix(quats)
+    R = quat_to_matrix_numpy(quats)
     return np.einsum("nij,nj,nkj->nik", R, np.asarray(scales, np.float64) ** 2, R)
 
 
