@@ -10,7 +10,8 @@ CPU stages are deterministic, so the same inputs, params and thread count give b
                                       with that artifact
 
 Exit 0 when every file is identical (JSON wall-clock fields aside), 1 otherwise. The reference is a copy of a
-store taken before the change (``cp -a artifacts/demo /work/ref/demo``) so that later runs cannot touch it.
+store taken before the change (``mkdir -p ../ref && cp -a artifacts/demo ../ref/demo``, then ``compare ../ref
+artifacts``) so that later runs cannot touch it.
 """
 
 from __future__ import annotations
