@@ -174,3 +174,20 @@ def test_pipeline_yaml_writes_exactly_the_tuned_params():
             if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
         }
         assert set(raw[name].get("params") or {}) == required, name
+
+
+def test_status_lists_each_stages_providers(tiny_scene, tmp_path, monkeypatch):
+    """`drops status` names every provider a stage's registry holds (text and --json)."""
+    import json
+
+    from stages import virtual_stereo
+
+    monkeypatch.setenv("DROPS_ARTIFACTS", str(tmp_path / "store"))
+    res = CliRunner().invoke(cli, ["status", str(tiny_scene), "--json"])
+    assert res.exit_code == 0, res.output
+    providers = {s["stage"]: s["providers"] for s in json.loads(res.output)["stages"]}
+    assert providers["dmp_fit"] == ["dmp", "mlp", "direct"]
+    assert {"3dgs", "ply"} <= set(providers["prescan_3dgs"]) and "stereo" in providers["depth"]
+    assert providers["virtual_stereo"] == virtual_stereo.PROVIDERS.names()
+    text = CliRunner().invoke(cli, ["status", str(tiny_scene)]).output
+    assert f"providers: {', '.join(virtual_stereo.PROVIDERS.names())}" in text
