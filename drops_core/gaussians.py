@@ -26,6 +26,13 @@ GAUSSIAN_SCHEMA = pa.schema(
 )
 
 
+# The INRIA 3DGS PLY vertex fields drops writes (``nx ny nz`` are zero; readers need every other one).
+PLY_FIELDS = tuple(
+    "x y z nx ny nz f_dc_0 f_dc_1 f_dc_2 opacity scale_0 scale_1 scale_2 rot_0 rot_1 rot_2 rot_3".split()
+)
+PLY_NORMALS = ("nx", "ny", "nz")
+
+
 @dataclass
 class GaussianSet:
     means: torch.Tensor  # [N, 3]
@@ -70,26 +77,7 @@ class GaussianSet:
 
         g = self.detach().to("cpu")
         n = len(g)
-        names = [
-            "x",
-            "y",
-            "z",
-            "nx",
-            "ny",
-            "nz",
-            "f_dc_0",
-            "f_dc_1",
-            "f_dc_2",
-            "opacity",
-            "scale_0",
-            "scale_1",
-            "scale_2",
-            "rot_0",
-            "rot_1",
-            "rot_2",
-            "rot_3",
-        ]
-        arr = np.zeros(n, dtype=[(k, "f4") for k in names])
+        arr = np.zeros(n, dtype=[(k, "f4") for k in PLY_FIELDS])
         m = g.means.numpy()
         arr["x"], arr["y"], arr["z"] = m[:, 0], m[:, 1], m[:, 2]
         dc = (g.colors.numpy() - 0.5) / SH_C0

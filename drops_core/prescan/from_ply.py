@@ -16,24 +16,9 @@ import numpy as np
 import torch
 
 from drops_core.errors import InputError
-from drops_core.gaussians import GaussianSet
+from drops_core.gaussians import PLY_FIELDS, PLY_NORMALS, GaussianSet
 
-REQUIRED = (
-    "x",
-    "y",
-    "z",
-    "f_dc_0",
-    "f_dc_1",
-    "f_dc_2",
-    "opacity",
-    "scale_0",
-    "scale_1",
-    "scale_2",
-    "rot_0",
-    "rot_1",
-    "rot_2",
-    "rot_3",
-)
+REQUIRED = tuple(f for f in PLY_FIELDS if f not in PLY_NORMALS)
 
 
 def sh_degree(num_rest: int) -> int | None:
