@@ -1,10 +1,10 @@
 """Motion-fit convergence: test masked PSNR, EPE and δ0.05 against iterations and wall time, per variant.
 
-For each variant one fit runs to the largest ``--at`` iteration count with the stage's own set-up (stages/dmp_fit.py
-``setup_fit``: inputs, model, trainer, warm start); the model is evaluated (drops_core.metrics.evaluate, the evaluate
-stage's metrics) at every ``--at`` count, 0 = right after the warm start. Fit time excludes evaluation time. The
-fit's schedules (``lr_final_factor``, ``anneal``) span the largest count, so with a schedule an intermediate row is a
-snapshot of the long fit, not a shorter fit of its own. The
+For each variant one fit runs to the largest ``--at`` iteration count with the stage's own set-up
+(drops_core.motion.setup.prepare_fit, as stages/dmp_fit.py: inputs, model, trainer, warm start); the model is
+evaluated (drops_core.metrics.evaluate, the evaluate stage's metrics) at every ``--at`` count, 0 = right after
+the warm start. Fit time excludes evaluation time. The fit's schedules (``lr_final_factor``, ``anneal``) span the
+largest count, so with a schedule an intermediate row is a snapshot of the long fit, not a shorter fit of its own. The
 static and motion-oracle references of the canonical model are printed once. ``--profile-steps N`` prints instead
 where one iteration's time goes (torch profiler over N steps). ``--plot-from JSON...`` redraws the figure from
 earlier ``--json`` files.
@@ -34,12 +34,12 @@ from drops_core.metrics.ceilings import ORACLE_K, ORACLE_ROBUST_FRACTION  # noqa
 from drops_core.metrics.evaluate import evaluate_model  # noqa: E402
 from drops_core.motion.fit import export_dynamic, fit  # noqa: E402
 from drops_core.motion.rigid import motion_from_tracks  # noqa: E402
+from drops_core.motion.setup import load_fit_inputs, prepare_fit  # noqa: E402
 from drops_core.motion.warm_start import distill  # noqa: E402
 from drops_core.params.evaluate import Params as EvaluateParams  # noqa: E402
 from drops_core.pipeline import Runner, load_pipeline  # noqa: E402
 from drops_core.pipeline.context import StageContext  # noqa: E402
 from drops_core.pipeline.params import to_dict  # noqa: E402
-from stages.dmp_fit import setup_fit  # noqa: E402
 
 METRICS = ("psnr", "epe", "delta_0.05")
 
@@ -61,6 +61,12 @@ def stage_context(runner: Runner, name: str, out: Path, **changes) -> StageConte
     )
 
 
+def setup_fit(ctx: StageContext):
+    """The dmp_fit stage's set-up (inputs, model, trainer, warm start) of ``ctx``."""
+    inputs = load_fit_inputs(ctx.scene, ctx.inputs, {name: ctx.input_info(name) for name in ctx.inputs})
+    return prepare_fit(inputs, ctx.config, "cpu")
+
+
 def evaluate(trainer, grids, scene, eval_params, dedup_set: int, ceilings=False) -> dict:
     """The evaluate stage's metrics of the model exported as dmp_fit exports it (de-duplication set ``dedup_set``)."""
     dyn = export_dynamic(trainer, grids, dedup_set=dedup_set)
@@ -78,9 +84,9 @@ def start_from_gt(setup, scene) -> None:
         torch.nan_to_num(xyz),
         defined,
         k=ORACLE_K,
-        robust_scale=ORACLE_ROBUST_FRACTION * setup.trainer.length_scale,
+        robust_scale=ORACLE_ROBUST_FRACTION * setup.trainer.objective.length_scale,
     )
-    distill(model, motion, 300, 5e-3, setup.trainer.length_scale, seed=0)
+    distill(model, motion, 300, 5e-3, setup.trainer.objective.length_scale, seed=0)
 
 
 def run_variant(

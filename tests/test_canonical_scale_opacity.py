@@ -126,24 +126,24 @@ def test_artifact_carries_refined_opacity_and_scale(tmp_path):
 
 def test_trainer_uses_the_grids_own_opacities():
     from drops_core.motion.factory import build_motion_model
-    from drops_core.motion.trainer import MotionTrainer
+    from drops_core.motion.setup import make_trainer
     from drops_core.pipeline.config import stage_config
 
     cam, depth, mask, colors = _plane()
     opac = np.full(depth.shape, 0.4, np.float32)
     grids = grids_from_depth(depth, mask, colors, [cam], opacities=opac)
     config = stage_config("dmp_fit", weights={"coarse_iso": 0, "rigid": 0, "dense_iso": 0})
-    trainer = MotionTrainer(build_motion_model("direct", grids, 3, config.model), grids, config)
-    assert torch.allclose(trainer.opacities, torch.full((int(mask.sum()),), 0.4))
+    trainer = make_trainer(build_motion_model("direct", grids, 3, config.model), grids, config)
+    assert torch.allclose(trainer.objective.splats.opacities, torch.full((int(mask.sum()),), 0.4))
     plain = grids_from_depth(depth, mask, colors, [cam])
-    trainer = MotionTrainer(build_motion_model("direct", plain, 3, config.model), plain, config)
-    assert torch.allclose(trainer.opacities, torch.full((int(mask.sum()),), 0.98))
+    trainer = make_trainer(build_motion_model("direct", plain, 3, config.model), plain, config)
+    assert torch.allclose(trainer.objective.splats.opacities, torch.full((int(mask.sum()),), 0.98))
 
 
 def test_fit_health_footprint_is_the_grid_spacing_not_the_splat_size():
     """dmp_fit's divergence check compares the frame-0 shift with the Gaussians' spacing: a refined (smaller)
     splat scale must not make a healthy fit look diverged."""
-    from stages.dmp_fit import grid_spacing
+    from drops_core.motion.health import grid_spacing
 
     xs, ys = np.meshgrid(np.arange(10) * 0.007, np.arange(8) * 0.007)
     points = np.stack([xs.ravel(), ys.ravel(), np.zeros(xs.size)], 1)
@@ -174,7 +174,7 @@ def test_export_takes_the_refined_splats_after_a_nominal_fit():
     from drops_core.canonical.grids import nominal_splats
     from drops_core.motion.factory import build_motion_model
     from drops_core.motion.fit import export_dynamic
-    from drops_core.motion.trainer import MotionTrainer
+    from drops_core.motion.setup import make_trainer
     from drops_core.pipeline.config import stage_config
 
     cam, depth, mask, colors = _plane()
@@ -188,8 +188,8 @@ def test_export_takes_the_refined_splats_after_a_nominal_fit():
     )
     fit_grids = nominal_splats(refined, [cam])
     config = stage_config("dmp_fit", weights={"coarse_iso": 0, "rigid": 0, "dense_iso": 0})
-    trainer = MotionTrainer(build_motion_model("direct", fit_grids, 2, config.model), fit_grids, config)
-    assert torch.allclose(trainer.opacities, torch.tensor(OPACITY))
+    trainer = make_trainer(build_motion_model("direct", fit_grids, 2, config.model), fit_grids, config)
+    assert torch.allclose(trainer.objective.splats.opacities, torch.tensor(OPACITY))
     dyn = export_dynamic(trainer, refined, dedup_set=None, splats=refined)
     assert torch.allclose(dyn.canonical.opacities, torch.tensor(0.3))
     assert torch.allclose(dyn.canonical.scales, torch.tensor(0.01))

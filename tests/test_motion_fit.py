@@ -8,8 +8,9 @@ from drops_core.cameras import Camera, look_at
 from drops_core.formats.grids import CanonicalGrids
 from drops_core.formats.tracks import Tracks2D
 from drops_core.motion.factory import build_motion_model
-from drops_core.motion.fit import build_frames, export_dynamic, fit
-from drops_core.motion.trainer import MotionTrainer
+from drops_core.motion.fit import export_dynamic, fit
+from drops_core.motion.frames import build_frames
+from drops_core.motion.setup import make_trainer
 from drops_core.pipeline.config import stage_config
 from drops_core.render import rasterize
 
@@ -65,7 +66,7 @@ def _trainer(grids, T, iterations):
     )
     torch.manual_seed(0)  # as the stage does: the network init is seeded
     model = build_motion_model("dmp", grids, T, config.model)
-    return MotionTrainer(model, grids, config)
+    return make_trainer(model, grids, config)
 
 
 def _render(*a, **k):
@@ -119,7 +120,7 @@ def test_composited_targets_hide_background():
 
 
 def test_depth_edges_mark_only_discontinuities():
-    from drops_core.motion.fit import depth_edges
+    from drops_core.motion.frames import depth_edges
 
     depth = np.full((10, 10), 2.0, np.float32)
     depth[:, :3] = 0.0  # off the object: invalid, no edge

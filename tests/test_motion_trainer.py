@@ -8,8 +8,9 @@ import torch
 
 from drops_core.errors import DropsError
 from drops_core.formats.grids import CanonicalGrids
-from drops_core.motion import FrameData, MotionTrainer, build_motion_model
-from drops_core.motion.trainer import track_scale_pixels
+from drops_core.motion import FrameData, build_motion_model
+from drops_core.motion.objective import track_scale_pixels
+from drops_core.motion.setup import make_trainer as trainer_for
 from drops_core.pipeline.config import stage_config
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # tiny tensors (tests/conftest.py)
@@ -112,7 +113,7 @@ def make_trainer(grids, T, kind="dmp", weights=None, **params):
     )
     torch.manual_seed(123)  # network init
     model = build_motion_model(kind, grids, T, config.model)
-    return MotionTrainer(model, grids, config)
+    return trainer_for(model, grids, config)
 
 
 def run(trainer, frames, n):
@@ -205,13 +206,19 @@ def test_schedules_anneal_weights_and_decay_the_learning_rate_by_step():
     )
     seen = []
     for _ in range(5):
-        seen.append((tr.current_lr(), tr.current_weights()["track"], tr.current_weights()["reproj"]))
+        seen.append(
+            (
+                tr.current_lr(),
+                tr.objective.current_weights(tr.step_count)["track"],
+                tr.objective.current_weights(tr.step_count)["reproj"],
+            )
+        )
         rep = tr.step(frames[1], soft_splat_render_fn)
         assert tr.optimizer.param_groups[0]["lr"] == seen[-1][0]
     assert seen[0] == (1e-2, 1.0, 100.0)  # the configured values at the first step ...
     assert abs(seen[-1][0] - 1e-3) < 1e-12 and abs(seen[-1][1] - 0.2) < 1e-12 and seen[-1][2] == 0.0  # ... the last
     assert all(a[0] > b[0] and a[1] > b[1] for a, b in zip(seen, seen[1:]))  # monotone in between
-    assert tr.current_weights()["l1"] == 1.0 and np.isfinite(rep["total"])
+    assert tr.objective.current_weights(tr.step_count)["l1"] == 1.0 and np.isfinite(rep["total"])
     with pytest.raises(DropsError, match="unknown param 'trak'"):
         make_trainer(grids, len(frames), anneal={"trak": 0.1})
 
@@ -220,18 +227,28 @@ def test_weights_are_the_stage_params_and_track_scale_resolves_image():
     grids, frames = toy_problem()
     tr = make_trainer(grids, len(frames), weights={"ssim": 0.5})
     config = stage_config("dmp_fit")
-    assert list(tr.weights) == ["l1", "ssim", "track", "depth", "reproj", "coarse_iso", "dense_iso", "rigid", "anchor"]
-    assert tr.weights["ssim"] == 0.5 and tr.weights["track"] == config.weights.track
-    assert tr.anneal == {}  # factors of 1 (PLAIN): constant weights
-    assert make_trainer(grids, len(frames), anneal={"track": 0.5, "reproj": 1.0}).anneal == {"track": 0.5}
-    stage_schedule = MotionTrainer(build_motion_model("direct", grids, len(frames), config.model), grids, config)
-    assert stage_schedule.anneal == {"track": config.anneal.track, "reproj": config.anneal.reproj}
+    assert list(tr.objective.weights) == [
+        "l1",
+        "ssim",
+        "track",
+        "depth",
+        "reproj",
+        "coarse_iso",
+        "dense_iso",
+        "rigid",
+        "anchor",
+    ]
+    assert tr.objective.weights["ssim"] == 0.5 and tr.objective.weights["track"] == config.weights.track
+    assert tr.objective.anneal == {}  # factors of 1 (PLAIN): constant weights
+    assert make_trainer(grids, len(frames), anneal={"track": 0.5, "reproj": 1.0}).objective.anneal == {"track": 0.5}
+    stage_schedule = trainer_for(build_motion_model("direct", grids, len(frames), config.model), grids, config)
+    assert stage_schedule.objective.anneal == {"track": config.anneal.track, "reproj": config.anneal.reproj}
     assert track_scale_pixels(1.0, None) == 1.0 and track_scale_pixels("image", (16, 24)) == 24.0
     with pytest.raises(ValueError, match="needs the image size"):
         make_trainer(grids, len(frames), track_scale="image")
     image_scaled = stage_config("dmp_fit", track_scale="image")
     model = build_motion_model("direct", grids, len(frames), image_scaled.model)
-    assert MotionTrainer(model, grids, image_scaled, image_size=(16, 24)).track_scale == 24.0
+    assert trainer_for(model, grids, image_scaled, image_size=(16, 24)).objective.track_scale == 24.0
 
 
 def test_anchor_pulls_the_frame0_pose_back_and_keeps_resume_exact():
@@ -270,6 +287,7 @@ def test_paper_profile_overrides_reach_the_trainer():
     assert paper.depth_edge_footprints is None and cpu.depth_edge_footprints == 6.0
     assert paper.weights.anchor == 0.0 and paper.weights.track == cpu.weights.track
     grids, frames = toy_problem()
-    tr = MotionTrainer(build_motion_model("direct", grids, len(frames), paper.model), grids, paper)
+    tr = trainer_for(build_motion_model("direct", grids, len(frames), paper.model), grids, paper)
     tr.step_count = 25000
-    assert tr.anneal == {} and tr.current_lr() == paper.lr and tr.current_weights() == tr.weights
+    assert tr.objective.anneal == {} and tr.current_lr() == paper.lr
+    assert tr.objective.current_weights(tr.step_count) == tr.objective.weights

@@ -1,8 +1,10 @@
 """drops_core.motion: the motion fit of stage dmp_fit (paper Sec. 3.2-3.3).
 
 The motion variants (``factory.MOTION_MODELS``: the DMP U-Net, the mlp and direct ablations), the DRoPS motion
-losses, the trainer (one optimisation step), the fit loop with its checkpoints and export, and the warm start from
-the lifted 2D tracks (``rigid``, ``warm_start``). Their settings are the stage's params (drops_core.params.dmp_fit).
+losses (``losses``) and the objective that weights them (``objective``), the supervision of each frame (``frames``),
+the set-up of a fit (``setup``), the engine (``trainer``: Adam, schedules, RNG, checkpoint state), the fit loop with
+its checkpoints and export (``fit``), its health figures (``health``), and the warm start from the lifted 2D tracks
+(``rigid``, ``warm_start``). Their settings are the stage's params (drops_core.params.dmp_fit).
 
 The names below are imported lazily (PEP 562): ``import drops_core.motion.<module>`` loads only that module and
 what it imports, so code that needs one piece (e.g. the losses) does not depend on (and is not invalidated by) the
@@ -14,7 +16,8 @@ from __future__ import annotations
 import importlib
 
 _EXPORTS = {
-    "base": ("DMPMotion", "MotionModel"),
+    "base": ("MotionModel",),
+    "dmp": ("DMPMotion",),
     # (the function ``deform`` shares its submodule's name: import it as drops_core.motion.deform.deform;
     # the quaternion helpers are in drops_core.quaternion)
     "direct": ("DirectMotion",),
@@ -43,7 +46,11 @@ _EXPORTS = {
         "knn",
     ),
     "pconv": ("MaskedBatchNorm2d", "PartialConv2d"),
-    "trainer": ("FrameData", "MotionTrainer", "track_scale_pixels"),
+    "frames": ("FrameData", "build_frames", "depth_edges"),
+    "health": ("fit_health", "grid_spacing"),
+    "objective": ("MotionObjective", "cosine_ramp", "track_scale_pixels"),
+    "setup": ("FitInputs", "FitSetup", "NeighbourSets", "Splats", "load_fit_inputs", "make_trainer", "prepare_fit"),
+    "trainer": ("MotionTrainer",),
     "tracks": ("predicted_tracks", "project", "render_track_features", "world_to_camera"),
     "unet": ("DeepMotionPrior",),
 }

@@ -1,4 +1,4 @@
-"""The common motion-model interface and the DMP wrapper.
+"""The common motion-model interface (the variants: dmp.py, mlp.py, direct.py; registered in factory.py).
 
 Every variant is a :class:`MotionModel` over the flat list of N canonical Gaussians
 (``CanonicalGrids`` order): ``forward_frame(t_index) -> (dq [N,4], dt [N,3])`` and
@@ -12,12 +12,9 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from drops_core.formats.grids import CanonicalGrids
-from drops_core.params.dmp_fit import DMPOptions
 from drops_core.quaternion import identity_quats
 
 from .deform import deform
-from .unet import DeepMotionPrior
 
 
 class MotionModel(nn.Module):
@@ -75,40 +72,3 @@ class MotionModel(nn.Module):
         """(means_t [N,3], quats_t [N,4]) = rigid motion of frame t applied to the canonical Gaussians."""
         dq, dt = self.forward_frame(t_index)
         return deform(self.canon_means, self.canon_quats, dq, dt, center=self.center)
-
-
-class DMPMotion(MotionModel):
-    """The Deep Motion Prior (U-Net over the V virtual-view grids, ``options``: its architecture) as a
-    MotionModel; ``center`` / ``scale`` default to the grids' bbox centre and half diagonal."""
-
-    kind = "dmp"
-
-    def __init__(
-        self,
-        grids: CanonicalGrids,
-        num_frames: int,
-        options: DMPOptions,
-        center: Tensor | None = None,
-        scale: float | None = None,
-    ):
-        c, diag = grids.bbox()
-        center = c if center is None else center
-        scale = 0.5 * diag if scale is None else scale
-        super().__init__(grids.flat_positions(), num_frames, center=center, scale=scale)
-        # grid buffers are derived from ``grids``: not saved in state_dict (canon_means is)
-        self.register_buffer(
-            "pos_grid", grids.positions.permute(0, 3, 1, 2).contiguous().float(), persistent=False
-        )  # [V,3,H,W]
-        self.register_buffer("mask_grid", grids.mask[:, None].float(), persistent=False)  # [V,1,H,W]
-        self.register_buffer("valid", grids.mask.clone(), persistent=False)  # [V,H,W]
-        self.net = DeepMotionPrior(options, in_pos=3, center=self.center, scale=self.scale)
-
-    def forward_grid(self, t_index: int) -> tuple[Tensor, Tensor]:
-        """(quat [V,4,H,W], trans [V,3,H,W]) on the grids."""
-        return self.net(self.pos_grid, self.mask_grid, self.t_norm(t_index))
-
-    def forward_frame(self, t_index: int) -> tuple[Tensor, Tensor]:
-        quat, trans = self.forward_grid(t_index)
-        q = quat.permute(0, 2, 3, 1)[self.valid]  # [N, 4]
-        d = trans.permute(0, 2, 3, 1)[self.valid]  # [N, 3]
-        return q, d

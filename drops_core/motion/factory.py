@@ -12,8 +12,9 @@ from drops_core.formats.grids import CanonicalGrids
 from drops_core.params.dmp_fit import DirectOptions, DMPOptions, MLPOptions, ModelOptions
 from drops_core.registry import Registry
 
-from .base import DMPMotion, MotionModel
+from .base import MotionModel
 from .direct import DirectMotion
+from .dmp import DMPMotion
 from .mlp import MotionMLP
 
 MOTION_MODELS = Registry("motion model")

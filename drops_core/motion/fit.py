@@ -1,4 +1,4 @@
-"""The motion fit loop: supervision per video frame, iterations with checkpoints, and the export of the result.
+"""The motion fit loop: iterations with checkpoints, the loss log, and the export of the result.
 
 The loop is resumable: every ``checkpoint_every`` iterations the trainer state (model, Adam, RNG, step) and the
 loss log are written atomically to ``checkpoint_dir``; a new call with the same inputs continues from there and
@@ -20,86 +20,11 @@ from drops_core.checkpoints import safe_torch_load
 from drops_core.dynamic import DynamicModel
 from drops_core.formats.grids import CanonicalGrids
 from drops_core.gaussians import GaussianSet
-from drops_core.motion.trainer import FrameData, MotionTrainer
+from drops_core.motion.frames import FrameData
+from drops_core.motion.trainer import MotionTrainer
 
 log = logging.getLogger("drops")
 CHECKPOINT = "checkpoint.pt"
-
-
-def depth_edges(depth: np.ndarray, fx: float, footprints: float) -> np.ndarray:
-    """[H, W] bool: the valid pixels of ``depth`` ([H, W], 0 = invalid) at a depth discontinuity.
-
-    A pixel is at a discontinuity when a valid 8-neighbour differs from it by more than ``footprints`` pixel
-    footprints (footprint = depth / fx, the pixel's size on the surface). There a point-sampled depth and an
-    alpha-blended render of the same surfaces disagree by the gap between them, whatever the motion.
-    """
-    d = np.asarray(depth, np.float64)
-    pad = np.pad(d, 1)
-    jump = np.zeros_like(d)
-    H, W = d.shape
-    for dy in (-1, 0, 1):
-        for dx in (-1, 0, 1):
-            nb = pad[1 + dy : 1 + dy + H, 1 + dx : 1 + dx + W]
-            jump = np.maximum(jump, np.where(nb > 0, np.abs(nb - d), 0.0))
-    return (d > 0) & (jump > footprints * d / fx)
-
-
-def build_frames(
-    images,
-    masks,
-    depths,
-    cameras,
-    tracks=None,
-    background=None,
-    device="cpu",
-    depth_edge_footprints: float | None = None,
-) -> list[FrameData]:
-    """Supervision for every video frame.
-
-    images: list of [H, W, 3] float in [0, 1]; masks: list of [H, W] (float/bool) or None; depths: {t: [H, W]}
-    (metres, 0 = invalid; empty = no depth); cameras: list of Camera (frame t); tracks: Tracks2D or None;
-    background: [3] or None. Where a mask is given the target image is composited over the background so the
-    photometric loss sees only the object (the background is not modelled). ``depth_edge_footprints``: mark the
-    depth discontinuities (:func:`depth_edges`, ``FrameData.depth_edges``), which the depth loss leaves out;
-    None marks none.
-    """
-    bg = torch.tensor(background if background is not None else (0.0, 0.0, 0.0), dtype=torch.float32)
-    K0 = torch.tensor(cameras[0].K, dtype=torch.float32)
-    w2c0 = torch.tensor(cameras[0].w2c, dtype=torch.float32)
-    frames = []
-    for t, (img, cam) in enumerate(zip(images, cameras)):
-        image = torch.as_tensor(np.asarray(img), dtype=torch.float32)
-        given_mask = masks[t] if masks is not None else None
-        mask = None if given_mask is None else torch.as_tensor(np.asarray(given_mask) > 0.5)
-        if mask is not None:
-            image = torch.where(mask[..., None], image, bg)
-        depth = depths.get(t) if depths else None
-        frame = FrameData(
-            t=t,
-            image=image,
-            K=torch.tensor(cam.K, dtype=torch.float32),
-            w2c=torch.tensor(cam.w2c, dtype=torch.float32),
-            mask=mask,
-            depth=None if depth is None else torch.as_tensor(depth, dtype=torch.float32),
-            background=bg,
-        )
-        if depth is not None and depth_edge_footprints is not None:
-            frame.depth_edges = torch.as_tensor(depth_edges(depth, float(cam.K[0, 0]), float(depth_edge_footprints)))
-        if tracks is not None:
-            frame.K_ref, frame.w2c_ref = K0, w2c0
-            frame.query_xy = torch.as_tensor(tracks.queries, dtype=torch.float32)
-            frame.track_xy = torch.as_tensor(tracks.xy[t], dtype=torch.float32)
-            frame.visible = torch.as_tensor(tracks.visible[t])
-            frame.confidence = torch.as_tensor(tracks.confidence[t], dtype=torch.float32)
-        frames.append(_to(frame, device))
-    return frames
-
-
-def _to(fd: FrameData, device) -> FrameData:
-    for k, v in vars(fd).items():
-        if isinstance(v, torch.Tensor):
-            setattr(fd, k, v.to(device))
-    return fd
 
 
 def _save_atomic(obj, path: Path):
@@ -180,7 +105,7 @@ def export_dynamic(
         means.append(m[keep])
         quats.append(torch.nn.functional.normalize(q[keep], dim=-1))
     n = int(keep.sum())
-    scales, opacities = trainer.scales, trainer.opacities
+    scales, opacities = trainer.objective.splats.scales, trainer.objective.splats.opacities
     if splats is not None:
         scales = splats.flat_scales().to(keep.device)[:, None].expand(-1, 3)
         o = splats.flat_opacities()
@@ -190,7 +115,20 @@ def export_dynamic(
         quats=model.canon_quats[keep],
         scales=scales[keep].contiguous(),
         opacities=opacities[keep],
-        colors=trainer.colors[keep].clamp(0, 1),
+        colors=trainer.objective.splats.colors[keep].clamp(0, 1),
         fg=torch.ones(n, device=keep.device),
     )
     return DynamicModel(canonical.detach().to("cpu"), torch.stack(means).cpu(), torch.stack(quats).cpu())
+
+
+def loss_columns(history: list[dict]) -> dict[str, np.ndarray]:
+    """The loss log as columns: ``iteration`` and ``frame`` (int32), then every term (float32, NaN on the steps
+    that did not log it), terms in sorted order."""
+    keys = sorted({k for h in history for k in h} - {"iteration", "frame"})
+    cols = {
+        "iteration": np.array([h["iteration"] for h in history], np.int32),
+        "frame": np.array([h["frame"] for h in history], np.int32),
+    }
+    for k in keys:
+        cols[k] = np.array([h.get(k, np.nan) for h in history], np.float32)
+    return cols

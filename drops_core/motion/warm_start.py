@@ -13,7 +13,9 @@ It assumes what the rest of the fit assumes: at frame 0 the object is in the pos
 
 from __future__ import annotations
 
+import logging
 import math
+import time
 from dataclasses import dataclass
 
 import torch
@@ -25,6 +27,8 @@ from .base import MotionModel
 from .deform import deform
 from .losses import sample_depth, sample_map
 from .rigid import TrackMotion, motion_from_tracks
+
+log = logging.getLogger("drops")
 
 
 @dataclass
@@ -146,3 +150,30 @@ def distill(
     if bar is not None:
         bar.close()
     return history
+
+
+def warm_start_fit(model: MotionModel, frames, length_scale: float, config: Params, progress=None) -> dict:
+    """Fit ``model`` to the rigid motion of the lifted 2D tracks (:func:`warm_start_motion`, then :func:`distill`
+    with ``warm_iterations`` steps at ``warm_lr``) before the photometric fit; returns what fit.json records about
+    it (``warm_start_skipped`` without tracks or depth)."""
+    t0 = time.time()
+    motion = warm_start_motion(model, frames, length_scale, config)
+    if motion is None:
+        log.warning("dmp_fit: warm start skipped: it needs 2D tracks and video depth for every frame")
+        return {"warm_start": False, "warm_start_skipped": "no tracks or no depth"}
+    history = distill(
+        model, motion, config.warm_iterations, config.warm_lr, length_scale, seed=config.seed, progress=progress
+    )
+    seconds = time.time() - t0
+    log.info(
+        "dmp_fit: warm start from lifted tracks in %.1f s (%d regression steps%s)",
+        seconds,
+        len(history),
+        f", loss {history[0]:.4f} -> {history[-1]:.4f}" if history else ", set exactly",
+    )
+    return {
+        "warm_start": config.warm_start,
+        "warm_start_seconds": seconds,
+        "warm_start_steps": len(history),
+        "warm_start_loss": [history[0], history[-1]] if history else None,
+    }

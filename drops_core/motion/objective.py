@@ -1,0 +1,222 @@
+"""MotionObjective: the DRoPS motion-fit objective of one frame (paper Sec. 3.3), its weights and their schedules.
+
+The objective holds what the loss terms need besides the model's output: the loss weights and their schedules, the
+rendered splats (:class:`~drops_core.motion.setup.Splats`), the neighbour structures of the regularisers
+(:class:`~drops_core.motion.setup.NeighbourSets`) and the detached reference pose of the track terms. It owns no
+optimiser and no RNG: the trainer (drops_core.motion.trainer) draws the frame and the de-duplication set and asks
+:meth:`MotionObjective.terms` for the unweighted terms, in this order: l1, ssim, depth (the rendered frame), anchor,
+track, reproj (the track rendering), coarse_iso, dense_iso, rigid (the regularisers). Each term is one function of
+drops_core.motion.losses.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import asdict
+
+import torch
+from torch import Tensor
+
+from drops_core.formats.grids import CanonicalGrids
+from drops_core.params.dmp_fit import Params
+from drops_core.ssim import ssim
+
+from .base import MotionModel
+from .deform import deform
+from .frames import FrameData
+from .losses import (
+    anchor_loss,
+    coarse_isometry_loss,
+    dense_isometry_loss,
+    depth_loss,
+    photometric_loss,
+    reprojected_depth_loss,
+    rigidity_loss,
+    sample_map,
+    track_loss,
+)
+from .tracks import predicted_tracks, render_track_features
+
+
+def cosine_ramp(step: int, total_steps: int) -> float:
+    """1 at step 0, falling as a cosine to 0 at step ``total_steps`` − 1 (and after); 1 for a fit of no steps."""
+    if not total_steps:
+        return 1.0
+    return 0.5 * (1.0 + math.cos(math.pi * min(step / max(total_steps - 1, 1), 1.0)))
+
+
+def track_scale_pixels(track_scale: float | str, image_size: tuple[int, int] | None) -> float:
+    """The divisor of the track errors (pixels): ``track_scale`` itself, or for "image" max(H, W) of ``image_size``
+    [H, W] of the video, as Shape-of-Motion (whose track rendering the paper adopts) normalises its 2D track loss."""
+    if track_scale != "image":
+        return float(track_scale)
+    if image_size is None:
+        raise ValueError("track_scale 'image' needs the image size of the video")
+    return float(max(image_size))
+
+
+class MotionObjective:
+    """The weighted terms of one frame for ``model``; ``terms(frame, render_fn, step, active) -> {name: Tensor}``.
+
+    ``config``: the stage's params (drops_core.params.dmp_fit.Params); read here: ``weights`` (0 disables a term;
+    "anchor", on the steps that refresh the reference, ties the frame-0 pose to the canonical model with a frame-0
+    pass that has gradient), ``anneal`` and ``iterations`` (each weight decays from its value to value *
+    anneal.<term> over the fit, cosine by step: a function of the step, so a resumed fit is exact),
+    ``track_scale`` (resolved with ``image_size`` [H, W], :func:`track_scale_pixels`) and ``reference_refresh``
+    (with a detached reference, the frame-0 pose of the track rendering is recomputed only every this many steps;
+    it changes slowly, and a checkpoint interval that is a multiple of it keeps resumption exact).
+    ``splats``: colours / scales / opacities of the rendered Gaussians; ``neighbours``: the regularisers'
+    structures; ``length_scale``: the unit of the isometry distances and of the anchor (metres).
+    Options: photometric_mask (L1/SSIM inside the GT mask only), detach_reference (the frame-0 pose of the track
+    rendering without gradient: one network pass less per step), alpha_thresh (rendered alpha above which a pixel
+    counts as covered: depth loss, track queries).
+    """
+
+    def __init__(
+        self,
+        model: MotionModel,
+        grids: CanonicalGrids,
+        splats,
+        neighbours,
+        config: Params,
+        length_scale: float,
+        image_size: tuple[int, int] | None = None,
+        *,
+        photometric_mask: bool = False,
+        detach_reference: bool = True,
+        alpha_thresh: float = 0.5,
+    ):
+        self.model, self.grids, self.splats, self.neighbours = model, grids, splats, neighbours
+        self.weights = asdict(config.weights)
+        self.anneal = {term: float(f) for term, f in asdict(config.anneal).items() if f != 1.0}
+        self.total_steps = int(config.iterations)
+        self.track_scale = track_scale_pixels(config.track_scale, image_size)
+        self.reference_refresh = max(1, int(config.reference_refresh))
+        self.length_scale = float(length_scale)
+        self.photometric_mask = bool(photometric_mask)
+        self.detach_reference, self.alpha_thresh = bool(detach_reference), float(alpha_thresh)
+        self._reference = None  # (step it was computed at, means_0, quats_0) when detached
+
+    def current_weights(self, step: int) -> dict[str, float]:
+        """The loss weights at ``step`` (``anneal`` applied)."""
+        c = cosine_ramp(step, self.total_steps)
+        return {
+            k: w * (f + (1.0 - f) * c) if (f := self.anneal.get(k)) is not None else w for k, w in self.weights.items()
+        }
+
+    def terms(self, frame: FrameData, render_fn: Callable, step: int, active: Tensor) -> dict[str, Tensor]:
+        """The unweighted terms of frame ``frame.t`` at fit step ``step``, rendering the Gaussians ``active`` [N]
+        bool (one de-duplication set)."""
+        model = self.model
+        dq, translation = model.forward_frame(frame.t)  # [N, 4], [N, 3]
+        means_t, quats_t = deform(model.canon_means, model.canon_quats, dq, translation, center=model.center)
+        out: dict[str, Tensor] = {}
+        out.update(self.image_terms(frame, render_fn, means_t, quats_t, active))
+        if self.weights["anchor"] and step % self.reference_refresh == 0:
+            out["anchor"] = self.anchor_term(step)
+        out.update(self.track_terms(frame, render_fn, means_t, quats_t, active, step))
+        out.update(self.regulariser_terms(means_t, dq))
+        return out
+
+    def render(self, render_fn, means, quats, active, K, w2c, W, H, background=None):
+        """The ``active`` Gaussians at (means, quats) with the objective's splats, seen by camera (K, w2c)."""
+        s = self.splats
+        return render_fn(
+            means[active],
+            quats[active],
+            s.scales[active],
+            s.opacities[active],
+            s.colors[active],
+            K,
+            w2c,
+            W,
+            H,
+            background=background,
+        )
+
+    def image_terms(self, frame: FrameData, render_fn, means_t, quats_t, active) -> dict[str, Tensor]:
+        """L1, SSIM and depth of the frame rendered at its pose (the enabled ones)."""
+        w, out = self.weights, {}
+        if not (w["l1"] or w["ssim"] or w["depth"]):
+            return out
+        H, W = frame.image.shape[:2]
+        rendered = self.render(render_fn, means_t, quats_t, active, frame.K, frame.w2c, W, H, frame.background)
+        pred = rendered.features[0]  # [H, W, 3]
+        pmask = frame.mask if (self.photometric_mask and frame.mask is not None) else None
+        if w["l1"] or w["ssim"]:
+            out["l1"] = photometric_loss(pred, frame.image, pmask, ssim_weight=0.0)
+            if w["ssim"]:
+                out["ssim"] = 1.0 - ssim(pred, frame.image, mask=pmask)
+        if w["depth"] and frame.depth is not None and frame.mask is not None:
+            region = frame.mask if frame.depth_edges is None else frame.mask & ~frame.depth_edges
+            out["depth"] = depth_loss(rendered.depth[0], frame.depth, rendered.alpha[0], region, self.alpha_thresh)
+        return out
+
+    def track_terms(self, frame: FrameData, render_fn, means_t, quats_t, active, step: int) -> dict[str, Tensor]:
+        """The 2D track error and the reprojected depth of the frame-0 points rendered at the query pixels."""
+        w, out = self.weights, {}
+        if not ((w["track"] or w["reproj"]) and frame.query_xy is not None and frame.K_ref is not None):
+            return out
+        means_0, quats_0 = self._reference_for(frame, means_t, quats_t, step)
+        H, W = frame.image.shape[:2]
+        s = self.splats
+        fmap, amap = render_track_features(
+            render_fn,
+            means_0[active],
+            quats_0[active],
+            s.scales[active],
+            s.opacities[active],
+            means_t[active],
+            frame.K_ref,
+            frame.w2c_ref,
+            frame.w2c,
+            W,
+            H,
+        )
+        xy, z = predicted_tracks(fmap, frame.K, frame.query_xy)
+        # a query the model does not cover at frame 0 (rendered alpha <= alpha_thresh) has no point to move:
+        # it is left out instead of projecting an empty (zero) feature
+        covered = sample_map(amap, frame.query_xy).reshape(-1).detach() > self.alpha_thresh  # [K]
+        usable = covered if frame.visible is None else covered & frame.visible.bool()
+        if w["track"] and frame.track_xy is not None:
+            out["track"] = track_loss(xy, frame.track_xy, usable, frame.confidence, scale=self.track_scale)
+        if w["reproj"] and frame.depth is not None and frame.track_xy is not None:
+            out["reproj"] = reprojected_depth_loss(z, frame.depth, frame.track_xy, usable, frame.confidence)
+        return out
+
+    def regulariser_terms(self, means_t: Tensor, dq: Tensor) -> dict[str, Tensor]:
+        """Coarse and dense isometry of the posed means, rigidity of the rotations (on the neighbour structures)."""
+        w, nb, canon, out = self.weights, self.neighbours, self.model.canon_means, {}
+        if w["coarse_iso"] and nb.coarse is not None:
+            out["coarse_iso"] = coarse_isometry_loss(canon, means_t, nb.coarse, nb.d0["coarse"])
+        if w["dense_iso"] and nb.dense is not None:
+            out["dense_iso"] = dense_isometry_loss(canon, means_t, nb.dense, nb.d0["dense"])
+        if w["rigid"] and nb.coarse is not None:
+            out["rigid"] = rigidity_loss(dq, nb.coarse)
+        return out
+
+    def anchor_term(self, step: int) -> Tensor:
+        """The anchor term, from a frame-0 pass with gradient; it also serves as this step's detached reference."""
+        means_0, quats_0 = self.model.deformed(0)
+        if self.detach_reference:
+            self._reference = (step, means_0.detach(), quats_0.detach())
+        return anchor_loss(means_0, self.model.canon_means, self.length_scale)
+
+    def _reference_for(self, frame: FrameData, means_t, quats_t, step: int) -> tuple[Tensor, Tensor]:
+        """The frame-0 pose the track rendering starts from: this frame's own pose at frame 0 (with gradient, when
+        the reference is not detached), the detached cache, or a frame-0 pass with gradient."""
+        if frame.t == 0 and not self.detach_reference:
+            return means_t, quats_t
+        if self.detach_reference:
+            return self._reference_pose(step)
+        return self.model.deformed(0)
+
+    def _reference_pose(self, step: int) -> tuple[Tensor, Tensor]:
+        """Frame-0 pose without gradient, recomputed every ``reference_refresh`` steps (and after a resume)."""
+        ref = self._reference
+        if ref is None or (step % self.reference_refresh == 0 and ref[0] != step):
+            with torch.no_grad():
+                m0, q0 = self.model.deformed(0)
+            self._reference = ref = (step, m0, q0)
+        return ref[1], ref[2]
