@@ -16,7 +16,7 @@ import numpy as np
 from drops_core.pipeline.config import stage_config
 from drops_core.preprocess import metrics as M
 from drops_core.preprocess.masks import propagate_masks
-from drops_core.preprocess.tracks import track_points, track_points_depth
+from drops_core.preprocess.tracking import track_points, track_points_depth
 from drops_core.scene.format import load_scene
 
 

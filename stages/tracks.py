@@ -1,10 +1,10 @@
 """Stage ``tracks``: K foreground query points on frame 0 tracked through every video frame.
 
-Providers (drops_core.preprocess.tracks.TRACKERS): ``opencv`` (chained DIS flow; with the depth artifact's metric
+Providers (drops_core.preprocess.tracking.TRACKERS): ``opencv`` (chained DIS flow; with the depth artifact's metric
 depth (``use_depth``, skipped when the depth provider is ``none``) each point carries a 3D position that moves with
 the local rigid motion of the flow inside its surface (away from silhouettes and depth edges), occluded points with
 that of their tracked neighbours, and its visibility is that position's depth test — see
-:func:`~drops_core.preprocess.tracks.track_points_depth`, options in the ``depth_tracker`` param group; otherwise
+:func:`~drops_core.preprocess.tracking.track_points_depth`, options in the ``depth_tracker`` param group; otherwise
 forward–backward occlusion marking and 2D re-finding by long-range flow; CPU), ``cotracker`` / ``alltracker``
 (learned trackers from ``checkpoint``), ``oracle`` (GT tracks visible at frame 0 projected into the video cameras —
 ablations only, recorded ``oracle=True``). Queries: ``num_queries`` pixels spread over frame 0's mask (from the masks
@@ -20,7 +20,7 @@ from drops_core.formats.masks import read_masks
 from drops_core.formats.queries import write_queries
 from drops_core.formats.tracks import write_tracks
 from drops_core.params.tracks import Params
-from drops_core.preprocess.tracks import TRACKERS, TrackingInput
+from drops_core.preprocess.tracking import TRACKERS, TrackingInput
 
 PROVIDERS = TRACKERS
 
@@ -38,14 +38,15 @@ def run(ctx):
         ctx.log,
         ctx.progress,
     )
-    tracked = PROVIDERS.get(cfg.provider)(inp, cfg)
-    write_tracks(ctx.out, tracked.xy, tracked.visible, tracked.confidence)
-    write_queries(ctx.out, tracked.queries)
+    result = PROVIDERS.get(cfg.provider)(inp, cfg)
+    tracks = result.tracks
+    write_tracks(ctx.out, tracks.xy, tracks.visible, tracks.confidence)
+    write_queries(ctx.out, tracks.queries)
     ctx.record(
         provider=cfg.provider,
-        mode=tracked.mode,
-        oracle=tracked.oracle,
-        num_queries=int(len(tracked.queries)),
+        mode=result.mode,
+        oracle=result.oracle,
+        num_queries=int(len(tracks.queries)),
         frames=num_frames,
-        visible_fraction=float(tracked.visible.mean()),
+        visible_fraction=float(tracks.visible.mean()),
     )

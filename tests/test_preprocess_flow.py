@@ -6,7 +6,7 @@ import numpy as np
 from drops_core.pipeline.config import stage_config
 from drops_core.preprocess import flow as F
 from drops_core.preprocess.masks import iou, propagate_masks
-from drops_core.preprocess.tracks import sample_queries, track_points
+from drops_core.preprocess.tracking import sample_queries, track_points
 
 
 def _texture(h, w, seed=0):

@@ -4,8 +4,8 @@ motion and depth: a textured disc (with a sweeping occluder) and an analytically
 import numpy as np
 
 from drops_core.pipeline.config import stage_config
-from drops_core.preprocess import tracks as TR
-from drops_core.preprocess.tracks import sample_queries, track_points_depth
+from drops_core.preprocess.tracking import depth_geometry as geom
+from drops_core.preprocess.tracking import sample_queries, track_points_depth
 from tests.test_preprocess_flow import _moving_disc
 
 K = (80.0, 80.0, 47.5, 47.5)
@@ -202,24 +202,24 @@ def test_kabsch_recovers_rigid_motion():
     W = np.ones((2, 20))
     W[1, 10:] = 0.0  # weights select points
     D[1, 10:] += 5.0  # outliers with zero weight
-    Rh, cs, cd = TR._kabsch(S, D, W)
+    Rh, cs, cd = geom.kabsch(S, D, W)
     assert np.allclose(Rh, R[None], atol=1e-8)
-    assert np.allclose(TR._apply(Rh, cs, cd, S[:, 0]), D[:, 0], atol=1e-8)
+    assert np.allclose(geom.apply_rigid(Rh, cs, cd, S[:, 0]), D[:, 0], atol=1e-8)
 
 
 def test_depth_bilinear_and_edges():
     d = np.zeros((10, 10), np.float32)
     d[:, :5] = 2.0 + 0.01 * np.arange(5)[None]  # a gentle slope …
     d[:, 5:] = 3.0  # … next to a far step
-    z = TR._depth_bilinear(d, np.array([[1.5, 4.0], [4.4, 4.0], [7.2, 7.7]], np.float32))
+    z = geom.depth_bilinear(d, np.array([[1.5, 4.0], [4.4, 4.0], [7.2, 7.7]], np.float32))
     assert np.isclose(z[0], 2.015, atol=1e-5)  # interpolated on one surface
     assert np.isclose(z[1], 2.04)  # across the step: nearest pixel, no blend
     assert np.isclose(z[2], 3.0)
-    e = TR._edge_distance(d, None, K, edge_fp=4.0)  # footprint 2/80 m: the 1 m step is an edge
+    e = geom.edge_distance(d, None, K, edge_fp=4.0)  # footprint 2/80 m: the 1 m step is an edge
     assert e[5, 4] <= 1.0 and e[5, 5] <= 1.0 and e[5, 2] > 1.5 and e[5, 0] > 3.0
     m = np.ones((10, 10), bool)
     m[:, 8:] = False
-    assert TR._edge_distance(d, m, K, 4.0)[5, 8] == 0  # off the mask
+    assert geom.edge_distance(d, m, K, 4.0)[5, 8] == 0  # off the mask
 
 
 def test_visible_probability_depth_test():
@@ -228,7 +228,7 @@ def test_visible_probability_depth_test():
     fp = 2.0 / K[0]
     X = np.array([[0, 0, 2.0], [0, 0, 2.0 + 10 * fp], [0, 0, 2.0], [0, 0, 2.0]])
     u = np.array([[5.0, 5.0], [5.0, 5.0], [9.5, 5.0], [15.0, 5.0]], np.float32)
-    p = TR._visible_probability(d, X, u, K, tol_fp=3.0, sigma=0.7)
+    p = geom.visible_probability(d, X, u, K, tol_fp=3.0, sigma=0.7)
     assert p[0] > 0.99 and p[1] < 0.01 and 0.3 < p[2] < 0.7 and p[3] < 0.01  # on, behind, on the edge, off
     u[2, 0] = 9.3  # nearest pixel 9: on the surface
-    assert TR._visible_probability(d, X, u, K, tol_fp=3.0, sigma=0.0).tolist() == [1.0, 0.0, 1.0, 0.0]
+    assert geom.visible_probability(d, X, u, K, tol_fp=3.0, sigma=0.0).tolist() == [1.0, 0.0, 1.0, 0.0]

@@ -1,6 +1,6 @@
 """Params of stage ``tracks`` (stages/tracks.py): 2D tracks of frame-0 foreground queries through the video.
 
-Both opencv trackers (drops_core.preprocess.tracks) take the flow fields (``flow_method`` … ``photo_tol``); the
+Both opencv trackers (drops_core.preprocess.tracking) take the flow fields (``flow_method`` … ``photo_tol``); the
 2D-only tracker also ``refind`` and ``neighbours``, the depth-aware one its ``depth_tracker`` group (lengths in
 pixels, depths in pixel footprints z / fx)."""
 

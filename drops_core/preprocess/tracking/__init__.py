@@ -1,0 +1,26 @@
+"""2D point tracking for the ``tracks`` stage: the provider registry :data:`TRACKERS` (``opencv``, ``cotracker``,
+``alltracker``, ``oracle``), query sampling, and two trackers that chain dense optical flow: :func:`track_points`
+(2D only: forward–backward occlusion marking and re-finding by long-range flow) and :func:`track_points_depth`
+(with depth maps: every point moves in 3D with the local rigid motion of the flow inside its surface; visibility is
+a depth test). Every provider and tracker returns one :class:`~drops_core.formats.tracks.Tracks2D`.
+
+Both trackers take the tracks stage's :class:`~drops_core.params.tracks.Params`: its flow fields (``flow_method``,
+``flow_iterations``, ``fb_abs``, ``fb_rel``, ``mask_margin``, ``photo_tol``); :func:`track_points` also ``refind``
+and ``neighbours``, :func:`track_points_depth` its ``depth_tracker`` group.
+
+Modules: ``registry`` (TRACKERS, TrackingInput, ProviderResult), ``queries`` (sampling), ``common`` (what both
+trackers share), ``flow2d``, ``depth_aware`` (+ ``depth_geometry``), and the providers ``opencv``, ``learned``,
+``oracle``.
+
+Conventions: points are (x, y) pixels, OpenCV pixel centres at integer coordinates; frame 0 is the reference
+frame on which the K queries are defined. Tracks hold ``xy [T, K, 2]`` float32, ``visible [T, K]`` bool and
+``confidence [T, K]`` float32 in [0, 1].
+"""
+
+from drops_core.preprocess.tracking import learned, opencv, oracle  # noqa: F401  (they register their providers)
+from drops_core.preprocess.tracking.depth_aware import track_points_depth
+from drops_core.preprocess.tracking.flow2d import track_points
+from drops_core.preprocess.tracking.queries import sample_queries
+from drops_core.preprocess.tracking.registry import TRACKERS, ProviderResult, TrackingInput
+
+__all__ = ["TRACKERS", "ProviderResult", "TrackingInput", "sample_queries", "track_points", "track_points_depth"]
