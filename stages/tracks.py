@@ -17,7 +17,6 @@ from __future__ import annotations
 
 from drops_core.formats.depth import read_depth
 from drops_core.formats.masks import read_masks
-from drops_core.formats.queries import write_queries
 from drops_core.formats.tracks import write_tracks
 from drops_core.params.tracks import Params
 from drops_core.preprocess.tracking import TRACKERS, TrackingInput
@@ -40,8 +39,7 @@ def run(ctx):
     )
     result = PROVIDERS.get(cfg.provider)(inp, cfg)
     tracks = result.tracks
-    write_tracks(ctx.out, tracks.xy, tracks.visible, tracks.confidence)
-    write_queries(ctx.out, tracks.queries)
+    write_tracks(ctx.out, tracks)
     ctx.record(
         provider=cfg.provider,
         mode=result.mode,

@@ -10,8 +10,8 @@ from drops_core.errors import DropsError
 from drops_core.formats.cameras import camera_row, read_cameras, write_cameras
 from drops_core.formats.depth import read_depth, write_depth
 from drops_core.formats.masks import MASK_SCHEMA, read_masks, write_masks
-from drops_core.formats.queries import QUERY_SCHEMA, read_queries, write_queries
-from drops_core.formats.tracks import TRACK_SCHEMA, read_tracks, write_tracks
+from drops_core.formats.queries import QUERY_SCHEMA, read_queries
+from drops_core.formats.tracks import TRACK_SCHEMA, Tracks2D, read_tracks, write_tracks
 from drops_core.io import read_table
 from drops_core.pipeline.config import load_pipeline, stage_config
 from drops_core.pipeline.context import StageContext
@@ -25,16 +25,41 @@ def test_tracks_and_queries_round_trip(tmp_path):
     xy = rng.uniform(0, 64, (4, 5, 2)).astype(np.float32)
     vis = rng.random((4, 5)) > 0.3
     conf = rng.random((4, 5)).astype(np.float32)
-    write_tracks(tmp_path, xy, vis, conf)
-    write_queries(tmp_path, xy[0])
+    qf = np.array([0, 0, 2, 3, 2], np.int32)
+    queries = xy[qf, np.arange(5)]
+    write_tracks(tmp_path, Tracks2D(xy, vis, conf, queries, np.arange(5), qf))
     assert read_table(tmp_path / "tracks.parquet").schema.equals(TRACK_SCHEMA)
     assert read_table(tmp_path / "queries.parquet").schema.equals(QUERY_SCHEMA)
-    ids, q = read_queries(tmp_path)
-    assert ids.tolist() == [0, 1, 2, 3, 4] and np.array_equal(q, xy[0])
+    ids, q, frames = read_queries(tmp_path)
+    assert ids.tolist() == [0, 1, 2, 3, 4] and np.array_equal(q, queries) and frames.tolist() == qf.tolist()
+    rows = read_table(tmp_path / "tracks.parquet").to_pydict()
+    assert rows["query_frame"][:5] == qf.tolist() and rows["query_frame"][-5:] == qf.tolist()  # per row
     tr = read_tracks(tmp_path, 4)
     assert np.array_equal(tr.xy, xy) and np.array_equal(tr.visible, vis) and np.array_equal(tr.confidence, conf)
+    assert tr.query_frame.dtype == np.int32 and tr.query_frame.tolist() == qf.tolist()
     short = read_tracks(tmp_path, 2)  # rows of later frames are ignored
     assert short.xy.shape == (2, 5, 2) and np.array_equal(short.xy, xy[:2])
+    first = tr.subset(tr.query_frame == 0)
+    assert first.ids.tolist() == [0, 1] and np.array_equal(first.xy, xy[:, :2])
+
+
+def test_tracks_written_before_query_frames_read_as_frame_0(tmp_path):
+    """Artifacts from before the ``query_frame`` column: every query is frame 0's."""
+    import pyarrow as pa
+
+    from drops_core.io import write_table
+
+    write_table(
+        tmp_path / "queries.parquet",
+        {"query": np.arange(2, dtype=np.int32), "x": np.float32([1, 2]), "y": np.float32([3, 4])},
+        pa.schema([("query", pa.int32()), ("x", pa.float32()), ("y", pa.float32())]),
+    )
+    old = [(n, t) for n, t in zip(TRACK_SCHEMA.names, TRACK_SCHEMA.types) if n != "query_frame"]
+    cols = {"query": np.int32([0, 1]), "frame": np.int32([0, 0]), "x": np.float32([1, 2]), "y": np.float32([3, 4])}
+    cols.update(visible=np.array([True, True]), confidence=np.float32([1, 1]))
+    write_table(tmp_path / "tracks.parquet", cols, pa.schema(old))
+    tr = read_tracks(tmp_path, 1)
+    assert tr.query_frame.tolist() == [0, 0] and np.array_equal(tr.xy[0], tr.queries)
 
 
 def test_depth_round_trip_and_no_depth(tmp_path):
