@@ -83,9 +83,10 @@ def toy_problem(seed=0, T=4):
                 w2c=w2c,
                 mask=(ref.alpha[0, ..., 0] > 0.5),
                 depth=out.depth[0, ..., 0].detach() * (out.alpha[0, ..., 0] > 0.5),
-                K_ref=K,
-                w2c_ref=w2c,
+                video_K=K.expand(T, 3, 3),
+                video_w2c=w2c.expand(T, 4, 4),
                 query_xy=query,
+                query_frame=torch.zeros(3, dtype=torch.long),
                 track_xy=query + shift[:2] * 16 / 2.0,
                 visible=torch.ones(3, dtype=torch.bool),
                 confidence=torch.ones(3),
@@ -179,6 +180,7 @@ def test_track_loss_skips_queries_the_model_does_not_cover():
             "track_xy": torch.cat([f.track_xy, torch.tensor([[15.5, 0.0]])]),
             "visible": torch.ones(4, dtype=torch.bool),
             "confidence": torch.ones(4),
+            "query_frame": torch.zeros(4, dtype=torch.long),
         }
     )
     # the toy plane projects to pixels ~[0, 16) around the centre; (15, 0) is a masked-out corner region

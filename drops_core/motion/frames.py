@@ -21,9 +21,11 @@ class FrameData:
     mask: Tensor | None = None  # [H, W] bool GT foreground
     depth: Tensor | None = None  # [H, W] metres, 0 = invalid
     depth_edges: Tensor | None = None  # [H, W] bool: depth discontinuities, left out of the depth loss
-    K_ref: Tensor | None = None  # [3, 3] reference camera (frame 0); None -> skip tracks
-    w2c_ref: Tensor | None = None  # [4, 4]
-    query_xy: Tensor | None = None  # [K, 2] query pixels at the reference frame
+    video_K: Tensor | None = None  # [T, 3, 3] the video camera of every frame (the queries' reference cameras)
+    video_w2c: Tensor | None = None  # [T, 4, 4]; None (either) -> no track terms
+    query_xy: Tensor | None = None  # [K, 2] query pixels, each at its own query frame
+    query_frame: Tensor | None = None  # [K] long: the frame each query is defined on (None: all at frame 0)
+    query_frames: tuple[int, ...] = (0,)  # the distinct query frames, ascending
     track_xy: Tensor | None = None  # [K, 2] tracked pixels at frame t
     visible: Tensor | None = None  # [K] bool
     confidence: Tensor | None = None  # [K] in [0, 1]
@@ -61,15 +63,16 @@ def build_frames(
     """Supervision for every video frame.
 
     images: list of [H, W, 3] float in [0, 1]; masks: list of [H, W] (float/bool) or None; depths: {t: [H, W]}
-    (metres, 0 = invalid; empty = no depth); cameras: list of Camera (frame t); tracks: Tracks2D or None;
-    background: [3] or None. Where a mask is given the target image is composited over the background so the
-    photometric loss sees only the object (the background is not modelled). ``depth_edge_footprints``: mark the
-    depth discontinuities (:func:`depth_edges`, ``FrameData.depth_edges``), which the depth loss leaves out;
-    None marks none.
+    (metres, 0 = invalid; empty = no depth); cameras: list of Camera (frame t); tracks: Tracks2D or None (each query
+    at its own ``query_frame``); background: [3] or None. Where a mask is given the target image is composited over
+    the background so the photometric loss sees only the object (the background is not modelled).
+    ``depth_edge_footprints``: mark the depth discontinuities (:func:`depth_edges`, ``FrameData.depth_edges``), which
+    the depth loss leaves out; None marks none.
     """
     bg = torch.tensor(background if background is not None else (0.0, 0.0, 0.0), dtype=torch.float32)
-    K0 = torch.tensor(cameras[0].K, dtype=torch.float32)
-    w2c0 = torch.tensor(cameras[0].w2c, dtype=torch.float32)
+    video_K = torch.tensor(np.stack([c.K for c in cameras]), dtype=torch.float32)  # [T, 3, 3]
+    video_w2c = torch.tensor(np.stack([c.w2c for c in cameras]), dtype=torch.float32)  # [T, 4, 4]
+    query_frame = None if tracks is None else torch.as_tensor(np.asarray(tracks.query_frame), dtype=torch.long)
     frames = []
     for t, (img, cam) in enumerate(zip(images, cameras)):
         image = torch.as_tensor(np.asarray(img), dtype=torch.float32)
@@ -90,8 +93,10 @@ def build_frames(
         if depth is not None and depth_edge_footprints is not None:
             frame.depth_edges = torch.as_tensor(depth_edges(depth, float(cam.K[0, 0]), float(depth_edge_footprints)))
         if tracks is not None:
-            frame.K_ref, frame.w2c_ref = K0, w2c0
+            frame.video_K, frame.video_w2c = video_K, video_w2c
             frame.query_xy = torch.as_tensor(tracks.queries, dtype=torch.float32)
+            frame.query_frame = query_frame
+            frame.query_frames = tuple(sorted({int(q) for q in query_frame.tolist()}))
             frame.track_xy = torch.as_tensor(tracks.xy[t], dtype=torch.float32)
             frame.visible = torch.as_tensor(tracks.visible[t])
             frame.confidence = torch.as_tensor(tracks.confidence[t], dtype=torch.float32)

@@ -96,7 +96,7 @@ class MotionObjective:
         self.length_scale = float(length_scale)
         self.photometric_mask = bool(photometric_mask)
         self.detach_reference, self.alpha_thresh = bool(detach_reference), float(alpha_thresh)
-        self._reference = None  # (step it was computed at, means_0, quats_0) when detached
+        self._references: dict[int, tuple] = {}  # query frame -> (refresh window, means, quats) when detached
 
     def current_weights(self, step: int) -> dict[str, float]:
         """The loss weights at ``step`` (``anneal`` applied)."""
@@ -154,36 +154,63 @@ class MotionObjective:
         return out
 
     def track_terms(self, frame: FrameData, render_fn, means_t, quats_t, active, step: int) -> dict[str, Tensor]:
-        """The 2D track error and the reprojected depth of the frame-0 points rendered at the query pixels."""
+        """The 2D track error and the reprojected depth at frame t of every query: a query at frame q is the point
+        that the model's pose at q, seen from camera q, renders at the query pixel (its detached reference pose,
+        :meth:`reference_pose`), carried to its position at t and projected by camera t."""
         w, out = self.weights, {}
-        if not ((w["track"] or w["reproj"]) and frame.query_xy is not None and frame.K_ref is not None):
+        if not ((w["track"] or w["reproj"]) and frame.query_xy is not None and frame.video_K is not None):
             return out
-        means_0, quats_0 = self._reference_for(frame, means_t, quats_t, step)
-        H, W = frame.image.shape[:2]
-        s = self.splats
-        fmap, amap = render_track_features(
-            render_fn,
-            means_0[active],
-            quats_0[active],
-            s.scales[active],
-            s.opacities[active],
-            means_t[active],
-            frame.K_ref,
-            frame.w2c_ref,
-            frame.w2c,
-            W,
-            H,
-        )
-        xy, z = predicted_tracks(fmap, frame.K, frame.query_xy)
-        # a query the model does not cover at frame 0 (rendered alpha <= alpha_thresh) has no point to move:
-        # it is left out instead of projecting an empty (zero) feature
-        covered = sample_map(amap, frame.query_xy).reshape(-1).detach() > self.alpha_thresh  # [K]
+        xy, z, covered = self._predicted_tracks(frame, render_fn, means_t, quats_t, active, step)
         usable = covered if frame.visible is None else covered & frame.visible.bool()
         if w["track"] and frame.track_xy is not None:
             out["track"] = track_loss(xy, frame.track_xy, usable, frame.confidence, scale=self.track_scale)
         if w["reproj"] and frame.depth is not None and frame.track_xy is not None:
             out["reproj"] = reprojected_depth_loss(z, frame.depth, frame.track_xy, usable, frame.confidence)
         return out
+
+    def _predicted_tracks(self, frame: FrameData, render_fn, means_t, quats_t, active, step: int):
+        """(xy [K, 2] pixels at t, z [K] camera-t depth, covered [K] bool) of every query: one track rendering per
+        query frame. A query the model does not cover at its frame (rendered alpha <= alpha_thresh) has no point to
+        move: it is marked uncovered instead of projecting an empty (zero) feature."""
+        if len(frame.query_frames) == 1:  # one query frame: no grouping
+            return self._render_group(
+                frame, frame.query_frames[0], frame.query_xy, render_fn, means_t, quats_t, active, step
+            )
+        K = frame.query_xy.shape[0]
+        xy = frame.query_xy.new_zeros(K, 2)
+        z = frame.query_xy.new_zeros(K)
+        covered = torch.zeros(K, dtype=torch.bool, device=frame.query_xy.device)
+        for q in frame.query_frames:
+            sel = frame.query_frame == q  # [K]
+            if frame.visible is not None and not bool(frame.visible[sel].any()):
+                continue  # no track of this query frame is seen at t: nothing to compare
+            xy_q, z_q, cov_q = self._render_group(
+                frame, q, frame.query_xy[sel], render_fn, means_t, quats_t, active, step
+            )
+            xy, z, covered = xy.index_put((sel,), xy_q), z.index_put((sel,), z_q), covered.index_put((sel,), cov_q)
+        return xy, z, covered
+
+    def _render_group(self, frame: FrameData, q: int, query_xy, render_fn, means_t, quats_t, active, step: int):
+        """The track rendering of the queries ``query_xy`` [k, 2] of query frame ``q`` (see :meth:`track_terms`)."""
+        means_q, quats_q = self._reference_for(q, frame, means_t, quats_t, step)
+        H, W = frame.image.shape[:2]
+        s = self.splats
+        fmap, amap = render_track_features(
+            render_fn,
+            means_q[active],
+            quats_q[active],
+            s.scales[active],
+            s.opacities[active],
+            means_t[active],
+            frame.video_K[q],
+            frame.video_w2c[q],
+            frame.w2c,
+            W,
+            H,
+        )
+        xy, z = predicted_tracks(fmap, frame.K, query_xy)
+        covered = sample_map(amap, query_xy).reshape(-1).detach() > self.alpha_thresh  # [k]
+        return xy, z, covered
 
     def regulariser_terms(self, means_t: Tensor, dq: Tensor) -> dict[str, Tensor]:
         """Coarse and dense isometry of the posed means, rigidity of the rotations (on the neighbour structures)."""
@@ -197,26 +224,33 @@ class MotionObjective:
         return out
 
     def anchor_term(self, step: int) -> Tensor:
-        """The anchor term, from a frame-0 pass with gradient; it also serves as this step's detached reference."""
+        """The anchor term, from a frame-0 pass with gradient; it also serves as this step's detached reference
+        pose of frame 0."""
         means_0, quats_0 = self.model.deformed(0)
         if self.detach_reference:
-            self._reference = (step, means_0.detach(), quats_0.detach())
+            self._references[0] = (self._window(step), means_0.detach(), quats_0.detach())
         return anchor_loss(means_0, self.model.canon_means, self.length_scale)
 
-    def _reference_for(self, frame: FrameData, means_t, quats_t, step: int) -> tuple[Tensor, Tensor]:
-        """The frame-0 pose the track rendering starts from: this frame's own pose at frame 0 (with gradient, when
-        the reference is not detached), the detached cache, or a frame-0 pass with gradient."""
-        if frame.t == 0 and not self.detach_reference:
+    def _window(self, step: int) -> int:
+        return step // self.reference_refresh
+
+    def _reference_for(self, q: int, frame: FrameData, means_t, quats_t, step: int) -> tuple[Tensor, Tensor]:
+        """The pose at query frame ``q`` the track rendering starts from: this frame's own pose (with gradient, when
+        the reference is not detached and t = q), the detached cache, or a pass at q with gradient."""
+        if frame.t == q and not self.detach_reference:
             return means_t, quats_t
         if self.detach_reference:
-            return self._reference_pose(step)
-        return self.model.deformed(0)
+            return self.reference_pose(q, step)
+        return self.model.deformed(q)
 
-    def _reference_pose(self, step: int) -> tuple[Tensor, Tensor]:
-        """Frame-0 pose without gradient, recomputed every ``reference_refresh`` steps (and after a resume)."""
-        ref = self._reference
-        if ref is None or (step % self.reference_refresh == 0 and ref[0] != step):
+    def reference_pose(self, q: int, step: int) -> tuple[Tensor, Tensor]:
+        """The pose at frame ``q`` without gradient, computed once per window of ``reference_refresh`` steps (the
+        first time a step of the window asks for it; the anchor sets frame 0's at the window's first step). Windows
+        start at multiples of ``reference_refresh``, as checkpoints do, so a resumed fit recomputes exactly what the
+        uninterrupted one used."""
+        ref = self._references.get(q)
+        if ref is None or ref[0] != self._window(step):
             with torch.no_grad():
-                m0, q0 = self.model.deformed(0)
-            self._reference = ref = (step, m0, q0)
+                means_q, quats_q = self.model.deformed(q)
+            self._references[q] = ref = (self._window(step), means_q, quats_q)
         return ref[1], ref[2]

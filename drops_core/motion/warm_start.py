@@ -8,7 +8,8 @@
 3. :func:`distill` regresses the motion model onto that motion (no rendering), before the photometric fit.
 
 It assumes what the rest of the fit assumes: at frame 0 the object is in the pose of the pre-scan it was built from
-(the tracks start at frame 0, so their frame-0 positions are compared with the canonical Gaussians).
+(the tracks' frame-0 positions are compared with the canonical Gaussians; a track that frame 0 did not see, queried
+at a later frame, is carried back to frame 0 by the motion the others give, :func:`canonical_sources`).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import time
 from dataclasses import dataclass
 
 import torch
+from scipy.spatial import cKDTree
 from torch import Tensor
 
 from drops_core.params.dmp_fit import Params
@@ -33,10 +35,12 @@ log = logging.getLogger("drops")
 
 @dataclass
 class Tracks3D:
-    """xyz [T, K, 3] world metres (0 where unobserved), weight [T, K] in [0, 1] (0 = unobserved)."""
+    """xyz [T, K, 3] world metres (0 where unobserved), weight [T, K] in [0, 1] (0 = unobserved), query_frame [K]
+    long: the frame each track was queried on (its position there is the lifted query pixel)."""
 
     xyz: Tensor
     weight: Tensor
+    query_frame: Tensor
 
 
 def _unproject(xy: Tensor, z: Tensor, K: Tensor, w2c: Tensor) -> Tensor:
@@ -56,41 +60,93 @@ def _lift_frame(frame, xy: Tensor, trust: Tensor) -> tuple[Tensor, Tensor]:
     return _unproject(xy, z, frame.K, frame.w2c), w
 
 
+def _lift_queries(frames, query_frame: Tensor) -> tuple[Tensor, Tensor]:
+    """(xyz [K, 3], weight [K]) of every query pixel lifted with the depth of its own query frame."""
+    f0 = frames[0]
+    K = f0.query_xy.shape[0]
+    if len(f0.query_frames) == 1:
+        q = f0.query_frames[0]
+        return _lift_frame(frames[q], f0.query_xy, torch.ones(K, dtype=f0.query_xy.dtype, device=f0.query_xy.device))
+    xyz, weight = f0.query_xy.new_zeros(K, 3), f0.query_xy.new_zeros(K)
+    for q in f0.query_frames:
+        sel = query_frame == q
+        xyz[sel], weight[sel] = _lift_frame(frames[q], f0.query_xy[sel], torch.ones_like(weight[sel]))
+    return xyz, weight
+
+
 def lift_tracks(frames) -> Tracks3D | None:
-    """3D tracks from the frames' 2D tracks and depth (FrameData list, frame t at index t); None without them."""
+    """3D tracks from the frames' 2D tracks and depth (FrameData list, frame t at index t); None without them.
+
+    At its query frame a track is its query pixel lifted with that frame's depth (weight: valid depth on the mask);
+    at any other frame t its tracked pixel lifted with frame t's depth, weighted by the tracker's visibility and
+    confidence times the weight at the query frame."""
     f0 = frames[0]
     if f0.query_xy is None or f0.track_xy is None or any(f.depth is None for f in frames):
         return None
     K = f0.query_xy.shape[0]
-    ones = torch.ones(K, dtype=f0.query_xy.dtype, device=f0.query_xy.device)
-    xyz0, w0 = _lift_frame(f0, f0.query_xy, ones)
-    xyz, weight = [xyz0], [w0]
-    for f in frames[1:]:
-        trust = ones if f.visible is None else f.visible.to(ones.dtype)
+    qf = f0.query_frame if f0.query_frame is not None else torch.zeros(K, dtype=torch.long)
+    qf = qf.to(f0.query_xy.device)
+    xyz_q, w_q = _lift_queries(frames, qf)
+    xyz, weight = [], []
+    for f in frames:
+        trust = torch.ones_like(w_q) if f.visible is None else f.visible.to(w_q.dtype)
         if f.confidence is not None:
-            trust = trust * f.confidence.to(ones.dtype).clamp(0, 1)
+            trust = trust * f.confidence.to(w_q.dtype).clamp(0, 1)
         p, w = _lift_frame(f, f.track_xy, trust)
-        xyz.append(p)
-        weight.append(w * w0)
-    return Tracks3D(torch.stack(xyz), torch.stack(weight))
+        at_query = qf == f.t
+        xyz.append(torch.where(at_query[:, None], xyz_q, p))
+        weight.append(torch.where(at_query, w_q, w * w_q))
+    return Tracks3D(torch.stack(xyz), torch.stack(weight), qf)
+
+
+def canonical_sources(points: Tensor, motion: TrackMotion, tracks: Tracks3D) -> tuple[Tensor, Tensor]:
+    """Frame-0 positions of the tracks that frame 0 did not see, from where they were queried: each such track's
+    lifted position at its query frame q is carried back by the inverse of ``motion`` at q of the Gaussian nearest
+    it there (``points`` [N, 3]: the canonical Gaussians). Returns (xyz [K, 3], weight [K]) for frame 0: the
+    observed frame-0 position and weight where frame 0 saw the track, else the carried-back position with the
+    weight at the query frame (0 for a track queried at frame 0 that frame 0 did not see)."""
+    xyz0, w0 = tracks.xyz[0].clone(), tracks.weight[0].clone()
+    for q in sorted(set(tracks.query_frame.tolist()) - {0}):
+        sel = (tracks.query_frame == q) & (w0 <= 0) & (tracks.weight[q] > 0)
+        if not bool(sel.any()):
+            continue
+        posed = motion.apply(points)[q]  # [N, 3] the Gaussians at frame q
+        _, nearest = cKDTree(posed.numpy()).query(tracks.xyz[q, sel].detach().cpu().numpy(), k=1)
+        nearest = torch.as_tensor(nearest, dtype=torch.long)
+        rot, trans = motion.rot[q, nearest], motion.trans[q, nearest]  # [k, 3, 3], [k, 3]
+        xyz0[sel] = torch.einsum("kji,kj->ki", rot, tracks.xyz[q, sel] - trans).to(xyz0)  # R^T (x - t)
+        w0[sel] = tracks.weight[q, sel]
+    return xyz0, w0
 
 
 def warm_start_motion(model: MotionModel, frames, length_scale: float, config: Params) -> TrackMotion | None:
     """Per-Gaussian rigid motion of ``model``'s canonical Gaussians from the lifted tracks (None without tracks or
     depth), with the stage's warm-start params: ``warm_k`` tracks per Gaussian, ``warm_robust`` the residual scale
     of the robust re-weighting in units of ``length_scale``, ``warm_rotation_prior`` the rotation prior (see
-    :func:`drops_core.motion.rigid.motion_from_tracks`)."""
+    :func:`drops_core.motion.rigid.motion_from_tracks`). Tracks queried after frame 0 that frame 0 did not see
+    join in a second pass, from the frame-0 positions the first pass's motion gives them
+    (:func:`canonical_sources`)."""
     tracks = lift_tracks(frames)
     if tracks is None:
         return None
-    return motion_from_tracks(
-        model.canon_means,
-        tracks.xyz,
-        tracks.weight,
-        k=config.warm_k,
-        robust_scale=config.warm_robust * length_scale,
-        prior=config.warm_rotation_prior,
-    )
+
+    def solve(xyz, weight):
+        return motion_from_tracks(
+            model.canon_means,
+            xyz,
+            weight,
+            k=config.warm_k,
+            robust_scale=config.warm_robust * length_scale,
+            prior=config.warm_rotation_prior,
+        )
+
+    motion = solve(tracks.xyz, tracks.weight)
+    if not bool((tracks.query_frame > 0).any()):
+        return motion
+    xyz0, w0 = canonical_sources(model.canon_means.detach().cpu(), motion, tracks)
+    xyz, weight = tracks.xyz.clone(), tracks.weight.clone()
+    xyz[0], weight[0] = xyz0.to(xyz), w0.to(weight)
+    return solve(xyz, weight)
 
 
 def distillation_loss(
