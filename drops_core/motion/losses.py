@@ -177,3 +177,22 @@ def anchor_loss(means_0: Tensor, means_canon: Tensor, length_scale: float) -> Te
     """Mean over Gaussians of ||mu_i^0 - mu_i||_1 / length_scale: the frame-0 pose against the canonical model it was
     built from (the pre-scan shows the object in the pose of the video's first frame). means [N, 3]."""
     return (means_0 - means_canon).abs().sum(-1).mean() / length_scale
+
+
+def silhouette_loss(pred_alpha: Tensor, gt_mask: Tensor) -> Tensor:
+    """Mean over the image of |alpha - mask|: the rendered coverage [H, W] or [H, W, 1] against the GT foreground
+    mask [H, W] (both in [0, 1]; unitless)."""
+    return (pred_alpha.reshape(gt_mask.shape) - gt_mask.to(pred_alpha.dtype)).abs().mean()
+
+
+def temporal_loss(
+    means_t: Tensor, means_before: Tensor | None, means_after: Tensor | None, length_scale: float
+) -> Tensor:
+    """Mean over Gaussians of ||mu_t - (mu_{t-1} + mu_{t+1}) / 2||_1 / length_scale (the discrete acceleration;
+    at the clip's ends, ||mu_t - mu_{t±1}||_1 of the one neighbour). means [N, 3]; the neighbours are given without
+    gradient (a smoothness pull on frame t only)."""
+    neighbours = [m for m in (means_before, means_after) if m is not None]
+    if not neighbours:
+        return means_t.sum() * 0.0
+    target = sum(neighbours) / len(neighbours)
+    return (means_t - target).abs().sum(-1).mean() / length_scale

@@ -2,11 +2,11 @@
 
 The objective holds what the loss terms need besides the model's output: the loss weights and their schedules, the
 rendered splats (:class:`~drops_core.motion.setup.Splats`), the neighbour structures of the regularisers
-(:class:`~drops_core.motion.setup.NeighbourSets`) and the detached reference pose of the track terms. It owns no
-optimiser and no RNG: the trainer (drops_core.motion.trainer) draws the frame and the de-duplication set and asks
-:meth:`MotionObjective.terms` for the unweighted terms, in this order: l1, ssim, depth (the rendered frame), anchor,
-track, reproj (the track rendering), coarse_iso, dense_iso, rigid (the regularisers). Each term is one function of
-drops_core.motion.losses.
+(:class:`~drops_core.motion.setup.NeighbourSets`) and the detached reference poses of the track terms (one per query
+frame). It owns no optimiser and no RNG: the trainer (drops_core.motion.trainer) draws the frame and the
+de-duplication set and asks :meth:`MotionObjective.terms` for the unweighted terms, in this order: l1, ssim, depth,
+silhouette (the rendered frame), anchor, track, reproj (the track rendering), coarse_iso, dense_iso, rigid (the
+regularisers), temporal. Each term is one function of drops_core.motion.losses.
 """
 
 from __future__ import annotations
@@ -34,6 +34,8 @@ from .losses import (
     reprojected_depth_loss,
     rigidity_loss,
     sample_map,
+    silhouette_loss,
+    temporal_loss,
     track_loss,
 )
 from .tracks import predicted_tracks, render_track_features
@@ -117,6 +119,8 @@ class MotionObjective:
             out["anchor"] = self.anchor_term(step)
         out.update(self.track_terms(frame, render_fn, means_t, quats_t, active, step))
         out.update(self.regulariser_terms(means_t, dq))
+        if self.weights["temporal"]:
+            out["temporal"] = self.temporal_term(frame.t, means_t)
         return out
 
     def render(self, render_fn, means, quats, active, K, w2c, W, H, background=None):
@@ -136,9 +140,9 @@ class MotionObjective:
         )
 
     def image_terms(self, frame: FrameData, render_fn, means_t, quats_t, active) -> dict[str, Tensor]:
-        """L1, SSIM and depth of the frame rendered at its pose (the enabled ones)."""
+        """L1, SSIM, depth and silhouette of the frame rendered at its pose (the enabled ones)."""
         w, out = self.weights, {}
-        if not (w["l1"] or w["ssim"] or w["depth"]):
+        if not (w["l1"] or w["ssim"] or w["depth"] or w["silhouette"]):
             return out
         H, W = frame.image.shape[:2]
         rendered = self.render(render_fn, means_t, quats_t, active, frame.K, frame.w2c, W, H, frame.background)
@@ -151,6 +155,8 @@ class MotionObjective:
         if w["depth"] and frame.depth is not None and frame.mask is not None:
             region = frame.mask if frame.depth_edges is None else frame.mask & ~frame.depth_edges
             out["depth"] = depth_loss(rendered.depth[0], frame.depth, rendered.alpha[0], region, self.alpha_thresh)
+        if w["silhouette"] and frame.mask is not None:
+            out["silhouette"] = silhouette_loss(rendered.alpha[0], frame.mask)
         return out
 
     def track_terms(self, frame: FrameData, render_fn, means_t, quats_t, active, step: int) -> dict[str, Tensor]:
@@ -223,6 +229,13 @@ class MotionObjective:
             out["rigid"] = rigidity_loss(dq, nb.coarse)
         return out
 
+    def temporal_term(self, t: int, means_t: Tensor) -> Tensor:
+        """Frame t's positions against the mean of its neighbouring frames' (computed without gradient)."""
+        with torch.no_grad():
+            before = self.model.deformed(t - 1)[0] if t > 0 else None
+            after = self.model.deformed(t + 1)[0] if t + 1 < self.model.num_frames else None
+        return temporal_loss(means_t, before, after, self.length_scale)
+
     def anchor_term(self, step: int) -> Tensor:
         """The anchor term, from a frame-0 pass with gradient; it also serves as this step's detached reference
         pose of frame 0."""
@@ -230,6 +243,11 @@ class MotionObjective:
         if self.detach_reference:
             self._references[0] = (self._window(step), means_0.detach(), quats_0.detach())
         return anchor_loss(means_0, self.model.canon_means, self.length_scale)
+
+    def clear_references(self) -> None:
+        """Forget the detached reference poses (after the model's motion was set from outside, e.g. a warm start
+        or a diagnostic that loads a motion)."""
+        self._references.clear()
 
     def _window(self, step: int) -> int:
         return step // self.reference_refresh

@@ -25,7 +25,8 @@ class MotionTrainer:
 
     ``config``: the stage's params; read here: ``lr``, ``lr_final_factor`` and ``iterations`` (the learning rate
     decays from ``lr`` to lr * lr_final_factor over the fit, cosine by step, so a resumed fit is exact) and
-    ``seed`` (the RNG of the de-duplication sets and the frame sampling).
+    ``seed`` (the RNG of the de-duplication sets and the frame sampling), ``frame_schedule`` and
+    ``curriculum_fraction`` (which frames a step may draw: :meth:`admitted_frames`).
     """
 
     def __init__(self, objective: MotionObjective, config: Params):
@@ -37,10 +38,22 @@ class MotionTrainer:
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.lr)
         self.lr, self.total_steps = float(config.lr), int(config.iterations)
         self.lr_final_factor = float(config.lr_final_factor)
+        self.frame_schedule, self.curriculum_fraction = config.frame_schedule, float(config.curriculum_fraction)
 
     def sample_frame(self) -> int:
-        """Uniform random frame index from the trainer's RNG (part of the saved state)."""
-        return int(torch.randint(self.model.num_frames, (1,), generator=self.generator))
+        """A frame index drawn uniformly from the trainer's RNG (part of the saved state) among the admitted
+        frames (:meth:`admitted_frames`)."""
+        return int(torch.randint(self.admitted_frames(), (1,), generator=self.generator))
+
+    def admitted_frames(self) -> int:
+        """How many frames (0 … n−1) the current step may draw: every frame (``frame_schedule`` uniform), or, for
+        the curriculum, one more at a time over the first ``curriculum_fraction`` of the fit (frame 0 alone at
+        step 0, every frame from then on)."""
+        T = self.model.num_frames
+        if self.frame_schedule == "uniform" or T <= 1:
+            return T
+        span = max(self.curriculum_fraction * self.total_steps, 1.0)
+        return min(T, 1 + int((T - 1) * self.step_count / span))
 
     def sample_active(self) -> Tensor:
         """[N] bool: the Gaussians of one de-duplication set drawn from the trainer's RNG."""

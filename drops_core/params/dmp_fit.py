@@ -23,6 +23,8 @@ class LossWeights:
     dense_iso: float = 1.0  # dense isometry (every Gaussian, exp(-beta d^2) weights)
     rigid: float = 10.0  # rigidity: neighbouring rotations alike
     anchor: float = 100.0  # drops' tie of the frame-0 pose to the canonical model (not in the paper)
+    silhouette: float = 0.0  # |rendered alpha - GT mask|, mean over the image (not in the paper; 0 = off)
+    temporal: float = 0.0  # frame t's positions against the mean of frames t-1, t+1 (box diagonals; 0 = off)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -38,6 +40,8 @@ class Anneal:
     dense_iso: float = 1.0  # weights.dense_iso ends at this fraction of itself
     rigid: float = 1.0  # weights.rigid ends at this fraction of itself
     anchor: float = 1.0  # weights.anchor ends at this fraction of itself
+    silhouette: float = 1.0  # weights.silhouette ends at this fraction of itself
+    temporal: float = 1.0  # weights.temporal ends at this fraction of itself
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -101,7 +105,11 @@ class Params:
     coarse_k_fraction: float = 0.01  # neighbours of a coarse anchor, as a fraction of the coarse set
     coarse_min_k: int = 1  # at least this many neighbours
     track_scale: float | Literal["image"] = 1.0  # track errors in pixels / this (1: the paper); image: max(H, W)
-    reference_refresh: int = 10  # steps between recomputing the detached frame-0 pose of the track losses
+    reference_refresh: int = 10  # steps between recomputing the detached query-frame poses of the track losses
+    # frames the fit draws: uniform (every frame, every step) | curriculum (frames admitted in order over the first
+    # curriculum_fraction of the fit, each step drawn uniformly among those admitted, so earlier ones are replayed)
+    frame_schedule: Literal["uniform", "curriculum"] = "uniform"
+    curriculum_fraction: float = 0.5  # frame_schedule curriculum: the share of the fit over which frames are admitted
     opacity: float = OPACITY  # the fixed canonical opacity (paper: 0.98) where the grids carry none of their own
     fit_splats: Literal["canonical", "nominal"] = "canonical"  # splats the fit renders: as refined | D/f·0.95, 0.98
     export_dedup_set: int = 0  # the fixed de-duplication set of the exports and the evaluation
