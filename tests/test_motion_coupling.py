@@ -65,6 +65,6 @@ def test_temporal_and_silhouette_terms_join_the_objective_when_weighted():
     tr = make_trainer(build_motion_model("direct", grids, 4, config.model), grids, config)
     terms = tr.losses(frames[2], soft_splat_render_fn)
     assert "silhouette" in terms and "temporal" in terms
-    assert float(terms["temporal"]) == 0.0  # the direct model starts at rest: no acceleration
+    assert float(terms["temporal"].detach()) == 0.0  # the direct model starts at rest: no acceleration
     off = make_trainer(build_motion_model("direct", grids, 4, config.model), grids, stage_config("dmp_fit", dense_k=8))
     assert not {"silhouette", "temporal"} & set(off.losses(frames[2], soft_splat_render_fn))
