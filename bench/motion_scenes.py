@@ -3,7 +3,8 @@
 For each scene (a name under $DROPS_SCENES or a path) it reads the cached `dmp_fit` and `evaluate` artifacts of the
 current pipeline (run them first: `drops run SCENE`, or pass --run), so the figures are those `drops run` gives:
 test masked PSNR, its motion-oracle and static references and the gap to the oracle, EPE (cm) against its
-references, δ0.05, the frame-0 shift against one grid footprint, the first / last total loss, and the fit time.
+references, δ0.05, the mean PSNR of the last third of the frames against the oracle's there, the frame-0 shift
+against one grid footprint, the first / last total loss, and the fit time.
 
 Usage: .venv/bin/python bench/motion_scenes.py SCENE... [--set stage.param=value]... [--run]
 """
@@ -22,8 +23,23 @@ from drops_core.pipeline import Runner, load_pipeline  # noqa: E402
 
 HEAD = (
     "| scene | PSNR | oracle | static | gap to oracle (dB) | EPE (cm) | oracle EPE | static EPE | δ0.05 | "
-    "frame-0 shift / footprint (mm) | loss first → last | fit s |"
+    "last third: PSNR / oracle | frame-0 shift / footprint (mm) | loss first → last | fit s |"
 )
+
+
+def last_third(evaluate_dir: Path) -> tuple[float, float | None]:
+    """Mean test masked PSNR of the fit and of the motion oracle over the last third of the frames (per_view)."""
+    import numpy as np
+
+    from drops_core.io import read_table
+
+    pv = read_table(evaluate_dir / "per_view.parquet").to_pydict()
+    frame = np.asarray(pv["frame"])
+    late = frame >= (2 * (frame.max() + 1)) // 3
+    oracle = pv.get("psnr_motion_oracle")
+    return float(np.nanmean(np.asarray(pv["psnr"], float)[late])), (
+        None if oracle is None else float(np.nanmean(np.asarray(oracle, float)[late]))
+    )
 
 
 def scene_row(scene: str, overrides: list[str], run: bool) -> dict:
@@ -39,6 +55,7 @@ def scene_row(scene: str, overrides: list[str], run: bool) -> dict:
     m = json.loads((r.artifact("evaluate") / "metrics.json").read_text())
     fit = json.loads((r.artifact("dmp_fit") / "fit.json").read_text())
     refs = m.get("ceilings", {})
+    late, late_oracle = last_third(r.artifact("evaluate"))
     oracle, static = refs.get("motion_oracle", {}), refs.get("static", {})
     return {
         "scene": r.scene.name,
@@ -49,6 +66,8 @@ def scene_row(scene: str, overrides: list[str], run: bool) -> dict:
         "oracle_epe": oracle.get("epe"),
         "static_epe": static.get("epe"),
         "delta_0.05": m["delta_0.05"],
+        "late": late,
+        "late_oracle": late_oracle,
         "shift": fit["frame0_shift_median"],
         "footprint": fit["grid_footprint_median"],
         "loss_first": fit["loss_first"],
@@ -70,6 +89,7 @@ def markdown(rows: list[dict]) -> str:
             f"| {r['scene']} | {_f(r['psnr'], '.2f')} | {_f(r['oracle_psnr'], '.2f')} | {_f(r['static_psnr'], '.2f')} "
             f"| {_f(gap, '.2f')} | {_f(100 * r['epe'], '.2f')} | {_f(r['oracle_epe'] and 100 * r['oracle_epe'], '.2f')}"
             f" | {_f(r['static_epe'] and 100 * r['static_epe'], '.2f')} | {_f(r['delta_0.05'], '.3f')} "
+            f"| {_f(r['late'], '.2f')} / {_f(r['late_oracle'], '.2f')} "
             f"| {1000 * r['shift']:.1f} / {1000 * r['footprint']:.1f} | {r['loss_first']:.3g} → {r['loss_last']:.3g} "
             f"| {r['fit_seconds']:.0f} |"
         )
