@@ -43,7 +43,7 @@ def test_uniform_schedule_draws_as_before():
 
 def test_temporal_loss_is_the_discrete_acceleration():
     before, now, after = torch.zeros(2, 3), torch.ones(2, 3), torch.full((2, 3), 4.0)
-    assert float(temporal_loss(now, before, after, length_scale=2.0)) == pytest.approx(1.5)  # |1 - 2| per axis, 3 axes, / 2
+    assert float(temporal_loss(now, before, after, length_scale=2.0)) == pytest.approx(1.5)  # 3 axes x 1 / 2
     assert float(temporal_loss(now, None, after, length_scale=1.0)) == pytest.approx(9.0)  # one-sided at the end
     steady = torch.arange(3.0)[:, None, None].expand(3, 2, 3)
     assert float(temporal_loss(steady[1], steady[0], steady[2], 1.0)) == 0.0  # constant velocity costs nothing

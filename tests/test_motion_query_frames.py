@@ -133,3 +133,30 @@ def test_warm_start_uses_tracks_that_frame_0_did_not_see():
     moved = motion.apply(grids.flat_positions())  # [T, N, 3]
     expected = grids.flat_positions() + SHIFTS[:, None]
     assert torch.allclose(moved, expected, atol=1e-3)  # every frame, frames 3-4 included
+
+
+def test_resume_is_exact_with_references_from_several_query_frames():
+    """The detached reference of each query frame is computed once per refresh window, so a fit resumed at a window
+    boundary (a checkpoint) recomputes exactly what the uninterrupted fit used."""
+    grids = plane_grids()
+    frames = frames_with_queries(grids, PICKS)
+    config = stage_config("dmp_fit", weights={"anchor": 0.0}, reference_refresh=3, dense_k=8, seed=3, lr=0.01)
+
+    def fresh():
+        torch.manual_seed(0)
+        return make_trainer(build_motion_model("mlp", grids, T, config.model), grids, config)
+
+    def run(trainer, n):
+        for _ in range(n):
+            trainer.step(frames[trainer.sample_frame()], soft_splat_render_fn)
+
+    whole = fresh()
+    run(whole, 12)
+    first = fresh()
+    run(first, 6)
+    state = first.state_dict()
+    resumed = fresh()
+    resumed.load_state_dict(state)
+    run(resumed, 6)
+    for a, b in zip(whole.model.parameters(), resumed.model.parameters()):
+        assert torch.equal(a, b)
