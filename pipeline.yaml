@@ -49,7 +49,7 @@ stages:
     publish: []
   tracks:
     module: stages.tracks
-    description: 2D tracks of K frame-0 foreground queries through the video (opencv flow, learned, or oracle)
+    description: 2D tracks of foreground queries (frame 0, then every query_every frames) through the whole video (opencv flow, learned, or oracle)
     needs: [masks, depth]
     params: {provider: opencv, num_queries: 1024, checkpoint: null}
     outs: [tracks.parquet, queries.parquet]

@@ -1,4 +1,5 @@
-"""Stage ``tracks``: K foreground query points on frame 0 tracked through every video frame.
+"""Stage ``tracks``: foreground query points, on frame 0 and every ``query_every`` frames, tracked through every video
+frame (forward and backward).
 
 Providers (drops_core.preprocess.tracking.TRACKERS): ``opencv`` (chained DIS flow; with the depth artifact's metric
 depth (``use_depth``, skipped when the depth provider is ``none``) each point carries a 3D position that moves with
@@ -6,14 +7,18 @@ the local rigid motion of the flow inside its surface (away from silhouettes and
 that of their tracked neighbours, and its visibility is that position's depth test — see
 :func:`~drops_core.preprocess.tracking.track_points_depth`, options in the ``depth_tracker`` param group; otherwise
 forward–backward occlusion marking and 2D re-finding by long-range flow; CPU), ``cotracker`` / ``alltracker``
-(learned trackers from ``checkpoint``), ``oracle`` (GT tracks visible at frame 0 projected into the video cameras —
-ablations only, recorded ``oracle=True``). Queries: ``num_queries`` pixels spread over frame 0's mask (from the masks
-artifact) by farthest-point sampling.
+(learned trackers from ``checkpoint``), ``oracle`` (GT tracks projected into the video cameras — ablations only,
+recorded ``oracle=True``). Queries: ``num_queries`` pixels spread over frame 0's mask (from the masks artifact) by
+farthest-point sampling; at each later query frame (every ``query_every``) the mask pixels that no visible track
+covers get queries at the same density (drops_core.preprocess.tracking.clip); each query is tracked to both ends of
+the clip (``query_frame`` in the artifact).
 Artifact: tracks.parquet and queries.parquet (drops_core.formats.tracks, drops_core.formats.queries) — pixels,
 OpenCV pixel centres.
 """
 
 from __future__ import annotations
+
+import numpy as np
 
 from drops_core.formats.depth import read_depth
 from drops_core.formats.masks import read_masks
@@ -45,6 +50,7 @@ def run(ctx):
         mode=result.mode,
         oracle=result.oracle,
         num_queries=int(len(tracks.queries)),
+        queries_per_frame={str(int(q)): int((tracks.query_frame == q).sum()) for q in np.unique(tracks.query_frame)},
         frames=num_frames,
         visible_fraction=float(tracks.visible.mean()),
     )

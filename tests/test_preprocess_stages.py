@@ -46,8 +46,8 @@ def test_default_preprocessing_stages(tiny, tmp_path, monkeypatch):
     assert tab.schema.field("x").type == pa.float32() and tab.schema.field("visible").type == pa.bool_()
     assert tab.schema.field("confidence").type == pa.float32()
     tr = read_tracks(r.artifact("tracks"), tiny.num_frames)
-    assert tr.xy.shape == (6, len(tr.ids), 2) and 0 < len(tr.ids) <= 64
-    assert np.allclose(tr.xy[0], tr.queries)
+    assert tr.xy.shape == (6, len(tr.ids), 2) and 0 < (tr.query_frame == 0).sum() <= 64
+    assert np.allclose(tr.xy[tr.query_frame, np.arange(len(tr.ids))], tr.queries)
     m = read_masks(r.artifact("masks"), split="video")
     assert len(m) == 6 and all(v.shape == (64, 64) for v in m.values())
     gt0 = tiny.video_frame(5).load_mask()
@@ -94,3 +94,26 @@ def test_depth_tracker_options_reach_the_tracker(tiny, tmp_path, monkeypatch):
     r.run(until="tracks")
     tr = read_tracks(r.artifact("tracks"), tiny.num_frames)
     assert tr.visible[0].all() and not tr.visible[1:].any()
+
+
+def test_queries_through_the_clip_reach_the_artifact(tiny, tmp_path, monkeypatch):
+    """``tracks.query_every``: later query frames' queries sit at their own frame, in both files; the oracle's
+    tracks from any query frame are the GT projections (at every frame, before the query frame too)."""
+    from drops_core.preprocess.metrics import project_gt_tracks
+
+    monkeypatch.setenv("DROPS_OUTPUTS", str(tmp_path / "out"))
+    for provider in ("opencv", "oracle"):
+        sets = ["masks.provider=scene", "tracks.num_queries=64", "tracks.query_every=2", f"tracks.provider={provider}"]
+        r = _runner(tiny, tmp_path / provider, sets)
+        r.run(until="tracks")
+        tr = read_tracks(r.artifact("tracks"), tiny.num_frames)
+        assert set(tr.query_frame.tolist()) > {0} and set(tr.query_frame.tolist()) <= {0, 2, 4}
+        assert np.allclose(tr.xy[tr.query_frame, np.arange(len(tr.ids))], tr.queries)
+        rows = read_table(r.artifact("tracks") / "tracks.parquet").to_pydict()
+        assert rows["query_frame"][: len(tr.ids)] == tr.query_frame.tolist()
+    xyz, vis, _ = tiny.load_gt_tracks()
+    uv = project_gt_tracks(xyz, [tiny.video_frame(t).camera for t in range(tiny.num_frames)]).astype(np.float32)
+    for k in np.nonzero(tr.query_frame > 0)[0]:  # each later oracle query is a GT point, tracked both ways
+        g = np.nonzero((uv[tr.query_frame[k]] == tr.queries[k]).all(-1))[0]
+        assert len(g) == 1 and np.array_equal(tr.xy[:, k], uv[:, g[0]])
+        assert np.array_equal(tr.visible[:, k], vis[:, g[0]]) and not vis[: tr.query_frame[k], g[0]].all()

@@ -117,7 +117,8 @@ def _spinning_sphere(T=30, size=64, f=80.0, radius=0.5, dist=2.0, amplitude=80.0
     """A sphere with a smooth random colour texture, turning about the camera's vertical axis by
     amplitude · sin(π t / (T − 1)) degrees (out to ±80° and back), ray-cast with 3×3 supersampled colour and
     point-sampled depth. Its silhouette stays put while the surface slides through it. Returns frames, depths,
-    masks, intrinsics and ``gt(queries) → (xy [T, K, 2], cos of the viewing angle [T, K]; > 0 = facing)``."""
+    masks, intrinsics and ``gt(queries, frame=0) → (xy [T, K, 2], cos of the viewing angle [T, K]; > 0 = facing)``
+    for queries at ``frame``."""
     rng = np.random.default_rng(seed)
     dirs = rng.normal(size=(6, 3))
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
@@ -155,8 +156,8 @@ def _spinning_sphere(T=30, size=64, f=80.0, radius=0.5, dist=2.0, amplitude=80.0
         depths.append(np.where(hit, X[..., 2], 0.0).astype(np.float32))
         masks.append(hit)
 
-    def gt(queries):
-        _, _, P = cast(queries[:, 0].astype(np.float64), queries[:, 1].astype(np.float64), 0)
+    def gt(queries, frame=0):
+        _, _, P = cast(queries[:, 0].astype(np.float64), queries[:, 1].astype(np.float64), frame)
         xy, cos = [], []
         for t in range(T):
             Xt = P @ rot(t).T + C

@@ -1,4 +1,5 @@
-"""Params of stage ``tracks`` (stages/tracks.py): 2D tracks of frame-0 foreground queries through the video.
+"""Params of stage ``tracks`` (stages/tracks.py): 2D tracks of foreground queries (frame 0, and every
+``query_every`` frames where no track covers the mask) through the whole video.
 
 Both opencv trackers (drops_core.preprocess.tracking) take the flow fields (``flow_method`` … ``photo_tol``); the
 2D-only tracker also ``refind`` and ``neighbours``, the depth-aware one its ``depth_tracker`` group (lengths in
@@ -31,9 +32,11 @@ class DepthTracker:
 @dataclass(frozen=True, kw_only=True)
 class Params:
     provider: str  # opencv (chained flow) | cotracker | alltracker | oracle (GT tracks: ablations only)
-    num_queries: int  # query pixels spread over frame 0's mask
+    num_queries: int  # query pixels spread over frame 0's mask (later query frames: the same density)
     checkpoint: str | None  # providers cotracker/alltracker: the model's checkpoint file
     seed: int = 0  # seed of the queries' farthest-point sampling
+    # query frame 0 and again every query_every frames, on the mask pixels no visible track covers (0: frame 0 only)
+    query_every: int = 10
     use_masks: bool = True  # provider opencv: a point off the frame's object mask is occluded
     use_depth: bool = True  # provider opencv: the depth artifact drives the depth-aware tracker (when it has depth)
     flow_method: str = "dis"  # provider opencv: dense optical flow, dis | farneback

@@ -96,34 +96,47 @@ def sam2_video_masks(
 
 
 # --- tracks -------------------------------------------------------------------------------------------------------
-def cotracker_tracks(frames, queries: np.ndarray, checkpoint, device: str = "cpu"):
-    """CoTracker (offline predictor) from a local checkpoint → (xy [T, K, 2], visible [T, K], confidence [T, K])."""
+def cotracker_tracks(frames, queries: np.ndarray, checkpoint, device: str = "cpu", query_frame: int = 0):
+    """CoTracker (offline predictor) from a local checkpoint, queries [K, 2] at frame ``query_frame`` (CoTracker's
+    (t, x, y) queries; tracked backward too when t > 0) → (xy [T, K, 2], visible [T, K], confidence [T, K])."""
     import torch
 
     p = require_checkpoint("cotracker", checkpoint)
     pred_mod = _import("cotracker.predictor", "cotracker")
     model = pred_mod.CoTrackerPredictor(checkpoint=str(p)).to(device)
     video = torch.from_numpy(np.stack(frames)).permute(0, 3, 1, 2)[None].float().to(device)  # [1, T, 3, H, W]
-    q = np.concatenate([np.zeros((len(queries), 1)), queries], 1)  # (t, x, y)
+    q = np.concatenate([np.full((len(queries), 1), float(query_frame)), queries], 1)  # (t, x, y)
     with torch.inference_mode():
-        xy, vis = model(video, queries=torch.from_numpy(q)[None].float().to(device))
+        q_t = torch.from_numpy(q)[None].float().to(device)
+        xy, vis = model(video, queries=q_t, backward_tracking=query_frame > 0)
     vis = vis[0].cpu().numpy()
     return xy[0].cpu().numpy().astype(np.float32), vis > 0.5, vis.astype(np.float32)
 
 
-def alltracker_tracks(frames, queries: np.ndarray, checkpoint, device: str = "cpu"):
-    """AllTracker (dense flow-style tracker from frame 0) from a local checkpoint; tracks are its dense field
-    sampled at the queries → (xy [T, K, 2], visible [T, K], confidence [T, K])."""
-    import torch
-
-    from drops_core.preprocess.flow import sample
-
+def alltracker_tracks(frames, queries: np.ndarray, checkpoint, device: str = "cpu", query_frame: int = 0):
+    """AllTracker (dense flow-style tracker from its first frame) from a local checkpoint; tracks are its dense
+    field sampled at the queries [K, 2] of frame ``query_frame``, run on the video from there and on the reversed
+    video back to frame 0 → (xy [T, K, 2], visible [T, K], confidence [T, K])."""
     p = require_checkpoint("alltracker", checkpoint)
     nets = _import("nets.alltracker", "alltracker")
     model = nets.Net(16)
     state = _torch_load(p)
     model.load_state_dict(state.get("model", state), strict=True)
     model = model.to(device).eval()
+    q = int(query_frame)
+    xy, vis, conf = _alltracker_from_first(model, frames[q:], queries, device)
+    if q > 0:
+        bxy, bvis, bconf = _alltracker_from_first(model, frames[q::-1], queries, device)
+        xy, vis, conf = (np.concatenate([b[:0:-1], f]) for b, f in ((bxy, xy), (bvis, vis), (bconf, conf)))
+    return xy, vis, conf
+
+
+def _alltracker_from_first(model, frames, queries: np.ndarray, device: str):
+    """AllTracker's dense field from frames[0] sampled at ``queries`` → (xy, visible, confidence) over ``frames``."""
+    import torch
+
+    from drops_core.preprocess.flow import sample
+
     video = torch.from_numpy(np.stack(frames)).permute(0, 3, 1, 2)[None].float().to(device)  # [1, T, 3, H, W]
     with torch.inference_mode():
         flows, visconfs, _, _ = model.forward_sliding(video, iters=4, sw=None, is_training=False)

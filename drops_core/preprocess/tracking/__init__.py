@@ -8,13 +8,16 @@ Both trackers take the tracks stage's :class:`~drops_core.params.tracks.Params`:
 ``flow_iterations``, ``fb_abs``, ``fb_rel``, ``mask_margin``, ``photo_tol``); :func:`track_points` also ``refind``
 and ``neighbours``, :func:`track_points_depth` its ``depth_tracker`` group.
 
-Modules: ``registry`` (TRACKERS, TrackingInput, ProviderResult), ``queries`` (sampling), ``common`` (what both
-trackers share), ``flow2d``, ``depth_aware`` (+ ``depth_geometry``), and the providers ``opencv``, ``learned``,
-``oracle``.
+The providers query frame 0 and again every ``query_every`` frames where no visible track covers the mask, and
+track every query forward and backward to both ends of the clip (``clip``).
 
-Conventions: points are (x, y) pixels, OpenCV pixel centres at integer coordinates; frame 0 is the reference
-frame on which the K queries are defined. Tracks hold ``xy [T, K, 2]`` float32, ``visible [T, K]`` bool and
-``confidence [T, K]`` float32 in [0, 1].
+Modules: ``registry`` (TRACKERS, TrackingInput, ProviderResult), ``queries`` (sampling), ``clip`` (queries
+through the clip), ``common`` (what both trackers share), ``flow2d``, ``depth_aware`` (+ ``depth_geometry``), and
+the providers ``opencv``, ``learned``, ``oracle``.
+
+Conventions: points are (x, y) pixels, OpenCV pixel centres at integer coordinates; a tracker's queries are
+defined on its first frame (a provider's at their ``query_frame``). Tracks hold ``xy [T, K, 2]`` float32,
+``visible [T, K]`` bool and ``confidence [T, K]`` float32 in [0, 1].
 """
 
 from drops_core.preprocess.tracking import learned, opencv, oracle  # noqa: F401  (they register their providers)

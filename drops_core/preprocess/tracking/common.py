@@ -81,3 +81,21 @@ def flow_ok(err, disp, moved, size, mask_dist, cfg: TracksParams):
         & inside(moved, *size)
         & mask_ok(mask_dist, moved, cfg.mask_margin)
     )
+
+
+class CachedFlow:
+    """A flow estimator that computes each (a, b) image pair once when there is no warm start (``init``): runs
+    from several query frames, forward and backward (the reversed video), share the frame-to-frame flows. Images
+    are told apart by identity (the same frame arrays in every run); the cache holds them."""
+
+    def __init__(self, estimator: F.FlowEstimator):
+        self.estimator = estimator
+        self._memo: dict[tuple[int, int], tuple] = {}
+
+    def __call__(self, a: np.ndarray, b: np.ndarray, init: np.ndarray | None = None) -> np.ndarray:
+        if init is not None:
+            return self.estimator(a, b, init=init)
+        key = (id(a), id(b))
+        if key not in self._memo:
+            self._memo[key] = (a, b, self.estimator(a, b))
+        return self._memo[key][2]

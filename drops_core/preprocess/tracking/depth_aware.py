@@ -77,10 +77,13 @@ class _MotionSamples:
     dst: np.ndarray
 
 
-def track_points_depth(frames, queries, depths, intrinsics, cfg: TracksParams, masks=None, progress=None) -> Tracks2D:
+def track_points_depth(
+    frames, queries, depths, intrinsics, cfg: TracksParams, masks=None, progress=None, flow=None
+) -> Tracks2D:
     """:func:`track_points` with metric depth maps (T [H, W] z metres, 0 = invalid) and pinhole ``intrinsics``
     ((fx, fy, cx, cy), or one tuple per frame). Every point carries a 3D position in the current camera's frame.
-    The options are the flow fields of ``cfg`` and its ``depth_tracker`` group (below).
+    The options are the flow fields of ``cfg`` and its ``depth_tracker`` group (below); ``flow``: the flow
+    estimator (default a new one from ``cfg``).
 
     Per step t → t+1 (dense DIS flow both ways):
 
@@ -108,7 +111,7 @@ def track_points_depth(frames, queries, depths, intrinsics, cfg: TracksParams, m
     cross-correlation (clipped to [0, 1]) of its 5×5 patch then with the one where it was last seen: its position
     drifted while hidden, and a point that comes back a few pixels off stays off, so downstream losses weighted by
     confidence should not trust it as much."""
-    flow = F.FlowEstimator(cfg.flow_method, iterations=cfg.flow_iterations)
+    flow = flow if flow is not None else F.FlowEstimator(cfg.flow_method, iterations=cfg.flow_iterations)
     res = start_tracks(queries, len(frames))
     q = res.queries
     if len(q) == 0 or len(frames) < 2:

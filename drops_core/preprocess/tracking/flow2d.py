@@ -26,15 +26,16 @@ class _FlowVideo:
     cfg: TracksParams
 
 
-def track_points(frames, queries: np.ndarray, cfg: TracksParams, masks=None, progress=None) -> Tracks2D:
+def track_points(frames, queries: np.ndarray, cfg: TracksParams, masks=None, progress=None, flow=None) -> Tracks2D:
     """Track ``queries`` ([K, 2] pixels at frame 0) through ``frames`` (list of T [H, W, 3] uint8 images).
 
     Frame-to-frame flow is chained; a step whose forward–backward round trip fails, or that lands outside the
     image or (if ``masks``, T [H, W]) the object's mask, or whose 5×5 patches disagree (``photo_tol``), marks the
     point occluded. Occluded points follow the median motion of their ``neighbours`` nearest visible points and
     (``refind``) are re-found when the long-range flow from their last visible frame is consistent again.
-    ``progress`` wraps an iterable (e.g. ``ctx.progress``)."""
-    flow = F.FlowEstimator(cfg.flow_method, iterations=cfg.flow_iterations)
+    ``progress`` wraps an iterable (e.g. ``ctx.progress``); ``flow``: the flow estimator (e.g. a shared
+    :class:`~drops_core.preprocess.tracking.common.CachedFlow`; default a new one from ``cfg``)."""
+    flow = flow if flow is not None else F.FlowEstimator(cfg.flow_method, iterations=cfg.flow_iterations)
     h, w = frames[0].shape[:2]
     video = _FlowVideo(frames, [F.to_gray(f) for f in frames], flow, (w, h), cfg)
     res = start_tracks(queries, len(frames))

@@ -9,8 +9,6 @@ from dataclasses import dataclass
 
 from drops_core.errors import InputError
 from drops_core.formats.tracks import Tracks2D
-from drops_core.params.tracks import Params as TracksParams
-from drops_core.preprocess.tracking.queries import sample_queries
 from drops_core.registry import Registry
 
 TRACKERS = Registry("tracks")
@@ -39,10 +37,8 @@ class ProviderResult:
     oracle: bool = False
 
 
-def frame0_queries_and_frames(inp: TrackingInput, cfg: TracksParams):
-    """Queries sampled on frame 0's mask ([K, 2] float32), and the video frames (T [H, W, 3] uint8)."""
+def video_frames(inp: TrackingInput) -> list:
+    """The video frames (T [H, W, 3] uint8); raises when the masks artifact has no frame-0 mask to query on."""
     if inp.masks[0] is None:
         raise InputError("tracks: the masks artifact has no frame-0 video mask to sample queries on")
-    queries = sample_queries(inp.masks[0], cfg.num_queries, seed=cfg.seed)
-    frames = [inp.scene.video_frame(t).load_image() for t in range(inp.scene.num_frames)]
-    return queries, frames
+    return [inp.scene.video_frame(t).load_image() for t in range(inp.scene.num_frames)]
