@@ -22,6 +22,7 @@ from drops_core.preprocess.masks import propagate_masks
 from drops_core.preprocess.tracking import track_points, track_points_depth
 from drops_core.preprocess.tracking.clip import MaskQueries, track_through_clip, uncovered
 from drops_core.preprocess.tracking.common import CachedFlow
+from drops_core.preprocess.tracking.fb_check import drop_inconsistent, round_trip_errors
 from drops_core.preprocess.tracking.opencv import OpenCVClip
 from drops_core.scene.format import load_scene
 
@@ -132,9 +133,10 @@ def through_clip_rows(scene, every_values, fb_values) -> list[dict]:
         sampler = _ProbedQueries(masks, cfg.num_queries, cfg.seed, uv, vis)
         tracks = track_through_clip(clip.track_from, sampler, scene.num_frames, every)
         seconds = time.time() - t0
-        check_s = 0.0
+        errors = round_trip_errors(tracks, clip.track_from) if any(fb > 0 for fb in fb_values) else None
+        check_s = time.time() - t0 - seconds
         for fb in fb_values:
-            checked = tracks
+            checked = tracks if fb <= 0 else drop_inconsistent(tracks, errors, fb)
             row = {"scene": scene.name, "query_every": every, "fb_check_px": fb, "seconds": round(seconds, 1)}
             row.update(_clip_figures(checked, sampler.probes, uv, vis, masks, sampler.mask.spacing))
             row["check_seconds"] = round(check_s, 1) if fb > 0 else 0.0

@@ -9,7 +9,9 @@ from drops_core.preprocess.flow import FlowEstimator
 from drops_core.preprocess.tracking import track_points_depth
 from drops_core.preprocess.tracking.clip import MaskQueries, query_frames, query_spacing, track_through_clip, uncovered
 from drops_core.preprocess.tracking.common import CachedFlow
+from drops_core.preprocess.tracking.fb_check import drop_inconsistent, round_trip_errors
 from drops_core.preprocess.tracking.opencv import OpenCVClip
+from tests.test_preprocess_flow import _moving_disc
 from tests.test_preprocess_tracks_depth import _spinning_sphere
 
 CFG = stage_config("tracks")
@@ -51,3 +53,22 @@ def test_later_query_frame_tracks_a_surface_that_turns_into_view():
     first = tracks.query_frame == 0
     alone = track_points_depth(frames, tracks.queries[first], depths, Kc, CFG, masks=masks)
     assert np.array_equal(tracks.xy[:, first], alone.xy) and np.array_equal(tracks.visible[:, first], alone.visible)
+
+
+def test_forward_backward_check_drops_a_planted_drifting_track():
+    """Exact tracks of a moving disc come back to their queries when re-tracked; a planted track that slides off
+    its point (0.8 px per frame) does not, and its cells go invisible once it has drifted a few pixels."""
+    frames, masks, affs = _moving_disc(T=8)
+    depths = [np.where(m, 2.0, 0.0).astype(np.float32) for m in masks]
+    clip = _clip(frames, masks, depths, (80.0, 80.0, 47.5, 47.5))
+    q = np.array([[30, 40], [42, 44], [36, 36], [40, 50], [34, 46]], np.float32)
+    xy = np.stack([q @ A[:, :2].T + A[:, 2] for A in affs]).astype(np.float32)  # [T, K, 2] exact
+    drift = np.arange(len(frames), dtype=np.float32)[:, None] * np.float32([0.8, 0.0])
+    xy[:, 2] += drift
+    vis = np.ones(xy.shape[:2], bool)
+    tracks = Tracks2D(xy, vis, np.ones(vis.shape, np.float32), q, np.arange(len(q)))
+    err = round_trip_errors(tracks, clip.track_from)
+    assert np.isnan(err[0]).all()  # the query frame is not checked
+    checked = drop_inconsistent(tracks, err, 1.5)
+    assert not checked.visible[4:, 2].any() and (checked.confidence[4:, 2] == 0).all()
+    assert checked.visible[:, [0, 1, 3, 4]].all()

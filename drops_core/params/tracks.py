@@ -37,6 +37,8 @@ class Params:
     seed: int = 0  # seed of the queries' farthest-point sampling
     # query frame 0 and again every query_every frames, on the mask pixels no visible track covers (0: frame 0 only)
     query_every: int = 10
+    # a visible cell re-tracked to its query frame that lands farther than this (px) from the query is dropped (0: off)
+    fb_check_px: float = 1.5
     use_masks: bool = True  # provider opencv: a point off the frame's object mask is occluded
     use_depth: bool = True  # provider opencv: the depth artifact drives the depth-aware tracker (when it has depth)
     flow_method: str = "dis"  # provider opencv: dense optical flow, dis | farneback

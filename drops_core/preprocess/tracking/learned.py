@@ -10,6 +10,7 @@ import numpy as np
 from drops_core.formats.tracks import Tracks2D
 from drops_core.params.tracks import Params as TracksParams
 from drops_core.preprocess.tracking.clip import MaskQueries, track_through_clip
+from drops_core.preprocess.tracking.fb_check import checked
 from drops_core.preprocess.tracking.registry import TRACKERS, ProviderResult, TrackingInput, video_frames
 
 
@@ -23,7 +24,7 @@ def _learned(inp: TrackingInput, cfg: TracksParams, adapter) -> ProviderResult:
 
     sampler = MaskQueries(inp.masks, cfg.num_queries, cfg.seed)
     tracks = track_through_clip(track_from, sampler, len(frames), cfg.query_every)
-    return ProviderResult(tracks)
+    return ProviderResult(checked(tracks, track_from, cfg.fb_check_px))
 
 
 @TRACKERS.register("cotracker")

@@ -11,6 +11,7 @@ from drops_core.preprocess import flow as F
 from drops_core.preprocess.tracking.clip import MaskQueries, both_ways, track_through_clip
 from drops_core.preprocess.tracking.common import CachedFlow
 from drops_core.preprocess.tracking.depth_aware import track_points_depth
+from drops_core.preprocess.tracking.fb_check import checked
 from drops_core.preprocess.tracking.flow2d import track_points
 from drops_core.preprocess.tracking.registry import TRACKERS, ProviderResult, TrackingInput, video_frames
 
@@ -65,9 +66,10 @@ def opencv_clip(inp: TrackingInput, cfg: TracksParams, frames: list) -> OpenCVCl
 @TRACKERS.register("opencv")
 def opencv_tracks(inp: TrackingInput, cfg: TracksParams) -> ProviderResult:
     """Chained DIS flow (:func:`opencv_clip`) from frame 0's queries and every ``query_every`` frames' (on the
-    masks artifact's masks)."""
+    masks artifact's masks), checked forward–backward (``fb_check_px``)."""
     frames = video_frames(inp)
     clip = opencv_clip(inp, cfg, frames)
     sampler = MaskQueries(inp.masks, cfg.num_queries, cfg.seed)
     tracks = track_through_clip(clip.track_from, sampler, len(frames), cfg.query_every)
+    tracks = checked(tracks, clip.track_from, cfg.fb_check_px)
     return ProviderResult(tracks, mode=clip.mode)
