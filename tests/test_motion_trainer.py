@@ -239,6 +239,8 @@ def test_weights_are_the_stage_params_and_track_scale_resolves_image():
         "dense_iso",
         "rigid",
         "anchor",
+        "silhouette",
+        "temporal",
     ]
     assert tr.objective.weights["ssim"] == 0.5 and tr.objective.weights["track"] == config.weights.track
     assert tr.objective.anneal == {}  # factors of 1 (PLAIN): constant weights
