@@ -28,6 +28,7 @@ import pyarrow as pa
 import yaml
 
 from drops_core.errors import DropsError, InputError
+from drops_core.scene.format import SAFE_NAME_RULE, is_safe_name
 
 METRICS = ("psnr", "ssim", "lpips", "clip", "epe", "delta_0.05", "delta_0.1")
 EXTRA_METRICS = ("psnr_full", "ssim_full", "epe_vis", "delta_0.05_vis", "delta_0.1_vis")
@@ -103,8 +104,11 @@ def load_suite(path) -> Suite:
     if not isinstance(variants, dict):
         raise InputError(f"bench suite {path}: 'variants' must be a mapping name -> overrides")
     pipe = d.get("pipeline")
+    name = str(d.get("name") or path.stem)
+    if not is_safe_name(name):  # it names the results folder: nothing may land outside outputs/
+        raise InputError(f"bench suite {path}: name {ascii(name)} is not allowed: use {SAFE_NAME_RULE}")
     return Suite(
-        name=str(d.get("name") or path.stem),
+        name=name,
         scenes=[str(s) for s in scenes],
         variants={str(k): _overrides(k, v) for k, v in variants.items()},
         profile=str(d.get("profile", "cpu")),
@@ -229,13 +233,14 @@ def write_results(
     """``results.parquet`` (the ``schema`` columns of ``rows``; missing values null) and ``results.md``
     (``markdown(rows, suite_name)``) in ``out_dir``."""
     from drops_core.io import write_table
+    from drops_core.io.publish import publish_text, publishing
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     cols = {f.name: [r.get(f.name) for r in rows] for f in schema}
-    pq = write_table(out / "results.parquet", cols, schema)
-    md = out / "results.md"
-    md.write_text(markdown(rows, suite_name))
+    pq, md = out / "results.parquet", out / "results.md"
+    with publishing(pq, out) as tmp:
+        write_table(tmp, cols, schema)
+    publish_text(md, markdown(rows, suite_name), out)
     return pq, md
 
 

@@ -49,8 +49,10 @@ def _setup_logging(verbose: bool, log_file: Path | None = None):
         h.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s", "%H:%M:%S"))
         root.addHandler(h)
     if log_file is not None:
-        log_file.parent.mkdir(parents=True, exist_ok=True)
-        fh = logging.FileHandler(log_file)
+        from drops_core.pipeline.runlog import RunLogHandler
+        from drops_core.pipeline.runner import outputs_root
+
+        fh = RunLogHandler(log_file, outputs_root())
         fh.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
         root.addHandler(fh)
 

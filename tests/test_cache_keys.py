@@ -210,7 +210,7 @@ def test_scene_file_edited_in_place_with_same_size_and_mtime_is_seen(plain, monk
 def test_status_verify_rehashes_scene_files_whose_stamps_lie(plain, monkeypatch):
     monkeypatch.setattr(hashing, "RACY_WINDOW_NS", -(10**18))
     plain().run()
-    cache = plain().store.root / ".filehash.json"
+    cache = plain().store.root / "tiny" / ".filehash.json"  # one per scene
     data = json.loads(cache.read_text())
     img = str((plain.scene / "video" / "0000_00.png").resolve())
     data[img][-1] = "0" * 64  # a stale digest under stamps that still match (e.g. a file system that keeps them)

@@ -6,7 +6,6 @@ every job that finishes, so a reader never sees a half-written file and an inter
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import pyarrow as pa
@@ -53,25 +52,18 @@ def batch_markdown(rows: list[dict], suite_name: str) -> str:
     return "\n".join(lines)
 
 
-def _replace_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.part")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def write_batch_results(rows: list[dict], out_dir, suite_name: str) -> tuple[Path, Path]:
-    """Write (atomically) results.parquet, results.md and, when a job failed, failures.log in ``out_dir``."""
+    """Write (atomically, through the safe publisher: no link followed) results.parquet, results.md and, when a job
+    failed, failures.log in ``out_dir``."""
     from drops_core.io import write_table
+    from drops_core.io.publish import publish_text, publishing
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    pq = out / "results.parquet"
-    tmp = out / f".results.parquet.{os.getpid()}.part"
-    write_table(tmp, {f.name: [r.get(f.name) for r in rows] for f in BATCH_SCHEMA}, BATCH_SCHEMA)
-    os.replace(tmp, pq)
-    md = out / "results.md"
-    _replace_text(md, batch_markdown(rows, suite_name))
+    pq, md = out / "results.parquet", out / "results.md"
+    with publishing(pq, out) as tmp:
+        write_table(tmp, {f.name: [r.get(f.name) for r in rows] for f in BATCH_SCHEMA}, BATCH_SCHEMA)
+    publish_text(md, batch_markdown(rows, suite_name), out)
     tb = [f"== {r['scene']} / {r['variant']}\n{r['traceback']}" for r in rows if r.get("traceback")]
     if tb:
-        _replace_text(out / "failures.log", "\n".join(tb))
+        publish_text(out / "failures.log", "\n".join(tb), out)
     return pq, md

@@ -42,6 +42,45 @@ def is_disk_full(e: BaseException) -> bool:
     return isinstance(e, OSError) and e.errno in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
 
 
+# errno of a write the user's machine refused (not a bug of drops): the CLI prints these as one line
+ENVIRONMENT_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EACCES, errno.EPERM)
+
+
+def os_write_error(path, e: OSError, where: str = "the folder") -> DiskWriteError:
+    """One line for an ``OSError`` writing ``path``: the file, the reason, the free space when the disk is full and
+    the fix (``where``: what to point elsewhere, e.g. ``DROPS_OUTPUTS or --out``)."""
+    reason = e.strerror or str(e)
+    if is_disk_full(e):
+        return DiskWriteError(f"cannot write {path}: {reason} ({free_space(path)} on its file system); free some space")
+    if e.errno == errno.EROFS:
+        return DiskWriteError(
+            f"cannot write {path}: read-only file system; make it writable or point {where} elsewhere"
+        )
+    if e.errno in (errno.EACCES, errno.EPERM):
+        return DiskWriteError(f"cannot write {path}: permission denied; fix its permissions or set {where} elsewhere")
+    return DiskWriteError(f"cannot write {path}: {reason}")
+
+
+def torch_write_failed(e: BaseException) -> bool:
+    """torch.save reports a failed write (a full disk) as a RuntimeError from its zip writer, not an OSError."""
+    msg = str(e)
+    return isinstance(e, RuntimeError) and ("PytorchStreamWriter failed" in msg or "file write failed" in msg)
+
+
+def checked_torch_save(obj, path):
+    """``torch.save(obj, path)``; a failed write (full disk, read-only folder) raises a :class:`DiskWriteError`
+    naming ``path`` and the free space, and the partial file is removed."""
+    import torch
+
+    with checked_write(path):
+        try:
+            torch.save(obj, path)
+        except RuntimeError as e:
+            if torch_write_failed(e):
+                raise OSError(errno.ENOSPC, "write failed (the disk may be full)", str(path)) from e
+            raise
+
+
 @contextlib.contextmanager
 def checked_write(path):
     """Around the code writing ``path``: an ``OSError`` (or a :class:`DiskWriteError`) inside removes the partial

@@ -8,12 +8,15 @@ named relative to their package root (``drops_core/preprocess/tracks.py``), wher
 from __future__ import annotations
 
 import ast
+import contextlib
 import hashlib
 import importlib.util
 import json
 import os
 import time
 from pathlib import Path
+
+from drops_core.errors import DropsError
 
 _CHUNK = 1 << 20
 
@@ -33,6 +36,16 @@ def sha256_json(obj) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, separators=(",", ":"), default=str).encode()).hexdigest()
 
 
+class InputChangedError(DropsError):
+    """A file a stage reads outside the store changed between the computing of its key and the commit."""
+
+
+def file_stamp(path: Path) -> list[int]:
+    """[size, mtime_ns, ctime_ns, inode]: any write, replacement or restore of a file changes it (ctime)."""
+    st = Path(path).stat()
+    return [st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino]
+
+
 RACY_WINDOW_NS = 2_000_000_000  # a file changed this close to its hashing may change again within the same stamp
 
 
@@ -48,6 +61,7 @@ class FileDigestCache:
         self.path = path
         self.rehash = rehash
         self._data: dict[str, list] = {}
+        self.seen: dict[str, list[int]] = {}  # absolute path -> the stamps it had when digested here
         self._dirty = False
         if path is not None and path.is_file():
             try:
@@ -57,33 +71,49 @@ class FileDigestCache:
 
     def digest(self, file) -> str:
         file = Path(file).resolve()
-        st = file.stat()
+        stamp = file_stamp(file)
         key = str(file)
-        stamp = [st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino]
+        self.seen[key] = stamp
         hit = self._data.get(key)
         if (
             not self.rehash
             and hit
             and len(hit) == 6
             and hit[:4] == stamp
-            and max(st.st_mtime_ns, st.st_ctime_ns) + RACY_WINDOW_NS < hit[4]
+            and max(stamp[1], stamp[2]) + RACY_WINDOW_NS < hit[4]
         ):
             return hit[5]
         d = sha256_file(file)
+        if file_stamp(file) != stamp:  # written while it was hashed: the digest may be of neither version
+            raise InputChangedError(f"{file} changed while drops hashed it: re-run once it stays put")
         self._data[key] = stamp + [time.time_ns(), d]
         self._dirty = True
         return d
 
+    def changed(self, files) -> list[str]:
+        """Those of ``files`` (digested here before) whose stamps differ now: written, replaced or removed since."""
+        out = []
+        for f in files:
+            key = str(Path(f).resolve())
+            try:
+                now = file_stamp(Path(key))
+            except OSError:
+                now = None
+            if now != self.seen.get(key):
+                out.append(key)
+        return out
+
     def save(self):
         if self.path is None or not self._dirty:
             return
-        self.path.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.path.parent / f".{self.path.name}.{os.getpid()}-{time.time_ns()}.part"
         try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
             tmp.write_text(json.dumps(self._data))
             os.replace(tmp, self.path)
-        except OSError:  # only a cache: a full disk costs a re-hash next time, not the run
-            tmp.unlink(missing_ok=True)
+        except OSError:  # only a cache: a full disk or read-only store costs a re-hash next time, not the run
+            with contextlib.suppress(OSError):
+                tmp.unlink(missing_ok=True)
         self._dirty = False
 
 

@@ -47,8 +47,13 @@ class SceneLock:
         self._fd: int | None = None
 
     def acquire(self, wait: bool = False, poll_s: float = 0.2) -> SceneLock:
-        self.scene_dir.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            self.scene_dir.mkdir(parents=True, exist_ok=True)
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+        except OSError as e:  # a read-only or full store: one line naming the file, not a traceback
+            from drops_core.io.checked import os_write_error
+
+            raise os_write_error(self.path, e, "DROPS_ARTIFACTS") from e
         announced = False
         while True:
             try:

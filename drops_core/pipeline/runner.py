@@ -24,11 +24,14 @@ from pathlib import Path
 
 from drops_core.errors import DropsError, MissingArtifactError
 from drops_core.io.checked import disk_write_error, is_disk_full
+from drops_core.io.publish import ensure_dir, publish_file, publish_tree
 from drops_core.pipeline.config import PipelineConfig
 from drops_core.pipeline.context import StageContext
-from drops_core.pipeline.hashing import FileDigestCache, code_digest, sha256_json
+from drops_core.pipeline.hashing import FileDigestCache, InputChangedError, code_digest, sha256_json
+from drops_core.pipeline.inputs import param_file_digests
 from drops_core.pipeline.store import ArtifactStore, claim_for_scene
 from drops_core.scene import Scene, load_scene
+from drops_core.scene.format import check_safe_name
 
 log = logging.getLogger("drops")
 MAX_LISTED_FILES = 8  # `drops status` names at most this many changed code files per stage
@@ -84,10 +87,14 @@ class Runner:
         self.scene = scene if isinstance(scene, Scene) else load_scene(scene)
         self.store = store or ArtifactStore()
         self.show_progress = show_progress
-        self._digests = FileDigestCache(self.store.root / ".filehash.json", rehash=rehash_scene)
+        # per scene (two scenes run at once must not overwrite each other's cache)
+        filehash = self.store.root / check_safe_name(self.scene.name) / ".filehash.json"
+        self._digests = FileDigestCache(filehash, rehash=rehash_scene)
         self._env = numeric_environment(resolve_device(config.device))
         self._keys: dict[str, str] = {}
         self._ingredients: dict[str, dict] = {}
+        self._reads: dict[str, list[Path]] = {}  # stage -> files outside the store its key covers
+        self._scene_files: list[Path] = []
         self._scene_digest = self._digest_scene()
         for name in self.config.stages:
             self._compute_key(name)
@@ -103,14 +110,18 @@ class Runner:
             for p in (v.image, v.mask, v.depth):
                 if p is not None:
                     files.add(str(Path(p).relative_to(root)))
+        self._scene_files = [root / f for f in sorted(files)]
         return sha256_json({f: self._digests.digest(root / f) for f in sorted(files)})
 
     def _compute_key(self, name: str) -> str:
         spec = self.config.stages[name]
+        files, read = param_file_digests(spec.params, self._digests)
+        self._reads[name] = self._scene_files + read
         ingredients = {
             "stage": name,
             "code": code_digest(spec.module, spec.code, self.config.root),
             "params": spec.params,
+            "files": files,
             "inputs": {d: self._keys[d] for d in spec.needs},
             "scene": self._scene_digest,
             "env": self._env,
@@ -188,6 +199,10 @@ class Runner:
                 reasons.append(f"input '{d}' changed")
         if last.get("scene") != cur["scene"]:
             reasons.append("scene files changed")
+        for k, v in _diff(last.get("files", {}), cur["files"]):
+            reasons.append(
+                f"file named by param {k} changed ({v.split(' -> ')[0][:14]}… -> {v.split(' -> ')[1][:14]}…)"
+            )
         for k, v in _diff(last.get("env", {}), cur["env"]):
             reasons.append(f"environment {k}: {v}")
         if not reasons:
@@ -220,10 +235,10 @@ class Runner:
         for f in force:
             self._check_stage(f)
         todo = self.plan(until=until, only=only)
+        self.store.ensure_marker()
         with self.store.lock(self.scene.name).acquire(wait=wait):
             claim_for_scene(self.store.root / self.scene.name, self.scene.name, self.scene.root, "DROPS_ARTIFACTS")
-            out_dir = outputs_root() / self.scene.name
-            out_dir.mkdir(parents=True, exist_ok=True)
+            out_dir = ensure_dir(outputs_root() / self.scene.name, outputs_root())
             claim_for_scene(out_dir, self.scene.name, self.scene.root, "DROPS_OUTPUTS")
             return self._run_locked(todo, force, only)
 
@@ -268,7 +283,6 @@ class Runner:
             raise DropsError(f"stage module {spec.module} has no run(ctx) function")
         tmp = self.store.begin(self.scene.name, name, key)
         scratch = self.store.scratch_dir(self.scene.name, name, key)
-        out_dir.mkdir(parents=True, exist_ok=True)
         ctx = StageContext(
             stage=name,
             scene=self.scene,
@@ -290,6 +304,7 @@ class Runner:
             missing = [o for o in spec.outs if not (tmp / o).exists()]
             if missing:
                 raise DropsError(f"stage '{name}' did not write its declared outs: {', '.join(missing)}")
+            self._check_reads_unchanged(name)
             seconds = time.time() - t0
             record = dict(self._ingredients[name])
             record.update({"key": key, "info": ctx.info, "seconds": seconds, "profile": self.config.profile})
@@ -304,31 +319,69 @@ class Runner:
         log.info("[%s] done in %.1f s -> %s", name, seconds, final)
         return {"cached": False, "seconds": seconds, "folder": str(final)}
 
+    def _check_reads_unchanged(self, name: str):
+        """Refuse to commit when a scene file or a file a param names changed (written, replaced, restored) since the
+        key was computed from its content: what the stage read may not be what its key names."""
+        changed = self._digests.changed(self._reads[name])
+        if changed:
+            more = f" (and {len(changed) - 1} more)" if len(changed) > 1 else ""
+            raise InputChangedError(
+                f"{changed[0]}{more} changed while stage '{name}' ran, after its cache key was computed from the "
+                "content: nothing was cached; re-run once the files stay put"
+            )
+
     def _publish(self, name: str, out_dir: Path):
+        """Copy the stage's ``publish`` files (and folders) from its artifact to ``out_dir`` with the one safe
+        publisher (:mod:`drops_core.io.publish`: no link followed, atomic, free space checked)."""
         spec = self.config.stages[name]
-        if not spec.publish:
-            return
         src = self.artifact(name)
-        out_dir.mkdir(parents=True, exist_ok=True)
         for rel in spec.publish:
             p = src / rel
             if p.is_dir():
-                shutil.copytree(p, out_dir / rel, dirs_exist_ok=True)
+                publish_tree(p, out_dir / rel, outputs_root())
             elif p.is_file():
-                (out_dir / rel).parent.mkdir(parents=True, exist_ok=True)
-                shutil.copy2(p, out_dir / rel)
+                publish_file(p, out_dir / rel, outputs_root())
 
     def referenced(self) -> set[tuple[str, str, str]]:
         return {(self.scene.name, n, k) for n, k in self._keys.items()}
 
 
+# Libraries that compute artifacts besides torch and numpy, by distribution name (the first installed one counts):
+# OpenCV (flow, SGBM, GrabCut, PnP), pyarrow (tables), OpenImageIO (EXR), pycolmap (SfM).
+COMPUTING_LIBRARIES = {
+    "opencv": (
+        "opencv-python-headless",
+        "opencv-python",
+        "opencv-contrib-python-headless",
+        "opencv-contrib-python",
+    ),
+    "pyarrow": ("pyarrow",),
+    "openimageio": ("OpenImageIO",),
+    "pycolmap": ("pycolmap",),
+}
+
+
+def library_version(dists: tuple[str, ...]) -> str:
+    """The installed version of the first of ``dists`` (package metadata; nothing is imported), else "absent"."""
+    from importlib import metadata
+
+    for d in dists:
+        try:
+            return metadata.version(d)
+        except metadata.PackageNotFoundError:
+            continue
+    return "absent"
+
+
 def numeric_environment(device: str) -> dict:
-    """What besides code, params and data changes a stage's numbers: library versions, the device kind and, on the
-    CPU (where runs are bit-for-bit deterministic), the intra-op thread count."""
+    """What besides code, params and data changes a stage's numbers: library versions (torch, numpy and
+    :data:`COMPUTING_LIBRARIES`), the device kind and, on the CPU (where runs are bit-for-bit deterministic), the
+    intra-op thread count."""
     import numpy
     import torch
 
     env = {"torch": torch.__version__, "numpy": numpy.__version__, "device": device.split(":")[0]}
+    env.update({name: library_version(dists) for name, dists in COMPUTING_LIBRARIES.items()})
     if env["device"] == "cpu":
         env["threads"] = torch.get_num_threads()
     elif env["device"] == "cuda" and torch.cuda.is_available():

@@ -17,14 +17,17 @@ to the process and moment first, so even unlocked concurrent commits never inter
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import re
 import shutil
+import stat
 import time
 from pathlib import Path
 
 from drops_core.errors import DropsError
-from drops_core.io.checked import disk_write_error
+from drops_core.io.checked import disk_write_error, is_disk_full, os_write_error
 from drops_core.pipeline.hashing import sha256_file
 from drops_core.pipeline.lock import SceneLock, StoreBusyError, short_lock
 from drops_core.scene.format import check_safe_name
@@ -95,6 +98,7 @@ class ArtifactStore:
     # -- writing -------------------------------------------------------------------------------------------------
     def begin(self, scene: str, stage: str, key: str) -> Path:
         """A fresh temporary folder for a stage run."""
+        self.ensure_marker()
         sd = self.stage_dir(scene, stage)
         sd.mkdir(parents=True, exist_ok=True)
         tmp = sd / f".tmp-{key}-{os.getpid()}-{time.time_ns()}"
@@ -151,16 +155,44 @@ class ArtifactStore:
     def abort(self, tmp: Path):
         shutil.rmtree(tmp, ignore_errors=True)
 
+    # -- the store marker -----------------------------------------------------------------------------------------
+    def ensure_marker(self):
+        """Write ``<store>/.drops-store.json`` if it is absent (every run does, before it writes anything else):
+        ``gc`` only ever cleans a folder that holds it."""
+        marker = self.root / MARKER
+        if not marker.is_file():
+            self.root.mkdir(parents=True, exist_ok=True)
+            write_json_atomic(marker, {"drops_store": STORE_FORMAT, "created": time.strftime("%Y-%m-%dT%H:%M:%S")})
+
+    def check_is_store(self) -> bool:
+        """Whether the root is a drops store: it has the marker, or (a store made before the marker existed) it holds
+        artifact folders of the store's layout (``<scene>/<stage>/<key>/manifest.json`` whose ``key`` is the folder's
+        name), in which case the marker is written now. Raise a DropsError for a folder that is neither; False when
+        the root does not exist (nothing to clean)."""
+        if not self.root.is_dir():
+            return False
+        if (self.root / MARKER).is_file():
+            return True
+        if _store_layout(self.root):
+            self.ensure_marker()
+            return True
+        raise DropsError(
+            f"{self.root} is not a drops artifact store (no {MARKER} and no <scene>/<stage>/<key>/manifest.json "
+            "artifact folders): gc removes nothing there; check DROPS_ARTIFACTS"
+        )
+
     # -- garbage collection --------------------------------------------------------------------------------------
     def gc(self, keep: set[tuple[str, str, str]] = frozenset(), dry_run: bool = False) -> GcReport:
         """Remove, per scene, the artifact folders no profile's last run used (``refs.json``) and not in ``keep``
-        ((scene, stage, key) triples), plus leftover temporary, scratch and quarantined folders. A scene whose lock a
-        live run holds is skipped whole (its temp and scratch folders are in use); the others are locked while
+        ((scene, stage, key) triples), plus leftover temporary, scratch and quarantined folders. Only what the store
+        wrote is removed (:func:`_store_written`: names of its own pattern, artifacts with their manifest); links are
+        never followed (``lstat``) and a root that is not a store is refused (:meth:`check_is_store`). A scene whose
+        lock a live run holds is skipped whole (its temp and scratch folders are in use); the others are locked while
         they are cleaned, so a run cannot start on them meanwhile. ``dry_run`` lists exactly what would go."""
         report = GcReport()
-        if not self.root.is_dir():
+        if not self.check_is_store():
             return report
-        for scene_dir in sorted(p for p in self.root.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        for scene_dir in _real_dirs(self.root):
             lock = SceneLock(scene_dir, what="gc")
             try:
                 lock.acquire(wait=False)
@@ -168,16 +200,66 @@ class ArtifactStore:
                 report.skipped.append(lock.held_by())
                 continue
             try:
-                for stage_dir in sorted(p for p in scene_dir.iterdir() if p.is_dir()):
-                    kept = set(self.refs(scene_dir.name, stage_dir.name).values())
-                    kept |= {k for (sc, st, k) in keep if (sc, st) == (scene_dir.name, stage_dir.name)}
-                    for art in sorted(p for p in stage_dir.iterdir() if p.is_dir() and p.name not in kept):
-                        report.removed.append(art)
-                        if not dry_run:
-                            shutil.rmtree(art, ignore_errors=True)
+                self._gc_scene(scene_dir, keep, dry_run, report)
             finally:
                 lock.release()
         return report
+
+    def _gc_scene(self, scene_dir: Path, keep, dry_run: bool, report: GcReport):
+        for stage_dir in _real_dirs(scene_dir):
+            kept = set(self.refs(scene_dir.name, stage_dir.name).values())
+            kept |= {k for (sc, st, k) in keep if (sc, st) == (scene_dir.name, stage_dir.name)}
+            for art in _real_dirs(stage_dir, hidden=True):
+                if art.name in kept or not _store_written(art):
+                    continue
+                report.removed.append(art)
+                if not dry_run:
+                    _remove_tree(art)
+
+
+MARKER = ".drops-store.json"
+STORE_FORMAT = 1
+_KEY = r"[0-9a-f]{20}"
+_STORE_NAMES = re.compile(rf"^(?:\.(?:tmp|old|corrupt)-{_KEY}-[0-9-]+|\.scratch-{_KEY})$")
+_KEY_NAME = re.compile(rf"^{_KEY}$")
+
+
+def _is_real_dir(p: Path) -> bool:
+    """A folder, not a link to one (``lstat``: links are never followed)."""
+    try:
+        return stat.S_ISDIR(os.lstat(p).st_mode)
+    except OSError:
+        return False
+
+
+def _real_dirs(folder: Path, hidden: bool = False) -> list[Path]:
+    return sorted(p for p in folder.iterdir() if (hidden or not p.name.startswith(".")) and _is_real_dir(p))
+
+
+def _store_written(d: Path) -> bool:
+    """Whether the store made the folder ``d`` of a stage folder: a temporary, old, quarantined or scratch folder by
+    its name, or an artifact (a key's name and a manifest recording that key)."""
+    if _STORE_NAMES.match(d.name):
+        return True
+    if not _KEY_NAME.match(d.name):
+        return False
+    m = _read_json(d / MANIFEST)
+    return isinstance(m, dict) and m.get("key") == d.name
+
+
+def _store_layout(root: Path) -> bool:
+    """Whether ``root`` holds at least one artifact folder of the store's layout (see :meth:`check_is_store`)."""
+    for scene_dir in _real_dirs(root):
+        for stage_dir in _real_dirs(scene_dir):
+            if any(_KEY_NAME.match(a.name) and _store_written(a) for a in _real_dirs(stage_dir)):
+                return True
+    return False
+
+
+def _remove_tree(d: Path):
+    """Remove a folder the store wrote; links inside are removed, never followed (shutil's fd-based rmtree)."""
+    if _is_real_dir(d):
+        shutil.rmtree(d, ignore_errors=True)
 
 
 class GcReport:
@@ -196,8 +278,11 @@ def write_json_atomic(path: Path, obj):
         tmp.write_text(json.dumps(obj, indent=2, default=str))
         os.replace(tmp, path)
     except OSError as e:
-        tmp.unlink(missing_ok=True)
-        raise disk_write_error(path, e.strerror or str(e)) from e
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        if is_disk_full(e):
+            raise disk_write_error(path, e.strerror or str(e)) from e
+        raise os_write_error(path, e, "DROPS_ARTIFACTS") from e
 
 
 def _read_json(path: Path) -> dict | None:

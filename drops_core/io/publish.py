@@ -1,0 +1,204 @@
+"""Safe publishing: the one way drops writes a file outside the artifact store (``outputs/``, ``--out``, run.log,
+bench and batch results).
+
+* **No link is followed** below the folder published into (``base``): every folder on the way is opened with
+  ``O_NOFOLLOW`` relative to its parent's descriptor and the file is created with ``O_EXCL | O_NOFOLLOW``; a symbolic
+  link where a folder or the file should be is refused with one line naming it (drops never writes through a link).
+  ``base`` itself may be a link (e.g. ``outputs/`` on another disk).
+* **Atomic:** the content goes to a temporary name in the destination folder and is renamed over the file, so a
+  failed or interrupted write leaves the previous file (or none), never a truncated one.
+* **Checked:** the free space is compared with the size before writing; a full disk, a read-only folder or a
+  permission error is a :class:`~drops_core.errors.DiskWriteError` naming the final file and the fix.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import os
+import shutil
+import stat
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+from drops_core.errors import DiskWriteError, InputError
+from drops_core.io.checked import free_space, os_write_error
+
+WHERE = "DROPS_OUTPUTS (or --out)"  # what a user points elsewhere when the destination cannot be written
+
+
+class LinkRefused(InputError):
+    """A symbolic link (or a non-folder) stands where drops would write."""
+
+
+def _relative(dst: Path, base: Path) -> list[str]:
+    rel = Path(os.path.abspath(dst)).relative_to(os.path.abspath(base))  # ValueError: dst outside base
+    parts = list(rel.parts)
+    if not parts or any(p in ("", ".", "..") for p in parts):
+        raise InputError(f"refusing to write {dst}: it is not a file inside {base}")
+    return parts
+
+
+def _open_base(base: Path, where: str) -> int:
+    try:
+        Path(base).mkdir(parents=True, exist_ok=True)
+        return os.open(base, os.O_RDONLY | os.O_DIRECTORY)
+    except OSError as e:
+        raise os_write_error(base, e, where) from e
+
+
+def _open_subdir(parent_fd: int, name: str, shown: Path, where: str) -> int:
+    """The folder ``name`` under ``parent_fd`` (created if absent), opened without following a link."""
+    try:
+        os.mkdir(name, 0o777, dir_fd=parent_fd)
+    except FileExistsError:
+        pass
+    except OSError as e:
+        raise os_write_error(shown, e, where) from e
+    try:
+        return os.open(name, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW, dir_fd=parent_fd)
+    except OSError as e:
+        if e.errno in (errno.ELOOP, errno.ENOTDIR):
+            raise _refuse(shown, parent_fd, name) from None
+        raise os_write_error(shown, e, where) from e
+
+
+def _refuse(shown: Path, parent_fd: int, name: str) -> LinkRefused:
+    try:
+        target = os.readlink(name, dir_fd=parent_fd)
+        what = f"is a symbolic link (to {target})"
+    except OSError:
+        what = "is not a folder"
+    return LinkRefused(f"{shown} {what}: drops does not write through links; remove it and re-run")
+
+
+@contextlib.contextmanager
+def _dest_dir(dst: Path, base: Path, where: str) -> Iterator[tuple[int, str]]:
+    """(descriptor of dst's folder, dst's name), every folder below ``base`` checked not to be a link."""
+    parts = _relative(dst, base)
+    fd = _open_base(base, where)
+    try:
+        shown = Path(base)
+        for name in parts[:-1]:
+            shown = shown / name
+            sub = _open_subdir(fd, name, shown, where)
+            os.close(fd)
+            fd = sub
+        yield fd, parts[-1]
+    finally:
+        os.close(fd)
+
+
+def _check_target(dir_fd: int, name: str, dst: Path):
+    try:
+        st = os.lstat(name, dir_fd=dir_fd)
+    except FileNotFoundError:
+        return
+    if stat.S_ISLNK(st.st_mode) or not stat.S_ISREG(st.st_mode):
+        raise (
+            _refuse(dst, dir_fd, name)
+            if stat.S_ISLNK(st.st_mode)
+            else LinkRefused(f"{dst} exists and is not a regular file: remove it and re-run")
+        )
+
+
+def _check_space(dir_fd: int, dst: Path, size: int):
+    if size <= 0:
+        return
+    try:
+        vfs = os.fstatvfs(dir_fd)
+    except OSError:
+        return
+    if vfs.f_bavail * vfs.f_frsize < size:
+        raise DiskWriteError(
+            f"cannot write {dst}: it needs {size / 1e6:.1f} MB and the disk has {free_space(dst)}; free some space"
+        )
+
+
+@contextlib.contextmanager
+def publishing(dst, base, size: int = 0, where: str = WHERE) -> Iterator[Path]:
+    """Yields a fresh temporary path beside ``dst`` (inside ``base``) to write; on success it is renamed over
+    ``dst``. ``size``: the bytes about to be written (checked against the free space first). Any failure removes
+    the temporary file and raises one line naming ``dst``."""
+    dst, base = Path(dst), Path(base)
+    with _dest_dir(dst, base, where) as (dir_fd, name):
+        _check_target(dir_fd, name, dst)
+        _check_space(dir_fd, dst, size)
+        tmp = f".{name}.{os.getpid()}-{time.time_ns()}.part"
+        try:
+            os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o644, dir_fd=dir_fd))
+        except OSError as e:
+            raise os_write_error(dst, e, where) from e
+        shown = Path(f"/proc/self/fd/{dir_fd}/{tmp}") if os.path.isdir("/proc/self/fd") else dst.parent / tmp
+        try:
+            yield shown
+            _check_target(dir_fd, name, dst)  # a link planted meanwhile is refused, not replaced silently
+            os.replace(tmp, name, src_dir_fd=dir_fd, dst_dir_fd=dir_fd)
+        except OSError as e:
+            _unlink(tmp, dir_fd)
+            raise os_write_error(dst, e, where) from e
+        except DiskWriteError as e:
+            _unlink(tmp, dir_fd)
+            raise DiskWriteError(str(e).replace(str(shown), str(dst))) from e
+        except BaseException:
+            _unlink(tmp, dir_fd)
+            raise
+
+
+def _unlink(name: str, dir_fd: int):
+    with contextlib.suppress(OSError):
+        os.unlink(name, dir_fd=dir_fd)
+
+
+def publish_file(src, dst, base, where: str = WHERE) -> Path:
+    """Copy the regular file ``src`` to ``dst`` (inside ``base``) safely (see the module docstring)."""
+    src = Path(src)
+    with publishing(dst, base, size=src.stat().st_size, where=where) as tmp:
+        shutil.copyfile(src, tmp)
+        shutil.copystat(src, tmp)
+    return Path(dst)
+
+
+def publish_text(dst, text: str, base, where: str = WHERE) -> Path:
+    """Write ``text`` (UTF-8) to ``dst`` (inside ``base``) safely."""
+    data = text.encode("utf-8")
+    with publishing(dst, base, size=len(data), where=where) as tmp:
+        Path(tmp).write_bytes(data)
+    return Path(dst)
+
+
+def publish_tree(src_dir, dst_dir, base, where: str = WHERE) -> list[Path]:
+    """Publish every regular file under ``src_dir`` to the same relative path under ``dst_dir`` (links in
+    ``src_dir`` are skipped). Returns the published paths."""
+    src_dir, dst_dir = Path(src_dir), Path(dst_dir)
+    out = []
+    for p in sorted(src_dir.rglob("*")):
+        if p.is_file() and not p.is_symlink():
+            out.append(publish_file(p, dst_dir / p.relative_to(src_dir), base, where))
+    return out
+
+
+def open_append(path, base, where: str = WHERE) -> int:
+    """A descriptor appending to ``path`` (inside ``base``; created if absent), opened without following a link
+    (a log file: appended, not replaced)."""
+    path = Path(path)
+    with _dest_dir(path, base, where) as (dir_fd, name):
+        _check_target(dir_fd, name, path)
+        try:
+            return os.open(name, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW, 0o644, dir_fd=dir_fd)
+        except OSError as e:
+            if e.errno == errno.ELOOP:
+                raise _refuse(path, dir_fd, name) from None
+            raise os_write_error(path, e, where) from e
+
+
+def ensure_dir(path, base, where: str = WHERE) -> Path:
+    """Create the folder ``path`` inside ``base`` (and those on the way), refusing a link on the way or at it."""
+    path = Path(path)
+    if os.path.abspath(path) == os.path.abspath(base):
+        os.close(_open_base(Path(base), where))
+        return path
+    with _dest_dir(path / "_", base, where):
+        pass
+    return path
