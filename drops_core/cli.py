@@ -3,6 +3,7 @@ or a path to a scene folder. User errors print one clear message and exit 2 (a t
 
 from __future__ import annotations
 
+import errno
 import json
 import logging
 import sys
@@ -35,6 +36,13 @@ class _Cli(click.Group):
             if debug:
                 raise
             click.echo(f"error: {e}", err=True)
+            sys.exit(2)
+        except OSError as e:  # a full or read-only disk that no layer below named: still one line, exit 2
+            from drops_core.io.checked import is_disk_full, os_write_error
+
+            if debug or not (is_disk_full(e) or e.errno == errno.EROFS):
+                raise
+            click.echo(f"error: {os_write_error(e.filename or 'a file', e, 'the folder')}", err=True)
             sys.exit(2)
         except KeyboardInterrupt:
             click.echo("interrupted: the running stage left nothing cached; re-run to resume", err=True)
@@ -328,22 +336,35 @@ def render_cmd(seq, cameras_path, out_dir, profile, overrides, pipeline_path):
     default=None,
     help="Write frames/frame_<t>.ply (default: export.per_frame_ply, auto = up to a size limit).",
 )
+@click.option("--wait", is_flag=True, help=_WAIT_HELP)
 @_pipeline_options
-def export_cmd(seq, out_dir, per_frame_ply, profile, overrides, pipeline_path):
+def export_cmd(seq, out_dir, per_frame_ply, wait, profile, overrides, pipeline_path):
     """Export the fitted model of SEQ: canonical.ply, trajectories.parquet, orbit.mp4, tracks.png/.mp4,
     metrics.json (from the cached evaluate artifact, if any) and a self-contained report.html, with the pipeline's
-    export params (--set export.PARAM=VALUE)."""
+    export params (--set export.PARAM=VALUE). Holds the scene's store lock (as a run does); the files are written
+    to a staging folder and published into the output folder one by one, atomically, through no link."""
+    from drops_core.io.publish import staged
+    from drops_core.pipeline.runner import outputs_root
+
+    r = _runner(seq, profile, overrides, pipeline_path)
+    out = Path(out_dir) if out_dir else outputs_root() / r.scene.name
+    with r.store.lock(r.scene.name, what="export").acquire(wait=wait):
+        with staged(out, out if out_dir else outputs_root()) as tmp:
+            written = _export_into(r, seq, tmp, per_frame_ply)
+    click.echo(f"wrote {len(written)} file(s) into {out}/ (open {out / 'report.html'})")
+
+
+def _export_into(r, seq, out: Path, per_frame_ply) -> list[Path]:
+    """export_all of runner ``r``'s fitted model into ``out`` with the pipeline's export params."""
     import dataclasses
 
     from drops_core.dynamic import DynamicModel
     from drops_core.export import export_all
     from drops_core.pipeline.config import stage_config
-    from drops_core.pipeline.runner import outputs_root, resolve_device
+    from drops_core.pipeline.runner import resolve_device
 
-    r = _runner(seq, profile, overrides, pipeline_path)
     dmp = _fitted_model_dir(r, seq)
-    device = resolve_device(r.config.device)
-    model = DynamicModel.load(dmp, device=device)
+    model = DynamicModel.load(dmp, device=resolve_device(r.config.device))
     # the pipeline's export params (profile and --set applied); a pipeline without an export stage: the project's
     spec = r.config.stages.get("export")
     cfg = spec.typed_params() if spec is not None and spec.params_class is not None else stage_config("export")
@@ -356,9 +377,7 @@ def export_cmd(seq, out_dir, per_frame_ply, profile, overrides, pipeline_path):
         log.warning(
             "no cached evaluate artifact for '%s': the report has no metrics (run `drops run %s`)", r.scene.name, seq
         )
-    out = Path(out_dir) if out_dir else outputs_root() / r.scene.name
-    written = export_all(model, r.scene, out, cfg, eval_dir=ev, dmp_dir=dmp, log=log)
-    click.echo(f"wrote {len(written)} file(s) into {out}/ (open {out / 'report.html'})")
+    return export_all(model, r.scene, out, cfg, eval_dir=ev, dmp_dir=dmp, log=log)
 
 
 @cli.command("view")
@@ -871,7 +890,11 @@ def prepare_nerfstudio_cmd(transforms, video, out, **kw):
 
 
 def main(argv=None):  # console-script entry point
-    """``--debug`` may stand anywhere on the command line."""
+    """``--debug`` may stand anywhere on the command line. An interrupted command always ends (the watchdog of
+    :mod:`drops_core.pipeline.watchdog`), so it never keeps a scene lock."""
+    from drops_core.pipeline import watchdog
+
+    watchdog.install()
     global _DEBUG
     argv = list(sys.argv[1:] if argv is None else argv)
     if "--debug" in argv:

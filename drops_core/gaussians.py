@@ -15,6 +15,7 @@ import pyarrow as pa
 import torch
 
 from drops_core.io import read_table, write_table
+from drops_core.io.checked import checked_write
 
 SH_C0 = 0.28209479177387814  # Y_0^0; 3DGS stores colour as f_dc = (rgb - 0.5) / SH_C0
 
@@ -91,7 +92,8 @@ class GaussianSet:
             arr[f"rot_{i}"] = q[:, i]
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        PlyData([PlyElement.describe(arr, "vertex")]).write(str(path))
+        with checked_write(path):  # a full disk: one line naming the file, the partial file removed
+            PlyData([PlyElement.describe(arr, "vertex")]).write(str(path))
         return path
 
     @classmethod

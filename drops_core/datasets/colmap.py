@@ -16,6 +16,7 @@ import numpy as np
 from drops_core.cameras import Camera
 from drops_core.datasets.posed import RefImage
 from drops_core.errors import InputError
+from drops_core.preprocess.colmap_logs import import_pycolmap
 
 # model → (fx, fy, cx, cy, OpenCV distortion) from COLMAP's params
 _MODELS = {
@@ -46,7 +47,7 @@ def opencv_camera(cam, w2c: np.ndarray) -> tuple[Camera, np.ndarray | None]:
 
 def read_model(sparse_dir):
     """The pycolmap Reconstruction in ``sparse_dir``; errors name the missing files."""
-    import pycolmap
+    pycolmap = import_pycolmap()
 
     d = Path(sparse_dir)
     if not d.is_dir():
@@ -97,7 +98,7 @@ def write_colmap_model(views, out_dir, binary: bool = True) -> Path:
     """Write posed pinholes ``views`` [(image name, Camera)] as a COLMAP sparse model (PINHOLE cameras, one per
     distinct intrinsics and size; no 3D points) with pycolmap → ``out_dir``. The inverse of
     :func:`colmap_references` for undistorted images (principal points move by +0.5)."""
-    import pycolmap
+    pycolmap = import_pycolmap()
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from drops_core.cameras import Camera
+from drops_core.preprocess.colmap_logs import import_pycolmap
 
 log = logging.getLogger("drops")
 
@@ -33,7 +34,7 @@ class Registration:
 def _reference_reconstruction(db_path: Path, refs: dict):
     """A pycolmap Reconstruction of the reference images with their known poses and the database's keypoints
     (no 3D points yet); camera / image ids are the database's."""
-    import pycolmap
+    pycolmap = import_pycolmap()
 
     db = pycolmap.Database.open(str(db_path))
     rec = pycolmap.Reconstruction()
@@ -86,7 +87,7 @@ def register_video(
     reference views ``refs`` ({name: Camera}, images ``ref_images`` {name: RGB}). ``ignore`` {frame: [H, W] bool}
     masks the moving object out. A frame registers with at least ``min_inliers`` 2D–3D inliers within
     ``max_error_px`` (given pixels); the others are listed in ``failed``."""
-    import pycolmap
+    pycolmap = import_pycolmap()
 
     from drops_core.preprocess.sfm import extract_and_match
 
@@ -133,7 +134,7 @@ def _sfm_inputs(refs: dict, ref_images: dict, frames: list, intrinsics: tuple, i
 def _pose_options(max_error: float):
     """(RANSAC options with ``max_error`` COLMAP pixels and seed 0, refinement options with focal length and
     distortion held fixed) for ``pycolmap.estimate_and_refine_absolute_pose``."""
-    import pycolmap
+    pycolmap = import_pycolmap()
 
     est = pycolmap.AbsolutePoseEstimationOptions()
     est.ransac.max_error = max_error
@@ -147,7 +148,7 @@ def _pose_options(max_error: float):
 def _register_frame(db, rec, im, ref_ids: list[int], t: int, min_inliers: int, est, ref_opt, out: Registration):
     """Register video frame ``t`` (database image ``im``) by 2D–3D RANSAC + refinement into ``out`` (w2c and
     inlier count), or list it in ``out.failed`` with fewer than ``min_inliers`` inliers."""
-    import pycolmap
+    pycolmap = import_pycolmap()
 
     p2d, p3d = _correspondences(db, rec, im.image_id, ref_ids)
     res = None

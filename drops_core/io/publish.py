@@ -151,10 +151,19 @@ def _unlink(name: str, dir_fd: int):
         os.unlink(name, dir_fd=dir_fd)
 
 
-def publish_file(src, dst, base, where: str = WHERE) -> Path:
-    """Copy the regular file ``src`` to ``dst`` (inside ``base``) safely (see the module docstring)."""
+def publish_file(src, dst, base, where: str = WHERE, move: bool = False) -> Path:
+    """Copy the regular file ``src`` to ``dst`` (inside ``base``) safely (see the module docstring); ``move``
+    renames it instead where both are on one file system (a staged file: no second copy on a nearly full disk)."""
     src = Path(src)
-    with publishing(dst, base, size=src.stat().st_size, where=where) as tmp:
+    size = 0 if move else src.stat().st_size
+    with publishing(dst, base, size=size, where=where) as tmp:
+        if move:
+            try:
+                os.replace(src, tmp)
+                return Path(dst)
+            except OSError as e:
+                if e.errno != errno.EXDEV:
+                    raise
         shutil.copyfile(src, tmp)
         shutil.copystat(src, tmp)
     return Path(dst)
@@ -168,15 +177,61 @@ def publish_text(dst, text: str, base, where: str = WHERE) -> Path:
     return Path(dst)
 
 
-def publish_tree(src_dir, dst_dir, base, where: str = WHERE) -> list[Path]:
+def publish_tree(src_dir, dst_dir, base, where: str = WHERE, move: bool = False) -> list[Path]:
     """Publish every regular file under ``src_dir`` to the same relative path under ``dst_dir`` (links in
     ``src_dir`` are skipped). Returns the published paths."""
     src_dir, dst_dir = Path(src_dir), Path(dst_dir)
     out = []
     for p in sorted(src_dir.rglob("*")):
         if p.is_file() and not p.is_symlink():
-            out.append(publish_file(p, dst_dir / p.relative_to(src_dir), base, where))
+            out.append(publish_file(p, dst_dir / p.relative_to(src_dir), base, where, move=move))
     return out
+
+
+STAGING = ".staging-"
+
+
+@contextlib.contextmanager
+def staged(out, base, where: str = WHERE) -> Iterator[Path]:
+    """A fresh folder ``out/.staging-<pid>-<time>/`` for a writer that makes many files with many libraries
+    (``drops export``); when the block succeeds every file in it is published into ``out`` (moved, one file at a
+    time, each atomically). The folder is removed in every case, and a failure names the file under ``out``, not the
+    staging folder. Leftovers of processes that died (``kill -9``) are removed first."""
+    out = ensure_dir(out, base, where)
+    _remove_dead_staging(out)
+    stage = out / f"{STAGING}{os.getpid()}-{time.time_ns()}"
+    try:
+        stage.mkdir()
+    except OSError as e:
+        raise os_write_error(stage.parent, e, where) from e
+    try:
+        try:
+            yield stage
+        except DiskWriteError as e:
+            raise DiskWriteError(str(e).replace(f"{stage}/", f"{out}/")) from e
+        except OSError as e:
+            name = getattr(e, "filename", None) or stage
+            raise os_write_error(str(name).replace(f"{stage}/", f"{out}/"), e, where) from e
+        publish_tree(stage, out, base, where, move=True)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+
+
+def _remove_dead_staging(out: Path):
+    for p in out.glob(f"{STAGING}*"):
+        pid = p.name[len(STAGING) :].split("-")[0]
+        if pid.isdigit() and not _alive(int(pid)) and not p.is_symlink():
+            shutil.rmtree(p, ignore_errors=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def open_append(path, base, where: str = WHERE) -> int:

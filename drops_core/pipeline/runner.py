@@ -23,7 +23,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from drops_core.errors import DropsError, MissingArtifactError
-from drops_core.io.checked import disk_write_error, is_disk_full
+from drops_core.io.checked import (
+    ENVIRONMENT_ERRNOS,
+    disk_write_error,
+    is_disk_full,
+    os_write_error,
+    torch_write_failed,
+)
 from drops_core.io.publish import ensure_dir, publish_file, publish_tree
 from drops_core.pipeline.config import PipelineConfig
 from drops_core.pipeline.context import StageContext
@@ -310,10 +316,11 @@ class Runner:
             record.update({"key": key, "info": ctx.info, "seconds": seconds, "profile": self.config.profile})
             final = self.store.commit(tmp, self.scene.name, name, key, record)
         except BaseException as e:
+            err = _write_error(e, tmp, scratch)  # before the abort: it names the file written last
             self.store.abort(tmp)
             log.error("[%s] failed after %.1f s; nothing was cached", name, time.time() - t0)
-            if is_disk_full(e):
-                raise disk_write_error(getattr(e, "filename", None) or tmp, e.strerror) from e
+            if err is not None:
+                raise err from e
             raise
         shutil.rmtree(scratch, ignore_errors=True)
         log.info("[%s] done in %.1f s -> %s", name, seconds, final)
@@ -371,6 +378,24 @@ def library_version(dists: tuple[str, ...]) -> str:
         except metadata.PackageNotFoundError:
             continue
     return "absent"
+
+
+def _write_error(e: BaseException, tmp: Path, scratch: Path) -> DropsError | None:
+    """One line for a stage's failed write (full disk, read-only or forbidden store), naming the file: the error's
+    own, else the file written last in the stage's folders (torch.save and some writers name none); None when
+    ``e`` is not a failed write."""
+    if is_disk_full(e) or torch_write_failed(e):  # torch.save wraps a full disk in a RuntimeError
+        where = getattr(e, "filename", None) or _newest_file(tmp, scratch) or tmp
+        return disk_write_error(where, getattr(e, "strerror", None) or "write failed")
+    if isinstance(e, OSError) and e.errno in ENVIRONMENT_ERRNOS:
+        return os_write_error(e.filename or _newest_file(tmp, scratch) or tmp, e, "DROPS_ARTIFACTS")
+    return None
+
+
+def _newest_file(*folders: Path) -> Path | None:
+    """The file written last under ``folders`` (the one a write without a file name failed on: a full disk)."""
+    files = [p for d in folders if d.exists() for p in d.rglob("*") if p.is_file() and not p.is_symlink()]
+    return max(files, key=lambda p: p.stat().st_mtime_ns, default=None)
 
 
 def numeric_environment(device: str) -> dict:

@@ -19,6 +19,7 @@ import numpy as np
 
 from drops_core.errors import DropsError
 from drops_core.params.cameras import Params as CamerasParams
+from drops_core.preprocess.colmap_logs import import_pycolmap
 
 log = logging.getLogger("drops")
 
@@ -53,7 +54,7 @@ def run_sfm(
     (COLMAP); intrinsics are held fixed in both. On small images the incremental mapper can register a few views
     consistently wrong (a bent branch of the model) that global averaging does not. The defaults of
     ``max_features``, ``min_inliers`` and ``mapper`` are the cameras stage's (drops_core.params.cameras)."""
-    import pycolmap  # noqa: F401  (missing pycolmap fails here, before any work, as before the split)
+    import_pycolmap()  # a missing pycolmap fails here, before any work
 
     if mapper not in ("global", "incremental"):
         raise DropsError(f"unknown SfM mapper '{mapper}' (known: global, incremental)")
@@ -77,7 +78,7 @@ def run_sfm(
 def _map_sparse(db, img_dir, root: Path, mapper: str, num_threads: int, seed: int, min_inliers: int) -> dict:
     """Map into ``root/sparse`` with the global mapper (when ``mapper`` is "global") and, when that reconstructs
     nothing or ``mapper`` is "incremental", with the incremental one; returns COLMAP's reconstructions."""
-    import pycolmap
+    pycolmap = import_pycolmap()
 
     out = root / "sparse"
     out.mkdir(exist_ok=True)
@@ -128,7 +129,7 @@ def extract_and_match(
     ignore-masks, extract SIFT features (one PINHOLE COLMAP camera per distinct ``intrinsics`` — OpenCV (fx, fy,
     cx, cy) of the given images, or one shared tuple — held as given) and match every pair exhaustively.
     Returns (database path, image folder); COLMAP pixel coordinates in it are ``(u + 0.5) · upsample``."""
-    import pycolmap
+    pycolmap = import_pycolmap()
 
     root = Path(root)
     img_dir, mask_dir = root / "images", root / "masks"
@@ -182,7 +183,7 @@ def _write_image_and_mask(im, m, n: str, img_dir: Path, mask_dir: Path, s: int) 
 def _reader_options(fxfycxcy: tuple, s: int, mask_dir: Path):
     """COLMAP image-reader options: one PINHOLE camera with the OpenCV intrinsics enlarged ``s`` times and
     shifted to COLMAP's +0.5 pixel centres, ignore-masks from ``mask_dir``."""
-    import pycolmap
+    pycolmap = import_pycolmap()
 
     fx, fy, cx, cy = fxfycxcy
     ro = pycolmap.ImageReaderOptions()
@@ -194,7 +195,7 @@ def _reader_options(fxfycxcy: tuple, s: int, mask_dir: Path):
 
 def _extraction_options(num_threads: int, s: int, max_features: int):
     """COLMAP SIFT extraction options: CPU, at most ``max_features`` features, a low peak threshold."""
-    import pycolmap
+    pycolmap = import_pycolmap()
 
     eo = pycolmap.FeatureExtractionOptions()
     eo.num_threads = num_threads
@@ -206,7 +207,7 @@ def _extraction_options(num_threads: int, s: int, max_features: int):
 
 
 def _incremental_options(num_threads: int, seed: int, min_inliers: int):
-    import pycolmap
+    pycolmap = import_pycolmap()
 
     po = pycolmap.IncrementalPipelineOptions()
     po.num_threads = num_threads
@@ -228,7 +229,7 @@ def _incremental_options(num_threads: int, seed: int, min_inliers: int):
 
 
 def _global_options(num_threads: int, seed: int):
-    import pycolmap
+    pycolmap = import_pycolmap()
 
     go = pycolmap.GlobalPipelineOptions()
     go.num_threads = num_threads

@@ -142,6 +142,22 @@ class Viewer:
             self.server.stop()
 
 
+def exposure_warning(host: str) -> str | None:
+    """A warning when ``host`` serves beyond this machine: the page has no password."""
+    import ipaddress
+
+    try:
+        local = ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        local = host == "localhost"
+    if local:
+        return None
+    return (
+        f"warning: --host {host} serves the viewer to other machines and the page has no password: anyone who can "
+        "reach this port sees the scene (use --host 127.0.0.1 and an SSH tunnel to keep it private)"
+    )
+
+
 def serve(data, host: str, port: int, options: SceneOptions | None = None, play: bool = True, echo=print) -> None:
     """Run the viewer until Ctrl-C."""
     v = Viewer(data, host, port, options, play=play)
@@ -149,6 +165,9 @@ def serve(data, host: str, port: int, options: SceneOptions | None = None, play:
         f"drops view: {data.name} ({data.num_gaussians} Gaussians, {data.num_frames} frames) at {v.url}  "
         f"(Ctrl-C to stop)"
     )
+    warning = exposure_warning(host)
+    if warning:
+        echo(warning)
     try:
         while True:
             time.sleep(3600)

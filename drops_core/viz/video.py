@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
+
+# ffmpeg is started without a preexec_fn (imageio-ffmpeg's os.setpgrp otherwise), so without a fork that runs Python's
+# at-fork handlers: an interrupt landing in logging's at-fork handling left its lock held, viser's thread blocked on
+# it and `drops export` hung forever with the scene lock (issue 30). ffmpeg then gets a terminal's Ctrl-C too.
+os.environ["IMAGEIO_FFMPEG_NO_PREVENT_SIGINT"] = "1"
 
 
 def to_uint8(frame) -> np.ndarray:
