@@ -60,6 +60,9 @@ def _setup_logging(verbose: bool, log_file: Path | None = None):
         from drops_core.pipeline.runlog import RunLogHandler
         from drops_core.pipeline.runner import outputs_root
 
+        for old in [h for h in root.handlers if isinstance(h, RunLogHandler)]:  # one run.log per process
+            root.removeHandler(old)
+            old.close()
         fh = RunLogHandler(log_file, outputs_root())
         fh.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
         root.addHandler(fh)

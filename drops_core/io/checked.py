@@ -62,9 +62,18 @@ def os_write_error(path, e: OSError, where: str = "the folder") -> DiskWriteErro
 
 
 def torch_write_failed(e: BaseException) -> bool:
-    """torch.save reports a failed write (a full disk) as a RuntimeError from its zip writer, not an OSError."""
+    """torch.save reports a failed write (a full disk) as a RuntimeError from its zip writer (``inline_container.cc``:
+    "PytorchStreamWriter failed writing file", "unexpected pos", "iostream error"), not an OSError."""
     msg = str(e)
-    return isinstance(e, RuntimeError) and ("PytorchStreamWriter failed" in msg or "file write failed" in msg)
+    return isinstance(e, RuntimeError) and any(
+        s in msg for s in ("inline_container.cc", "PytorchStreamWriter failed", "file write failed", "iostream error")
+    )
+
+
+def newest_file(*folders) -> Path | None:
+    """The file written last under ``folders`` (the one a write that names no file failed on, e.g. a full disk)."""
+    files = [p for d in map(Path, folders) if d.exists() for p in d.rglob("*") if p.is_file() and not p.is_symlink()]
+    return max(files, key=lambda p: p.stat().st_mtime_ns, default=None)
 
 
 def checked_torch_save(obj, path):

@@ -23,7 +23,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from drops_core.errors import DiskWriteError, InputError
-from drops_core.io.checked import free_space, os_write_error
+from drops_core.io.checked import free_space, newest_file, os_write_error
 
 WHERE = "DROPS_OUTPUTS (or --out)"  # what a user points elsewhere when the destination cannot be written
 
@@ -210,7 +210,7 @@ def staged(out, base, where: str = WHERE) -> Iterator[Path]:
         except DiskWriteError as e:
             raise DiskWriteError(str(e).replace(f"{stage}/", f"{out}/")) from e
         except OSError as e:
-            name = getattr(e, "filename", None) or stage
+            name = getattr(e, "filename", None) or newest_file(stage) or stage
             raise os_write_error(str(name).replace(f"{stage}/", f"{out}/"), e, where) from e
         publish_tree(stage, out, base, where, move=True)
     finally:

@@ -27,6 +27,7 @@ from drops_core.io.checked import (
     ENVIRONMENT_ERRNOS,
     disk_write_error,
     is_disk_full,
+    newest_file,
     os_write_error,
     torch_write_failed,
 )
@@ -385,17 +386,11 @@ def _write_error(e: BaseException, tmp: Path, scratch: Path) -> DropsError | Non
     own, else the file written last in the stage's folders (torch.save and some writers name none); None when
     ``e`` is not a failed write."""
     if is_disk_full(e) or torch_write_failed(e):  # torch.save wraps a full disk in a RuntimeError
-        where = getattr(e, "filename", None) or _newest_file(tmp, scratch) or tmp
+        where = getattr(e, "filename", None) or newest_file(tmp, scratch) or tmp
         return disk_write_error(where, getattr(e, "strerror", None) or "write failed")
     if isinstance(e, OSError) and e.errno in ENVIRONMENT_ERRNOS:
-        return os_write_error(e.filename or _newest_file(tmp, scratch) or tmp, e, "DROPS_ARTIFACTS")
+        return os_write_error(e.filename or newest_file(tmp, scratch) or tmp, e, "DROPS_ARTIFACTS")
     return None
-
-
-def _newest_file(*folders: Path) -> Path | None:
-    """The file written last under ``folders`` (the one a write without a file name failed on: a full disk)."""
-    files = [p for d in folders if d.exists() for p in d.rglob("*") if p.is_file() and not p.is_symlink()]
-    return max(files, key=lambda p: p.stat().st_mtime_ns, default=None)
 
 
 def numeric_environment(device: str) -> dict:
