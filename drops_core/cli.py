@@ -60,12 +60,20 @@ def _setup_logging(verbose: bool, log_file: Path | None = None):
         from drops_core.pipeline.runlog import RunLogHandler
         from drops_core.pipeline.runner import outputs_root
 
-        for old in [h for h in root.handlers if isinstance(h, RunLogHandler)]:  # one run.log per process
-            root.removeHandler(old)
-            old.close()
+        _close_run_log()  # one run.log at a time
         fh = RunLogHandler(log_file, outputs_root())
         fh.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
         root.addHandler(fh)
+
+
+def _close_run_log():
+    """Detach and close the run.log handler of the last `drops run` in this process (if any)."""
+    from drops_core.pipeline.runlog import RunLogHandler
+
+    root = logging.getLogger("drops")
+    for h in [h for h in root.handlers if isinstance(h, RunLogHandler)]:
+        root.removeHandler(h)
+        h.close()
 
 
 @click.group(cls=_Cli)
@@ -127,7 +135,10 @@ def run(seq, profile, overrides, pipeline_path, until, force, wait):
     out_dir = outputs_root() / r.scene.name
     _setup_logging(False, out_dir / "run.log")
     t0 = time.time()
-    summary = r.run(until=until, force=tuple(force), wait=wait)
+    try:
+        summary = r.run(until=until, force=tuple(force), wait=wait)
+    finally:
+        _close_run_log()
     ran = {k: v for k, v in summary.items() if not v["cached"]}
     click.echo(
         f"{len(ran)} stage(s) ran, {len(summary) - len(ran)} cached, {time.time() - t0:.1f} s; results in {out_dir}/"

@@ -13,7 +13,7 @@ from hostile import assert_one_line_error, drops, make_project, readonly, tmpfs,
 
 from drops_core.errors import DiskWriteError
 from drops_core.io.checked import checked_torch_save
-from drops_core.io.publish import publish_text, staged
+from drops_core.io.publish import publish_file, publish_text, staged
 
 STAGES = {
     # torch.save straight into the artifact, as the motion fit's checkpoints do: a RuntimeError on a full disk
@@ -114,11 +114,30 @@ def test_a_read_only_store_is_one_line(project, tmp_path, command):
     assert drops("run", scene, "--pipeline", pipeline).exit_code == 0  # writable again: fine
 
 
-def test_read_only_outputs_are_one_line(project, tmp_path):
+@pytest.mark.parametrize("command", [["run"], ["stage", "pub"]])
+def test_read_only_outputs_are_one_line(project, tmp_path, command):
     pipeline, scene = project
     assert drops("run", scene, "--pipeline", pipeline).exit_code == 0
     out = tmp_path / "outputs"
+    before = tree(out)
     with readonly(out):
-        assert_one_line_error(
-            drops("run", scene, "--pipeline", pipeline), str(out / "tiny"), "read-only file system", "DROPS_OUTPUTS"
-        )
+        res = drops(*command, scene, "--pipeline", pipeline)
+        assert_one_line_error(res, str(out / "tiny"), "read-only file system", "DROPS_OUTPUTS")
+    assert tree(out) == before
+
+
+def test_a_disk_that_fills_during_a_publish_keeps_the_old_file(tmp_path, monkeypatch):
+    src = tmp_path / "big.bin"
+    src.write_bytes(b"n" * 300000)
+    out = tmp_path / "out"
+    with tmpfs(out, "128k"):
+        publish_text(out / "big.bin", "old", out)
+
+        class Roomy:  # the space check passes (another writer fills the disk after it), the copy then fails
+            f_bavail, f_frsize = 10**9, 4096
+
+        monkeypatch.setattr("drops_core.io.publish.os.fstatvfs", lambda fd: Roomy())
+        with pytest.raises(DiskWriteError, match=r"cannot write .*/out/big\.bin: No space left on device .*free"):
+            publish_file(src, out / "big.bin", out)
+        assert (out / "big.bin").read_text() == "old"
+        assert sorted(p.name for p in out.iterdir()) == ["big.bin"]

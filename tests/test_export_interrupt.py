@@ -73,41 +73,53 @@ def _group_gone(pgid: int, timeout_s: float = 30.0) -> bool:
     return False
 
 
+# Ctrl-C's default action in the child even when this test runs with SIGINT ignored (a background job inherits that)
+EXPORT = (
+    "import signal; signal.signal(signal.SIGINT, signal.default_int_handler); from drops_core.cli import main; main()"
+)
+HANG_S = 300  # far above an export's length on a loaded machine: only a hang gets there
+
+
+def _interrupt_at(p, out: Path, rng: random.Random, early: bool) -> bool:
+    """Send the export's process group SIGINT (as a terminal's Ctrl-C does): ``early`` after a random delay from the
+    start (imports, loading), else a random moment after the export began writing (its staging folder appeared:
+    the renders, ffmpeg, viser's recording). Returns whether the signal was sent (False: it had finished)."""
+    if early:
+        time.sleep(rng.uniform(0.0, 3.0))
+    else:
+        while p.poll() is None and not list(out.glob(".staging-*")):
+            time.sleep(0.02)
+        time.sleep(rng.uniform(0.0, 2.5))
+    if p.poll() is not None:
+        return False
+    os.killpg(p.pid, signal.SIGINT)
+    return True
+
+
 def _interrupt_exports(fitted, tries: int, seed: int):
-    """Start `drops export` ``tries`` times and send its process group Ctrl-C's SIGINT (as a terminal does) after a
-    random delay; every time the process ends, leaves no process in its group and frees the lock."""
+    """Start `drops export` ``tries`` times and interrupt it at a random moment; every time the process ends, leaves
+    no process in its group and frees the lock; then a last export is complete."""
     pipe, scene, out = fitted
     rng = random.Random(seed)
     store = Path(os.environ["DROPS_ARTIFACTS"])
-    cmd = [
-        sys.executable,
-        "-c",
-        "from drops_core.cli import main; main()",
-        "export",
-        str(scene),
-        "--pipeline",
-        str(pipe),
-    ]
+    cmd = [sys.executable, "-c", EXPORT, "export", str(scene), "--pipeline", str(pipe)]
     for i in range(tries):
         p = subprocess.Popen(
             cmd, env=_env(pipe), start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE
         )
-        time.sleep(rng.uniform(0.5, 9.0))  # from start-up to the end of the export (about 6-8 s here)
-        with_signal = p.poll() is None
-        if with_signal:
-            os.killpg(p.pid, signal.SIGINT)
+        with_signal = _interrupt_at(p, out, rng, early=i % 3 == 2)
         try:
-            _, err = p.communicate(timeout=60)
+            _, err = p.communicate(timeout=HANG_S)
         except subprocess.TimeoutExpired:
             os.killpg(p.pid, signal.SIGKILL)
             p.communicate()
-            pytest.fail(f"try {i}: `drops export` still running 60 s after Ctrl-C (it hung)")
+            pytest.fail(f"try {i}: `drops export` still running {HANG_S} s after Ctrl-C (it hung)")
         assert _group_gone(p.pid), f"try {i}: a process of the export's group is still alive"
         assert _lock_is_free(store), f"try {i}: the scene lock is still held"
         assert b"Traceback" not in err, err.decode()
-        ok = (0, 130, 2, -signal.SIGINT) if with_signal else (0,)  # -SIGINT: interrupted while Python started
+        ok = (0, 130, -signal.SIGINT) if with_signal else (0,)  # -SIGINT: interrupted while Python started
         assert p.returncode in ok, (p.returncode, err.decode())
-    res = subprocess.run(cmd, env=_env(pipe), capture_output=True, text=True, timeout=300)
+    res = subprocess.run(cmd, env=_env(pipe), capture_output=True, text=True, timeout=HANG_S)
     assert res.returncode == 0, res.stderr  # the next export is complete
     assert (out / "report.html").read_text().rstrip().endswith("</html>")
     assert not list(out.glob(".staging-*")) and not list(out.glob(".*.part"))
@@ -123,7 +135,8 @@ def test_ctrl_c_during_export_stress(fitted):
 
 
 STUCK = textwrap.dedent("""
-    import sys, threading, time
+    import signal, sys, threading, time
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     from drops_core.pipeline import watchdog
     from drops_core.pipeline.lock import SceneLock
     watchdog.install(grace_s=1.0)

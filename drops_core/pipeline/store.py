@@ -270,8 +270,9 @@ class GcReport:
         self.skipped: list[str] = []
 
 
-def write_json_atomic(path: Path, obj):
-    """Write ``obj`` as JSON to ``path`` through a temp file unique to this process and moment, then rename."""
+def write_json_atomic(path: Path, obj, where: str = "DROPS_ARTIFACTS"):
+    """Write ``obj`` as JSON to ``path`` through a temp file unique to this process and moment, then rename; a failed
+    write is one line naming ``path`` (``where``: what to point elsewhere when the folder is read-only)."""
     path = Path(path)
     tmp = path.parent / f".{path.name}.{os.getpid()}-{time.time_ns()}.part"
     try:
@@ -282,7 +283,7 @@ def write_json_atomic(path: Path, obj):
             tmp.unlink(missing_ok=True)
         if is_disk_full(e):
             raise disk_write_error(path, e.strerror or str(e)) from e
-        raise os_write_error(path, e, "DROPS_ARTIFACTS") from e
+        raise os_write_error(path, e, where) from e
 
 
 def _read_json(path: Path) -> dict | None:
@@ -314,4 +315,4 @@ def claim_for_scene(folder: Path, name: str, scene_root: Path, env: str):
                 "folder"
             )
     if other != mine:
-        write_json_atomic(claim, {"root": mine, "name": name})
+        write_json_atomic(claim, {"root": mine, "name": name}, where=env)
