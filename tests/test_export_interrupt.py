@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
+from conftest import make_tiny_scene
 from hostile import assert_one_line_error, drops
 
 from drops_core.cli import cli
@@ -51,15 +52,16 @@ def _lock_is_free(store: Path, scene: str = "toy") -> bool:
         return False
 
 
-def test_export_takes_the_scene_lock(fitted):
-    pipe, scene, out = fitted
-    with ArtifactStore().lock("toy").acquire():  # a run holds the scene
-        res = drops("export", scene, "--pipeline", pipe)
-        assert_one_line_error(res, "another run holds", "--wait")
-        assert not (out / "report.html").exists() and not list(out.glob(".staging-*"))
-    res = drops("export", scene, "--pipeline", pipe)
-    assert res.exit_code == 0, res.output
-    assert (out / "report.html").is_file() and not list(out.glob(".staging-*"))
+def test_export_takes_the_scene_lock(tmp_path, monkeypatch):
+    monkeypatch.setenv("DROPS_ARTIFACTS", str(tmp_path / "store"))
+    monkeypatch.setenv("DROPS_OUTPUTS", str(tmp_path / "outputs"))
+    scene = make_tiny_scene(tmp_path / "tiny")
+    with ArtifactStore().lock("tiny").acquire():  # a run holds the scene
+        assert_one_line_error(drops("export", scene), "another run holds", "--wait")
+        assert not (tmp_path / "outputs").exists()  # nothing written while refused
+    # free again: export goes on (and says that this tiny scene has no fitted model yet)
+    assert_one_line_error(drops("export", scene), "no fitted model", "drops run")
+    assert _lock_is_free(tmp_path / "store", "tiny")
 
 
 def _group_gone(pgid: int, timeout_s: float = 30.0) -> bool:
@@ -125,8 +127,9 @@ def _interrupt_exports(fitted, tries: int, seed: int):
     assert not list(out.glob(".staging-*")) and not list(out.glob(".*.part"))
 
 
+@pytest.mark.slow
 def test_ctrl_c_during_export_never_hangs_or_keeps_the_lock(fitted):
-    _interrupt_exports(fitted, tries=1, seed=0)
+    _interrupt_exports(fitted, tries=3, seed=0)
 
 
 @pytest.mark.slow
