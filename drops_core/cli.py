@@ -42,7 +42,9 @@ class _Cli(click.Group):
 
             if debug or not (is_disk_full(e) or e.errno == errno.EROFS):
                 raise
-            click.echo(f"error: {os_write_error(e.filename or 'a file', e, 'the folder')}", err=True)
+            click.echo(
+                f"error: {os_write_error(e.filename or 'a file', e, 'DROPS_ARTIFACTS / DROPS_OUTPUTS')}", err=True
+            )
             sys.exit(2)
         except KeyboardInterrupt:
             click.echo("interrupted: the running stage left nothing cached; re-run to resume", err=True)

@@ -118,7 +118,8 @@ def _interrupt_exports(fitted, tries: int, seed: int):
             pytest.fail(f"try {i}: `drops export` still running {HANG_S} s after Ctrl-C (it hung)")
         assert _group_gone(p.pid), f"try {i}: a process of the export's group is still alive"
         assert _lock_is_free(store), f"try {i}: the scene lock is still held"
-        assert b"Traceback" not in err, err.decode()
+        if b"Traceback" in err:  # only Python's own report of a Ctrl-C while it imported, before drops ran
+            assert err.rstrip().endswith(b"KeyboardInterrupt") and b"in main" not in err, err.decode()
         ok = (0, 130, -signal.SIGINT) if with_signal else (0,)  # -SIGINT: interrupted while Python started
         assert p.returncode in ok, (p.returncode, err.decode())
     res = subprocess.run(cmd, env=_env(pipe), capture_output=True, text=True, timeout=HANG_S)

@@ -87,6 +87,9 @@ def test_gc_removes_only_what_the_store_wrote(store):
     (stage / "notes" / "n.txt").write_text("mine")
     (stage / "abcdefabcdefabcdefab").mkdir()  # key-like name without a manifest: not the store's
     (stage / ".tmp-abcdefabcdefabcdefab-12-34").mkdir()  # an interrupted run's temp folder: the store's
+    stranger = store.root / "photos" / "s" / "abcdefabcdefabcdefab"  # a folder of the store's shape, not a scene's
+    stranger.mkdir(parents=True)
+    (stranger / "manifest.json").write_text(json.dumps({"key": stranger.name}))
     res = drops("gc", "--dry-run")
     assert res.exit_code == 0, res.output
     listed = {ln.split("/")[-1] for ln in res.output.splitlines() if ln.startswith("would remove ")}
@@ -94,6 +97,7 @@ def test_gc_removes_only_what_the_store_wrote(store):
     assert drops("gc").exit_code == 0
     assert sorted(p.name for p in stage.iterdir() if p.is_dir()) == sorted(["abcdefabcdefabcdefab", used, "notes"])
     assert (stage / "notes" / "n.txt").read_text() == "mine"
+    assert stranger.is_dir() and not (store.root / "photos" / ".lock").exists()
 
 
 def test_a_store_made_before_the_marker_is_adopted(store):

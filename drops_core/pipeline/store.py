@@ -193,6 +193,8 @@ class ArtifactStore:
         if not self.check_is_store():
             return report
         for scene_dir in _real_dirs(self.root):
+            if not any((scene_dir / f).is_file() for f in SCENE_FILES):
+                continue  # not a scene folder the store made (no lock was ever taken there): not gc's
             lock = SceneLock(scene_dir, what="gc")
             try:
                 lock.acquire(wait=False)
@@ -218,6 +220,7 @@ class ArtifactStore:
 
 
 MARKER = ".drops-store.json"
+SCENE_FILES = (".lock", ".scene.json")  # every scene folder the store made holds these (a run's lock and claim)
 STORE_FORMAT = 1
 _KEY = r"[0-9a-f]{20}"
 _STORE_NAMES = re.compile(rf"^(?:\.(?:tmp|old|corrupt)-{_KEY}-[0-9-]+|\.scratch-{_KEY})$")
