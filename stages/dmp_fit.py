@@ -23,7 +23,7 @@ from drops_core.io import write_table
 from drops_core.motion.factory import MOTION_MODELS
 from drops_core.motion.fit import CHECKPOINT, export_dynamic, fit, loss_columns
 from drops_core.motion.health import fit_health
-from drops_core.motion.setup import FitSetup, load_fit_inputs, prepare_fit
+from drops_core.motion.setup import FitSetup, keep_warm_start_record, load_fit_inputs, prepare_fit
 from drops_core.params.dmp_fit import Params
 from drops_core.viz.curves import plot_loss_curves
 
@@ -36,7 +36,9 @@ def setup(ctx) -> FitSetup:
     start)."""
     inputs = load_fit_inputs(ctx.scene, {n: ctx.input(n) for n in INPUTS}, {n: ctx.input_info(n) for n in INPUTS})
     resumes = ctx.scratch is not None and (ctx.scratch / CHECKPOINT).is_file()
-    return prepare_fit(inputs, ctx.config, ctx.torch_device(), warm_start=not resumes, progress=ctx.progress)
+    fit_setup = prepare_fit(inputs, ctx.config, ctx.torch_device(), warm_start=not resumes, progress=ctx.progress)
+    fit_setup.info = keep_warm_start_record(fit_setup.info, ctx.scratch, resumes)
+    return fit_setup
 
 
 def run(ctx):

@@ -140,3 +140,15 @@ def test_build_frames_marks_depth_edges_for_the_depth_loss():
     (marked,) = build_frames([np.zeros((10, 10, 3), np.float32)], [None], {0: depth}, cams, depth_edge_footprints=6)
     assert plain.depth_edges is None and torch.equal(marked.depth, plain.depth)  # the depth itself is kept
     assert marked.depth_edges[:, 5:7].all() and int(marked.depth_edges.sum()) == 20
+
+
+def test_a_resumed_fit_reports_the_warm_start_it_was_given(tmp_path):
+    """Issue 30 item 10: a fit resumed from its checkpoint skips the warm start; its fit.json facts come back from
+    the scratch folder instead of going missing."""
+    from drops_core.motion.setup import keep_warm_start_record
+
+    ran = {"depth_provider": "scene", "warm_start": "tracks", "warm_start_seconds": 12.5, "warm_start_steps": 300}
+    assert keep_warm_start_record(dict(ran), tmp_path, resumed=False) == ran
+    resumed = keep_warm_start_record({"depth_provider": "scene", "warm_start": "tracks"}, tmp_path, resumed=True)
+    assert resumed == ran
+    assert keep_warm_start_record({"a": 1}, None, resumed=True) == {"a": 1}  # no scratch folder: nothing to keep

@@ -9,6 +9,7 @@ resumes from a checkpoint.
 
 from __future__ import annotations
 
+import json
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -118,6 +119,25 @@ def load_fit_inputs(scene, inputs: dict[str, Path], input_info: dict[str, dict])
             "oracle_tracks": bool(tracks_info.get("oracle")),
         },
     )
+
+
+WARM_START_RECORD = "warm_start.json"  # in the fit's scratch folder: what the warm start reported
+
+
+def keep_warm_start_record(info: dict, scratch: Path | None, resumed: bool) -> dict:
+    """``info`` with the ``warm_start*`` facts of the fit: written to ``scratch`` when the warm start ran, read back
+    from there when the fit resumed from a checkpoint (which holds the warm-started model but skipped the warm
+    start), so a resumed fit reports what the uninterrupted one did."""
+    if scratch is None:
+        return info
+    path = Path(scratch) / WARM_START_RECORD
+    if resumed:
+        if path.is_file():
+            return {**info, **json.loads(path.read_text())}
+        return info
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({k: v for k, v in info.items() if k.startswith("warm_start")}))
+    return info
 
 
 def build_splats(grids: CanonicalGrids, num_gaussians: int, opacity: float, length_scale: float, device) -> Splats:
