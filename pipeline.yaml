@@ -102,11 +102,12 @@ stages:
     publish: [metrics.json, per_view.parquet, per_frame_tracking.parquet]
   export:
     module: stages.export
-    description: canonical.ply, trajectories, orbit + 3D-track videos, self-contained report.html
+    description: canonical.ply, trajectories, orbit + 3D-track videos, animated mesh (glb, usdc), report.html
     needs: [dmp_fit, evaluate]
     params: {per_frame_ply: auto, orbit_frames: null, fps: null, num_tracks: 200}  # auto: up to per_frame_ply_max_mb
     outs: [canonical.ply, trajectories.parquet, orbit.mp4, tracks.png, tracks.mp4, metrics.json, report.html,
            cameras.parquet, scene_info.json]
     publish: [canonical.ply, trajectories.parquet, frames, orbit.mp4, tracks.png, tracks.mp4, metrics.json,
               report.html, per_frame.png, tracks_tapvid3d.npz,
-              cameras.parquet, scene_info.json, gt_tracks.parquet, viewer.html]  # the 4D viewer's inputs
+              cameras.parquet, scene_info.json, gt_tracks.parquet, viewer.html,  # the 4D viewer's inputs
+              animated.glb, animated.usdc]  # the animated mesh (README "Animated mesh")

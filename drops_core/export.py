@@ -3,8 +3,9 @@ predicted tracks in the TAP-Vid-3D layout, :func:`tapvid3d_tracks`), per-frame P
 by default up to a size limit), the 4D viewer's inputs (``cameras.parquet``, ``scene_info.json``,
 ``gt_tracks.parquet``) and offline recording (``viewer.html``), ``orbit.mp4`` (360° around the object while time
 advances), ``tracks.png`` / ``tracks.mp4`` (coloured 3D trajectories over a novel view), ``metrics.json``,
-``report.html`` and, with an evaluate artifact, ``per_frame.png`` (per-frame PSNR / EPE,
-:mod:`drops_core.viz.per_frame`; also in the report).
+``report.html``, with an evaluate artifact ``per_frame.png`` (per-frame PSNR / EPE,
+:mod:`drops_core.viz.per_frame`; also in the report), and ``animated.glb`` / ``animated.usdc`` (the object's mesh
+moved by the fitted motion, :mod:`drops_core.mesh.animated`; a still of it at three frames in the report).
 
 Shared by the ``export`` stage and ``drops export``. ``eval_dir`` (an evaluate artifact) provides metrics.json, the
 test-view previews and the per-frame tables; ``dmp_dir`` (a dmp_fit artifact) the loss curves (``loss_curves.png``
@@ -130,6 +131,8 @@ def export_all(
     written = _model_files(model, scene, out, cfg, log)
     videos, still = _videos(model, scene, out, cfg, progress)
     written += videos
+    animated, mesh_still = _animated(model, scene, out, cfg, log)
+    written += animated
     metrics, previews = _metrics_and_previews(model, scene, out, eval_dir, cfg)
     written.append(out / "metrics.json")
     if log and metrics is None:
@@ -153,6 +156,8 @@ def export_all(
             info,
             per_frame=per_frame,
             viewer=viewer.name if viewer is not None else None,
+            mesh_still=mesh_still,
+            mesh_files=[p.name for p in animated],
         )
     )
     return written
@@ -196,6 +201,19 @@ def _videos(model: DynamicModel, scene, out: Path, cfg: Params, progress=None):
     written.append(write_png(out / "tracks.png", still))
     written.append(write_mp4(out / "tracks.mp4", frames, fps=fps))
     return written, still
+
+
+def _animated(model: DynamicModel, scene, out: Path, cfg: Params, log=None):
+    """(animated.glb / animated.usdc written, the report's mesh still or None): :mod:`drops_core.mesh.animated`,
+    the still from the track camera over the scene background (white if none)."""
+    from drops_core.mesh.animated import export_animated
+    from drops_core.mesh.stills import mesh_stills
+
+    written, anim = export_animated(model, scene, out, cfg, log)
+    if anim is None:
+        return written, None
+    bg = scene.background or (1.0, 1.0, 1.0)
+    return written, mesh_stills(model, anim, track_camera(model, scene), bg, cfg.backend)
 
 
 def _metrics_and_previews(model: DynamicModel, scene, out: Path, eval_dir: Path | None, cfg: Params):

@@ -134,10 +134,12 @@ stages:
     module: stages.export
     needs: [dmp_fit, evaluate]
     params: {per_frame_ply: true, orbit_frames: 8, fps: null, num_tracks: 30, track_upscale: 2, track_tail: null,
-             num_previews: 3, backend: auto}
+             num_previews: 3, backend: auto, mesh_resolution: 40, mesh_views: 12, mesh_view_size: 64,
+             mesh_faces: 3000}
     outs: [canonical.ply, trajectories.parquet, orbit.mp4, tracks.png, tracks.mp4, metrics.json, report.html]
     publish: [canonical.ply, trajectories.parquet, frames, orbit.mp4, tracks.png, tracks.mp4, metrics.json,
-              report.html, per_frame.png, cameras.parquet, scene_info.json, gt_tracks.parquet, viewer.html]
+              report.html, per_frame.png, cameras.parquet, scene_info.json, gt_tracks.parquet, viewer.html,
+              animated.glb, animated.usdc]
 """
 
 

@@ -25,3 +25,18 @@ class Params:
     # tracks_tapvid3d.npz: Gaussians with foreground probability >= this are matched to the GT tracks (default: the
     # evaluate stage's default, so both match the same Gaussians)
     track_fg_threshold: float = EvaluateParams.track_fg_threshold
+    # animated.glb / animated.usdc: the object's mesh moved by the fitted motion (drops_core.mesh; README "Animated
+    # mesh")
+    gltf: bool = True  # write animated.glb (glTF 2.0, morph targets keyed per frame)
+    usd: bool = True  # write animated.usdc (time-sampled mesh points + the Gaussians as UsdGeomPoints)
+    animated_max_mb: float = 256.0  # skip either file above this estimated size, MB (a log line says so)
+    mesh_source: str = "auto"  # auto (the scene's pre-scan mesh if it names one, else extract) | prescan | extract
+    mesh_faces: int = 20000  # the mesh is decimated to at most this many faces
+    mesh_resolution: int = 128  # extraction: TSDF voxels along the longest side of the foreground box
+    mesh_views: int = 32  # extraction: cameras (Fibonacci sphere) whose rendered depth is fused
+    mesh_view_size: int = 192  # extraction: their image size, pixels
+    mesh_skinning: str = "lbs"  # lbs (blend of the nearest Gaussians' motions) | bones (coarse Gaussians as bones)
+    skin_neighbours: int = 8  # drivers blended per vertex
+    bone_fraction: float = 0.01  # mesh_skinning bones: this fraction of the foreground Gaussians are bones
+    min_bones: int = 64  # mesh_skinning bones: at least this many
+    world_up: str = "auto"  # the world axis that becomes the files' +Y: +x .. -z, or auto (nearest the cameras' up)

@@ -178,6 +178,18 @@ def _previews_section(previews) -> list[str]:
     return out
 
 
+def _mesh_section(still, files: list[str]) -> str:
+    """The animated mesh: its still (Gaussians above, mesh below, frames 0, T/2, T−1) and links to its files."""
+    links = ", ".join(f"<a href='{html.escape(f)}'>{html.escape(f)}</a>" for f in files)
+    return (
+        "<h2>Animated mesh</h2>"
+        f"<img src='{png_data_uri(still)}' alt='animated mesh' style='width:{min(1024, still.shape[1])}px'>"
+        "<p><small>top: the Gaussians; bottom: the exported mesh moved by the fitted motion; frames 0, T/2, T−1"
+        + (f". Files (open in Blender, Houdini, Omniverse…): {links}" if links else "")
+        + "</small></p>"
+    )
+
+
 def _videos_section(vids: list[tuple[str, str]]) -> list[str]:
     """One looping ``<video>`` per (caption, file name beside the report)."""
     out = ["<h2>Videos</h2><div class='grid'>"]
@@ -202,6 +214,8 @@ def write_report(
     extra: dict | None = None,
     per_frame=None,
     viewer: str | None = None,
+    mesh_still=None,
+    mesh_files=(),
 ) -> Path:
     """Write the report.
 
@@ -209,7 +223,9 @@ def write_report(
     loss_curve: a data URI or None; tracks_png: an image array or a PNG path; videos: {caption: file name beside
     the report} (missing files are skipped); extra: {key: value} shown under "Run"; per_frame: the per-frame quality
     figure (a PNG path or a data URI; :func:`drops_core.viz.per_frame.plot_per_frame`) or None; viewer: the 4D
-    recording's file name beside the report (``viewer.html``) or None."""
+    recording's file name beside the report (``viewer.html``) or None; mesh_still: the animated mesh's figure
+    (Gaussians over mesh at three frames, :func:`drops_core.mesh.stills.mesh_stills`) or None; mesh_files: the
+    animated mesh's file names beside the report (linked where they exist)."""
     path = Path(path)
     out = [
         f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
@@ -228,6 +244,8 @@ def write_report(
     if tracks_png is not None:
         src = file_data_uri(tracks_png) if isinstance(tracks_png, (str, Path)) else png_data_uri(tracks_png)
         out.append(f"<h2>3D tracks</h2><img src='{src}' alt='3D tracks' style='width:512px'>")
+    if mesh_still is not None:
+        out.append(_mesh_section(mesh_still, [f for f in mesh_files if (path.parent / f).is_file()]))
     vids = [(c, f) for c, f in (videos or {}).items() if (path.parent / f).is_file()]
     if vids:
         out += _videos_section(vids)

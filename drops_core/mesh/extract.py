@@ -1,0 +1,221 @@
+"""The object's triangle mesh in the canonical pose (= video frame 0, scene format v1), world metres.
+
+Two sources: the **pre-scan mesh** where the scene has one (``drops prepare mesh-prescan`` records the mesh file and
+its similarity mesh → world in scene.json's ``mesh_prescan``), else **extracted from the canonical model**: the
+foreground Gaussians are rendered (depth + alpha) from ``views`` cameras on a Fibonacci sphere around them; the
+depths are fused into a truncated signed distance field on a voxel grid over their box (pixels off the object,
+alpha < 0.5, carve free space), the zero level set is triangulated by marching cubes (scikit-image), and the mesh is
+cleaned (largest connected component, degenerate faces dropped) and decimated to at most ``max_faces`` faces
+(quadric decimation, fast-simplification). Vertex colours: the inverse-distance blend of the nearest canonical
+Gaussians' colours.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from drops_core.cameras import Camera, look_at
+from drops_core.errors import DropsError
+
+
+class MeshError(DropsError):
+    """No usable mesh (no foreground, an empty extraction, nothing left after cleaning); the message says why."""
+
+
+@dataclass
+class Mesh:
+    vertices: np.ndarray  # [V, 3] float64, world metres, canonical pose
+    faces: np.ndarray  # [F, 3] int64
+    colors: np.ndarray  # [V, 3] float32 RGB in [0, 1]
+    source: str  # "prescan" | "extracted"
+
+
+@dataclass(frozen=True)
+class ExtractConfig:
+    max_faces: int  # decimate to at most this many faces
+    resolution: int  # TSDF voxels along the longest side of the foreground box
+    views: int  # fusion cameras on a Fibonacci sphere
+    view_size: int  # their image size, pixels (square)
+    fg_threshold: float  # Gaussians with foreground probability >= this are the object
+    backend: str  # rasteriser
+
+
+def foreground(canonical, fg_threshold: float):
+    """The canonical Gaussians that are the object; MeshError if there are none."""
+    keep = canonical.fg >= fg_threshold
+    if not bool(keep.any()):
+        raise MeshError(f"no foreground Gaussians (none has fg >= {fg_threshold}): nothing to mesh")
+    return canonical.subset(keep).detach().to("cpu")
+
+
+def fusion_cameras(centre, radius: float, n: int, size: int) -> list[Camera]:
+    """``n`` square pinholes [size²] on a Fibonacci sphere at 3 radii from ``centre`` [3], the sphere of ``radius``
+    filling 80 % of the image."""
+    from drops_core.inthewild.select_view import fibonacci_sphere
+
+    dist = 3.0 * radius
+    f = 0.8 * (size / 2.0) / np.tan(np.arcsin(radius / dist))
+    c = (size - 1) / 2.0
+    cams = []
+    for d in fibonacci_sphere(n):
+        up = (0.0, 0.0, 1.0) if abs(d[2]) < 0.95 else (1.0, 0.0, 0.0)
+        cams.append(Camera(f, f, c, c, look_at(centre + dist * d, centre, up), size, size))
+    return cams
+
+
+def render_depths(g, cams: list[Camera], backend: str):
+    """[(depth [H, W], alpha [H, W])] of GaussianSet ``g`` from each camera."""
+    from drops_core.dynamic import DynamicModel
+    from drops_core.novel_view import render_model
+
+    model = DynamicModel(g, g.means[None], g.quats[None])
+    out = []
+    for cam in cams:
+        r = render_model(model, cam, 0, backend=backend)
+        out.append((r.depth, r.alpha))
+    return out
+
+
+def grid_points(lo: np.ndarray, hi: np.ndarray, resolution: int):
+    """(voxel centres [X, Y, Z, 3], voxel size) of a grid over the box [lo, hi] with ``resolution`` voxels along its
+    longest side."""
+    voxel = float((hi - lo).max()) / resolution
+    n = np.maximum(np.ceil((hi - lo) / voxel).astype(int), 2)
+    axes = [lo[i] + voxel * (np.arange(n[i]) + 0.5) for i in range(3)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), -1), voxel
+
+
+def fuse_tsdf(points: np.ndarray, renders, cams: list[Camera], trunc: float):
+    """(tsdf [X, Y, Z] in [-1, 1], weight [X, Y, Z]) of voxel centres ``points`` [X, Y, Z, 3]: the mean over views
+    of clip((depth − z) / trunc, −1, 1) where the voxel projects onto the object (alpha ≥ 0.5) and lies at most
+    ``trunc`` behind its surface; +1 (free) where it projects off the object."""
+    p = points.reshape(-1, 3)
+    acc = np.zeros(len(p), np.float32)
+    wsum = np.zeros(len(p), np.float32)
+    for (depth, alpha), cam in zip(renders, cams):
+        pc = p @ cam.w2c[:3, :3].T + cam.w2c[:3, 3]
+        z = pc[:, 2]
+        u = np.round(cam.fx * pc[:, 0] / z + cam.cx).astype(np.int64)
+        v = np.round(cam.fy * pc[:, 1] / z + cam.cy).astype(np.int64)
+        ok = (z > 0) & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
+        i = np.nonzero(ok)[0]
+        a, d = alpha[v[i], u[i]], depth[v[i], u[i]]
+        on = a >= 0.5
+        sdf = np.where(on, np.clip((d - z[i]) / trunc, -1.0, 1.0), 1.0)
+        use = ~on | (d - z[i] > -trunc)
+        acc[i[use]] += sdf[use]
+        wsum[i[use]] += 1.0
+    tsdf = np.where(wsum > 0, acc / np.maximum(wsum, 1), 1.0)
+    return tsdf.reshape(points.shape[:3]), wsum.reshape(points.shape[:3])
+
+
+def marching_cubes(tsdf: np.ndarray, lo: np.ndarray, voxel: float):
+    """(vertices [V, 3] world, faces [F, 3]) of the zero level set; MeshError if the field has no surface."""
+    from skimage.measure import marching_cubes as mc
+
+    if not (tsdf.min() < 0 < tsdf.max()):
+        raise MeshError("empty extraction: the fused distance field has no surface (nothing inside the object)")
+    padded = np.pad(tsdf, 1, constant_values=1.0)  # closed surfaces at the box's faces
+    verts, faces, _, _ = mc(padded, level=0.0, spacing=(voxel, voxel, voxel))
+    return verts + lo - voxel * 0.5, faces.astype(np.int64)
+
+
+def clean(vertices: np.ndarray, faces: np.ndarray, max_faces: int):
+    """(vertices, faces): degenerate faces and unused vertices dropped, the largest connected component (by faces)
+    kept, decimated to at most ``max_faces`` faces; MeshError if nothing is left."""
+    import trimesh
+
+    m = trimesh.Trimesh(vertices, faces, process=True)
+    m = _largest_component(_drop_degenerate(m))
+    if len(m.faces) > max_faces:
+        m = _drop_degenerate(_decimate(m, max_faces))
+        m = _largest_component(m)
+    if len(m.faces) == 0:
+        raise MeshError("empty extraction: no faces left after cleaning")
+    return np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
+
+
+def _drop_degenerate(m):
+    """Faces with a repeated vertex or zero area removed, then the vertices no face uses."""
+    m.update_faces(m.nondegenerate_faces(height=1e-12))
+    m.remove_unreferenced_vertices()
+    return m
+
+
+def _largest_component(m):
+    if len(m.faces) == 0:
+        return m
+    parts = m.split(only_watertight=False)
+    return max(parts, key=lambda p: len(p.faces)) if len(parts) else m
+
+
+def _decimate(m, max_faces: int):
+    """Quadric decimation (fast-simplification) to at most ``max_faces`` faces."""
+    import fast_simplification
+    import trimesh
+
+    reduction = 1.0 - max_faces / len(m.faces)
+    v, f = fast_simplification.simplify(
+        np.asarray(m.vertices, np.float32), np.asarray(m.faces, np.int32), target_reduction=reduction
+    )
+    while len(f) > max_faces:  # the target is approximate: tighten until within the bound
+        reduction = 1.0 - (1.0 - reduction) * 0.95
+        v, f = fast_simplification.simplify(
+            np.asarray(m.vertices, np.float32), np.asarray(m.faces, np.int32), target_reduction=reduction
+        )
+    return trimesh.Trimesh(np.asarray(v, np.float64), np.asarray(f, np.int64), process=True)
+
+
+def vertex_colors(vertices: np.ndarray, g, k: int = 4) -> np.ndarray:
+    """[V, 3] float32: the inverse-distance blend of the ``k`` nearest Gaussians' colours (GaussianSet ``g``)."""
+    from scipy.spatial import cKDTree
+
+    means = g.means.numpy().astype(np.float64)
+    k = min(k, len(means))
+    d, i = cKDTree(means).query(vertices, k=k)
+    d, i = d.reshape(len(vertices), k), i.reshape(len(vertices), k)
+    w = 1.0 / np.maximum(d, 1e-6)
+    w /= w.sum(1, keepdims=True)
+    return np.clip((w[..., None] * g.colors.numpy()[i]).sum(1), 0, 1).astype(np.float32)
+
+
+def extract_mesh(canonical, cfg: ExtractConfig) -> Mesh:
+    """The mesh of the canonical model (module docstring); MeshError with the reason when there is none."""
+    g = foreground(canonical, cfg.fg_threshold)
+    means = g.means.numpy().astype(np.float64)
+    pad = 3.0 * float(g.scales.max())  # the splats reach past their centres
+    lo, hi = means.min(0) - pad, means.max(0) + pad
+    centre = (lo + hi) / 2.0
+    radius = max(float(np.linalg.norm(hi - lo)) / 2.0, 1e-6)
+    cams = fusion_cameras(centre, radius, cfg.views, cfg.view_size)
+    with torch.no_grad():
+        renders = render_depths(g, cams, cfg.backend)
+    points, voxel = grid_points(lo, hi, cfg.resolution)
+    tsdf, _ = fuse_tsdf(points, renders, cams, trunc=3.0 * voxel)
+    verts, faces = marching_cubes(tsdf, lo, voxel)
+    verts, faces = clean(verts, faces, cfg.max_faces)
+    return Mesh(verts, faces, vertex_colors(verts, g), "extracted")
+
+
+def prescan_mesh(scene, canonical, max_faces: int) -> Mesh | None:
+    """The scene's pre-scan mesh (scene.json ``mesh_prescan``: ``mesh`` file, ``mesh_to_world`` 4×4 similarity)
+    in the world, cleaned like an extraction; None when the scene names none or its file is gone. Vertex colours
+    from the canonical Gaussians (the model's own colours, whatever the file carries)."""
+    from pathlib import Path
+
+    info = (getattr(scene, "meta", None) or {}).get("mesh_prescan") or {}
+    path = Path(str(info.get("mesh", "")))
+    if not info or not path.is_file() or "mesh_to_world" not in info:
+        return None
+    import trimesh
+
+    from drops_core.inthewild.render_mesh import load_mesh_parts
+
+    m = trimesh.util.concatenate(load_mesh_parts(path))
+    T = np.asarray(info["mesh_to_world"], np.float64)
+    verts = np.asarray(m.vertices, np.float64) @ T[:3, :3].T + T[:3, 3]
+    verts, faces = clean(verts, np.asarray(m.faces, np.int64), max_faces)
+    return Mesh(verts, faces, vertex_colors(verts, canonical.detach().to("cpu")), "prescan")
