@@ -30,6 +30,8 @@ FILES = [
     "scene_info.json",
     "gt_tracks.parquet",
     "viewer.html",
+    "animated.glb",
+    "animated.usdc",
 ]
 
 
@@ -89,6 +91,7 @@ def _check_exports(out: Path, frames: int, orbit_frames: int, per_frame: bool):
     html = (out / "report.html").read_text()
     assert "Loss curves" in html and "3D tracks" in html and "render | ground truth" in html
     assert "Per-frame quality" in html and "alt='per-frame quality'" in html
+    assert "alt='animated mesh'" in html and "animated.glb" in refs and "animated.usdc" in refs
 
 
 def test_drops_run_publishes_exports(ran):
