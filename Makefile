@@ -11,7 +11,7 @@ PROFILE ?= cpu
 ARGS   ?=
 SHOTS  ?=
 
-.PHONY: setup run test lint format test-slow test-slurm test-browser bench demo status clean-artifacts
+.PHONY: setup run test lint format test-slow test-slurm test-browser test-blender bench demo status clean-artifacts
 
 $(STAMP): requirements.txt pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -53,6 +53,17 @@ test-slurm: $(STAMP)
 # saying why when no browser can start); screenshots into $(SHOTS) when set.
 test-browser: $(STAMP)
 	DROPS_SCREENSHOTS=$(SHOTS) $(PY) -m pytest -q -m slow -rs tests/test_viewer_browser.py $(ARGS)
+
+# animated.glb / animated.usdc imported, played and rendered in Blender itself (tests/test_blender.py): installs
+# Blender as a Python module (bpy 4.5 LTS, Python 3.11) into its own environment when missing; the test skips,
+# saying why, when bpy cannot be installed or imported (install log: .venv-blender.log).
+BLENDER_VENV := .venv-blender
+BPY ?= bpy==4.5.18
+test-blender: $(STAMP)
+	@$(BLENDER_VENV)/bin/python -c "import bpy" 2>/dev/null || { echo "installing $(BPY) into $(BLENDER_VENV) ..."; \
+		( $(PYTHON) -m venv $(BLENDER_VENV) && $(BLENDER_VENV)/bin/pip install --quiet "$(BPY)" numpy ) \
+		> $(BLENDER_VENV).log 2>&1 || echo "test-blender: $(BPY) could not be installed (see $(BLENDER_VENV).log)" >&2; }
+	DROPS_BLENDER_PYTHON=$(BLENDER_VENV)/bin/python $(PY) -m pytest -q -m blender -rs tests/test_blender.py $(ARGS)
 
 status: $(STAMP)
 	$(DROPS) status $(SEQ)
