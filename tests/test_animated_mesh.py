@@ -19,6 +19,7 @@ from drops_core.mesh.skinning import holdout_error, skin_mesh
 from drops_core.pipeline.config import stage_config
 
 SMALL = dict(mesh_resolution=40, mesh_views=12, mesh_view_size=64, mesh_faces=3000)
+TINY = dict(mesh_resolution=16, mesh_views=6, mesh_view_size=32, mesh_faces=500)  # where the mesh's quality is moot
 
 
 def _rigid(model: DynamicModel, x: np.ndarray) -> np.ndarray:
@@ -91,13 +92,13 @@ def test_skinning_follows_rigid_motion(toy_mesh, method):
 def test_animated_files_read_back(tmp_path, toy_mesh, caplog):
     from pxr import Usd, UsdGeom
 
-    from drops_core.mesh.animated import animate_mesh, export_animated
+    from drops_core.mesh.animated import export_animated
 
     m, scene = toy_model(), _Scene()
     cfg = stage_config("export", **SMALL)
     written, anim = export_animated(m, scene, tmp_path, cfg, logging.getLogger("t"))
     assert [p.name for p in written] == ["animated.glb", "animated.usdc"]
-    expect = axes.convert(animate_mesh(m, scene, cfg).frames, axes.to_y_up("+z"))  # [T, V, 3] file axes
+    expect = axes.convert(anim.frames, axes.to_y_up("+z"))  # [T, V, 3] drops' motion in the file's axes
     times, pos, faces, colors, g = glb_frames(tmp_path / "animated.glb")
     np.testing.assert_allclose(times, np.arange(4) / scene.fps, atol=1e-6)
     np.testing.assert_allclose(pos, expect, atol=1e-6)
@@ -136,16 +137,16 @@ def test_size_bound_params_off_and_no_foreground(tmp_path, caplog):
     log = logging.getLogger("drops.test")
     with caplog.at_level(logging.INFO, logger="drops.test"):
         w, _ = export_animated(
-            toy_model(), _Scene(), tmp_path, stage_config("export", animated_max_mb=0.01, **SMALL), log
+            toy_model(), _Scene(), tmp_path, stage_config("export", animated_max_mb=0.001, **TINY), log
         )
-    assert w == [] and "no animated.glb (0 MB > animated_max_mb 0.01" in caplog.text
-    w, _ = export_animated(toy_model(), _Scene(), tmp_path, stage_config("export", gltf=False, **SMALL), log)
+    assert w == [] and "no animated.glb (0.0" in caplog.text and "MB > animated_max_mb 0.001; raise it" in caplog.text
+    w, _ = export_animated(toy_model(), _Scene(), tmp_path, stage_config("export", gltf=False, **TINY), log)
     assert [p.name for p in w] == ["animated.usdc"]
     m = toy_model()
     m.canonical.fg = torch.zeros(len(m.canonical))
     caplog.clear()
     with caplog.at_level(logging.INFO, logger="drops.test"):
-        w, anim = export_animated(m, _Scene(), tmp_path / "none", stage_config("export", **SMALL), log)
+        w, anim = export_animated(m, _Scene(), tmp_path / "none", stage_config("export", **TINY), log)
     assert w == [] and anim is None and not (tmp_path / "none").exists()
     assert "no animated.glb / animated.usdc (no foreground Gaussians" in caplog.text
 

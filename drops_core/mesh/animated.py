@@ -126,7 +126,7 @@ def _within(name: str, mb: float, cfg, log, param: str) -> bool:
     """Whether a file of ``mb`` MB is within ``animated_max_mb`` (else one info line says it is skipped)."""
     if mb <= cfg.animated_max_mb:
         return True
-    _say(log, "info", "export: no %s (%.0f MB > animated_max_mb %s; raise it, or --set export.%s=false to silence)",
+    _say(log, "info", "export: no %s (%.3g MB > animated_max_mb %s; raise it, or --set export.%s=false to silence)",
          name, mb, cfg.animated_max_mb, param)  # fmt: skip
     return False
 
