@@ -14,7 +14,8 @@ For each scene it reads the cached ``dmp_fit`` and ``evaluate`` artifacts of the
   ratio mesh / Gaussians (goal ≤ 1.2);
 * the time the mesh export takes (extraction + skinning) and the file sizes.
 
-GT surfaces: the built-in demo (its part meshes moved by pybullet forward kinematics, drops_core.scene.demo).
+GT surfaces: the built-in demo (its part meshes moved by pybullet forward kinematics, drops_core.scene.demo) and
+``drops prepare urdf`` scenes (the URDF's visual meshes posed by its motion spec, drops_core.datasets.urdf).
 
 Usage: .venv/bin/python bench/animated_mesh.py SCENE... [--set stage.param=value]... [--run]
 """
@@ -44,7 +45,35 @@ def gt_surface(scene):
         from drops_core.scene.demo import demo_part_meshes, demo_part_poses
 
         return demo_part_meshes(), demo_part_poses(int(gen["seed"]), scene.num_frames)
-    raise SystemExit(f"{scene.name}: no GT surface known for this scene (the demo's only)")
+    if gen.get("tool") == "drops prepare urdf":
+        return urdf_surface(Path(gen["source"]), Path(gen["motion"]), scene.num_frames, scene.fps)
+    raise SystemExit(f"{scene.name}: no GT surface known for this scene (the demo's and drops prepare urdf's only)")
+
+
+def urdf_surface(urdf: Path, motion: Path, frames: int, fps: float):
+    """A URDF scene's visual meshes (link frames) and their link poses per frame, as ``drops prepare urdf`` moved
+    them (its motion spec; run from the folder it was prepared in, where its relative paths hold)."""
+    from drops_core.datasets.urdf import Articulation, joint_value, load_motion
+    from drops_core.scene._pybullet import TinyRenderer
+
+    spec = load_motion(motion)
+    r = TinyRenderer()
+    try:
+        art = Articulation(r.client, urdf)
+        meshes, links = art.visual_meshes()
+        poses = []
+        for t in range(frames):
+            art.set(
+                {
+                    j: joint_value(s, t / fps, art.joints[j][1] == art.p.JOINT_REVOLUTE)
+                    for j, s in spec["joints"].items()
+                }
+            )
+            lp = art.link_poses()
+            poses.append([lp[li] for li in links])
+    finally:
+        r.close()
+    return meshes, np.asarray(poses)
 
 
 class GTSurface:

@@ -2,9 +2,9 @@
 
 Two sources: the **pre-scan mesh** where the scene has one (``drops prepare mesh-prescan`` records the mesh file and
 its similarity mesh → world in scene.json's ``mesh_prescan``), else **extracted from the canonical model**: the
-foreground Gaussians are rendered (depth + alpha) from ``views`` cameras on a Fibonacci sphere around them; the
+foreground Gaussians are rendered opaque (depth + alpha) from ``views`` cameras on a Fibonacci sphere around them; the
 depths are fused into a truncated signed distance field on a voxel grid over their box (pixels off the object,
-alpha < 0.5, carve free space), the zero level set is triangulated by marching cubes (scikit-image), and the mesh is
+alpha < 0.5, carve free space; free pockets enclosed by the object are filled), the zero level set is triangulated by marching cubes (scikit-image), and the mesh is
 cleaned (largest connected component, degenerate faces dropped) and decimated to at most ``max_faces`` faces
 (quadric decimation, fast-simplification). Vertex colours: the inverse-distance blend of the nearest canonical
 Gaussians' colours.
@@ -67,10 +67,15 @@ def fusion_cameras(centre, radius: float, n: int, size: int) -> list[Camera]:
 
 
 def render_depths(g, cams: list[Camera], backend: str):
-    """[(depth [H, W], alpha [H, W])] of GaussianSet ``g`` from each camera."""
+    """[(depth [H, W], alpha [H, W])] of GaussianSet ``g`` from each camera, rendered opaque (every opacity 1), so
+    the alpha-normalised depth is the first surface's: with the model's own opacities it blends the front surface
+    with what shows through it (centimetres inside a torso on the demo)."""
+    from dataclasses import replace
+
     from drops_core.dynamic import DynamicModel
     from drops_core.novel_view import render_model
 
+    g = replace(g, opacities=torch.ones_like(g.opacities))
     model = DynamicModel(g, g.means[None], g.quats[None])
     out = []
     for cam in cams:
@@ -91,25 +96,38 @@ def grid_points(lo: np.ndarray, hi: np.ndarray, resolution: int):
 def fuse_tsdf(points: np.ndarray, renders, cams: list[Camera], trunc: float):
     """(tsdf [X, Y, Z] in [-1, 1], weight [X, Y, Z]) of voxel centres ``points`` [X, Y, Z, 3]: the mean over views
     of clip((depth − z) / trunc, −1, 1) where the voxel projects onto the object (alpha ≥ 0.5) and lies at most
-    ``trunc`` behind its surface; +1 (free) where it projects off the object."""
-    p = points.reshape(-1, 3)
-    acc = np.zeros(len(p), np.float32)
-    wsum = np.zeros(len(p), np.float32)
+    ``trunc`` behind its surface; +1 (free) where it projects off the object. A voxel no view measured (more than
+    ``trunc`` behind the surface wherever it is seen) is inside: −1 (float32, torch on the CPU)."""
+    p = torch.as_tensor(points.reshape(-1, 3), dtype=torch.float32)
+    acc = torch.zeros(len(p))
+    wsum = torch.zeros(len(p))
     for (depth, alpha), cam in zip(renders, cams):
-        pc = p @ cam.w2c[:3, :3].T + cam.w2c[:3, 3]
+        w2c = torch.as_tensor(cam.w2c, dtype=torch.float32)
+        pc = p @ w2c[:3, :3].T + w2c[:3, 3]
         z = pc[:, 2]
-        u = np.round(cam.fx * pc[:, 0] / z + cam.cx).astype(np.int64)
-        v = np.round(cam.fy * pc[:, 1] / z + cam.cy).astype(np.int64)
-        ok = (z > 0) & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
-        i = np.nonzero(ok)[0]
-        a, d = alpha[v[i], u[i]], depth[v[i], u[i]]
+        u = torch.round(cam.fx * pc[:, 0] / z + cam.cx).long()
+        v = torch.round(cam.fy * pc[:, 1] / z + cam.cy).long()
+        i = torch.nonzero((z > 0) & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height))[:, 0]
+        flat = v[i] * cam.width + u[i]
+        a = torch.as_tensor(alpha, dtype=torch.float32).reshape(-1)[flat]
+        gap = torch.as_tensor(depth, dtype=torch.float32).reshape(-1)[flat] - z[i]  # > 0: in front of the surface
         on = a >= 0.5
-        sdf = np.where(on, np.clip((d - z[i]) / trunc, -1.0, 1.0), 1.0)
-        use = ~on | (d - z[i] > -trunc)
-        acc[i[use]] += sdf[use]
-        wsum[i[use]] += 1.0
-    tsdf = np.where(wsum > 0, acc / np.maximum(wsum, 1), 1.0)
-    return tsdf.reshape(points.shape[:3]), wsum.reshape(points.shape[:3])
+        sdf = torch.where(on, torch.clamp(gap / trunc, -1.0, 1.0), torch.ones_like(gap))
+        use = ~on | (gap > -trunc)
+        acc.index_add_(0, i[use], sdf[use])
+        wsum.index_add_(0, i[use], torch.ones(int(use.sum())))
+    tsdf = torch.where(wsum > 0, acc / wsum.clamp(min=1), -torch.ones_like(acc))
+    return tsdf.numpy().reshape(points.shape[:3]), wsum.numpy().reshape(points.shape[:3])
+
+
+def fill_cavities(tsdf: np.ndarray) -> np.ndarray:
+    """``tsdf`` with every free region (> 0) that does not reach the grid's border set inside (−1): cavities that
+    views seeing through a thin or sparse front surface carved inside the object (no inner shells)."""
+    from scipy.ndimage import label
+
+    lab, _ = label(np.pad(tsdf > 0, 1, constant_values=True))
+    outside = lab == lab[0, 0, 0]
+    return np.where(outside[1:-1, 1:-1, 1:-1], tsdf, np.minimum(tsdf, -1.0)).astype(tsdf.dtype)
 
 
 def marching_cubes(tsdf: np.ndarray, lo: np.ndarray, voxel: float):
@@ -118,7 +136,7 @@ def marching_cubes(tsdf: np.ndarray, lo: np.ndarray, voxel: float):
 
     if not (tsdf.min() < 0 < tsdf.max()):
         raise MeshError("empty extraction: the fused distance field has no surface (nothing inside the object)")
-    padded = np.pad(tsdf, 1, constant_values=1.0)  # closed surfaces at the box's faces
+    padded = np.pad(tsdf, 1, constant_values=1.0)  # free outside the box: closed surfaces at its faces
     verts, faces, _, _ = mc(padded, level=0.0, spacing=(voxel, voxel, voxel))
     return verts + lo - voxel * 0.5, faces.astype(np.int64)
 
@@ -195,6 +213,7 @@ def extract_mesh(canonical, cfg: ExtractConfig) -> Mesh:
         renders = render_depths(g, cams, cfg.backend)
     points, voxel = grid_points(lo, hi, cfg.resolution)
     tsdf, _ = fuse_tsdf(points, renders, cams, trunc=3.0 * voxel)
+    tsdf = fill_cavities(tsdf)
     verts, faces = marching_cubes(tsdf, lo, voxel)
     verts, faces = clean(verts, faces, cfg.max_faces)
     return Mesh(verts, faces, vertex_colors(verts, g), "extracted")
