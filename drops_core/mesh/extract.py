@@ -2,12 +2,12 @@
 
 Two sources: the **pre-scan mesh** where the scene has one (``drops prepare mesh-prescan`` records the mesh file and
 its similarity mesh → world in scene.json's ``mesh_prescan``), else **extracted from the canonical model**: the
-foreground Gaussians are rendered opaque (depth + alpha) from ``views`` cameras on a Fibonacci sphere around them; the
-depths are fused into a truncated signed distance field on a voxel grid over their box (pixels off the object,
-alpha < 0.5, carve free space; free pockets enclosed by the object are filled), the zero level set is triangulated by marching cubes (scikit-image), and the mesh is
-cleaned (largest connected component, degenerate faces dropped) and decimated to at most ``max_faces`` faces
-(quadric decimation, fast-simplification). Vertex colours: the inverse-distance blend of the nearest canonical
-Gaussians' colours.
+foreground Gaussians are rendered opaque (depth + alpha) from ``views`` cameras on a Fibonacci sphere around them;
+the depths are fused into a truncated signed distance field on a voxel grid over their box (pixels off the object,
+alpha < 0.5, carve free space; free pockets enclosed by the object are filled), the zero level set is triangulated
+by marching cubes (scikit-image), and the mesh is cleaned (largest connected component, degenerate faces dropped)
+and decimated to at most ``max_faces`` faces (quadric decimation, fast-simplification). Vertex colours: the
+inverse-distance blend of the nearest canonical Gaussians' colours.
 """
 
 from __future__ import annotations
