@@ -160,3 +160,18 @@ def test_raster_covers_the_projected_triangle():
     rgb, cover = render_mesh(v, np.array([[0, 1, 2], [0, 2, 3]]), np.full((4, 3), 0.5), cam, (1, 1, 1))
     assert cover.sum() == pytest.approx(100, abs=1e-3) and cover[5:15, 5:15].min() == 1
     assert cover[10, 10] == 1 and cover[0, 0] == 0 and rgb[10, 10].max() < 0.6 and rgb[0, 0].min() == 1
+
+
+def test_fill_cavities_removes_inner_shells():
+    from drops_core.mesh.extract import fill_cavities
+
+    x = np.linspace(-1, 1, 24)
+    r = np.linalg.norm(np.stack(np.meshgrid(x, x, x, indexing="ij"), -1), axis=-1)
+    tsdf = np.clip((r - 0.7) / 0.2, -1, 1)  # a ball of radius 0.7 …
+    tsdf[r < 0.3] = 1.0  # … with a free pocket inside (seen through a sparse front surface)
+    filled = fill_cavities(tsdf)
+    assert (filled[r < 0.3] == -1).all() and np.array_equal(filled[r >= 0.3], tsdf[r >= 0.3])
+    v, f = marching_cubes(filled, np.zeros(3), 2 / 24)
+    import trimesh
+
+    assert len(trimesh.Trimesh(v, f).split(only_watertight=False)) == 1  # the outer sphere only
