@@ -127,7 +127,8 @@ def fill_cavities(tsdf: np.ndarray) -> np.ndarray:
 
     lab, _ = label(np.pad(tsdf > 0, 1, constant_values=True))
     outside = lab == lab[0, 0, 0]
-    return np.where(outside[1:-1, 1:-1, 1:-1], tsdf, np.minimum(tsdf, -1.0)).astype(tsdf.dtype)
+    pocket = (tsdf > 0) & ~outside[1:-1, 1:-1, 1:-1]
+    return np.where(pocket, -1.0, tsdf).astype(tsdf.dtype)
 
 
 def marching_cubes(tsdf: np.ndarray, lo: np.ndarray, voxel: float):
