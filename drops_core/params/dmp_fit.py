@@ -7,6 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+from drops_core.bounds import Count, Iterations, Positive, PositiveCount, Rate, Seed, Steps, UnitInterval
 from drops_core.canonical.splats import OPACITY
 
 
@@ -14,40 +15,40 @@ from drops_core.canonical.splats import OPACITY
 class LossWeights:
     """The weight of each loss term (paper Appendix "Hyperparameters", plus drops' anchor); 0 disables a term."""
 
-    l1: float = 1.0  # photometric L1
-    ssim: float = 0.25  # photometric 1 - SSIM
-    track: float = 1.0  # 2D track error of the rendered frame-0 points
-    depth: float = 100.0  # rendered against video depth (metres)
-    reproj: float = 100.0  # video depth at the tracked pixel against the tracked point's depth
-    coarse_iso: float = 10.0  # coarse isometry (DINO-weighted neighbours of a 1 % subset)
-    dense_iso: float = 1.0  # dense isometry (every Gaussian, exp(-beta d^2) weights)
-    rigid: float = 10.0  # rigidity: neighbouring rotations alike
-    anchor: float = 100.0  # drops' tie of the frame-0 pose to the canonical model (not in the paper)
+    l1: Rate = 1.0  # photometric L1
+    ssim: Rate = 0.25  # photometric 1 - SSIM
+    track: Rate = 1.0  # 2D track error of the rendered frame-0 points
+    depth: Rate = 100.0  # rendered against video depth (metres)
+    reproj: Rate = 100.0  # video depth at the tracked pixel against the tracked point's depth
+    coarse_iso: Rate = 10.0  # coarse isometry (DINO-weighted neighbours of a 1 % subset)
+    dense_iso: Rate = 1.0  # dense isometry (every Gaussian, exp(-beta d^2) weights)
+    rigid: Rate = 10.0  # rigidity: neighbouring rotations alike
+    anchor: Rate = 100.0  # drops' tie of the frame-0 pose to the canonical model (not in the paper)
 
 
 @dataclass(frozen=True, kw_only=True)
 class Anneal:
     """The factor each loss weight decays to over the fit (cosine, by step); 1 = constant."""
 
-    l1: float = 1.0  # weights.l1 ends at this fraction of itself
-    ssim: float = 1.0  # weights.ssim ends at this fraction of itself
-    track: float = 0.1  # weights.track ends at this fraction of itself
-    depth: float = 1.0  # weights.depth ends at this fraction of itself
-    reproj: float = 0.1  # weights.reproj ends at this fraction of itself
-    coarse_iso: float = 1.0  # weights.coarse_iso ends at this fraction of itself
-    dense_iso: float = 1.0  # weights.dense_iso ends at this fraction of itself
-    rigid: float = 1.0  # weights.rigid ends at this fraction of itself
-    anchor: float = 1.0  # weights.anchor ends at this fraction of itself
+    l1: Rate = 1.0  # weights.l1 ends at this fraction of itself
+    ssim: Rate = 1.0  # weights.ssim ends at this fraction of itself
+    track: Rate = 0.1  # weights.track ends at this fraction of itself
+    depth: Rate = 1.0  # weights.depth ends at this fraction of itself
+    reproj: Rate = 0.1  # weights.reproj ends at this fraction of itself
+    coarse_iso: Rate = 1.0  # weights.coarse_iso ends at this fraction of itself
+    dense_iso: Rate = 1.0  # weights.dense_iso ends at this fraction of itself
+    rigid: Rate = 1.0  # weights.rigid ends at this fraction of itself
+    anchor: Rate = 1.0  # weights.anchor ends at this fraction of itself
 
 
 @dataclass(frozen=True, kw_only=True)
 class DMPOptions:
     """Motion variant ``dmp``: the Deep Motion Prior U-Net (drops_core.motion.unet)."""
 
-    num_freqs: int = 4  # frequencies of the time encoding gamma(t)
-    enc: tuple[int, ...] = (16, 32, 128, 128)  # channels of the encoder levels
-    skip: int = 4  # channels of each skip connection
-    negative_slope: float = 0.2  # LeakyReLU slope
+    num_freqs: Count = 4  # frequencies of the time encoding gamma(t)
+    enc: tuple[PositiveCount, ...] = (16, 32, 128, 128)  # channels of the encoder levels
+    skip: Count = 4  # channels of each skip connection
+    negative_slope: Rate = 0.2  # LeakyReLU slope
     time_film: bool = True  # FiLM time conditioning after each BatchNorm (false: the paper-literal network)
 
 
@@ -55,11 +56,11 @@ class DMPOptions:
 class MLPOptions:
     """Motion variant ``mlp``: a per-Gaussian MLP on (PE(position), gamma(t)) (drops_core.motion.mlp)."""
 
-    hidden: int = 256  # width of the hidden layers
-    depth: int = 4  # hidden layers
-    pos_freqs: int = 6  # NeRF frequencies of the position encoding
-    num_freqs: int = 4  # frequencies of the time encoding gamma(t)
-    chunk: int | None = None  # Gaussians per forward pass (null: all at once)
+    hidden: PositiveCount = 256  # width of the hidden layers
+    depth: PositiveCount = 4  # hidden layers
+    pos_freqs: Count = 6  # NeRF frequencies of the position encoding
+    num_freqs: Count = 4  # frequencies of the time encoding gamma(t)
+    chunk: PositiveCount | None = None  # Gaussians per forward pass (null: all at once)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -79,30 +80,31 @@ class ModelOptions:
 @dataclass(frozen=True, kw_only=True)
 class Params:
     motion: str  # motion model: dmp | mlp | direct (the paper's ablations)
-    iterations: int  # photometric fit steps, one video frame each
-    lr: float  # Adam learning rate of the fit
-    lr_final_factor: float  # the learning rate decays to lr * this over the fit (cosine); 1 = constant
+    iterations: Iterations  # photometric fit steps, one video frame each
+    lr: Positive  # Adam learning rate of the fit
+    lr_final_factor: Positive  # the learning rate decays to lr * this over the fit (cosine); 1 = constant
     warm_start: Literal["tracks", False]  # first fit the model to the rigid motion of the lifted 2D tracks
-    checkpoint_every: int  # steps between resumable checkpoints (a multiple of reference_refresh)
+    checkpoint_every: Iterations  # steps between resumable checkpoints (a multiple of reference_refresh)
     anneal: Anneal = field(default_factory=Anneal)  # loss weight schedules
     weights: LossWeights = field(default_factory=LossWeights)  # loss weights
     model: ModelOptions = field(default_factory=ModelOptions)  # options of each motion variant
-    seed: int = 0  # network init, de-duplication set and frame sampling
-    warm_iterations: int = 300  # regression steps of the warm start (no rendering)
-    warm_lr: float = 0.005  # Adam learning rate of the warm start (decays to a tenth, cosine)
-    warm_k: int = 32  # lifted tracks per Gaussian in the warm-start Procrustes
-    warm_robust: float = 0.01  # its robust residual scale, in box diagonals
-    warm_rotation_prior: float = 1.0  # its pull of noisy local rotations towards the identity (method notes)
-    depth_edge_footprints: float | None = 6.0  # drop video depth at jumps over this many pixel footprints (null: keep)
-    beta: float = 2000.0  # dense-isometry falloff exp(-beta d^2), d in box diagonals
-    dense_k: int = 200  # neighbours of each Gaussian in the dense isometry
-    coarse_fraction: float = 0.01  # fraction of the Gaussians in the coarse set (coarse isometry, rigidity)
-    coarse_min_points: int = 64  # at least this many Gaussians in the coarse set
-    coarse_k_fraction: float = 0.01  # neighbours of a coarse anchor, as a fraction of the coarse set
-    coarse_min_k: int = 1  # at least this many neighbours
-    track_scale: float | Literal["image"] = 1.0  # track errors in pixels / this (1: the paper); image: max(H, W)
-    reference_refresh: int = 10  # steps between recomputing the detached frame-0 pose of the track losses
-    opacity: float = OPACITY  # the fixed canonical opacity (paper: 0.98) where the grids carry none of their own
+    seed: Seed = 0  # network init, de-duplication set and frame sampling
+    warm_iterations: Steps = 300  # regression steps of the warm start (no rendering)
+    warm_lr: Rate = 0.005  # Adam learning rate of the warm start (decays to a tenth, cosine)
+    warm_k: PositiveCount = 32  # lifted tracks per Gaussian in the warm-start Procrustes
+    warm_robust: Positive = 0.01  # its robust residual scale, in box diagonals
+    warm_rotation_prior: Rate = 1.0  # its pull of noisy local rotations towards the identity (method notes)
+    # drop video depth at jumps over this many pixel footprints (null: keep)
+    depth_edge_footprints: Positive | None = 6.0
+    beta: Rate = 2000.0  # dense-isometry falloff exp(-beta d^2), d in box diagonals
+    dense_k: PositiveCount = 200  # neighbours of each Gaussian in the dense isometry
+    coarse_fraction: UnitInterval = 0.01  # fraction of the Gaussians in the coarse set (coarse isometry, rigidity)
+    coarse_min_points: PositiveCount = 64  # at least this many Gaussians in the coarse set
+    coarse_k_fraction: UnitInterval = 0.01  # neighbours of a coarse anchor, as a fraction of the coarse set
+    coarse_min_k: PositiveCount = 1  # at least this many neighbours
+    track_scale: Positive | Literal["image"] = 1.0  # track errors in pixels / this (1: the paper); image: max(H, W)
+    reference_refresh: Iterations = 10  # steps between recomputing the detached frame-0 pose of the track losses
+    opacity: UnitInterval = OPACITY  # the fixed canonical opacity (paper: 0.98) where the grids carry none of their own
     fit_splats: Literal["canonical", "nominal"] = "canonical"  # splats the fit renders: as refined | D/f·0.95, 0.98
-    export_dedup_set: int = 0  # the fixed de-duplication set of the exports and the evaluation
+    export_dedup_set: Count = 0  # the fixed de-duplication set of the exports and the evaluation
     backend: str = "auto"  # rasteriser: auto (CUDA: gsplat; CPU: cpp where built, else torch) | cpp | torch | gsplat

@@ -3,25 +3,27 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Annotated, Literal
 
+from drops_core.bounds import Count, Fps, Fraction, Frames, Range, Rate
 from drops_core.params.evaluate import Params as EvaluateParams
 
 
 @dataclass(frozen=True, kw_only=True)
 class Params:
     per_frame_ply: bool | Literal["auto"]  # frames/frame_<t>.ply: true | false | auto (up to per_frame_ply_max_mb)
-    orbit_frames: int | None  # frames (= cameras) of orbit.mp4 (none: max(2 × the model's frames, 60))
-    fps: float | None  # frame rate of orbit.mp4 and tracks.mp4 (none: the scene's)
-    num_tracks: int  # trajectories drawn in tracks.png / tracks.mp4 (farthest-point sample of the foreground)
-    track_upscale: int = 1  # tracks.png / tracks.mp4 are rendered at this multiple of the camera size (thinner lines)
-    track_tail: int | None = None  # tracks.mp4 draws each trajectory over its last this many frames (none: all)
-    num_previews: int = 6  # without an evaluate artifact: test views rendered for the report
+    orbit_frames: Frames | None  # frames (= cameras) of orbit.mp4 (none: max(2 × the model's frames, 60))
+    fps: Fps | None  # frame rate of orbit.mp4 and tracks.mp4 (none: the scene's)
+    num_tracks: Count  # trajectories drawn in tracks.png / tracks.mp4 (farthest-point sample of the foreground)
+    # tracks.png / tracks.mp4 are rendered at this multiple of the camera size (thinner lines)
+    track_upscale: Annotated[int, Range(1, 16, integer=True)] = 1
+    track_tail: Frames | None = None  # tracks.mp4 draws each trajectory over its last this many frames (none: all)
+    num_previews: Count = 6  # without an evaluate artifact: test views rendered for the report
     backend: str = "auto"  # rasteriser: auto | cpp | torch | gsplat
-    per_frame_ply_max_mb: float = 256.0  # per_frame_ply auto: write the PLY sequence only up to this size, MB
+    per_frame_ply_max_mb: Rate = 256.0  # per_frame_ply auto: write the PLY sequence only up to this size, MB
     recording: bool = True  # write viewer.html, the offline 4D recording
-    recording_max_mb: float = 64.0  # viewer.html shows a subset of the Gaussians above this size, MB
+    recording_max_mb: Rate = 64.0  # viewer.html shows a subset of the Gaussians above this size, MB
     tapvid3d: bool = True  # write tracks_tapvid3d.npz (the predicted tracks in the TAP-Vid-3D layout)
     # tracks_tapvid3d.npz: Gaussians with foreground probability >= this are matched to the GT tracks (default: the
     # evaluate stage's default, so both match the same Gaussians)
-    track_fg_threshold: float = EvaluateParams.track_fg_threshold
+    track_fg_threshold: Fraction = EvaluateParams.track_fg_threshold

@@ -106,8 +106,67 @@ def parse_set(items) -> list[tuple[str, str, object]]:
             raise DropsError(f"--set expects stage.param=value, got '{it}'")
         key, val = it.split("=", 1)
         stage, dotted = key.split(".", 1)
-        out.append((stage, dotted, yaml.safe_load(val)))
+        try:
+            value = yaml.safe_load(val)
+        except yaml.YAMLError as e:
+            raise DropsError(
+                f"--set {key}={val!r}: the value is not valid YAML ({_yaml_reason(e)}); quote a string, "
+                "e.g. --set 'stage.param=\"text\"', or write a number, true/false, null or [a, b]"
+            ) from None
+        out.append((stage, dotted, value))
     return out
+
+
+def _yaml_reason(e: yaml.YAMLError) -> str:
+    """A YAML error in one line: its problem (and where, for a file), without the quoted source excerpt."""
+    problem = getattr(e, "problem", None) or str(e).splitlines()[0]
+    mark = getattr(e, "problem_mark", None)
+    return f"{problem} at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else problem
+
+
+def _read_pipeline_doc(path: Path) -> dict:
+    """pipeline.yaml parsed and its shape checked: a mapping with a non-empty mapping ``stages`` of mappings and an
+    optional mapping ``profiles``; else one-line DropsError naming the file."""
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as e:
+        raise DropsError(f"{path}: not valid YAML ({_yaml_reason(e)}); tags such as !!python/... are refused") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise DropsError(f"{path}: cannot be read ({e})") from None
+    doc = {} if doc is None else doc
+    if not isinstance(doc, dict):
+        raise DropsError(f"{path}: expected a mapping with 'stages:' and 'profiles:', got a {type(doc).__name__}")
+    for key in ("stages", "profiles"):
+        value = doc.get(key)
+        if value is not None and not isinstance(value, dict):
+            raise DropsError(
+                f"{path}: '{key}' must be a mapping of name: {{...}} (see docs/stage-interface.md), "
+                f"got a {type(value).__name__}"
+            )
+        for name, entry in (value or {}).items():
+            if entry is not None and not isinstance(entry, dict):
+                raise DropsError(f"{path}: {key[:-1]} '{name}' must be a mapping, got a {type(entry).__name__}")
+            _check_entry(path, f"{key[:-1]} '{name}'", entry or {})
+    return doc
+
+
+_LIST_KEYS = ("needs", "outs", "publish", "code")  # a stage's lists of names
+
+
+def _check_entry(path: Path, what: str, entry: dict) -> None:
+    """A stage's ``needs``/``outs``/``publish``/``code`` are lists of strings and its (or a profile's) ``params``
+    a mapping (a profile's: of stage name → mapping); else one-line DropsError."""
+    for key in _LIST_KEYS:
+        v = entry.get(key)
+        if v is not None and not (isinstance(v, list) and all(isinstance(x, str) for x in v)):
+            raise DropsError(f"{path}: {what}: '{key}' must be a list of names, got {v!r}")
+    params = entry.get("params")
+    if params is not None and not isinstance(params, dict):
+        raise DropsError(f"{path}: {what}: 'params' must be a mapping of name: value, got {params!r}")
+    if what.startswith("profile"):
+        for stage, over in (params or {}).items():
+            if over is not None and not isinstance(over, dict):
+                raise DropsError(f"{path}: {what}: params of '{stage}' must be a mapping, got {over!r}")
 
 
 def _toposort(raw: dict, path) -> list[str]:
@@ -160,8 +219,9 @@ def _resolve_params(path, name: str, cls, layers: list[tuple[str, dict]], overri
         for k in keys[:-1]:
             cur = cur.setdefault(k, {})
         cur[keys[-1]] = value
-    resolved = typed.to_dict(typed.build(cls, params, f"{path}: stage '{name}'"))
-    return resolved, typed.sources_of(layers + [("--set", set_layer)])
+    sources = typed.sources_of(layers + [("--set", set_layer)])
+    resolved = typed.to_dict(typed.build(cls, params, f"{path}: stage '{name}'", sources))
+    return resolved, sources
 
 
 def load_pipeline(path=None, profile: str = "cpu", overrides=None) -> PipelineConfig:
@@ -169,7 +229,7 @@ def load_pipeline(path=None, profile: str = "cpu", overrides=None) -> PipelineCo
     path = Path(path) if path is not None else DEFAULT_PIPELINE
     if not path.is_file():
         raise DropsError(f"pipeline file not found: {path}")
-    doc = yaml.safe_load(path.read_text()) or {}
+    doc = _read_pipeline_doc(path)
     raw = doc.get("stages") or {}
     if not raw:
         raise DropsError(f"{path}: no stages declared")

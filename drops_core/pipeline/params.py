@@ -7,7 +7,10 @@ default is one a user tunes: its value is written in ``pipeline.yaml`` (under th
 else. Nested dataclasses are param groups (``--set dmp_fit.weights.track=0``).
 
 Resolution: the dataclass defaults → ``pipeline.yaml`` → the profile → ``--set``; each layer may only name fields
-that exist (the error lists the known ones), and the result is type-checked field by field.
+that exist (the error lists the known ones), and the result is type-checked field by field, then bound-checked:
+every number must be finite, and a field declares its bounds once, beside it, as
+``iterations: Annotated[int, ITERATIONS]  # meaning`` (a :class:`drops_core.bounds.Range`; numbers inside a list or
+tuple are checked one by one). The error names the param, its value, the layer that set it and the allowed range.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import types
 import typing
 from functools import cache
 
+from drops_core.bounds import FINITE, Range
 from drops_core.errors import DropsError
 
 MISSING = "<no default: set in pipeline.yaml>"
@@ -76,8 +80,9 @@ def set_dotted(base: dict, cls, dotted: str, value, stage: str) -> None:
     merge(base, nested, cls, f"--set {stage}")
 
 
-def build(cls, values: dict, where: str):
-    """An instance of ``cls`` from resolved ``values``, each checked against its field's type."""
+def build(cls, values: dict, where: str, sources: dict | None = None, prefix: str = ""):
+    """An instance of ``cls`` from resolved ``values``, each checked against its field's type and bounds
+    (:func:`check_bounds`); ``sources`` (dotted name → layer, see :func:`sources_of`) names the layer in errors."""
     kwargs = {}
     for f in dataclasses.fields(cls):
         hint = _hints(cls)[f.name]
@@ -88,10 +93,47 @@ def build(cls, values: dict, where: str):
             )
         value = values[f.name]
         if is_params_class(hint):
-            kwargs[f.name] = build(hint, value or {}, f"{where}.{f.name}")
+            kwargs[f.name] = build(hint, value or {}, f"{where}.{f.name}", sources, f"{prefix}{f.name}.")
         else:
             kwargs[f.name] = check_type(value, hint, f"{where}.{f.name}")
+            origin = (sources or {}).get(prefix + f.name, "default" if _has_default(f) else "pipeline.yaml")
+            check_bounds(kwargs[f.name], bounds_of(cls)[f.name], f"{where}.{f.name}", origin)
     return cls(**kwargs)
+
+
+def _has_default(f: dataclasses.Field) -> bool:
+    return f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING
+
+
+def check_bounds(value, rng: Range | None, where: str, origin: str = "") -> None:
+    """Every number in ``value`` (itself, or the items of a list / tuple) is finite and, with ``rng``, inside it;
+    else a one-line DropsError naming the param, the value, the layer that set it and the allowed range."""
+    for item in value if isinstance(value, (list, tuple)) else (value,):
+        if isinstance(item, bool) or not isinstance(item, (int, float)):
+            continue  # strings, None, nested groups: type-checked, not bounded
+        problem = (rng or FINITE).problem(item)
+        if problem is not None:
+            raise DropsError(f"{where} {problem}; change the value in {origin or 'pipeline.yaml'}")
+
+
+@cache
+def bounds_of(cls) -> dict:
+    """Field name → its declared :class:`~drops_core.bounds.Range`, or None: the ``Annotated[type, Range(...)]``
+    of the field's type, also inside ``X | None`` or ``list[X]`` / ``tuple[X, X]``."""
+    return {name: _range_in(hint) for name, hint in typing.get_type_hints(cls, include_extras=True).items()}
+
+
+def _range_in(hint) -> Range | None:
+    """The first Range annotated anywhere in ``hint``."""
+    if typing.get_origin(hint) is typing.Annotated:
+        found = next((x for x in hint.__metadata__ if isinstance(x, Range)), None)
+        if found is not None:
+            return found
+    for arg in typing.get_args(hint):
+        found = _range_in(arg)
+        if found is not None:
+            return found
+    return None
 
 
 def to_dict(instance) -> dict:
