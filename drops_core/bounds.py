@@ -106,8 +106,8 @@ def _fmt(x: float) -> str:
 
 
 # The bounds shared by several inputs.
-FPS = Range(MIN_FPS, MAX_FPS, why=f"frames per second, {MIN_FPS:g} to {MAX_FPS:g}")
-NUM_FRAMES = Range(1, MAX_NUM_FRAMES, integer=True, why=f"at most {MAX_NUM_FRAMES} frames per clip")
+FPS = Range(MIN_FPS, MAX_FPS, why="frames per second (store a high-speed capture at its playback rate)")
+NUM_FRAMES = Range(1, MAX_NUM_FRAMES, integer=True, why="frames of one clip (split a longer one)")
 IMAGE_SIDE = Range(1, MAX_IMAGE_SIDE, integer=True, why=f"pixels, at most {MAX_IMAGE_SIDE}")
 COORDINATE = Range(-MAX_COORDINATE, MAX_COORDINATE, why="scene units (metres)")
 SCALE = Range(MIN_SCALE, MAX_SCALE, why="metres per unit")
@@ -148,7 +148,7 @@ def focal_problem(f, width: int, height: int) -> str | None:
     """None when the focal length ``f`` (pixels) is a physical one for a ``width`` × ``height`` image (see
     :data:`MIN_FOCAL_RATIO`), else why not."""
     side = max(width, height)
-    rng = Range(MIN_FOCAL_RATIO * side, MAX_FOCAL_RATIO * side, why="focal length in pixels")
+    rng = Range(MIN_FOCAL_RATIO * side, MAX_FOCAL_RATIO * side)
     problem = rng.problem(f)
     if problem is None:
         return None

@@ -15,7 +15,9 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.parquet as pq
 
+from drops_core.bounds import MAX_CAMERA_ROWS, MAX_GT_TRACK_CELLS, MAX_IMAGE_SIDE, MAX_NUM_FRAMES  # noqa: F401
 from drops_core.cameras import Camera
 from drops_core.errors import InputError
 from drops_core.io import read_exr, read_image, read_mask, read_table, write_table
@@ -27,10 +29,8 @@ SPLITS = ("prescan", "video", "test")
 # Scene names (and split names of render camera tables) name folders in the artifact store and outputs: a safe slug.
 _SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,127}")
 SAFE_NAME_RULE = "1-128 characters of letters, digits, '.', '_' or '-', starting with a letter or digit"
-# Sanity bounds: a value beyond them is a corrupt or hostile file, not a scene (checked before anything is decoded).
-MAX_NUM_FRAMES = 100_000
-MAX_IMAGE_SIDE = 16_384
-MAX_CAMERA_ROWS = 1_000_000
+# The files a scene folder holds besides its images (each may be a symlink only if it resolves inside the folder).
+SCENE_FILES = ("scene.json", "cameras.parquet", "gt_tracks.parquet")
 
 
 def is_safe_name(name) -> bool:
@@ -137,20 +137,36 @@ class Scene:
 
         Missing (track, frame) cells are NaN in xyz."""
         p = self.gt_tracks_path
-        if p is None:
-            return None
-        tab = read_table(p).to_pydict()
-        ids = np.unique(np.asarray(tab["track"], dtype=np.int64))
-        index = {int(k): i for i, k in enumerate(ids)}
-        xyz = np.full((self.num_frames, len(ids), 3), np.nan)
-        has_vis = "visible" in tab
-        vis = np.zeros((self.num_frames, len(ids)), dtype=bool) if has_vis else None
-        for j, (k, f) in enumerate(zip(tab["track"], tab["frame"])):
-            i = index[int(k)]
-            xyz[f, i] = (tab["x"][j], tab["y"][j], tab["z"][j])
-            if has_vis:
-                vis[f, i] = bool(tab["visible"][j])
-        return xyz, vis, ids
+        return None if p is None else read_gt_tracks(p, self.num_frames)
+
+
+def read_gt_tracks(path, num_frames: int):
+    """A long-format gt_tracks.parquet → (xyz [T, K, 3] float64, visible [T, K] bool or None, sorted track ids [K]);
+    cells a track misses are NaN, rows with a frame outside 0..num_frames-1 are left out. Columns are read one at a
+    time into the arrays (the memory is the [T, K, 3] result plus one column; the scene validator bounds T × K)."""
+    path = Path(path)
+    names = set(pq.read_schema(path).names)
+
+    def col(name, dtype):
+        return read_table(path, columns=[name]).column(0).to_numpy().astype(dtype, copy=False)
+
+    ids, k = np.unique(col("track", np.int64), return_inverse=True)
+    if num_frames * len(ids) > MAX_GT_TRACK_CELLS:
+        raise InputError(
+            f"{path}: {len(ids)} tracks × {num_frames} frames is more than {MAX_GT_TRACK_CELLS} track positions; "
+            "keep a subset of the tracks (evaluation needs a few thousand)"
+        )
+    f = col("frame", np.int64)
+    ok = (f >= 0) & (f < num_frames)
+    f, k = f[ok], k[ok]
+    xyz = np.full((num_frames, len(ids), 3), np.nan)
+    for axis, name in enumerate("xyz"):
+        xyz[f, k, axis] = col(name, np.float64)[ok]
+    vis = None
+    if "visible" in names:
+        vis = np.zeros((num_frames, len(ids)), dtype=bool)
+        vis[f, k] = col("visible", bool)[ok]
+    return xyz, vis, ids
 
 
 def scenes_root() -> Path:

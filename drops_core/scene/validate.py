@@ -11,25 +11,22 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 
+from drops_core import bounds
+from drops_core.bounds import MAX_CAMERA_ROWS, MAX_IMAGE_SIDE, MAX_NUM_FRAMES
 from drops_core.errors import InputError, SceneValidationError
 from drops_core.io import read_table
-from drops_core.scene.format import (
-    FORMAT_NAME,
-    FORMAT_VERSION,
-    MAX_CAMERA_ROWS,
-    MAX_IMAGE_SIDE,
-    MAX_NUM_FRAMES,
-    SAFE_NAME_RULE,
-    SPLITS,
-    is_safe_name,
-)
+from drops_core.scene.format import FORMAT_NAME, FORMAT_VERSION, SAFE_NAME_RULE, SCENE_FILES, SPLITS, is_safe_name
 
 ROTATION_TOLERANCE = 1e-4
+MAX_NAME_BYTES = 255  # the longest file or folder name (one path component) ext4, XFS, APFS and NTFS store
+MAX_PATH_BYTES = 4095  # the longest path Linux opens (PATH_MAX less the terminating NUL)
 
 _INT_COLUMNS = ("frame", "view", "width", "height")
 _FLOAT_COLUMNS = ("fx", "fy", "cx", "cy")
@@ -48,6 +45,7 @@ def validate_scene(root, raise_on_error: bool = False, check_files: bool = True)
     if not root.is_dir():
         problems.append(f"{root}: scene folder does not exist (expected a folder with scene.json and cameras.parquet)")
     else:
+        _check_scene_files_inside(root, problems)
         meta = _check_scene_json(root, problems)
         n = meta.get("num_frames")
         num_frames = n if _is_int(n) and 0 < n <= MAX_NUM_FRAMES else None  # (out of bounds: already reported)
@@ -69,10 +67,29 @@ def _is_number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
+def _check_scene_files_inside(root: Path, problems: list[str]) -> None:
+    """The link policy, for the scene's own files as for the images: scene.json, cameras.parquet and
+    gt_tracks.parquet may be symlinks only when they resolve inside the scene folder (one that leaves it is a
+    problem, and is then not read)."""
+    root_real = root.resolve()
+    for name in SCENE_FILES:
+        if (root / name).is_symlink():
+            _inside(root, root_real, name, name, problems)
+
+
+def _outside(root: Path, name: str) -> bool:
+    """Whether the scene file ``name`` is a symlink that resolves outside ``root`` (reported by
+    :func:`_check_scene_files_inside`; such a file is not read)."""
+    p = root / name
+    return p.is_symlink() and not p.resolve().is_relative_to(root.resolve())
+
+
 def _check_scene_json(root: Path, problems: list[str]) -> dict:
     """Validate scene.json; returns the parsed dict ({} when unusable)."""
     path = root / "scene.json"
     where = "scene.json"
+    if _outside(root, where):
+        return {}
     if not path.is_file():
         problems.append(
             f'{where}: missing (expected {{"format": "{FORMAT_NAME}", "version": {FORMAT_VERSION}, '
@@ -104,14 +121,11 @@ def _check_scene_json(root: Path, problems: list[str]) -> dict:
         )
     if "units" in meta and meta["units"] != "meters":
         problems.append(f"{where}: 'units' is {meta['units']!r}, expected 'meters'")
-    if "fps" in meta:
-        fps = meta["fps"]
-        if not (_is_number(fps) and math.isfinite(fps) and fps > 0):
-            problems.append(f"{where}: 'fps' is {fps!r}, expected a number > 0")
-    if "num_frames" in meta:
-        n = meta["num_frames"]
-        if not (_is_int(n) and 0 < n <= MAX_NUM_FRAMES):
-            problems.append(f"{where}: 'num_frames' is {n!r}, expected an integer > 0 (at most {MAX_NUM_FRAMES})")
+    for key, rng in (("fps", bounds.FPS), ("num_frames", bounds.NUM_FRAMES)):
+        problem = rng.problem(meta[key]) if key in meta else None
+        if problem is not None:
+            problems.append(f"{where}: '{key}' {problem}")
+    _check_generator(meta, where, problems)
     if "background" in meta:
         bg = meta["background"]
         ok = bg is None or (
@@ -122,6 +136,30 @@ def _check_scene_json(root: Path, problems: list[str]) -> dict:
         if not ok:
             problems.append(f"{where}: 'background' is {bg!r}, expected null or [r, g, b] with values in 0..1")
     return meta
+
+
+def _check_generator(meta: dict, where: str, problems: list[str]) -> None:
+    """The optional ``generator`` block is an object; its ``scale`` (metres per unit of the source, read by
+    prescan_3dgs to scale a trained PLY) is, when present and not null, a number within :data:`bounds.SCALE`."""
+    if "generator" not in meta:
+        return
+    gen = meta["generator"]
+    if not isinstance(gen, dict):
+        problems.append(
+            f"{where}: 'generator' is {_short(gen)}, expected an object describing how the scene was made "
+            '(e.g. {"tool": "..."}) or no \'generator\' key'
+        )
+        return
+    scale = gen.get("scale")
+    problem = None if scale is None else bounds.SCALE.problem(scale)
+    if problem is not None:
+        problems.append(f"{where}: 'generator.scale' {problem}")
+
+
+def _short(value) -> str:
+    """``repr(value)`` cut to 60 characters (a problem is one line)."""
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 # ------------------------------------------------------------------------------------------------ cameras.parquet
@@ -192,6 +230,8 @@ def _check_cameras(root: Path, num_frames: int | None, check_files: bool, proble
 def _read_cameras(root: Path, where: str, problems: list[str]):
     """The cameras table, or None with the reason (missing, unreadable) appended to ``problems``."""
     path = root / where
+    if _outside(root, where):
+        return None
     if not path.is_file():
         problems.append(f"{where}: missing (expected one row per image, see docs/scene-format.md)")
         return None
@@ -262,19 +302,35 @@ def _check_keys(cols: dict, num_frames: int | None, n: int, row_label, problems:
 
 
 def _check_intrinsics(cols: dict, row_label, problems: list[str]) -> None:
-    """width/height in 1..MAX_IMAGE_SIDE; fx, fy, cx, cy finite, focal lengths > 0."""
+    """width/height in 1..MAX_IMAGE_SIDE; fx, fy, cx, cy finite; focal lengths and principal points physical for
+    the row's image size (:func:`drops_core.bounds.focal_problem`, :func:`~drops_core.bounds.principal_point_problem`;
+    checked when the row's size is valid)."""
     for col in ("width", "height"):
         for i, v in enumerate(cols.get(col, [])):
             if v is not None and not 0 < v <= MAX_IMAGE_SIDE:
                 problems.append(f"{row_label(i)}: {col} {v} must be > 0 (and at most {MAX_IMAGE_SIDE})")
+    n = len(next(iter(cols.values()), []))
+    widths, heights = cols.get("width", [None] * n), cols.get("height", [None] * n)
     for col in _FLOAT_COLUMNS:
         for i, v in enumerate(cols.get(col, [])):
             if v is None:
                 continue
-            if not math.isfinite(v):
-                problems.append(f"{row_label(i)}: {col} is {v}, expected a finite number")
-            elif col in ("fx", "fy") and v <= 0:
-                problems.append(f"{row_label(i)}: {col} is {v}, expected > 0 (focal length in pixels)")
+            problem = _intrinsic_problem(col, v, widths[i], heights[i])
+            if problem is not None:
+                problems.append(f"{row_label(i)}: {col} {problem}")
+
+
+def _intrinsic_problem(col: str, v: float, w, h) -> str | None:
+    """The problem of one intrinsic ``col`` = ``v`` of a ``w`` × ``h`` row, or None."""
+    if not math.isfinite(v):
+        return f"is {v}, expected a finite number"
+    if col in ("fx", "fy") and v <= 0:
+        return f"is {v}, expected > 0 (focal length in pixels)"
+    if not (_is_int(w) and _is_int(h) and 0 < w <= MAX_IMAGE_SIDE and 0 < h <= MAX_IMAGE_SIDE):
+        return None  # the size is already reported
+    if col in ("fx", "fy"):
+        return bounds.focal_problem(v, w, h)
+    return bounds.principal_point_problem(v, w if col == "cx" else h, max(w, h))
 
 
 def _check_poses(cols: dict, row_label, problems: list[str]) -> None:
@@ -369,6 +425,12 @@ def _matrix_problems(m) -> list[str]:
     out = []
     if not np.allclose(T[3], [0, 0, 0, 1], atol=1e-9):
         out.append(f"last row is {T[3].tolist()}, expected [0, 0, 0, 1]")
+    t_max = float(np.abs(T[:3, 3]).max())
+    if t_max > bounds.MAX_COORDINATE:
+        out.append(
+            f"translation has a component of {t_max:.3g}, more than {bounds.MAX_COORDINATE:g} scene units "
+            "(metres) from the origin; move the world origin near the object"
+        )
     R = T[:3, :3]
     err = np.abs(R @ R.T - np.eye(3)).max()
     if err > ROTATION_TOLERANCE:
@@ -393,6 +455,14 @@ def _inside(root: Path, root_real: Path, rel: str, label: str, problems: list[st
     if ".." in pure.parts or ".." in rel.replace("\\", "/").split("/"):
         problems.append(f"{label} uses '..'; paths must stay inside the scene folder")
         return None
+    too_long = [c for c in pure.parts if len(os.fsencode(c)) > MAX_NAME_BYTES]
+    if too_long or len(os.fsencode(str(root / pure))) > MAX_PATH_BYTES:
+        what = f"a {len(os.fsencode(too_long[0]))}-byte name" if too_long else "a path too long"
+        problems.append(
+            f"{label[:160]}{'...' if len(label) > 160 else ''} has {what} (at most {MAX_NAME_BYTES} bytes per "
+            f"name, {MAX_PATH_BYTES} per path); rename the file"
+        )
+        return None
     file = root / pure
     try:
         real = file.resolve()
@@ -400,7 +470,10 @@ def _inside(root: Path, root_real: Path, rel: str, label: str, problems: list[st
         problems.append(f"{label} cannot be resolved ({e})")
         return None
     if not real.is_relative_to(root_real):
-        problems.append(f"{label} resolves to {real}, outside the scene folder (symlink out of the scene)")
+        problems.append(
+            f"{label} resolves to {real}, outside the scene folder (a symlink out of the scene); copy the file "
+            "into the scene folder"
+        )
         return None
     return file
 
@@ -492,6 +565,9 @@ def _depth_problems(path: Path, width, height) -> list[str]:
     neg = np.sum(d[~bad] < 0)
     if neg:
         out.append(f"has {int(neg)} negative values; depth is metric z >= 0 (0 = invalid)")
+    far = np.sum(d[~bad] > bounds.MAX_COORDINATE)
+    if far:
+        out.append(f"has {int(far)} values beyond {bounds.MAX_COORDINATE:g} (metres); use 0 for invalid pixels")
     return out
 
 
@@ -499,21 +575,61 @@ def _depth_problems(path: Path, width, height) -> list[str]:
 
 
 def _check_gt_tracks(root: Path, num_frames: int | None, problems: list[str]) -> None:
-    """Validate gt_tracks.parquet when present: columns and types, no nulls, finite x/y/z, frames in range,
-    unique (track, frame)."""
+    """Validate gt_tracks.parquet when present: its size, columns and types, no nulls, x/y/z finite and within
+    :data:`drops_core.bounds.MAX_COORDINATE`, frames in range, unique (track, frame). Columns are read one or two
+    at a time (:class:`_Columns`), so the check holds a fraction of the table."""
     where = "gt_tracks.parquet"
     path = root / where
-    if not path.exists():
+    if not path.exists() or _outside(root, where):
         return
-    table = _read_or_report(path, where, problems)
+    table = _gt_track_table(path, where, problems)
     if table is None:
         return
-    usable = _gt_track_columns(table, where, problems)
-    _check_gt_track_values(table, usable, num_frames, where, problems)
-    _check_gt_track_duplicates(table, usable, where, problems)
+    try:
+        usable = _gt_track_columns(table, where, problems)
+        _check_gt_track_values(table, usable, num_frames, where, problems)
+        _check_gt_track_duplicates(table, usable, where, problems)
+        _check_gt_track_cells(table, usable, num_frames, where, problems)
+    except InputError as e:  # a column that does not decode
+        problems.append(f"{where}: cannot be read ({e})")
 
 
-def _gt_track_columns(table: pa.Table, where: str, problems: list[str]) -> set:
+class _Columns:
+    """The columns of a Parquet file, each read when first asked for; only the last two are held."""
+
+    def __init__(self, path: Path, schema: pa.Schema):
+        self.path, self.schema, self.column_names = path, schema, schema.names
+        self._held: dict = {}
+
+    def column(self, name: str) -> pa.ChunkedArray:
+        if name not in self._held:
+            if len(self._held) >= 2:
+                self._held.pop(next(iter(self._held)))
+            self._held[name] = read_table(self.path, columns=[name]).column(0)
+        return self._held[name]
+
+
+def _gt_track_table(path: Path, where: str, problems: list[str]) -> _Columns | None:
+    """The table's columns, lazily, once its footer reads and its row count is within
+    :data:`drops_core.bounds.MAX_GT_TRACK_ROWS` (nothing decoded yet); else a problem and None."""
+    import pyarrow.parquet as pq
+
+    try:
+        meta = pq.ParquetFile(path)
+        rows, schema = meta.metadata.num_rows, meta.schema_arrow
+    except (OSError, pa.ArrowException) as e:
+        problems.append(f"{where}: cannot be read (not a Parquet table: {' '.join(str(e).split())})")
+        return None
+    if rows > bounds.MAX_GT_TRACK_ROWS:
+        problems.append(
+            f"{where}: has {rows} rows, more than the {bounds.MAX_GT_TRACK_ROWS} (track, frame) rows a scene may "
+            "hold; keep a subset of the tracks (evaluation needs a few thousand)"
+        )
+        return None
+    return _Columns(path, schema)
+
+
+def _gt_track_columns(table: _Columns, where: str, problems: list[str]) -> set:
     """Report missing or mistyped track/frame/x/y/z columns and a non-bool or null 'visible'; returns the
     columns among track/frame/x/y/z that are present with the right type."""
     expected = {"track": "int", "frame": "int", "x": "float", "y": "float", "z": "float"}
@@ -542,7 +658,7 @@ def _gt_track_columns(table: pa.Table, where: str, problems: list[str]) -> set:
 
 
 def _check_gt_track_values(
-    table: pa.Table, usable: set, num_frames: int | None, where: str, problems: list[str]
+    table: _Columns, usable: set, num_frames: int | None, where: str, problems: list[str]
 ) -> None:
     """Report nulls in the usable columns, non-finite x/y/z and frames outside 0..num_frames-1 (negative ones
     when num_frames is None)."""
@@ -553,9 +669,16 @@ def _check_gt_track_values(
             continue
         v = arr.to_numpy()
         if col in ("x", "y", "z"):
-            bad = np.nonzero(~np.isfinite(v.astype(np.float64)))[0]
+            v = v.astype(np.float64, copy=False)
+            bad = np.nonzero(~np.isfinite(v))[0]
+            far = np.nonzero(np.abs(np.where(np.isfinite(v), v, 0.0)) > bounds.MAX_COORDINATE)[0]
             if len(bad):
                 problems.append(f"{where}: column '{col}' has {len(bad)} non-finite values (first at row {bad[0]})")
+            if len(far):
+                problems.append(
+                    f"{where}: column '{col}' has {len(far)} values beyond ±{bounds.MAX_COORDINATE:g} scene units "
+                    f"(metres; first at row {far[0]}: {float(v[far[0]]):g}); move the world origin near the object"
+                )
         elif col == "frame":
             upper = num_frames if num_frames is not None else np.iinfo(np.int64).max
             out = np.nonzero((v < 0) | (v >= upper))[0]
@@ -566,17 +689,28 @@ def _check_gt_track_values(
                 )
 
 
-def _check_gt_track_duplicates(table: pa.Table, usable: set, where: str, problems: list[str]) -> None:
-    """Report (track, frame) pairs that occur more than once (when both columns are usable and null-free)."""
+def _check_gt_track_cells(table: _Columns, usable: set, num_frames: int | None, where: str, problems: list) -> None:
+    """num_frames × distinct tracks (the [T, K, 3] array the evaluation holds) is within
+    :data:`drops_core.bounds.MAX_GT_TRACK_CELLS`."""
+    if "track" not in usable or num_frames is None or table.column("track").null_count:
+        return
+    k = len(pc.unique(table.column("track")))
+    if k * num_frames > bounds.MAX_GT_TRACK_CELLS:
+        problems.append(
+            f"{where}: {k} distinct tracks × {num_frames} frames is more than {bounds.MAX_GT_TRACK_CELLS} track "
+            "positions; keep a subset of the tracks (evaluation needs a few thousand)"
+        )
+
+
+def _check_gt_track_duplicates(table: _Columns, usable: set, where: str, problems: list[str]) -> None:
+    """Report (track, frame) pairs that occur more than once (when both columns are usable and null-free). The
+    pair is one int64 key, sorted once (no per-row objects: a 10-million-row table costs a few hundred MB)."""
     if {"track", "frame"} <= usable and not table.column("track").null_count and not table.column("frame").null_count:
         t = table.column("track").to_numpy().astype(np.int64)
         f = table.column("frame").to_numpy().astype(np.int64)
-        key = np.stack([t, f], axis=1)
-        _, first, counts = np.unique(key, axis=0, return_index=True, return_counts=True)
-        dup = counts > 1
-        if dup.any():
-            i = int(np.sort(first[dup])[0])
-            problems.append(
-                f"{where}: {int((counts[dup] - 1).sum())} duplicate (track, frame) rows "
-                f"(first: track {t[i]}, frame {f[i]})"
-            )
+        key = (t - t.min()) * (int(f.max() - f.min()) + 1) + (f - f.min())  # (frames are bounded, tracks int32)
+        order = np.argsort(key, kind="stable")
+        repeat = np.nonzero(key[order][1:] == key[order][:-1])[0]
+        if len(repeat):
+            i = int(order[repeat].min())
+            problems.append(f"{where}: {len(repeat)} duplicate (track, frame) rows (first: track {t[i]}, frame {f[i]})")

@@ -152,14 +152,8 @@ def _read_cameras(root: Path, notes: list[str]) -> list[CameraRow]:
 
 def _read_gt_tracks(path: Path, num_frames: int) -> np.ndarray | None:
     """gt_tracks.parquet (long format) → [T, K, 3], NaN where a track misses a frame; None if absent."""
-    from drops_core.io import read_table
+    from drops_core.scene.format import read_gt_tracks
 
     if not path.is_file():
         return None
-    t = read_table(path, columns=["track", "frame", "x", "y", "z"]).to_pydict()
-    ids, k = np.unique(np.asarray(t["track"], np.int64), return_inverse=True)
-    f = np.asarray(t["frame"], np.int64)
-    ok = (f >= 0) & (f < num_frames)
-    xyz = np.full((num_frames, len(ids), 3), np.nan)
-    xyz[f[ok], k[ok]] = np.stack([np.asarray(t[c], np.float64) for c in "xyz"], 1)[ok]
-    return xyz
+    return read_gt_tracks(path, num_frames)[0]
