@@ -13,11 +13,13 @@ principal points move by −0.5. ``file_path`` is relative to the JSON's folder 
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from drops_core import bounds
 from drops_core.cameras import Camera
 from drops_core.datasets.posed import RefImage
 from drops_core.errors import InputError
@@ -48,40 +50,87 @@ def _image_path(root: Path, file_path: str) -> Path:
     raise InputError(f"image {file_path!r} of the transforms.json not found (looked for {p})")
 
 
-def _size(key, path: Path) -> tuple[int, int]:
+def _size(key, path: Path, where: str) -> tuple[int, int]:
     w, h = key("w"), key("h")
     if w is None or h is None:
         im = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         if im is None:
             raise InputError(f"{path}: cannot be read as an image")
         h, w = im.shape[:2]
-    return int(w), int(h)
+    fix = "the image size in pixels"
+    return tuple(int(bounds.to_number(v, bounds.IMAGE_SIDE, f"{where}: '{k}'", fix)) for k, v in (("w", w), ("h", h)))
+
+
+# camera_angle_x / _y: a full field of view in radians, strictly between 0 and π (a pinhole's is below 180°)
+_ANGLE = bounds.Range(0.0, math.pi, lo_open=True, why="the field of view in radians, 0 < angle < π")
+
+
+def _number(key, name: str, rng: bounds.Range, where: str):
+    """``key(name)`` as a float within ``rng`` (None when absent), else InputError naming the key and the file."""
+    v = key(name)
+    return None if v is None else float(bounds.to_number(v, rng, f"{where}: '{name}'"))
+
+
+def _focal(key, w: int, h: int, where: str) -> tuple[float, float]:
+    """(fx, fy) from fl_x / fl_y, else camera_angle_x / _y; each a physical focal length for the image."""
+    fx, fy = _number(key, "fl_x", bounds.FINITE, where), _number(key, "fl_y", bounds.FINITE, where)
+    ax, ay = _number(key, "camera_angle_x", _ANGLE, where), _number(key, "camera_angle_y", _ANGLE, where)
+    if fx is None and ax is not None:
+        fx = 0.5 * w / math.tan(0.5 * ax)
+    if fy is None and ay is not None:
+        fy = 0.5 * h / math.tan(0.5 * ay)
+    fx, fy = (fy if fx is None else fx), (fx if fy is None else fy)
+    if fx is None:
+        raise InputError(f"{where}: no focal length (fl_x / fl_y or camera_angle_x)")
+    for name, f in (("fl_x", fx), ("fl_y", fy)):
+        problem = bounds.focal_problem(f, w, h)
+        if problem is not None:
+            raise InputError(f"{where}: focal length {name} {problem}")
+    return fx, fy
 
 
 def _intrinsics(key, w: int, h: int, where: str):
-    """(fx, fy, cx, cy) OpenCV and the distortion (or None) of one frame; ``key(k)`` looks per frame, then shared."""
+    """(fx, fy, cx, cy) OpenCV and the distortion (or None) of one frame; ``key(k)`` looks per frame, then shared.
+    Every number is checked against :mod:`drops_core.bounds` (a string, NaN or an unphysical value is an
+    InputError naming the key)."""
     model = str(key("camera_model") or "OPENCV").upper()
     if model not in PINHOLE_MODELS:
         raise InputError(
             f"{where}: camera_model {model} cannot be represented by drops (supported: OPENCV, "
             f"PINHOLE); undistort the images first"
         )
-    fx, fy = key("fl_x"), key("fl_y")
-    if fx is None and key("camera_angle_x") is not None:
-        fx = 0.5 * w / np.tan(0.5 * float(key("camera_angle_x")))
-    if fy is None and key("camera_angle_y") is not None:
-        fy = 0.5 * h / np.tan(0.5 * float(key("camera_angle_y")))
-    fx, fy = (fy if fx is None else fx), (fx if fy is None else fy)
-    if fx is None:
-        raise InputError(f"{where}: no focal length (fl_x / fl_y or camera_angle_x)")
-    cx, cy = key("cx"), key("cy")
-    cx = w / 2.0 if cx is None else float(cx)
-    cy = h / 2.0 if cy is None else float(cy)
-    if float(key("k4") or 0.0) != 0.0:
+    fx, fy = _focal(key, w, h, where)
+    cx, cy = _number(key, "cx", bounds.FINITE, where), _number(key, "cy", bounds.FINITE, where)
+    cx = w / 2.0 if cx is None else cx
+    cy = h / 2.0 if cy is None else cy
+    for name, c, size in (("cx", cx - 0.5, w), ("cy", cy - 0.5, h)):
+        problem = bounds.principal_point_problem(c, size, max(w, h))
+        if problem is not None:
+            raise InputError(f"{where}: '{name}' {problem}")
+    if (_number(key, "k4", bounds.FINITE, where) or 0.0) != 0.0:
         raise InputError(f"{where}: k4 is set (a fisheye / 8th-order radial model drops cannot represent)")
-    k1, k2, k3, p1, p2 = (float(key(k) or 0.0) for k in ("k1", "k2", "k3", "p1", "p2"))
+    k1, k2, k3, p1, p2 = (_number(key, k, bounds.SCALAR, where) or 0.0 for k in ("k1", "k2", "k3", "p1", "p2"))
     dist = np.array([k1, k2, p1, p2, k3])
     return (float(fx), float(fy), cx - 0.5, cy - 0.5), (dist if np.any(dist != 0) else None)
+
+
+def _c2w(value, where: str) -> np.ndarray:
+    """A frame's transform_matrix as a finite [4, 4] or [3, 4] with its translation within
+    :data:`drops_core.bounds.MAX_COORDINATE`, else InputError."""
+    try:
+        c2w = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        got = repr(value)[:60]
+        raise InputError(f"{where}: transform_matrix must be a 4×4 (or 3×4) list of numbers, got {got}") from None
+    if c2w.shape not in ((4, 4), (3, 4)) or not np.all(np.isfinite(c2w)):
+        raise InputError(f"{where}: transform_matrix must be a finite 4×4 (or 3×4), got shape {c2w.shape}")
+    t = float(np.abs(c2w[:3, 3]).max())
+    if t > bounds.MAX_COORDINATE:
+        raise InputError(
+            f"{where}: transform_matrix translation {t:g} is beyond ±{bounds.MAX_COORDINATE:g} scene units "
+            "(metres); rescale or re-centre the poses"
+        )
+    return c2w
 
 
 def read_transforms(path) -> list[RefImage]:
@@ -92,22 +141,20 @@ def read_transforms(path) -> list[RefImage]:
     except (OSError, json.JSONDecodeError) as e:
         raise InputError(f"{path}: not a readable JSON file ({e})") from None
     frames = meta.get("frames") if isinstance(meta, dict) else None
-    if not frames:
+    if not frames or not isinstance(frames, list) or not all(isinstance(fr, dict) for fr in frames):
         raise InputError(
             f"{path}: no 'frames' list (a nerfstudio transforms.json has frames with file_path and transform_matrix)"
         )
     refs = []
     for i, fr in enumerate(frames):
         where = f"{path} frame {i}"
-        if "file_path" not in fr or "transform_matrix" not in fr:
-            raise InputError(f"{where}: needs file_path and transform_matrix")
+        if not isinstance(fr.get("file_path"), str) or "transform_matrix" not in fr:
+            raise InputError(f"{where}: needs file_path (a string) and transform_matrix")
         key = lambda k, fr=fr: fr.get(k, meta.get(k))  # noqa: E731  (per frame, else shared)
         img = _image_path(path.parent, fr["file_path"])
-        w, h = _size(key, img)
+        w, h = _size(key, img, where)
         (fx, fy, cx, cy), dist = _intrinsics(key, w, h, where)
-        c2w = np.asarray(fr["transform_matrix"], dtype=np.float64)
-        if c2w.shape not in ((4, 4), (3, 4)) or not np.all(np.isfinite(c2w)):
-            raise InputError(f"{where}: transform_matrix must be a finite 4×4 (or 3×4), got shape {c2w.shape}")
+        c2w = _c2w(fr["transform_matrix"], where)
         refs.append(RefImage(str(fr["file_path"]), img, Camera(fx, fy, cx, cy, w2c_from_c2w_gl(c2w), w, h), dist))
     return refs
 

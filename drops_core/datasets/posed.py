@@ -18,6 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from drops_core import bounds
 from drops_core.cameras import Camera
 from drops_core.datasets.common import SceneBuilder
 from drops_core.errors import InputError
@@ -187,6 +188,18 @@ def _scaled(cam: Camera, w2c, s: float) -> Camera:
     return Camera(cam.fx, cam.fy, cam.cx, cam.cy, T, cam.width, cam.height)
 
 
+def _check_numbers(focal, scale, fps) -> None:
+    """--focal (pixels), --scale (metres per unit) and --fps, when given, are finite and within
+    :mod:`drops_core.bounds` (the focal length is checked against the video's size once it is known)."""
+    for value, rng, flag in (
+        (focal, bounds.POSITIVE, "--focal"),
+        (scale, bounds.SCALE, "--scale"),
+        (fps, bounds.FPS, "--fps"),
+    ):
+        if value is not None:
+            bounds.check_number(value, rng, flag)
+
+
 def prepare_posed(
     refs: list[RefImage],
     video,
@@ -206,6 +219,7 @@ def prepare_posed(
     """Write the scene ``out`` (pre-scan = ``refs``, video registered into their world, translations times
     ``scale`` when given); returns its path. Nothing is written when any step fails."""
     _check_mask_options(masks_dir, mask, box)
+    _check_numbers(focal, scale, fps)
     if not refs:
         raise InputError("the reconstruction has no posed images")
     pre = [load_reference(r) for r in refs]

@@ -23,6 +23,7 @@ import numpy as np
 import trimesh
 import yaml
 
+from drops_core import bounds
 from drops_core.datasets.common import (
     SceneBuilder,
     bounding_sphere,
@@ -35,32 +36,52 @@ from drops_core.errors import InputError
 
 
 def load_motion(path) -> dict:
-    """Parse a motion spec file → {"fps": float, "frames": int, "joints": {name: spec}}; errors name the file."""
+    """Parse a motion spec file → {"fps": float, "frames": int, "joints": {name: spec}}; errors name the file. Every
+    number is checked against :mod:`drops_core.bounds` (fps, frame count, finite joint values, period > 0)."""
     path = Path(path)
     if not path.is_file():
         raise InputError(f"motion spec not found: {path}")
     try:
         text = path.read_text()
         d = json.loads(text) if path.suffix.lower() == ".json" else yaml.safe_load(text)
-    except (json.JSONDecodeError, yaml.YAMLError) as e:
-        raise InputError(f"motion spec {path} cannot be parsed ({e})") from None
+    except (json.JSONDecodeError, yaml.YAMLError, UnicodeDecodeError) as e:
+        reason = " ".join(str(e).split())
+        raise InputError(f"motion spec {path} cannot be parsed ({reason})") from None
     if not isinstance(d, dict) or not isinstance(d.get("joints"), dict) or not d["joints"]:
         raise InputError(
             f"motion spec {path}: expected a mapping with 'joints: {{name: {{amplitude, period, "
             f"phase}} | {{keyframes: [[t, value], ...]}}}}'"
         )
     for name, spec in d["joints"].items():
-        ok = isinstance(spec, dict) and (
-            ("keyframes" in spec and len(spec["keyframes"]) > 0) or ("amplitude" in spec and "period" in spec)
+        _check_joint_spec(path, name, spec)
+    fps = bounds.to_number(d.get("fps", 30.0), bounds.FPS, f"motion spec {path}: 'fps'")
+    frames = bounds.to_number(d.get("frames", 60), bounds.NUM_FRAMES, f"motion spec {path}: 'frames'")
+    return {"fps": float(fps), "frames": int(frames), "joints": d["joints"]}
+
+
+def _check_joint_spec(path: Path, name: str, spec) -> None:
+    """A joint's spec: amplitude + period (+ phase, offset) or keyframes [[t, value], ...], all finite numbers within
+    :data:`drops_core.bounds.SCALAR` (period > 0 s); else InputError naming the joint."""
+    ok = isinstance(spec, dict) and (
+        (isinstance(spec.get("keyframes"), list) and len(spec["keyframes"]) > 0)
+        or ("amplitude" in spec and "period" in spec)
+    )
+    if not ok:
+        raise InputError(
+            f"motion spec {path}: joint '{name}' needs amplitude + period (+ phase, offset) or "
+            f"keyframes [[t, value], ...], got {spec!r:.80}"
         )
-        if not ok:
-            raise InputError(
-                f"motion spec {path}: joint '{name}' needs amplitude + period (+ phase, offset) or "
-                f"keyframes [[t, value], ...], got {spec!r}"
-            )
-        if "period" in spec and not float(spec["period"]) > 0:
-            raise InputError(f"motion spec {path}: joint '{name}' period must be > 0 seconds")
-    return {"fps": float(d.get("fps", 30.0)), "frames": int(d.get("frames", 60)), "joints": d["joints"]}
+    where = f"motion spec {path}: joint '{name}'"
+    for key in ("amplitude", "phase", "offset"):
+        if key in spec:
+            bounds.to_number(spec[key], bounds.SCALAR, f"{where} {key}")
+    if "period" in spec:
+        bounds.to_number(spec["period"], bounds.POSITIVE, f"{where} period", "seconds, > 0")
+    for k in spec.get("keyframes") or ():
+        if not (isinstance(k, (list, tuple)) and len(k) == 2):
+            raise InputError(f"{where}: each keyframe is [time s, value], got {k!r:.60}")
+        for v in k:
+            bounds.to_number(v, bounds.SCALAR, f"{where} keyframe {list(k)!r:.60}")
 
 
 def joint_value(spec: dict, t: float, revolute: bool) -> float:
@@ -222,8 +243,8 @@ def _check_inputs(urdf, motion, frames: int | None, fps: float | None) -> tuple[
     if not urdf.is_file():
         raise InputError(f"URDF not found: {urdf}")
     spec = load_motion(motion)
-    T = int(frames or spec["frames"])
-    fps = float(fps or spec["fps"])
+    T = spec["frames"] if frames is None else bounds.check_number(frames, bounds.NUM_FRAMES, "--frames")
+    fps = spec["fps"] if fps is None else float(bounds.check_number(fps, bounds.FPS, "--fps"))
     if T < 2:
         raise InputError(f"a URDF sequence needs at least 2 frames (got {T})")
     return urdf, spec, T, fps

@@ -14,6 +14,8 @@ import numpy as np
 import pyarrow as pa
 import torch
 
+from drops_core.bounds import MAX_COUNT, MAX_NUM_FRAMES
+from drops_core.errors import InputError
 from drops_core.io import read_table, write_table
 
 TRAJECTORY_SCHEMA = pa.schema(
@@ -52,14 +54,37 @@ def write_trajectories(path, means: torch.Tensor, quats: torch.Tensor) -> Path:
 
 def read_trajectories(path, num_gaussians: int | None = None):
     """trajectories.parquet → (means [T, N, 3], quats [T, N, 4]) float32 tensors; N is ``num_gaussians``, else one
-    more than the largest ``gaussian`` id."""
+    more than the largest ``gaussian`` id. The ids are checked before anything is allocated (:func:`_extent`)."""
     t = read_table(path)
     g = t.column("gaussian").to_numpy().astype(np.int64)
     f = t.column("frame").to_numpy().astype(np.int64)
-    N = int(num_gaussians if num_gaussians is not None else g.max() + 1)
-    T = int(f.max() + 1)
+    T, N = _extent(path, f, g, num_gaussians)
     means = np.zeros((T, N, 3), np.float32)
     quats = np.zeros((T, N, 4), np.float32)
     means[f, g] = np.stack([t.column(k).to_numpy() for k in ("x", "y", "z")], 1)
     quats[f, g] = np.stack([t.column(k).to_numpy() for k in ("qw", "qx", "qy", "qz")], 1)
+    if not (np.isfinite(means).all() and np.isfinite(quats).all()):
+        raise InputError(f"{path}: non-finite positions or orientations (NaN / inf)")
     return torch.from_numpy(means), torch.from_numpy(quats)
+
+
+def _extent(path, f: np.ndarray, g: np.ndarray, num_gaussians: int | None) -> tuple[int, int]:
+    """(T, N) of a trajectories table: frames in 0..MAX_NUM_FRAMES-1, Gaussian ids in 0..N-1 (N at most
+    MAX_COUNT), and a row for every frame of every Gaussian that has rows (extra Gaussians of ``num_gaussians`` stay
+    at zero) — so the arrays are about the table's size (a frame id of 10⁹ would otherwise allocate terabytes).
+    Else InputError naming the file."""
+    if len(f) == 0:
+        raise InputError(f"{path}: no rows (re-run the stage that wrote it)")
+    T = int(f.max()) + 1
+    N = int(num_gaussians if num_gaussians is not None else g.max() + 1)
+    if f.min() < 0 or T > MAX_NUM_FRAMES:
+        raise InputError(f"{path}: frame ids {f.min()}..{f.max()} are outside 0..{MAX_NUM_FRAMES - 1}")
+    if g.min() < 0 or g.max() >= N or N > MAX_COUNT:
+        raise InputError(f"{path}: Gaussian ids {g.min()}..{g.max()} are outside 0..{min(N, MAX_COUNT) - 1}")
+    present = int(g.max()) + 1
+    if T * present > len(f):
+        raise InputError(
+            f"{path}: {len(f)} rows cannot hold {T} frames × {present} Gaussians (every Gaussian needs a row at "
+            "every frame); the file is truncated or was not written by drops"
+        )
+    return T, N

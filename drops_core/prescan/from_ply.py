@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from drops_core.bounds import MAX_COORDINATE
 from drops_core.errors import InputError
 from drops_core.gaussians import PLY_FIELDS, PLY_NORMALS, GaussianSet
 
@@ -59,6 +60,8 @@ def load_3dgs_ply(path) -> tuple[GaussianSet, int]:
     g = GaussianSet.load_ply(path)
     if not all(torch.isfinite(t).all() for t in (g.means, g.scales, g.opacities, g.colors, g.quats)):
         raise InputError(f"{path}: non-finite values in the Gaussians (NaN / inf)")
+    if float(g.means.abs().max()) > MAX_COORDINATE:
+        raise InputError(f"{path}: Gaussian positions beyond ±{MAX_COORDINATE:g} scene units (metres)")
     return g, degree
 
 

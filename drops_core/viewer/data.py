@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from drops_core import bounds
 from drops_core.cameras import Camera
 from drops_core.errors import InputError, MissingArtifactError
 
@@ -83,7 +84,7 @@ def load_results(folder, seq: str | None = None) -> ViewerData:
     """Read a results folder; a missing fitted model raises MissingArtifactError naming the command to run."""
     from drops_core.dynamic import DynamicModel
     from drops_core.formats.trajectories import read_trajectories
-    from drops_core.gaussians import GaussianSet
+    from drops_core.prescan.from_ply import load_3dgs_ply
 
     root = Path(folder)
     seq = seq or root.name
@@ -93,8 +94,11 @@ def load_results(folder, seq: str | None = None) -> ViewerData:
             f"no fitted model in {root}/ ({' and '.join(missing)} missing): run "
             f"`drops run {seq}` first (or `drops export {seq}` if the fit is cached)"
         )
-    canonical = GaussianSet.load_ply(root / "canonical.ply")
-    means, quats = read_trajectories(root / "trajectories.parquet")
+    try:
+        canonical, _ = load_3dgs_ply(root / "canonical.ply")
+        means, quats = read_trajectories(root / "trajectories.parquet")
+    except InputError as e:
+        raise InputError(f"{e}; re-export the results folder: `drops export {seq}`") from None
     if means.shape[1] != len(canonical):
         raise InputError(
             f"{root / 'canonical.ply'} has {len(canonical)} Gaussians but {root / 'trajectories.parquet'}"
@@ -107,7 +111,7 @@ def load_results(folder, seq: str | None = None) -> ViewerData:
     return ViewerData(
         root=root,
         name=str(info.get("scene", root.name)),
-        fps=float(info.get("fps", DEFAULT_FPS)),
+        fps=float(bounds.to_number(info.get("fps", DEFAULT_FPS), bounds.FPS, f"{root / INFO_FILE}: 'fps'")),
         background=None if bg is None else tuple(float(c) for c in bg),
         model=DynamicModel(canonical, means, quats),
         cameras=cameras,
