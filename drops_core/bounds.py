@@ -23,7 +23,7 @@ from drops_core.errors import InputError
 MAX_NUM_FRAMES = 100_000
 # fps is the clip's time base (the viewer's playback rate, the exported videos' rate). 1000 covers every video and
 # industrial camera mode; a high-speed capture is stored at its playback rate. The lower end: one frame per 1000 s
-# (a time-lapse) — below it the viewer would wait hours between frames.
+# (a time-lapse) — below it the viewer would wait over 16 minutes between frames.
 MIN_FPS = 1e-3
 MAX_FPS = 1000.0
 
