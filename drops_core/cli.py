@@ -174,8 +174,9 @@ def _echo_params(name, profile, overrides, pipeline_path, as_json=False):
             has_default = r["default"] is not MISSING
             shown += f"  ({r['source']}; default {r['default']!r})" if has_default else f"  ({r['source']})"
         click.echo(f"  {r['name']:<{width}}  {shown}")
-        if r["help"]:
-            click.echo(f"  {'':<{width}}    {r['help']}")
+        if r["help"] or r.get("bounds"):
+            shown_bounds = f" [{r['bounds']}]" if r.get("bounds") else ""
+            click.echo(f"  {'':<{width}}    {r['help']}{shown_bounds}".rstrip())
 
 
 @cli.command()

@@ -237,7 +237,8 @@ def field_help(cls) -> dict[str, str]:
 
 
 def describe(cls, resolved: dict, sources: dict[str, str] | None = None, prefix: str = "") -> list[dict]:
-    """Rows ``{name, value, default, source, type, help}`` for every field of ``cls`` (param groups flattened)."""
+    """Rows ``{name, value, default, source, type, bounds, help}`` for every field of ``cls`` (param groups
+    flattened); ``bounds`` is the declared range in words ('' when none)."""
     rows = []
     defaults = default_dict(cls)
     helps = field_help(cls)
@@ -254,6 +255,7 @@ def describe(cls, resolved: dict, sources: dict[str, str] | None = None, prefix:
                 "default": defaults.get(f.name, MISSING),
                 "source": (sources or {}).get(name, "default" if f.name in defaults else "pipeline.yaml"),
                 "type": _type_name(hint),
+                "bounds": rng.describe() if (rng := bounds_of(cls)[f.name]) is not None else "",
                 "help": helps.get(f.name, ""),
             }
         )
