@@ -80,11 +80,12 @@ def test_own_flow_must_land_at_the_expected_depth():
     for t, (a, b) in enumerate(spans):
         far[t] = (gt[t, :, 0] < a - 4) | (gt[t, :, 0] > b + 4)
     errs = {}
-    for agree_fp in (CFG.depth_tracker.agree_fp, np.inf):
+    off = 1e6  # the largest value a param may take (drops_core.bounds.MAX_SCALAR; inf is refused): the check is off
+    for agree_fp in (CFG.depth_tracker.agree_fp, off):
         cfg = stage_config("tracks", depth_tracker={"min_samples": 10**6, "agree_fp": agree_fp})
         res = track_points_depth(frames, q, depths, K, cfg, masks=masks)
         errs[agree_fp] = np.linalg.norm(res.xy - gt, axis=2)[far]
-    assert errs[np.inf].max() > 8  # without the check some points ride off on the occluder
+    assert errs[off].max() > 8  # without the check some points ride off on the occluder
     assert errs[CFG.depth_tracker.agree_fp].max() < 6
 
 

@@ -121,7 +121,7 @@ def test_video_rows_must_cover_every_frame(tmp_path, project):
 def test_num_frames_is_bounded(tmp_path, project):
     scene = make_tiny_scene(tmp_path / "scenes" / "s")
     _edit_meta(scene, num_frames=10**12)
-    _run_refused(scene, project, "'num_frames' is 1000000000000, expected an integer > 0 (at most 100000)")
+    _run_refused(scene, project, "'num_frames' is 1000000000000, expected an integer in 1..100000")
 
 
 def _png_header_only(path: Path, w: int, h: int):

@@ -23,7 +23,7 @@ class DepthTracker:
     min_samples: PositiveCount = 6  # samples a point needs to move by their rigid fit
     # points without enough samples move with this many nearest (3D, frame 0) points
     long_neighbours: PositiveCount = 16
-    depth_tol: Positive = 3.0  # the visibility test's depth tolerance, footprints
+    depth_tol: Rate = 3.0  # the visibility test's depth tolerance, footprints
     position_sigma: Rate = 0.7  # the position uncertainty (px) the visibility test averages over
     snap_px: Rate = 2.0  # visible points at least this far (px) from edges take the depth map's depth
     own_flow: bool = True  # a visible point without enough samples may follow its own (consistent) flow vector
