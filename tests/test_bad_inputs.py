@@ -80,12 +80,12 @@ def _nothing_written(env):
 @pytest.mark.parametrize(
     "item, fragments",
     [
-        ("dmp_fit.iterations=-5", ["dmp_fit'.iterations is -5", "an integer in 1..10000000", "--set"]),
-        ("dmp_fit.lr=.nan", ["dmp_fit'.lr is nan", "NaN and inf are refused", "--set"]),
-        ("dmp_fit.lr=.inf", ["dmp_fit'.lr is inf"]),
-        ("dmp_fit.weights.track=-1", ["weights.track is -1.0", ">= 0"]),
-        ("tracks.num_queries=0", ["num_queries is 0", "1..100000000"]),
-        ("masks.first_box=[0, 0, .nan, 5]", ["first_box is nan"]),
+        ("dmp_fit.iterations=-5", ["dmp_fit.iterations is -5", "an integer in 1..10000000", "--set"]),
+        ("dmp_fit.lr=.nan", ["dmp_fit.lr is nan", "NaN and inf are refused", "--set"]),
+        ("dmp_fit.lr=.inf", ["dmp_fit.lr is inf"]),
+        ("dmp_fit.weights.track=-1", ["dmp_fit.weights.track is -1.0", ">= 0"]),
+        ("tracks.num_queries=0", ["tracks.num_queries is 0", "1..100000000"]),
+        ("masks.first_box=[0, 0, .nan, 5]", ["masks.first_box is nan"]),
         ("dmp_fit.lr=[1", ["--set dmp_fit.lr='[1'", "not valid YAML", "quote a string"]),
         ("dmp_fit.lr=!!python/object/apply:os.system [touch PWNED]", ["not valid YAML", "python/object/apply"]),
     ],
@@ -112,7 +112,7 @@ def _pipeline_copy(tmp_path, edit) -> str:
 def test_out_of_bounds_profile_value_names_the_profile(env, tmp_path):
     path = _pipeline_copy(tmp_path, lambda d: d["profiles"]["paper"]["params"]["dmp_fit"].update(iterations=-1))
     res = _invoke("params", "dmp_fit", "--profile", "paper", "--pipeline", path)
-    _one_line(res, "iterations is -1", "profile 'paper'")
+    _one_line(res, "dmp_fit.iterations is -1", f"fix the value in profile 'paper' of {path}")
     _one_line(_invoke("params", "dmp_fit", "--pipeline", _pipeline_copy(tmp_path, _nan_lr)), "lr is nan")
 
 

@@ -220,7 +220,8 @@ def _resolve_params(path, name: str, cls, layers: list[tuple[str, dict]], overri
             cur = cur.setdefault(k, {})
         cur[keys[-1]] = value
     sources = typed.sources_of(layers + [("--set", set_layer)])
-    resolved = typed.to_dict(typed.build(cls, params, f"{path}: stage '{name}'", sources))
+    origins = {k: v if v == "--set" else f"{v} of {path}" for k, v in sources.items()}  # (what errors name)
+    resolved = typed.to_dict(typed.build(cls, params, f"{path}: stage '{name}'", origins, label=f"{name}."))
     return resolved, sources
 
 

@@ -80,9 +80,10 @@ def set_dotted(base: dict, cls, dotted: str, value, stage: str) -> None:
     merge(base, nested, cls, f"--set {stage}")
 
 
-def build(cls, values: dict, where: str, sources: dict | None = None, prefix: str = ""):
+def build(cls, values: dict, where: str, sources: dict | None = None, prefix: str = "", label: str | None = None):
     """An instance of ``cls`` from resolved ``values``, each checked against its field's type and bounds
-    (:func:`check_bounds`); ``sources`` (dotted name → layer, see :func:`sources_of`) names the layer in errors."""
+    (:func:`check_bounds`); ``sources`` (dotted name → layer, see :func:`sources_of`) names the layer and ``label``
+    (e.g. ``"dmp_fit."``) the param in bound errors (default: ``where``)."""
     kwargs = {}
     for f in dataclasses.fields(cls):
         hint = _hints(cls)[f.name]
@@ -93,11 +94,12 @@ def build(cls, values: dict, where: str, sources: dict | None = None, prefix: st
             )
         value = values[f.name]
         if is_params_class(hint):
-            kwargs[f.name] = build(hint, value or {}, f"{where}.{f.name}", sources, f"{prefix}{f.name}.")
+            kwargs[f.name] = build(hint, value or {}, f"{where}.{f.name}", sources, f"{prefix}{f.name}.", label)
         else:
             kwargs[f.name] = check_type(value, hint, f"{where}.{f.name}")
             origin = (sources or {}).get(prefix + f.name, "default" if _has_default(f) else "pipeline.yaml")
-            check_bounds(kwargs[f.name], bounds_of(cls)[f.name], f"{where}.{f.name}", origin)
+            name = f"{label}{prefix}{f.name}" if label is not None else f"{where}.{f.name}"
+            check_bounds(kwargs[f.name], bounds_of(cls)[f.name], name, origin)
     return cls(**kwargs)
 
 
@@ -113,7 +115,7 @@ def check_bounds(value, rng: Range | None, where: str, origin: str = "") -> None
             continue  # strings, None, nested groups: type-checked, not bounded
         problem = (rng or FINITE).problem(item)
         if problem is not None:
-            raise DropsError(f"{where} {problem}; change the value in {origin or 'pipeline.yaml'}")
+            raise DropsError(f"{where} {problem}; fix the value in {origin or 'pipeline.yaml'}")
 
 
 @cache
