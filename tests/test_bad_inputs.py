@@ -358,6 +358,8 @@ def test_nerfstudio_legitimate_intrinsics_read(tmp_path):
         ("fps: .nan\n", [], ["'fps' is nan"]),
         ("", ["--frames", "1000000000"], ["--frames is 1000000000"]),
         ("", ["--fps", "nan"], ["--fps is nan"]),
+        ("", ["--res", "0"], ["--res is 0"]),
+        ("", ["--fov", "180"], ["--fov is 180.0", "under 180°"]),
         ("joints: {j: {amplitude: abc, period: 1}}\n", [], ["joint 'j' amplitude is 'abc'"]),
         ("joints: {j: {amplitude: 1, period: 0}}\n", [], ["joint 'j' period is 0", "seconds"]),
         ("joints: {j: {keyframes: [[0, .inf]]}}\n", [], ["keyframe [0, inf] is inf"]),
@@ -411,3 +413,33 @@ def test_view_frame_count_of_a_billion_is_one_line(results):
 def test_view_fps_out_of_bounds_is_one_line(results):
     (results / "scene_info.json").write_text(json.dumps({"fps": 1e308}))
     _one_line(_invoke("view", results), "scene_info.json: 'fps' is 1e+308")
+
+
+def test_view_bad_scene_info_background_is_one_line(results):
+    (results / "scene_info.json").write_text(json.dumps({"fps": 30, "background": "white"}))
+    _one_line(_invoke("view", results), "scene_info.json", "background null or [r, g, b]")
+
+
+def test_view_absurd_published_camera_is_one_line(results):
+    t = pa.table(
+        {
+            "split": ["video"],
+            "frame": [0],
+            "view": [0],
+            "width": [16],
+            "height": [16],
+            "fx": [1e-300],
+            "fy": [16.0],
+            "cx": [7.5],
+            "cy": [7.5],
+            "w2c": [np.eye(4).reshape(16).tolist()],
+        }
+    )
+    pq.write_table(t, results / "cameras.parquet")
+    _one_line(_invoke("view", results), "cameras.parquet row 0: fx is 1e-300", "drops export")
+
+
+def test_prepare_demo_with_a_billion_frames_is_one_line(tmp_path):
+    out = tmp_path / "demo"
+    _one_line(_invoke("prepare", "demo", "--out", out, "--frames", 10**9), "demo --frames is 1000000000")
+    assert not out.exists()

@@ -193,6 +193,7 @@ def prepare_urdf(
     from drops_core.scene._pybullet import TinyRenderer
 
     urdf, spec, T, fps = _check_inputs(urdf, motion, frames, fps)
+    _check_render_options(res, prescan_views, num_tracks, fov_deg)
     r = TinyRenderer()
     try:
         art = Articulation(r.client, urdf)
@@ -248,6 +249,14 @@ def _check_inputs(urdf, motion, frames: int | None, fps: float | None) -> tuple[
     if T < 2:
         raise InputError(f"a URDF sequence needs at least 2 frames (got {T})")
     return urdf, spec, T, fps
+
+
+def _check_render_options(res: int, prescan_views: int, num_tracks: int, fov_deg: float) -> None:
+    """--res, --prescan-views, --num-tracks and --fov within :mod:`drops_core.bounds` (else InputError)."""
+    bounds.check_number(res, bounds.IMAGE_SIDE, "--res")
+    bounds.check_number(prescan_views, bounds.Range(1, 10_000, integer=True), "--prescan-views")
+    bounds.check_number(num_tracks, bounds.Range(1, 1_000_000, integer=True), "--num-tracks")
+    bounds.check_number(fov_deg, bounds.Range(0, 179, lo_open=True, why="degrees; a pinhole sees under 180°"), "--fov")
 
 
 def _check_joints(art: Articulation, spec: dict, motion, urdf: Path) -> None:

@@ -19,6 +19,7 @@ import numpy as np
 import trimesh
 from tqdm import tqdm
 
+from drops_core import bounds
 from drops_core.cameras import Camera, look_at, project
 from drops_core.errors import InputError
 from drops_core.io import write_exr, write_png
@@ -268,6 +269,9 @@ def generate_demo(
             f"demo needs res >= 16, frames >= 2 and prescan_views >= 1 "
             f"(got res={res}, frames={frames}, prescan_views={prescan_views})"
         )
+    bounds.check_number(res, bounds.IMAGE_SIDE, "demo --res")
+    bounds.check_number(frames, bounds.NUM_FRAMES, "demo --frames")
+    bounds.check_number(prescan_views, bounds.Range(1, 10_000, integer=True), "demo prescan_views")
     out = Path(out)
     rngs = _seeds(seed)
     motion = Motion.sample(rngs["motion"])

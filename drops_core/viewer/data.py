@@ -125,9 +125,20 @@ def _read_info(root: Path) -> tuple[dict, list[str]]:
     if not p.is_file():
         return {}, [f"{INFO_FILE} missing (an older export): playing at {DEFAULT_FPS:g} fps"]
     try:
-        return json.loads(p.read_text()), []
+        info = json.loads(p.read_text())
     except ValueError as e:
         raise InputError(f"{p} is not valid JSON ({e}); re-run `drops export`") from e
+    bg = info.get("background") if isinstance(info, dict) else None
+    if not isinstance(info, dict) or not (bg is None or _is_colour(bg)):
+        raise InputError(
+            f"{p}: expected an object with fps and background null or [r, g, b] in 0..1; re-run `drops export`"
+        )
+    return info, []
+
+
+def _is_colour(value) -> bool:
+    """[r, g, b] with each a number in 0..1."""
+    return isinstance(value, list) and len(value) == 3 and all(bounds.FRACTION.problem(c) is None for c in value)
 
 
 def _read_cameras(root: Path, notes: list[str]) -> list[CameraRow]:
@@ -138,8 +149,12 @@ def _read_cameras(root: Path, notes: list[str]) -> list[CameraRow]:
         notes.append(f"{CAMERAS_FILE} missing (an older export): no camera frustums")
         return []
     t = read_table(p).to_pydict()
+    missing = [c for c in ("split", "frame", "view", "width", "height", "fx", "fy", "cx", "cy", "w2c") if c not in t]
+    if missing:
+        raise InputError(f"{p}: missing column(s) {', '.join(missing)}; re-run `drops export`")
     rows = []
     for i in range(len(t["frame"])):
+        _check_camera_row(p, i, t)
         w2c = np.asarray(t["w2c"][i], np.float64).reshape(4, 4)
         cam = Camera(
             float(t["fx"][i]),
@@ -152,6 +167,25 @@ def _read_cameras(root: Path, notes: list[str]) -> list[CameraRow]:
         )
         rows.append(CameraRow(str(t["split"][i]), int(t["frame"][i]), int(t["view"][i]), cam))
     return rows
+
+
+def _check_camera_row(path: Path, i: int, t: dict) -> None:
+    """Row ``i`` of the published cameras table within :mod:`drops_core.bounds` (image size, focal length,
+    principal point, a finite 16-value w2c with its translation in range), else InputError naming it."""
+    w, h = t["width"][i], t["height"][i]
+    problems = [f"{k} {p}" for k, v in (("width", w), ("height", h)) if (p := bounds.IMAGE_SIDE.problem(v))]
+    if not problems:
+        problems += [f"{k} {p}" for k in ("fx", "fy") if (p := bounds.focal_problem(t[k][i], w, h))]
+        problems += [
+            f"{k} {p}"
+            for k, size in (("cx", w), ("cy", h))
+            if (p := bounds.principal_point_problem(t[k][i], size, max(w, h)))
+        ]
+    m = t["w2c"][i]
+    if not (isinstance(m, list) and len(m) == 16 and all(bounds.COORDINATE.problem(v) is None for v in m)):
+        problems.append("w2c must be 16 finite numbers within ±1e6")
+    if problems:
+        raise InputError(f"{path} row {i}: {problems[0]}; re-run `drops export`")
 
 
 def _read_gt_tracks(path: Path, num_frames: int) -> np.ndarray | None:
