@@ -225,6 +225,13 @@ def test_scene_file_symlinked_out_of_the_scene_is_refused(scene, tmp_path, name)
     _one_problem(_invoke("validate", scene), name, "outside the scene folder", "copy the file into the scene")
 
 
+def test_scene_file_symlink_loop_is_one_problem(scene):
+    (scene / "cameras.parquet").unlink()
+    (scene / "cameras.parquet").symlink_to(scene / "cameras.parquet")
+    res = _invoke("validate", scene)
+    assert res.exit_code == 2 and "Traceback" not in res.output and "cameras.parquet" in res.output, res.output
+
+
 @pytest.mark.parametrize("name", ["scene.json", "cameras.parquet", "gt_tracks.parquet"])
 def test_scene_file_symlinked_inside_the_scene_is_read(scene, name):
     (scene / "meta").mkdir()

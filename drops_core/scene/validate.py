@@ -2,6 +2,9 @@
 
 Checks scene.json (exact v1 keys and types), cameras.parquet (columns, types, values, duplicates, paths that
 stay inside the scene, files that exist and decode with the declared size) and gt_tracks.parquet when present.
+Every number is checked against the physical bounds of :mod:`drops_core.bounds` (focal lengths and principal
+points relative to the image size, coordinates, fps, frame and row counts), and one link policy holds for every
+file, the scene's own three included: a symlink may not resolve outside the scene folder.
 Image and mask files are checked without decoding their pixels (PNG/JPEG signature and intact end marker, then
 OpenImageIO reads the header: size, bit depth, channels); depth EXRs are decoded in full because their values are
 checked (float, finite, >= 0).
@@ -81,7 +84,10 @@ def _outside(root: Path, name: str) -> bool:
     """Whether the scene file ``name`` is a symlink that resolves outside ``root`` (reported by
     :func:`_check_scene_files_inside`; such a file is not read)."""
     p = root / name
-    return p.is_symlink() and not p.resolve().is_relative_to(root.resolve())
+    try:
+        return p.is_symlink() and not p.resolve().is_relative_to(root.resolve())
+    except (OSError, RuntimeError):  # a link loop: reported as unresolvable
+        return True
 
 
 def _check_scene_json(root: Path, problems: list[str]) -> dict:
