@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from drops_core import bounds
 from drops_core.cameras import Camera
 from drops_core.errors import InputError, MissingArtifactError
 
@@ -83,7 +84,7 @@ def load_results(folder, seq: str | None = None) -> ViewerData:
     """Read a results folder; a missing fitted model raises MissingArtifactError naming the command to run."""
     from drops_core.dynamic import DynamicModel
     from drops_core.formats.trajectories import read_trajectories
-    from drops_core.gaussians import GaussianSet
+    from drops_core.prescan.from_ply import load_3dgs_ply
 
     root = Path(folder)
     seq = seq or root.name
@@ -93,8 +94,11 @@ def load_results(folder, seq: str | None = None) -> ViewerData:
             f"no fitted model in {root}/ ({' and '.join(missing)} missing): run "
             f"`drops run {seq}` first (or `drops export {seq}` if the fit is cached)"
         )
-    canonical = GaussianSet.load_ply(root / "canonical.ply")
-    means, quats = read_trajectories(root / "trajectories.parquet")
+    try:
+        canonical, _ = load_3dgs_ply(root / "canonical.ply")
+        means, quats = read_trajectories(root / "trajectories.parquet")
+    except InputError as e:
+        raise InputError(f"{e}; re-export the results folder: `drops export {seq}`") from None
     if means.shape[1] != len(canonical):
         raise InputError(
             f"{root / 'canonical.ply'} has {len(canonical)} Gaussians but {root / 'trajectories.parquet'}"
@@ -107,7 +111,7 @@ def load_results(folder, seq: str | None = None) -> ViewerData:
     return ViewerData(
         root=root,
         name=str(info.get("scene", root.name)),
-        fps=float(info.get("fps", DEFAULT_FPS)),
+        fps=float(bounds.to_number(info.get("fps", DEFAULT_FPS), bounds.FPS, f"{root / INFO_FILE}: 'fps'")),
         background=None if bg is None else tuple(float(c) for c in bg),
         model=DynamicModel(canonical, means, quats),
         cameras=cameras,
@@ -121,9 +125,20 @@ def _read_info(root: Path) -> tuple[dict, list[str]]:
     if not p.is_file():
         return {}, [f"{INFO_FILE} missing (an older export): playing at {DEFAULT_FPS:g} fps"]
     try:
-        return json.loads(p.read_text()), []
+        info = json.loads(p.read_text())
     except ValueError as e:
         raise InputError(f"{p} is not valid JSON ({e}); re-run `drops export`") from e
+    bg = info.get("background") if isinstance(info, dict) else None
+    if not isinstance(info, dict) or not (bg is None or _is_colour(bg)):
+        raise InputError(
+            f"{p}: expected an object with fps and background null or [r, g, b] in 0..1; re-run `drops export`"
+        )
+    return info, []
+
+
+def _is_colour(value) -> bool:
+    """[r, g, b] with each a number in 0..1."""
+    return isinstance(value, list) and len(value) == 3 and all(bounds.FRACTION.problem(c) is None for c in value)
 
 
 def _read_cameras(root: Path, notes: list[str]) -> list[CameraRow]:
@@ -134,8 +149,12 @@ def _read_cameras(root: Path, notes: list[str]) -> list[CameraRow]:
         notes.append(f"{CAMERAS_FILE} missing (an older export): no camera frustums")
         return []
     t = read_table(p).to_pydict()
+    missing = [c for c in ("split", "frame", "view", "width", "height", "fx", "fy", "cx", "cy", "w2c") if c not in t]
+    if missing:
+        raise InputError(f"{p}: missing column(s) {', '.join(missing)}; re-run `drops export`")
     rows = []
     for i in range(len(t["frame"])):
+        _check_camera_row(p, i, t)
         w2c = np.asarray(t["w2c"][i], np.float64).reshape(4, 4)
         cam = Camera(
             float(t["fx"][i]),
@@ -150,16 +169,29 @@ def _read_cameras(root: Path, notes: list[str]) -> list[CameraRow]:
     return rows
 
 
+def _check_camera_row(path: Path, i: int, t: dict) -> None:
+    """Row ``i`` of the published cameras table within :mod:`drops_core.bounds` (image size, focal length,
+    principal point, a finite 16-value w2c with its translation in range), else InputError naming it."""
+    w, h = t["width"][i], t["height"][i]
+    problems = [f"{k} {p}" for k, v in (("width", w), ("height", h)) if (p := bounds.IMAGE_SIDE.problem(v))]
+    if not problems:
+        problems += [f"{k} {p}" for k in ("fx", "fy") if (p := bounds.focal_problem(t[k][i], w, h))]
+        problems += [
+            f"{k} {p}"
+            for k, size in (("cx", w), ("cy", h))
+            if (p := bounds.principal_point_problem(t[k][i], size, max(w, h)))
+        ]
+    m = t["w2c"][i]
+    if not (isinstance(m, list) and len(m) == 16 and all(bounds.COORDINATE.problem(v) is None for v in m)):
+        problems.append("w2c must be 16 finite numbers within ±1e6")
+    if problems:
+        raise InputError(f"{path} row {i}: {problems[0]}; re-run `drops export`")
+
+
 def _read_gt_tracks(path: Path, num_frames: int) -> np.ndarray | None:
     """gt_tracks.parquet (long format) → [T, K, 3], NaN where a track misses a frame; None if absent."""
-    from drops_core.io import read_table
+    from drops_core.scene.format import read_gt_tracks
 
     if not path.is_file():
         return None
-    t = read_table(path, columns=["track", "frame", "x", "y", "z"]).to_pydict()
-    ids, k = np.unique(np.asarray(t["track"], np.int64), return_inverse=True)
-    f = np.asarray(t["frame"], np.int64)
-    ok = (f >= 0) & (f < num_frames)
-    xyz = np.full((num_frames, len(ids), 3), np.nan)
-    xyz[f[ok], k[ok]] = np.stack([np.asarray(t[c], np.float64) for c in "xyz"], 1)[ok]
-    return xyz
+    return read_gt_tracks(path, num_frames)[0]
