@@ -909,15 +909,21 @@ def prepare_nerfstudio_cmd(transforms, video, out, **kw):
 def main(argv=None):  # console-script entry point
     """``--debug`` may stand anywhere on the command line. An interrupted command always ends (the watchdog of
     :mod:`drops_core.pipeline.watchdog`), so it never keeps a scene lock."""
-    from drops_core.pipeline import watchdog
-
-    watchdog.install()
     global _DEBUG
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if "--debug" in argv:
-        _DEBUG = True
-        argv = [a for a in argv if a != "--debug"]
-    cli.main(args=argv, prog_name="drops")
+    try:
+        from drops_core.pipeline import watchdog  # imports the pipeline package: Ctrl-C may land here too
+
+        watchdog.install()
+        argv = list(sys.argv[1:] if argv is None else argv)
+        if "--debug" in argv:
+            _DEBUG = True
+            argv = [a for a in argv if a != "--debug"]
+        cli.main(args=argv, prog_name="drops")
+    except KeyboardInterrupt:
+        if _DEBUG:
+            raise
+        print("drops: interrupted", file=sys.stderr)
+        sys.exit(130)
 
 
 if __name__ == "__main__":

@@ -147,8 +147,8 @@ STUCK = textwrap.dedent("""
     lock = SceneLock(sys.argv[1]).acquire()
     held = threading.Lock()
     held.acquire()  # as the lock a stuck library thread waits for, never released
-    print("ready", flush=True)
     try:
+        print("ready", flush=True)  # inside the try: a Ctrl-C right after it still meets the stuck unwinding
         time.sleep(600)
     finally:  # the unwinding blocks for ever, as `drops export` did inside viser's stop()
         while True:
