@@ -1,10 +1,10 @@
 """2D-track / reprojected-depth rendering trick (Shape-of-Motion style).
 
-Render the *reference* camera (frame 0) with the Gaussians at their frame-0 pose, each
-carrying as a 3-channel feature its frame-t position expressed in camera t's frame.
-The alpha-normalised feature at a query pixel p_k^0 is the 3D point (camera t) that the
-model says p_k^0 moved to; projecting it with K_t gives the predicted track, its z the
-reprojected depth.
+Render the *reference* camera (the video camera of the queries' frame q) with the Gaussians at
+their pose at q, each carrying as a 3-channel feature its frame-t position expressed in camera
+t's frame. The alpha-normalised feature at a query pixel p_k^q is the 3D point (camera t) that
+the model says p_k^q moved to; projecting it with K_t gives the predicted track, its z the
+reprojected depth (drops_core.motion.objective calls this once per query frame).
 """
 
 from __future__ import annotations
@@ -61,7 +61,7 @@ def project(points_cam: Tensor, K: Tensor, eps: float = 1e-6) -> tuple[Tensor, T
 
 
 def predicted_tracks(feature_map: Tensor, K_t: Tensor, query_xy: Tensor) -> tuple[Tensor, Tensor]:
-    """Sample the camera-t point map [H, W, 3] at query pixels [K, 2] (frame 0, bilinear)
+    """Sample the camera-t point map [H, W, 3] at query pixels [K, 2] (the reference frame, bilinear)
     and project with K_t [3, 3] -> (xy [K, 2] predicted frame-t pixels, z [K] camera-t depth)."""
     pts = sample_map(feature_map, query_xy)  # [K, 3]
     return project(pts, K_t)

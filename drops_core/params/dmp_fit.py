@@ -17,7 +17,7 @@ class LossWeights:
 
     l1: Rate = 1.0  # photometric L1
     ssim: Rate = 0.25  # photometric 1 - SSIM
-    track: Rate = 1.0  # 2D track error of the rendered frame-0 points
+    track: Rate = 1.0  # 2D track error of the query points, rendered at their query frame
     depth: Rate = 100.0  # rendered against video depth (metres)
     reproj: Rate = 100.0  # video depth at the tracked pixel against the tracked point's depth
     coarse_iso: Rate = 10.0  # coarse isometry (DINO-weighted neighbours of a 1 % subset)
