@@ -432,7 +432,7 @@ def view_cmd(seq, port, host, num_tracks, tail, paused):
 )
 def bench_cmd(suite_path, out_dir):
     """Run scenes x variants of SUITE.yaml (cached runs are reused) and write results.parquet + results.md."""
-    from drops_core.bench import default_out_dir, load_suite, run_suite, write_results
+    from drops_core.suites import default_out_dir, load_suite, run_suite, write_results
 
     suite = load_suite(suite_path)
     rows = run_suite(suite, log=log)

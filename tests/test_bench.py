@@ -8,9 +8,9 @@ import textwrap
 from click.testing import CliRunner
 from toy_dynamic import make_toy_project
 
-from drops_core.bench import load_suite
 from drops_core.cli import cli
 from drops_core.io import read_table
+from drops_core.suites import load_suite
 
 
 def test_bench_suite(tmp_path, monkeypatch):

@@ -1,7 +1,7 @@
 """Batch runs: one job per (scene, variant) of a suite, through submitit (Slurm jobs on a cluster, its local
 executor on one machine, or inline in this process), resumable, with a results table rewritten as jobs finish.
 
-The suite file is the bench suite (``drops_core.bench``: ``scenes``, ``variants``, ``profile``, ``pipeline``,
+The suite file is the bench suite (``drops_core.suites``: ``scenes``, ``variants``, ``profile``, ``pipeline``,
 ``until``). Each job runs the Runner up to ``until`` (default: ``evaluate`` if the pipeline declares it, else its
 last stage) and returns a structured row; a job never raises, so one broken scene does not stop the others.
 Before submitting, (scene, variant) pairs whose stages are all cached are collected in-process (a re-run only
@@ -24,7 +24,7 @@ from drops_core.batch.jobs import BatchJob, job_specs, new_row, run_job
 from drops_core.batch.monitor import Monitor
 from drops_core.batch.plan import plan_tasks
 from drops_core.batch.results import BATCH_SCHEMA, batch_markdown, write_batch_results
-from drops_core.bench import Suite, load_suite
+from drops_core.suites import Suite, load_suite
 
 __all__ = [
     "BATCH_SCHEMA",

@@ -20,7 +20,7 @@ from pathlib import Path
 
 from drops_core.batch.plan import importable, runner_for
 from drops_core.batch.threads import apply_threads, job_threads
-from drops_core.bench import EXTRA_METRICS, METRICS, Suite, _num
+from drops_core.suites import EXTRA_METRICS, METRICS, Suite, _num
 
 log = logging.getLogger("drops")
 

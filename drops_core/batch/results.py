@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pyarrow as pa
 
-from drops_core.bench import RESULT_SCHEMA, results_markdown
+from drops_core.suites import RESULT_SCHEMA, results_markdown
 
 BATCH_SCHEMA = pa.schema(
     list(RESULT_SCHEMA)
