@@ -13,7 +13,7 @@ from conftest import make_tiny_scene
 from hostile import assert_one_line_error, drops, make_project
 
 from drops_core.pipeline import ArtifactStore, Runner, hashing, load_pipeline
-from drops_core.pipeline.runner import COMPUTING_LIBRARIES, library_version, numeric_environment
+from drops_core.pipeline.environment import COMPUTING_LIBRARIES, library_version, numeric_environment
 
 # The stage reads the scene's cameras.parquet, then (the hook: SWAP names a file) that file is replaced behind its
 # back and restored before the stage returns, as a concurrent `prepare` or an editor would: the content at commit

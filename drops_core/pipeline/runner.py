@@ -19,7 +19,6 @@ import os
 import shutil
 import sys
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 from drops_core.errors import DropsError, MissingArtifactError
@@ -34,49 +33,19 @@ from drops_core.io.checked import (
 from drops_core.io.publish import ensure_dir, publish_file, publish_tree
 from drops_core.pipeline.config import PipelineConfig
 from drops_core.pipeline.context import StageContext
+from drops_core.pipeline.environment import numeric_environment, resolve_device
 from drops_core.pipeline.hashing import FileDigestCache, InputChangedError, code_digest, sha256_json
 from drops_core.pipeline.inputs import param_file_digests
+from drops_core.pipeline.status import StageStatus, why_changed
 from drops_core.pipeline.store import ArtifactStore, claim_for_scene
 from drops_core.scene import Scene, load_scene
 from drops_core.scene.format import check_safe_name
 
 log = logging.getLogger("drops")
-MAX_LISTED_FILES = 8  # `drops status` names at most this many changed code files per stage
 
 
 def outputs_root() -> Path:
     return Path(os.environ.get("DROPS_OUTPUTS", "outputs"))
-
-
-def resolve_device(device: str) -> str:
-    if device != "auto":
-        return device
-    try:
-        import torch
-
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    except ImportError:  # pragma: no cover
-        return "cpu"
-
-
-@dataclass
-class StageStatus:
-    stage: str
-    state: str  # "cached" | "stale" | "missing"
-    key: str
-    reasons: list[str] = field(default_factory=list)
-    folder: Path | None = None
-    info: dict = field(default_factory=dict)
-
-    def as_dict(self):
-        return {
-            "stage": self.stage,
-            "state": self.state,
-            "key": self.key,
-            "reasons": self.reasons,
-            "folder": None if self.folder is None else str(self.folder),
-            "info": self.info,
-        }
 
 
 class Runner:
@@ -179,7 +148,7 @@ class Runner:
                 if last is None:
                     state, reasons = "missing", ["never run"]
                 else:
-                    state, reasons = "stale", self._why_changed(name, last)
+                    state, reasons = "stale", why_changed(last, self._ingredients[name])
             if state != "cached":
                 for d in self.config.stages[name].needs:
                     if states.get(d) != "cached":
@@ -187,34 +156,6 @@ class Runner:
             states[name] = state
             out.append(StageStatus(name, state, key, reasons, folder if state == "cached" else None, info))
         return out
-
-    def _why_changed(self, name: str, last: dict) -> list[str]:
-        cur = self._ingredients[name]
-        reasons = []
-        for k, v in _diff(last.get("params", {}), cur["params"]):
-            reasons.append(f"param {k}: {v}")
-        if "env" not in last:  # made before keys held the environment and AST digests: every code digest differs
-            reasons.append("made under the previous cache-key scheme (code by bytes, no environment); rebuilt once")
-            return reasons
-        old_code, new_code = last.get("code", {}), cur["code"]
-        changed = [f for f in sorted(set(old_code) | set(new_code)) if old_code.get(f) != new_code.get(f)]
-        reasons += [f"code changed: {f}" for f in changed[:MAX_LISTED_FILES]]
-        if len(changed) > MAX_LISTED_FILES:
-            reasons.append(f"code changed: … and {len(changed) - MAX_LISTED_FILES} more file(s)")
-        for d, k in cur["inputs"].items():
-            if last.get("inputs", {}).get(d) != k:
-                reasons.append(f"input '{d}' changed")
-        if last.get("scene") != cur["scene"]:
-            reasons.append("scene files changed")
-        for k, v in _diff(last.get("files", {}), cur["files"]):
-            reasons.append(
-                f"file named by param {k} changed ({v.split(' -> ')[0][:14]}… -> {v.split(' -> ')[1][:14]}…)"
-            )
-        for k, v in _diff(last.get("env", {}), cur["env"]):
-            reasons.append(f"environment {k}: {v}")
-        if not reasons:
-            reasons.append("artifact missing or incomplete (interrupted run, removed or altered)")
-        return reasons
 
     # -- running -------------------------------------------------------------------------------------------------
     def plan(self, until: str | None = None, only: str | None = None) -> list[str]:
@@ -354,33 +295,6 @@ class Runner:
         return {(self.scene.name, n, k) for n, k in self._keys.items()}
 
 
-# Libraries that compute artifacts besides torch and numpy, by distribution name (the first installed one counts):
-# OpenCV (flow, SGBM, GrabCut, PnP), pyarrow (tables), OpenImageIO (EXR), pycolmap (SfM).
-COMPUTING_LIBRARIES = {
-    "opencv": (
-        "opencv-python-headless",
-        "opencv-python",
-        "opencv-contrib-python-headless",
-        "opencv-contrib-python",
-    ),
-    "pyarrow": ("pyarrow",),
-    "openimageio": ("OpenImageIO",),
-    "pycolmap": ("pycolmap",),
-}
-
-
-def library_version(dists: tuple[str, ...]) -> str:
-    """The installed version of the first of ``dists`` (package metadata; nothing is imported), else "absent"."""
-    from importlib import metadata
-
-    for d in dists:
-        try:
-            return metadata.version(d)
-        except metadata.PackageNotFoundError:
-            continue
-    return "absent"
-
-
 def _write_error(e: BaseException, tmp: Path, scratch: Path) -> DropsError | None:
     """One line for a stage's failed write (full disk, read-only or forbidden store), naming the file: the error's
     own, else the file written last in the stage's folders (torch.save and some writers name none); None when
@@ -391,34 +305,6 @@ def _write_error(e: BaseException, tmp: Path, scratch: Path) -> DropsError | Non
     if isinstance(e, OSError) and e.errno in ENVIRONMENT_ERRNOS:
         return os_write_error(e.filename or newest_file(tmp, scratch) or tmp, e, "DROPS_ARTIFACTS")
     return None
-
-
-def numeric_environment(device: str) -> dict:
-    """What besides code, params and data changes a stage's numbers: library versions (torch, numpy and
-    :data:`COMPUTING_LIBRARIES`), the device kind and, on the CPU (where runs are bit-for-bit deterministic), the
-    intra-op thread count."""
-    import numpy
-    import torch
-
-    env = {"torch": torch.__version__, "numpy": numpy.__version__, "device": device.split(":")[0]}
-    env.update({name: library_version(dists) for name, dists in COMPUTING_LIBRARIES.items()})
-    if env["device"] == "cpu":
-        env["threads"] = torch.get_num_threads()
-    elif env["device"] == "cuda" and torch.cuda.is_available():
-        env["gpu"] = torch.cuda.get_device_name(torch.device(device))
-    return env
-
-
-def _diff(old, new, prefix=""):
-    """[(dotted key, "old -> new")] between two nested param dicts."""
-    out = []
-    for k in sorted(set(old) | set(new), key=str):
-        a, b = old.get(k, "<absent>"), new.get(k, "<absent>")
-        if isinstance(a, dict) and isinstance(b, dict):
-            out += _diff(a, b, f"{prefix}{k}.")
-        elif a != b:
-            out.append((f"{prefix}{k}", f"{a!r} -> {b!r}"))
-    return out
 
 
 @contextlib.contextmanager
