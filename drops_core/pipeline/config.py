@@ -74,6 +74,19 @@ class PipelineConfig:
                 out.append(n)
         return out
 
+    def describe_params(self, name: str) -> list[dict]:
+        """Every param of stage ``name`` (``drops params``): its resolved value, default, source (default,
+        pipeline.yaml, profile, --set), type, help line and bounds (:func:`drops_core.pipeline.params.describe`)."""
+        if name not in self.stages:
+            raise DropsError(f"unknown stage '{name}' (known: {', '.join(self.stages)})")
+        spec = self.stages[name]
+        if spec.params_class is None:
+            return [
+                {"name": k, "value": v, "default": v, "source": "pipeline.yaml", "type": type(v).__name__, "help": ""}
+                for k, v in spec.params.items()
+            ]
+        return typed.describe(spec.params_class, spec.params, spec.param_sources)
+
 
 def _set_dotted(d: dict, dotted: str, value, stage: str):
     keys = dotted.split(".")

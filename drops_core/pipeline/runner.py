@@ -61,6 +61,7 @@ class Runner:
     ):
         self.config = config
         self.scene = scene if isinstance(scene, Scene) else load_scene(scene)
+        self.scene_arg = self.scene.name if isinstance(scene, Scene) else str(scene)  # as the user named it
         self.store = store or ArtifactStore()
         self.show_progress = show_progress
         # per scene (two scenes run at once must not overwrite each other's cache)
@@ -112,6 +113,50 @@ class Runner:
     def artifact(self, name: str) -> Path:
         return self.store.artifact_dir(self.scene.name, name, self._keys[name])
 
+    def cached(self, name: str) -> bool:
+        """Whether the store holds stage ``name``'s complete artifact for the current key."""
+        return self.store.is_complete(self.scene.name, name, self._keys[name])
+
+    @property
+    def store_root(self) -> Path:
+        return self.store.root
+
+    @property
+    def outputs_dir(self) -> Path:
+        """``outputs/<scene>/``: the stages' published files, run.log, ``drops export``'s default folder."""
+        return outputs_root() / self.scene.name
+
+    def recorded_seconds(self, names) -> float:
+        """The compute seconds the artifacts of stages ``names`` recorded in their manifests (what they cost when they
+        were built, also when this run reused them from the cache)."""
+        seconds = 0.0
+        for name in names:
+            seconds += float((self.store.read_manifest(self.artifact(name)) or {}).get("seconds", 0.0))
+        return seconds
+
+    def providers(self, name: str) -> list[str]:
+        """The names in stage ``name``'s provider registry (its module's ``PROVIDERS``); [] for a stage without one."""
+        registry = getattr(importlib.import_module(self.config.stages[name].module), "PROVIDERS", None)
+        return registry.names() if registry is not None else []
+
+    def fitted_model(self) -> Path:
+        """The cached ``dmp_fit`` artifact (the fitted model) for the current key, or MissingArtifactError saying how
+        to make it."""
+        if "dmp_fit" not in self.config.stages:
+            raise MissingArtifactError(f"{self.config.path} has no 'dmp_fit' stage, so there is no fitted model to use")
+        if not self.cached("dmp_fit"):
+            raise MissingArtifactError(
+                f"no fitted model for scene '{self.scene.name}' with the current params/code "
+                f"(profile {self.config.profile}): run `drops run {self.scene_arg}` first"
+            )
+        return self.artifact("dmp_fit")
+
+    def evaluate_artifact(self) -> Path | None:
+        """The cached ``evaluate`` artifact (metrics.json, the per-view tables) for the current key, else None."""
+        if "evaluate" in self.config.stages and self.cached("evaluate"):
+            return self.artifact("evaluate")
+        return None
+
     # -- status --------------------------------------------------------------------------------------------------
     def status(self, verify: bool = False) -> list[StageStatus]:
         """Per stage: cached / stale / missing and why. With ``verify`` re-hash cached artifacts; altered ones are
@@ -130,7 +175,7 @@ class Runner:
             folder = self.artifact(name)
             reasons: list[str] = []
             info = {}
-            if self.store.is_complete(self.scene.name, name, key):
+            if self.cached(name):
                 state = "cached"
                 m = self.store.read_manifest(folder) or {}
                 info = m.get("info", {})
@@ -186,23 +231,23 @@ class Runner:
         self.store.ensure_marker()
         with self.store.lock(self.scene.name).acquire(wait=wait):
             claim_for_scene(self.store.root / self.scene.name, self.scene.name, self.scene.root, "DROPS_ARTIFACTS")
-            out_dir = ensure_dir(outputs_root() / self.scene.name, outputs_root())
+            out_dir = ensure_dir(self.outputs_dir, outputs_root())
             claim_for_scene(out_dir, self.scene.name, self.scene.root, "DROPS_OUTPUTS")
             return self._run_locked(todo, force, only)
 
     def _run_locked(self, todo: list[str], force: tuple[str, ...], only: str | None) -> dict[str, dict]:
         if only is not None:
             for d in self.config.stages[only].needs:
-                if not self.store.is_complete(self.scene.name, d, self._keys[d]):
+                if not self.cached(d):
                     raise MissingArtifactError(
                         f"stage '{only}' needs the '{d}' artifact for the current params/code/scene, which is not "
                         f"in {self.store.root}; run `drops stage {d} {self.scene.name}` first or pass --with-deps"
                     )
         summary = {}
-        out_dir = outputs_root() / self.scene.name
+        out_dir = self.outputs_dir
         for name in todo:
             key = self._keys[name]
-            cached = self.store.is_complete(self.scene.name, name, key) and name not in force
+            cached = self.cached(name) and name not in force
             if cached:
                 log.info("[%s] cached (%s)", name, key)
                 self.store.mark_used(self.scene.name, name, key, self.config.profile)
@@ -224,7 +269,7 @@ class Runner:
         key = self._keys[name]
         inputs = {d: self.artifact(d) for d in spec.needs}
         for d, p in inputs.items():
-            if not self.store.is_complete(self.scene.name, d, self._keys[d]):
+            if not self.cached(d):
                 raise MissingArtifactError(f"stage '{name}' needs '{d}' but its artifact {p} is missing")
         module = importlib.import_module(spec.module)
         if not hasattr(module, "run"):
