@@ -14,6 +14,16 @@ Suite YAML::
 
 ``time_s`` of a run is the compute time of its stages as recorded in their manifests (what the run cost, even when
 this invocation reused it from the cache); ``wall_s`` is this invocation's wall-clock time.
+
+``drops bench`` (:func:`run_suite_file`) and ``drops batch --executor inline`` (:mod:`drops_core.batch`) both run a
+suite's scenes × variants in this process and measure each run the same way (:func:`measure_run`), but they are
+different jobs. bench is the quick measurement: a scene another run holds is a failure (no queueing behind it), so
+is a run whose ``until`` stage (default ``evaluate``) wrote no metrics.json, an error other than a DropsError stops
+it, and the table is written once, at the end, into ``outputs/bench/<suite>/``. batch is the resumable job runner
+(inline only for debugging its jobs): pairs whose stages are all cached are collected first, a job waits for a held
+scene, any exception becomes a failed row with its traceback (``failures.log``), the results are rewritten after
+every job with one line per job, into ``outputs/batch/<suite>/``, and ``until`` defaults to the pipeline's last
+stage when it has no ``evaluate``.
 """
 
 from __future__ import annotations
@@ -142,26 +152,32 @@ def run_one(
         cfg = load_pipeline(suite.pipeline, profile=suite.profile, overrides=overrides)
         r = Runner(cfg, scene, store=store, show_progress=show_progress)
         summary = r.run(until=suite.until)
-        row["stages_ran"] = sum(1 for v in summary.values() if not v["cached"])
-        seconds = 0.0
-        for name in summary:
-            m = r.store.read_manifest(r.artifact(name)) or {}
-            seconds += float(m.get("seconds", 0.0))
-        row["time_s"] = seconds
+        row.update(measure_run(r, summary, suite.until))
         art = r.artifact(suite.until)
-        row["evaluate_artifact"] = str(art)
-        mpath = art / "metrics.json"
-        if not mpath.is_file():
+        if not (art / "metrics.json").is_file():
             raise DropsError(f"stage '{suite.until}' wrote no metrics.json ({art})")
-        metrics = json.loads(mpath.read_text())
-        for k in METRICS + EXTRA_METRICS:
-            row[k] = _num(metrics.get(k))
     except DropsError as e:
         row["error"] = str(e)
         if log:
             log.error("bench %s / %s failed: %s", scene, variant, e)
     row["wall_s"] = time.time() - t0
     return row
+
+
+def measure_run(r, summary: dict, until: str | None) -> dict:
+    """The measured columns of a results row (``drops bench`` and every ``drops batch`` job) for a finished run of
+    runner ``r`` (``summary``: what :meth:`Runner.run` returned): ``stages_ran``, ``time_s`` (the stages' recorded
+    compute seconds) and, for stage ``until``, ``evaluate_artifact`` and the metrics of its metrics.json (none
+    without the file)."""
+    out = {"stages_ran": sum(1 for v in summary.values() if not v["cached"]), "time_s": r.recorded_seconds(summary)}
+    if until is None:
+        return out
+    art = r.artifact(until)
+    out["evaluate_artifact"] = str(art)
+    if (art / "metrics.json").is_file():
+        metrics = json.loads((art / "metrics.json").read_text())
+        out.update({k: _num(metrics.get(k)) for k in METRICS + EXTRA_METRICS})
+    return out
 
 
 def run_suite(suite: Suite, store=None, show_progress=False, log=None) -> list[dict]:
@@ -248,3 +264,13 @@ def default_out_dir(suite: Suite) -> Path:
     from drops_core.pipeline.runner import outputs_root
 
     return outputs_root() / "bench" / suite.name
+
+
+def run_suite_file(path, out_dir=None, log=None) -> tuple[list[dict], Path, Path]:
+    """``drops bench``: the suite at ``path`` run in this process (:func:`run_suite`), its results written into
+    ``out_dir`` (default ``outputs/bench/<suite name>/``). Returns the rows and the paths of results.parquet and
+    results.md."""
+    suite = load_suite(path)
+    rows = run_suite(suite, log=log)
+    pq, md = write_results(rows, Path(out_dir) if out_dir else default_out_dir(suite), suite.name)
+    return rows, pq, md

@@ -13,18 +13,7 @@ runs what is missing); per scene, the stages every variant shares run once in a 
 
 from __future__ import annotations
 
-import contextlib
-import logging
-from pathlib import Path
-
-import yaml
-
-from drops_core.batch.executors import BatchOptions, check_options, job_thread_count, make_executor, parse_slurm_args
-from drops_core.batch.jobs import BatchJob, job_specs, new_row, run_job
-from drops_core.batch.monitor import Monitor
-from drops_core.batch.plan import plan_tasks
-from drops_core.batch.results import BATCH_SCHEMA, batch_markdown, write_batch_results
-from drops_core.suites import Suite, load_suite
+from drops_core.batch.executors import BatchOptions, parse_slurm_args
 
 __all__ = [
     "BATCH_SCHEMA",
@@ -36,74 +25,37 @@ __all__ = [
     "parse_slurm_args",
     "resolve_until",
     "run_batch",
+    "run_batch_file",
     "run_job",
     "write_batch_results",
 ]
 
-log = logging.getLogger("drops")
+# The rest is imported on first use: ``drops --help`` (which generates ``drops batch``'s options from BatchOptions)
+# then needs neither pyarrow, OpenCV nor the scene format.
+_LAZY = {
+    "BATCH_SCHEMA": "drops_core.batch.results",
+    "batch_markdown": "drops_core.batch.results",
+    "write_batch_results": "drops_core.batch.results",
+    "BatchJob": "drops_core.batch.jobs",
+    "job_specs": "drops_core.batch.jobs",
+    "run_job": "drops_core.batch.jobs",
+    "load_batch_suite": "drops_core.batch.run",
+    "resolve_until": "drops_core.batch.run",
+    "run_batch": "drops_core.batch.run",
+    "run_batch_file": "drops_core.batch.run",
+    "torch_threads": "drops_core.batch.run",
+}
 
 
-def resolve_until(suite_path, suite: Suite) -> str:
-    """The suite's ``until`` if it gives one, else ``evaluate`` when the pipeline declares it, else its last stage."""
-    from drops_core.pipeline import load_pipeline
+def __getattr__(name: str):
+    if name not in _LAZY:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    import importlib
 
-    raw = yaml.safe_load(Path(suite_path).read_text()) or {}
-    if raw.get("until"):
-        return str(raw["until"])
-    stages = list(load_pipeline(suite.pipeline, profile=suite.profile).stages)
-    return "evaluate" if "evaluate" in stages else stages[-1]
-
-
-def load_batch_suite(path) -> Suite:
-    """The bench suite with ``until`` resolved against the pipeline's stages."""
-    suite = load_suite(path)
-    suite.until = resolve_until(path, suite)
-    return suite
+    value = getattr(importlib.import_module(_LAZY[name]), name)
+    globals()[name] = value
+    return value
 
 
-@contextlib.contextmanager
-def torch_threads(n: int | None):
-    """torch's intra-op thread count set to ``n`` (unchanged for None) inside the block."""
-    import torch
-
-    before = torch.get_num_threads()
-    if n:
-        torch.set_num_threads(int(n))
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
-
-
-def run_batch(suite: Suite, opts: BatchOptions, out_dir, skip_cached: bool = True) -> list[dict]:
-    """Run every (scene, variant) of ``suite`` as one job; returns the rows in suite order. results.parquet /
-    results.md in ``out_dir`` are rewritten after every job that finishes. Rows of jobs cut off by
-    ``opts.max_wait_min`` have state "unfinished"."""
-    check_options(opts)
-    specs = job_specs(suite, opts.max_requeue)
-    rows: list[dict | None] = [None] * len(specs)
-    todo = []
-    with torch_threads(job_thread_count(opts)):  # a job's thread count is in its stages' cache keys
-        cached_rows = [run_job(spec, only_if_cached=True) if skip_cached else None for spec in specs]
-    for i, spec in enumerate(specs):
-        row = cached_rows[i]
-        if row is not None and row["state"] == "cached":
-            log.info("batch: %s / %s cached, not submitted", spec["scene"], spec["variant"])
-            rows[i] = row
-        else:
-            rows[i] = {**new_row(spec), "state": "queued"}
-            todo.append(i)
-
-    def write():
-        write_batch_results(rows, out_dir, suite.name)
-
-    if opts.executor == "inline":
-        for i in todo:
-            rows[i] = run_job(specs[i])
-            write()
-    elif todo:
-        folder = Path(opts.folder) if opts.folder else Path(out_dir) / "jobs"
-        folder.mkdir(parents=True, exist_ok=True)
-        Monitor(plan_tasks(specs, todo), rows, opts, make_executor(opts, folder), write).run()
-    write()
-    return rows
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))

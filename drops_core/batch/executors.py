@@ -24,25 +24,74 @@ MEM_RE = re.compile(r"^\d+[KMGT]?$")
 SLURM_ONLY = ("mem", "account", "qos", "constraint", "partition", "slurm_args")
 
 
+def _cli(help: str | None = None, **click_kwargs) -> dict:
+    """Field metadata for ``drops batch``'s option of the field: its help line and other click.option arguments
+    (``flag``: the option's name when it is not --field-name; ``choices``). Its default and type are the field's."""
+    return {"cli": {"help": help, **click_kwargs}}
+
+
 @dataclass
 class BatchOptions:
     """How jobs are run. ``executor``: "local" (submitit's local executor: one subprocess per job), "slurm"
-    (submitit, Slurm jobs) or "inline" (in this process, for debugging). Times in minutes."""
+    (submitit, Slurm jobs) or "inline" (in this process, for debugging). Times in minutes.
 
-    executor: str = "local"
+    The fields with ``cli`` metadata are ``drops batch``'s options, generated from them in that order
+    (:func:`drops_core.cli.common.dataclass_options`): the default and the help line are written here only."""
+
+    executor: str = field(
+        default="local",
+        metadata=_cli(
+            "local: one subprocess per job (submitit); slurm: Slurm jobs; inline: in this process.",
+            choices=("local", "slurm", "inline"),
+            show_default=True,
+        ),
+    )
     folder: Path | None = None  # submitit logs and pickles (default <out>/jobs)
-    partition: str | None = None
-    gpus_per_job: int = 0
-    cpus_per_job: int | None = None
-    mem: str | None = None  # Slurm syntax: 8G, 16000M
-    account: str | None = None
-    qos: str | None = None
-    constraint: str | None = None
-    slurm_args: dict = field(default_factory=dict)  # more sbatch flags: {"mail-type": "END"}
-    timeout_min: float = 60
-    parallel: int = 1  # jobs at once (local) / per node and array (slurm)
-    max_requeue: int = 3  # requeues after the timeout / preemption signal
-    max_wait_min: float | None = None  # stop waiting (and cancel what is left) after this long
+    partition: str | None = field(default=None, metadata=_cli("Slurm partition."))
+    gpus_per_job: int = field(default=0, metadata=_cli(show_default=True))
+    cpus_per_job: int | None = field(
+        default=None,
+        metadata=_cli(
+            "CPUs (threads) per job [default: a node's CPUs / --parallel (slurm), cores / --parallel (local)]."
+        ),
+    )
+    mem: str | None = field(  # Slurm syntax: 8G, 16000M
+        default=None, metadata=_cli("Slurm memory per job, e.g. 8G [default: a node's memory / --parallel].")
+    )
+    account: str | None = field(default=None, metadata=_cli("Slurm account."))
+    qos: str | None = field(default=None, metadata=_cli("Slurm quality of service."))
+    constraint: str | None = field(default=None, metadata=_cli("Slurm node features (sbatch --constraint)."))
+    slurm_args: dict = field(  # more sbatch flags: {"mail-type": "END"} (on the command line KEY=VALUE strings)
+        default_factory=dict,
+        metadata=_cli(
+            "Any other sbatch option (repeatable), e.g. --slurm-arg mail-type=END.",
+            flag="--slurm-arg",
+            multiple=True,
+            metavar="KEY=VALUE",
+            type=str,
+        ),
+    )
+    timeout_min: float = field(
+        default=60,
+        metadata=_cli(
+            "Per-job time limit in minutes (a job is requeued from its checkpoint when it runs out).",
+            flag="--timeout",
+            show_default=True,
+        ),
+    )
+    max_requeue: int = field(  # requeues after the timeout / preemption signal
+        default=3,
+        metadata=_cli("Requeues per job after the time-limit / preemption signal.", show_default=True),
+    )
+    max_wait_min: float | None = field(  # stop waiting (and cancel what is left) after this long
+        default=None,
+        metadata=_cli(
+            "Stop waiting after this many minutes: cancel what is left and report it unfinished.", flag="--max-wait"
+        ),
+    )
+    parallel: int = field(  # jobs at once (local) / per node and array (slurm)
+        default=1, metadata=_cli("Jobs at once (local) / per node and array (slurm).", show_default=True)
+    )
     poll_s: float | None = None  # between state checks (default: 1 s local, 5 s slurm)
     extra: dict = field(default_factory=dict)  # more submitit executor parameters (native names)
 

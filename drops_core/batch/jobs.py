@@ -10,7 +10,6 @@ continues the fit from its last checkpoint. Stages without a checkpoint start ag
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import sys
@@ -20,7 +19,7 @@ from pathlib import Path
 
 from drops_core.batch.plan import importable, runner_for
 from drops_core.batch.threads import apply_threads, job_threads
-from drops_core.suites import EXTRA_METRICS, METRICS, Suite, _num
+from drops_core.suites import Suite, measure_run
 
 log = logging.getLogger("drops")
 
@@ -99,17 +98,8 @@ def _run_stages(spec: dict, row: dict, only_if_cached: bool) -> dict:
     for t in _targets(spec):
         ran = r.run(until=t, wait=True)  # jobs of one scene queue on its store lock (never interleave)
         summary.update({k: v for k, v in ran.items() if k not in summary or not v["cached"]})
-    row["stages_ran"] = sum(1 for v in summary.values() if not v["cached"])
+    row.update(measure_run(r, summary, None if spec.get("targets") else spec["until"]))
     row["state"] = "ok" if row["stages_ran"] else "cached"
-    row["time_s"] = sum(float((r.store.read_manifest(r.artifact(n)) or {}).get("seconds", 0.0)) for n in summary)
-    if not spec.get("targets"):
-        art = r.artifact(spec["until"])
-        row["evaluate_artifact"] = str(art)
-        mpath = art / "metrics.json"
-        if mpath.is_file():
-            metrics = json.loads(mpath.read_text())
-            for k in METRICS + EXTRA_METRICS:
-                row[k] = _num(metrics.get(k))
     return row
 
 
