@@ -6,9 +6,10 @@ The suite file is the bench suite (``drops_core.suites``: ``scenes``, ``variants
 last stage) and returns a structured row; a job never raises, so one broken scene does not stop the others.
 Before submitting, (scene, variant) pairs whose stages are all cached are collected in-process (a re-run only
 runs what is missing); per scene, the stages every variant shares run once in a job the variants wait for
-(:mod:`.plan`). Modules: :mod:`.jobs` (what a job runs; requeue on the timeout signal), :mod:`.executors`
-(options → submitit / Slurm parameters), :mod:`.monitor` (submit and wait), :mod:`.states` (states from Slurm),
-:mod:`.threads` (threads per job), :mod:`.results` (the tables).
+(:mod:`.plan`). Modules: :mod:`.run` (the whole batch), :mod:`.jobs` (what a job runs; requeue on the timeout
+signal), :mod:`.executors` (options → submitit / Slurm parameters), :mod:`.monitor` (submit and wait),
+:mod:`.states` (states from Slurm), :mod:`.threads` (threads per job), :mod:`.results` (the tables).
+``drops bench`` runs the same suites differently (:mod:`drops_core.suites` says how).
 """
 
 from __future__ import annotations
