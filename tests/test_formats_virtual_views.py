@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from drops_core.cameras import Camera, look_at
-from drops_core.canonical.virtual_cameras import BBox
 from drops_core.errors import DropsError, InputError
 from drops_core.formats.bbox import read_bbox, write_bbox
 from drops_core.formats.holdout import read_holdout, write_holdout
 from drops_core.formats.views import load_virtual_views, read_views, write_view_images, write_views
+from drops_core.geometry import BBox
 
 
 def _cams(n=2, size=6):

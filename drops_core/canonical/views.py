@@ -16,7 +16,8 @@ import torch
 from drops_core.cameras import Camera
 from drops_core.canonical import stereo
 from drops_core.canonical.render import render
-from drops_core.canonical.virtual_cameras import BBox, foreground_bbox, inward_cameras
+from drops_core.canonical.virtual_cameras import foreground_bbox, inward_cameras
+from drops_core.geometry import BBox
 from drops_core.params.virtual_stereo import Params
 
 DEFAULT_BACKGROUND = (1.0, 1.0, 1.0)  # behind the stereo images when the scene declares no background colour

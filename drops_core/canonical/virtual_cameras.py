@@ -1,7 +1,8 @@
 """The foreground bounding box and the virtual cameras looking inward at it.
 
-Conventions: world metres; cameras are :class:`drops_core.cameras.Camera` (OpenCV axes, the centre of the top-left
-pixel at (0, 0), world-to-camera). Every length is relative to the box diagonal, so scenes of any size work.
+Conventions: world metres; the box is a :class:`drops_core.geometry.BBox`; cameras are
+:class:`drops_core.cameras.Camera` (OpenCV axes, the centre of the top-left pixel at (0, 0), world-to-camera). Every
+length is relative to the box diagonal, so scenes of any size work.
 
 Placements: ``faces`` (one camera per box face, the paper's Sec. 3.1; up to 6), ``corners`` (one per box corner
 direction; up to 8) and ``fibonacci`` (any count, evenly spread over the sphere). ``num_views`` takes the first
@@ -10,48 +11,12 @@ direction; up to 8) and ``fibonacci`` (any count, evenly spread over the sphere)
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from drops_core.cameras import Camera, look_at
+from drops_core.geometry import BBox
 
 PLACEMENTS = ("faces", "corners", "fibonacci")
-
-
-@dataclass(frozen=True)
-class BBox:
-    """Axis-aligned box (metres)."""
-
-    min: tuple
-    max: tuple
-
-    @property
-    def lo(self) -> np.ndarray:
-        return np.asarray(self.min, np.float64)
-
-    @property
-    def hi(self) -> np.ndarray:
-        return np.asarray(self.max, np.float64)
-
-    @property
-    def centre(self) -> np.ndarray:
-        return 0.5 * (self.lo + self.hi)
-
-    @property
-    def diagonal(self) -> float:
-        return float(np.linalg.norm(self.hi - self.lo))
-
-    def expanded(self, fraction: float) -> BBox:
-        """The box grown by ``fraction`` × diagonal on every side."""
-        d = fraction * self.diagonal
-        return BBox(tuple(self.lo - d), tuple(self.hi + d))
-
-    def corners(self) -> np.ndarray:  # [8, 3]
-        lo, hi = self.lo, self.hi
-        return np.array(
-            [[(lo, hi)[i][0], (lo, hi)[j][1], (lo, hi)[k][2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)]
-        )
 
 
 def foreground_bbox(means: np.ndarray, fg: np.ndarray, threshold: float, quantile: float) -> BBox:

@@ -12,8 +12,8 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from drops_core.canonical.virtual_cameras import BBox
 from drops_core.errors import InputError
+from drops_core.geometry import BBox
 
 FILE = "bbox.json"
 
