@@ -21,8 +21,9 @@ sys.path.insert(0, str(ROOT))
 import numpy as np  # noqa: E402
 from scipy.ndimage import binary_dilation  # noqa: E402
 
+from drops_core.canonical_grids import depth_of  # noqa: E402
 from drops_core.dynamic import DynamicModel  # noqa: E402
-from drops_core.formats.grids import depth_of, load_canonical  # noqa: E402
+from drops_core.formats.grids import load_canonical  # noqa: E402
 from drops_core.metrics.tracking import tracking_metrics  # noqa: E402
 from drops_core.motion.frames import depth_edges  # noqa: E402
 from drops_core.pipeline import Runner, load_pipeline  # noqa: E402

@@ -5,11 +5,12 @@ import torch
 
 from drops_core.cameras import Camera, backproject_depth, look_at, pixel_rays, project
 from drops_core.canonical.grids import backproject_grids, grids_from_depth, to_gaussian_set
-from drops_core.canonical.splats import SCALE_FACTOR
 from drops_core.canonical.tv import masked_tv
 from drops_core.canonical.virtual_cameras import inward_cameras, placement_directions, stereo_right
-from drops_core.formats.grids import depth_of, load_canonical, save_canonical
+from drops_core.canonical_grids import depth_of
+from drops_core.formats.grids import load_canonical, save_canonical
 from drops_core.geometry import BBox
+from drops_core.splats import SCALE_FACTOR
 
 
 def _cams(n=2, size=12):

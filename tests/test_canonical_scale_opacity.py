@@ -8,9 +8,9 @@ from drops_core.cameras import Camera, look_at
 from drops_core.canonical.grids import grids_from_depth
 from drops_core.canonical.metrics import overhang
 from drops_core.canonical.refine import GridModel, mask_border, refine, render_alpha, render_model
-from drops_core.canonical.splats import OPACITY, SCALE_FACTOR
 from drops_core.formats.grids import load_canonical, save_canonical
 from drops_core.pipeline.config import stage_config
+from drops_core.splats import OPACITY, SCALE_FACTOR
 
 S = 16
 
@@ -152,7 +152,7 @@ def test_fit_health_footprint_is_the_grid_spacing_not_the_splat_size():
 
 
 def test_nominal_splats_restore_the_papers_values():
-    from drops_core.canonical.grids import nominal_splats
+    from drops_core.canonical_grids import nominal_splats
 
     cam, depth, mask, colors = _plane()
     refined = grids_from_depth(
@@ -171,7 +171,7 @@ def test_nominal_splats_restore_the_papers_values():
 
 
 def test_export_takes_the_refined_splats_after_a_nominal_fit():
-    from drops_core.canonical.grids import nominal_splats
+    from drops_core.canonical_grids import nominal_splats
     from drops_core.motion.factory import build_motion_model
     from drops_core.motion.fit import export_dynamic
     from drops_core.motion.setup import make_trainer

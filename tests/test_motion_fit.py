@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from drops_core.cameras import Camera, look_at
-from drops_core.formats.grids import CanonicalGrids
+from drops_core.canonical_grids import CanonicalGrids
 from drops_core.formats.tracks import Tracks2D
 from drops_core.motion.factory import build_motion_model
 from drops_core.motion.fit import export_dynamic, fit

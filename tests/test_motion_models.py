@@ -5,8 +5,8 @@ import math
 import pytest
 import torch
 
+from drops_core.canonical_grids import CanonicalGrids
 from drops_core.errors import DropsError
-from drops_core.formats.grids import CanonicalGrids
 from drops_core.motion import DeepMotionPrior, MaskedBatchNorm2d, PartialConv2d, build_motion_model, time_encoding
 from drops_core.motion.deform import deform
 from drops_core.motion.factory import MOTION_MODELS

@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from drops_core.formats.grids import CanonicalGrids
+from drops_core.canonical_grids import CanonicalGrids
 from drops_core.motion import FrameData, build_motion_model
 from drops_core.motion.setup import make_trainer
 from drops_core.motion.warm_start import lift_tracks, warm_start_motion

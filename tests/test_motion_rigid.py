@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
+from drops_core.canonical_grids import CanonicalGrids
 from drops_core.dynamic import DynamicModel
-from drops_core.formats.grids import CanonicalGrids
 from drops_core.gaussians import GaussianSet
 from drops_core.metrics.ceilings import motion_oracle_model, static_model
 from drops_core.motion import FrameData, build_motion_model

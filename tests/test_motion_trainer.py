@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
+from drops_core.canonical_grids import CanonicalGrids
 from drops_core.errors import DropsError
-from drops_core.formats.grids import CanonicalGrids
 from drops_core.motion import FrameData, build_motion_model
 from drops_core.motion.objective import track_scale_pixels
 from drops_core.motion.setup import make_trainer as trainer_for

@@ -39,7 +39,7 @@ import torch
 
 from drops_core.cameras import Camera
 from drops_core.canonical.render import isotropic, render
-from drops_core.canonical.splats import OPACITY
+from drops_core.splats import OPACITY
 
 
 def view_order(start: int, num_views: int) -> list[int]:

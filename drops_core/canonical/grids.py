@@ -12,14 +12,12 @@ reader).
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import torch
 
 from drops_core.cameras import Camera, invert_rigid, pixel_rays
-from drops_core.canonical.splats import OPACITY, SCALE_FACTOR
-from drops_core.formats.grids import CanonicalGrids, depth_of
+from drops_core.canonical_grids import CanonicalGrids
+from drops_core.splats import OPACITY, SCALE_FACTOR
 
 
 # -- geometry -----------------------------------------------------------------------------------------------------
@@ -57,14 +55,6 @@ def grids_from_depth(
         s = torch.as_tensor(scales).float()
     o = None if opacities is None else torch.as_tensor(opacities).float() * m
     return CanonicalGrids.from_tensors(pos * m[..., None], m, colors, s * m, features, dedup_masks, o)
-
-
-def nominal_splats(grids: CanonicalGrids, cams: list[Camera]) -> CanonicalGrids:
-    """``grids`` with the paper's fixed splats (s = D / f · 0.95, no per-Gaussian opacity: every Gaussian
-    ``OPACITY``) in place of refined ones; positions, colours, features and de-duplication sets unchanged."""
-    f = torch.tensor([c.fx for c in cams], dtype=grids.positions.dtype)
-    scales = depth_of(grids, cams) / f[:, None, None] * SCALE_FACTOR
-    return dataclasses.replace(grids, scales=scales * grids.mask, opacities=None)
 
 
 def to_gaussian_set(grids: CanonicalGrids, keep: torch.Tensor | None = None):

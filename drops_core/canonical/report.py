@@ -14,7 +14,7 @@ from drops_core.canonical.metrics import dedup_overlap, geometry_stats, masked_p
 from drops_core.canonical.prescan_views import PrescanViews
 from drops_core.canonical.refine import GridModel, render_alpha, render_model
 from drops_core.canonical.render import render
-from drops_core.formats.grids import CanonicalGrids
+from drops_core.canonical_grids import CanonicalGrids
 
 
 def model_renderer(model: GridModel, background, keep: torch.Tensor | None = None):

@@ -27,7 +27,7 @@ from drops_core.canonical.grids import grids_from_depth
 from drops_core.canonical.prescan_views import PrescanViews
 from drops_core.canonical.refine import GridModel, refine
 from drops_core.canonical.report import CanonicalReport, model_renderer
-from drops_core.formats.grids import CanonicalGrids
+from drops_core.canonical_grids import CanonicalGrids
 from drops_core.params.canonical_refine import Params
 
 LS_WEIGHTS = ("mask", "all")

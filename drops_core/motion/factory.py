@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from torch import Tensor
 
-from drops_core.formats.grids import CanonicalGrids
+from drops_core.canonical_grids import CanonicalGrids
 from drops_core.params.dmp_fit import DirectOptions, DMPOptions, MLPOptions, ModelOptions
 from drops_core.registry import Registry
 

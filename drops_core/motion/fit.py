@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from drops_core.canonical_grids import CanonicalGrids
 from drops_core.checkpoints import safe_torch_load
 from drops_core.dynamic import DynamicModel
-from drops_core.formats.grids import CanonicalGrids
 from drops_core.gaussians import GaussianSet
 from drops_core.motion.frames import FrameData
 from drops_core.motion.trainer import MotionTrainer

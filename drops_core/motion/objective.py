@@ -18,7 +18,7 @@ from dataclasses import asdict
 import torch
 from torch import Tensor
 
-from drops_core.formats.grids import CanonicalGrids
+from drops_core.canonical_grids import CanonicalGrids
 from drops_core.params.dmp_fit import Params
 from drops_core.ssim import ssim
 

@@ -20,11 +20,11 @@ import torch
 from torch import Tensor
 
 from drops_core.cameras import Camera
-from drops_core.canonical.grids import nominal_splats
+from drops_core.canonical_grids import CanonicalGrids, nominal_splats
 from drops_core.errors import DropsError
 from drops_core.formats.cameras import read_cameras
 from drops_core.formats.depth import read_depth
-from drops_core.formats.grids import CanonicalGrids, load_canonical
+from drops_core.formats.grids import load_canonical
 from drops_core.formats.masks import read_masks
 from drops_core.formats.tracks import Tracks2D, read_tracks
 from drops_core.params.dmp_fit import Params

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from drops_core.bounds import Count, Iterations, Positive, PositiveCount, Rate, Seed, Steps, UnitInterval
-from drops_core.canonical.splats import OPACITY
+from drops_core.splats import OPACITY
 
 
 @dataclass(frozen=True, kw_only=True)
