@@ -22,7 +22,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from drops_core.canonical.metrics import masked_psnr  # noqa: E402
+from drops_core.canonical.metrics import PSNR_ARITHMETIC  # noqa: E402
+from drops_core.metrics.image import masked_psnr  # noqa: E402
 from drops_core.render.projection import EPS2D  # noqa: E402
 from drops_core.scene.format import load_scene  # noqa: E402
 
@@ -38,7 +39,8 @@ def blur_ceiling(scene, sigmas, every: int = 10) -> dict[float, float]:
             if mask is None:
                 raise SystemExit(f"{scene.root}: pre-scan view {v.frame}/{v.view} has no mask")
             k = 2 * int(np.ceil(4 * s)) + 1
-            ps.append(masked_psnr(cv2.GaussianBlur(img, (k, k), s, borderType=cv2.BORDER_REPLICATE), img, mask))
+            blurred = cv2.GaussianBlur(img, (k, k), s, borderType=cv2.BORDER_REPLICATE)
+            ps.append(masked_psnr(blurred, img, mask, **PSNR_ARITHMETIC))
         out[s] = float(np.mean(ps))
     return out
 

@@ -1,4 +1,5 @@
-"""PSNR / SSIM (and masked variants) against scikit-image and hand-computed toys."""
+"""PSNR / SSIM (and masked variants) against scikit-image and hand-computed toys; the SSIM's two arithmetics (the
+evaluate stage's scipy one, the fits' differentiable torch one) agree."""
 
 from __future__ import annotations
 
@@ -17,6 +18,9 @@ def pair():
     gt = rng.random((37, 41, 3))
     pred = np.clip(gt + 0.1 * rng.standard_normal(gt.shape), 0, 1)
     return pred, gt
+
+
+EVAL = {"padding": "valid", "arithmetic": "scipy"}  # the evaluate stage's SSIM (skimage's arithmetic)
 
 
 def _sk_ssim(pred, gt, full=False):
@@ -86,9 +90,9 @@ def test_psnr_arithmetic_variants_are_the_stages_formulas_bit_for_bit(pair):
 
 def test_ssim_matches_skimage(pair):
     pred, gt = pair
-    assert ssim(pred, gt) == pytest.approx(_sk_ssim(pred, gt), abs=1e-9)
+    assert ssim(pred, gt, **EVAL) == pytest.approx(_sk_ssim(pred, gt), abs=1e-9)
     g = gt[..., 0]  # single channel
-    assert ssim(pred[..., 0], g) == pytest.approx(
+    assert ssim(pred[..., 0], g, **EVAL) == pytest.approx(
         structural_similarity(
             g, pred[..., 0], gaussian_weights=True, sigma=1.5, use_sample_covariance=False, data_range=1.0
         ),
@@ -100,7 +104,7 @@ def test_ssim_map_is_skimage_map_cropped(pair):
     pred, gt = pair
     _, S = _sk_ssim(pred, gt, full=True)
     r = SSIM_RADIUS
-    np.testing.assert_allclose(ssim_map(pred, gt), S[r:-r, r:-r], atol=1e-9)
+    np.testing.assert_allclose(ssim_map(pred, gt, **EVAL), S[r:-r, r:-r], atol=1e-9)
 
 
 def test_masked_ssim_is_mean_of_map_over_mask(pair):
@@ -112,20 +116,32 @@ def test_masked_ssim_is_mean_of_map_over_mask(pair):
     valid = np.zeros_like(mask)
     valid[r:-r, r:-r] = True
     assert masked_ssim(pred, gt, mask) == pytest.approx(S[mask & valid].mean(), abs=1e-9)
-    assert masked_ssim(pred, gt, np.ones_like(mask)) == pytest.approx(ssim(pred, gt), abs=1e-12)
+    assert masked_ssim(pred, gt, np.ones_like(mask)) == pytest.approx(ssim(pred, gt, **EVAL), abs=1e-12)
 
 
 def test_ssim_toys():
     x = np.random.default_rng(1).random((16, 16, 3))
-    assert ssim(x, x) == pytest.approx(1.0)
+    assert ssim(x, x, **EVAL) == pytest.approx(1.0)
     # constant images a, b: SSIM = (2ab + C1) / (a² + b² + C1) (variances 0 → contrast term 1)
     a, b, c1 = 0.2, 0.6, 0.01**2
-    assert ssim(np.full((16, 16), a), np.full((16, 16), b)) == pytest.approx((2 * a * b + c1) / (a * a + b * b + c1))
+    assert ssim(np.full((16, 16), a), np.full((16, 16), b), **EVAL) == pytest.approx(
+        (2 * a * b + c1) / (a * a + b * b + c1)
+    )
     with pytest.raises(ValueError):
-        ssim(np.zeros((8, 8)), np.zeros((8, 8)))
+        ssim(np.zeros((8, 8)), np.zeros((8, 8)), **EVAL)
 
 
 def test_accepts_torch_tensors(pair):
     torch = pytest.importorskip("torch")
     pred, gt = pair
     assert psnr(torch.from_numpy(pred).float(), torch.from_numpy(gt).float()) == pytest.approx(psnr(pred, gt), abs=1e-4)
+
+
+def test_ssim_arithmetics_agree(pair):
+    """The fits' differentiable SSIM (torch, valid windows) and the evaluate stage's (scipy) are one definition."""
+    torch = pytest.importorskip("torch")
+    pred, gt = pair
+    ours = ssim(torch.from_numpy(pred), torch.from_numpy(gt), padding="valid")
+    assert float(ours) == pytest.approx(ssim(pred, gt, **EVAL), abs=1e-12)
+    with pytest.raises(ValueError, match="valid"):
+        ssim_map(pred, gt, arithmetic="scipy")

@@ -1,4 +1,5 @@
-"""Figures of merit for the canonical model: masked PSNR, geometry vs GT surface samples, de-dup overlap.
+"""Figures of merit for the canonical model: geometry vs GT surface samples, de-dup overlap, overhang (its masked
+PSNR is :func:`drops_core.metrics.image.masked_psnr` with the arithmetic of :data:`PSNR_ARITHMETIC`).
 
 Lengths are metres; the geometry figures are also given relative to the foreground box diagonal.
 """
@@ -8,13 +9,10 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from drops_core.metrics import image as image_metrics
+from drops_core.metrics.image import PSNR_MSE_FLOOR
 
-
-def masked_psnr(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray) -> float:
-    """PSNR (dB, peak 1) over the pixels of ``mask`` [H, W] (all 3 channels) of images [H, W, 3] in [0, 1]:
-    :func:`drops_core.metrics.image.psnr` with this stage's arithmetic (numpy, MSE floor 1e-12)."""
-    return image_metrics.psnr(pred, gt, mask, arithmetic="numpy", mse_floor=image_metrics.PSNR_MSE_FLOOR)
+# The canonical stage's PSNR arithmetic (numpy summation, MSE floor 1e-12): its figures keep their bits.
+PSNR_ARITHMETIC = {"arithmetic": "numpy", "mse_floor": PSNR_MSE_FLOOR}
 
 
 def overhang(alpha: np.ndarray, mask: np.ndarray, threshold: float = 0.5) -> float:

@@ -22,10 +22,10 @@ from drops_core.cameras import Camera
 from drops_core.canonical.grids import world_rays
 from drops_core.canonical.render import camera_tensors, isotropic
 from drops_core.canonical.tv import masked_tv
+from drops_core.metrics.image import ssim
 from drops_core.params.canonical_refine import Params
 from drops_core.render import rasterize
 from drops_core.splats import OPACITY, SCALE_FACTOR
-from drops_core.ssim import ssim
 
 REFINE_SEED = 0  # the generator of the refinement's view batches and de-duplication set draws
 

@@ -10,11 +10,12 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from drops_core.canonical.metrics import dedup_overlap, geometry_stats, masked_psnr, overhang
+from drops_core.canonical.metrics import PSNR_ARITHMETIC, dedup_overlap, geometry_stats, overhang
 from drops_core.canonical.prescan_views import PrescanViews
 from drops_core.canonical.refine import GridModel, render_alpha, render_model
 from drops_core.canonical.render import render
 from drops_core.canonical_grids import CanonicalGrids
+from drops_core.metrics.image import masked_psnr
 
 
 def model_renderer(model: GridModel, background, keep: torch.Tensor | None = None):
@@ -36,8 +37,8 @@ def held_out_psnr(render_views, prescan: PrescanViews) -> tuple[float, float]:
     for i in prescan.held:
         with torch.no_grad():
             pred = render_views([prescan.cameras[i]])[0].numpy()
-        masked.append(masked_psnr(pred, prescan.images[i], prescan.masks[i]))
-        full.append(masked_psnr(pred, prescan.images[i], np.ones(prescan.masks[i].shape, bool)))
+        masked.append(masked_psnr(pred, prescan.images[i], prescan.masks[i], **PSNR_ARITHMETIC))
+        full.append(masked_psnr(pred, prescan.images[i], np.ones(prescan.masks[i].shape, bool), **PSNR_ARITHMETIC))
     if not prescan.held:
         return float("nan"), float("nan")
     return float(np.mean(masked)), float(np.mean(full))

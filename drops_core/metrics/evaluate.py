@@ -90,7 +90,7 @@ def _view_rows(
         r = render_model(model, v.camera, v.frame, background=bg, backend=backend)
         gt = v.load_image_float()
         mask = v.load_mask()
-        smap = ssim_map(r.rgb, gt)
+        smap = ssim_map(r.rgb, gt, padding="valid", arithmetic="scipy")
         row = {
             "split": v.split,
             "view": v.view,

@@ -60,7 +60,7 @@ __all__ = sorted(_WHERE) + ["ssim", "ssim_map"]
 
 def __getattr__(name):
     if name in ("ssim", "ssim_map"):
-        return getattr(importlib.import_module("drops_core.ssim"), name)
+        return getattr(importlib.import_module("drops_core.metrics.image"), name)
     if name in _WHERE:
         return getattr(importlib.import_module(f"{__name__}.{_WHERE[name]}"), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

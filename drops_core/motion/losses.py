@@ -13,7 +13,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from drops_core.ssim import ssim
+from drops_core.metrics.image import ssim
 
 from .neighbours import Neighbours
 

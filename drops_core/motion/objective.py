@@ -19,8 +19,8 @@ import torch
 from torch import Tensor
 
 from drops_core.canonical_grids import CanonicalGrids
+from drops_core.metrics.image import ssim
 from drops_core.params.dmp_fit import Params
-from drops_core.ssim import ssim
 
 from .base import MotionModel
 from .deform import deform

@@ -15,11 +15,11 @@ import numpy as np
 import torch
 
 from drops_core.gaussians import SH_C0, GaussianSet
+from drops_core.metrics.image import ssim
 from drops_core.params.prescan_3dgs import Params
 from drops_core.prescan.densify import PARAM_NAMES, DensityController
 from drops_core.prescan.views import PrescanView, camera_extent
 from drops_core.render import rasterize
-from drops_core.ssim import ssim
 
 LOG_EVERY = 50  # iterations between loss-curve rows
 
