@@ -47,10 +47,10 @@ def render_model(model: DynamicModel, camera: Camera, frame: int, background=Non
     if not 0 <= frame < model.num_frames:
         raise InputError(f"frame {frame} is outside the fitted model's frames 0..{model.num_frames - 1}")
     g = model.gaussians_at(int(frame))
-    dev, dt = g.means.device, g.means.dtype
-    K = torch.as_tensor(camera.K, dtype=dt, device=dev)
-    w2c = torch.as_tensor(np.asarray(camera.w2c), dtype=dt, device=dev)
-    bg = None if background is None else torch.as_tensor(np.asarray(background, np.float64), dtype=dt, device=dev)
+    dev, dtype = g.means.device, g.means.dtype
+    K = torch.as_tensor(camera.K, dtype=dtype, device=dev)
+    w2c = torch.as_tensor(np.asarray(camera.w2c), dtype=dtype, device=dev)
+    bg = None if background is None else torch.as_tensor(np.asarray(background, np.float64), dtype=dtype, device=dev)
     with torch.no_grad():
         out = rasterize(
             g.means,

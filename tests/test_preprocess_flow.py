@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 
 from drops_core.pipeline.config import stage_config
-from drops_core.preprocess import flow as F
+from drops_core.preprocess import flow as flow_ops
 from drops_core.preprocess.masks import iou, propagate_masks
 from drops_core.preprocess.tracking import sample_queries, track_points
 
@@ -40,7 +40,7 @@ def test_flow_recovers_translation():
     tex = _texture(64, 64)
     A = np.float32([[1, 0, 1.5], [0, 1, -0.5]])
     b = cv2.warpAffine(tex, A, (64, 64), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
-    f = F.FlowEstimator("dis")(tex, b)
+    f = flow_ops.FlowEstimator("dis")(tex, b)
     inner = f[12:-12, 12:-12].reshape(-1, 2)
     assert np.abs(np.median(inner, axis=0) - [1.5, -0.5]).max() < 0.1
 
@@ -50,7 +50,7 @@ def test_compose_translations():
     f1[..., 0] = 1.0
     f2 = np.zeros((20, 20, 2), np.float32)
     f2[..., 1] = 2.0
-    c = F.compose(f1, f2)
+    c = flow_ops.compose(f1, f2)
     assert np.allclose(c[5, 5], [1.0, 2.0])
 
 

@@ -76,7 +76,7 @@ class ViewGroup:
 def view_groups(model, cams: list[Camera], keep_sets: torch.Tensor | None, chunk: int) -> list[ViewGroup]:
     """The training views in groups (:func:`_groups`), each with the model's Gaussians of its de-duplication set
     (all of them without ``keep_sets``)."""
-    dev, dt = model.color.device, model.color.dtype
+    dev, dtype = model.color.device, model.color.dtype
     sets = [None] if keep_sets is None else [keep_sets[s].to(dev) for s in range(keep_sets.shape[0])]
     per_set = []  # per set: (means, quats, scales, opacities, selection)
     for keep in sets:
@@ -84,7 +84,7 @@ def view_groups(model, cams: list[Camera], keep_sets: torch.Tensor | None, chunk
         per_set.append((means, q, sc, op, model.mask if keep is None else model.mask & keep))
     groups = []
     for s, views in _groups(len(cams), len(sets), chunk):
-        K, w2c = camera_tensors([cams[r] for r in views], dev, dt)
+        K, w2c = camera_tensors([cams[r] for r in views], dev, dtype)
         groups.append(ViewGroup(*per_set[s], K, w2c, views, cams[0].width, cams[0].height))
     return groups
 
@@ -174,14 +174,14 @@ def solve_colors(
     from the current colours; ``weights`` [R, H, W] (None: 1); ``keep_sets`` [S, V, H, W] bool de-duplication
     sets (None: all Gaussians). Returns {"iterations", "residual_first_last" (weighted RMS of the image residual),
     "clamped_fraction"}."""
-    dev, dt = model.color.device, model.color.dtype
-    targets = torch.as_tensor(np.asarray(images), dtype=dt, device=dev)
+    dev, dtype = model.color.device, model.color.dtype
+    targets = torch.as_tensor(np.asarray(images), dtype=dtype, device=dev)
     pixel_weights = (
-        torch.ones(targets.shape[:3], dtype=dt, device=dev)
+        torch.ones(targets.shape[:3], dtype=dtype, device=dev)
         if weights is None
-        else torch.as_tensor(np.asarray(weights), dtype=dt, device=dev)
+        else torch.as_tensor(np.asarray(weights), dtype=dtype, device=dev)
     )[..., None]
-    bg = torch.as_tensor(np.asarray(background), dtype=dt, device=dev)
+    bg = torch.as_tensor(np.asarray(background), dtype=dtype, device=dev)
     zero_bg = torch.zeros_like(bg)
     groups = view_groups(model, cams, keep_sets, VIEWS_PER_RENDER)
     start = model.color.detach().clone() * model.mask[..., None]

@@ -70,5 +70,5 @@ class MotionModel(nn.Module):
 
     def deformed(self, t_index: int) -> tuple[Tensor, Tensor]:
         """(means_t [N,3], quats_t [N,4]) = rigid motion of frame t applied to the canonical Gaussians."""
-        dq, dt = self.forward_frame(t_index)
-        return deform(self.canon_means, self.canon_quats, dq, dt, center=self.center)
+        dq, translation = self.forward_frame(t_index)
+        return deform(self.canon_means, self.canon_quats, dq, translation, center=self.center)

@@ -134,8 +134,8 @@ def _isometry(means_canon: Tensor, means_t: Tensor, nb: Neighbours, d0: Tensor |
         return means_t.sum() * 0.0
     if d0 is None:
         d0 = neighbour_distances(means_canon, nb)  # [P, k]
-    dt = neighbour_distances(means_t, nb)
-    return (nb.weight * (d0 - dt).abs()).sum() / (nb.anchors.numel() * nb.length_scale)
+    d_t = neighbour_distances(means_t, nb)  # [P, k] at frame t
+    return (nb.weight * (d0 - d_t).abs()).sum() / (nb.anchors.numel() * nb.length_scale)
 
 
 def coarse_isometry_loss(means_canon: Tensor, means_t: Tensor, nb: Neighbours, d0: Tensor | None = None) -> Tensor:

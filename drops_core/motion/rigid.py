@@ -62,10 +62,10 @@ class TrackMotion:
         return torch.einsum("tnij,nj->tni", self.rot, points.to(self.rot)) + self.trans
 
     def as_deform(self, center: Tensor) -> tuple[Tensor, Tensor]:
-        """(dq [T, N, 4] unit (w, x, y, z), dt [T, N, 3]) about ``center`` (see the module docstring)."""
+        """(dq [T, N, 4] unit (w, x, y, z), translation dt [T, N, 3]) about ``center`` (see the module docstring)."""
         c = center.to(self.rot)
-        dt = torch.einsum("tnij,j->tni", self.rot, c) + self.trans - c
-        return quat_from_matrix(self.rot), dt
+        translation = torch.einsum("tnij,j->tni", self.rot, c) + self.trans - c
+        return quat_from_matrix(self.rot), translation
 
 
 def local_rigid(

@@ -155,8 +155,8 @@ def distillation_loss(
     """At frame t: mean over Gaussians of ||mu_t - target_mu_t||_1 / length_scale + (1 - |<dq_t, target_dq_t>|).
 
     target_means [N, 3] world metres, target_quats [N, 4] unit (the sign of a quaternion does not matter)."""
-    dq, dt = model.forward_frame(t)
-    means_t, _ = deform(model.canon_means, model.canon_quats, dq, dt, center=model.center)
+    dq, translation = model.forward_frame(t)
+    means_t, _ = deform(model.canon_means, model.canon_quats, dq, translation, center=model.center)
     position = (means_t - target_means).abs().sum(-1).mean() / length_scale
     rotation = (1.0 - (dq * target_quats).sum(-1).abs()).mean()
     return position + rotation
@@ -176,9 +176,9 @@ def distill(
     a seeded random order without repetition within each pass; the step size decays from ``lr`` to lr / 10
     (cosine), so the last steps settle instead of oscillating between frames. A model that can hold any motion exactly
     (``model.load_motion``, the ``direct`` ablation) takes it as it is. Returns the loss per step."""
-    dq, dt = motion.as_deform(model.center)
-    dq, dt = dq.to(model.canon_means.device), dt.to(model.canon_means.device)
-    if model.load_motion(dq, dt):
+    dq, translation = motion.as_deform(model.center)
+    dq, translation = dq.to(model.canon_means.device), translation.to(model.canon_means.device)
+    if model.load_motion(dq, translation):
         return []
     targets = motion.apply(model.canon_means).to(model.canon_means.device)  # [T, N, 3]
     optimizer = torch.optim.Adam(model.parameters(), lr=lr)

@@ -12,7 +12,7 @@ import numpy as np
 
 from drops_core.errors import InputError
 from drops_core.params.masks import Params as MasksParams
-from drops_core.preprocess import flow as F
+from drops_core.preprocess import flow as flow_ops
 from drops_core.registry import Registry
 
 MASKS = Registry("masks")
@@ -99,7 +99,7 @@ def propagate_masks(
     the prior's pixels whose flow is forward–backward consistent (1 = flow and colour agree everywhere).
     ``method``: the dense flow (drops_core.preprocess.flow); its and ``refine``'s defaults are the masks stage's.
     Returns (masks [T, H, W] float32 in {0, 1}, confidence [T] float32)."""
-    flow = F.FlowEstimator(method)
+    flow = flow_ops.FlowEstimator(method)
     T = len(frames)
     out = np.zeros((T,) + first_mask.shape, np.float32)
     out[0] = np.asarray(first_mask, np.float32) > 0.5
@@ -108,7 +108,7 @@ def propagate_masks(
     for t in progress(steps, total=T - 1, desc="masks") if progress else steps:
         f_back = flow(frames[t], frames[t - 1])  # t → t−1
         f_fwd = flow(frames[t - 1], frames[t])
-        prior = F.backward_warp(out[t - 1], f_back)  # soft [H, W]
+        prior = flow_ops.backward_warp(out[t - 1], f_back)  # soft [H, W]
         m = grabcut_refine(frames[t], prior, band=band) if refine else prior > 0.5
         if refine and iou(m, prior) < 0.5:  # GrabCut ran away (e.g. object colour ≈ background): keep the prior
             m = prior > 0.5
@@ -117,8 +117,8 @@ def propagate_masks(
         ys, xs = np.nonzero(prior > 0.5)
         if len(xs):
             pts = np.stack([xs, ys], 1).astype(np.float32)
-            back, err, disp = F.forward_backward_error(pts, f_back, f_fwd)
-            fb = float(F.fb_consistent(err, disp).mean())
+            back, err, disp = flow_ops.forward_backward_error(pts, f_back, f_fwd)
+            fb = float(flow_ops.fb_consistent(err, disp).mean())
         else:
             fb = 0.0
         out[t] = m

@@ -96,8 +96,8 @@ def rasterize(
     w2c = w2c[None] if w2c.dim() == 2 else w2c
     _check_shapes(means, quats, scales, opacities, features, K, w2c, background)
     width, height = int(width), int(height)
-    dt = means.dtype
-    K, w2c = K.to(dt), w2c.to(dt)
+    dtype = means.dtype
+    K, w2c = K.to(dtype), w2c.to(dtype)
 
     name = resolve_backend(backend, means.device)
     if name == "gsplat":
@@ -146,10 +146,10 @@ def _rasterize_cpu(
 ) -> RasterOutput:
     """Project with :func:`project_gaussians`, then composite with the ``name`` ("cpp" or "torch") kernel."""
     N, D, C = means.shape[0], features.shape[1], K.shape[0]
-    dt = means.dtype
+    dtype = means.dtype
     proj = project_gaussians(means, quats, scales, K, w2c, width, height)
-    opac_c = opacities.to(dt)[None].expand(C, N)
-    feat_c = features.to(dt)[None].expand(C, N, D)
+    opac_c = opacities.to(dtype)[None].expand(C, N)
+    feat_c = features.to(dtype)[None].expand(C, N, D)
     if name == "cpp":
         if not _cpu_ext.available():
             raise RuntimeError(f"backend='cpp' unavailable: {_cpu_ext.error()}")
@@ -162,7 +162,7 @@ def _rasterize_cpu(
     )
     T = T[..., None]  # [C,H,W,1]
     alpha = 1 - T
-    feats = acc if background is None else acc + T * background.to(dt)
+    feats = acc if background is None else acc + T * background.to(dtype)
     depth = torch.where(alpha > 0, accd[..., None] / alpha.clamp(min=1e-10), torch.zeros_like(alpha))
     meta = {
         "means2d": proj.means2d,

@@ -66,7 +66,7 @@ def composite_torch(
 
     Tiles are processed longest list first, ``budget // (tile_size² · chunk)`` tiles at a time."""
     C, N, D = feat.shape
-    dev, dt = feat.device, feat.dtype
+    dev, dtype = feat.device, feat.dtype
     ts = tile_size
     ntx, nty = tile_grid(width, height, ts)
     ntiles = ntx * nty
@@ -77,9 +77,9 @@ def composite_torch(
     jobs = jobs[lens[jobs] > 0]
     flat = _flatten_cameras(means2d, conics, opac, feat, depths)
     pix_x, pix_y, pix_ok = _tile_pixels(width, height, ts, ntx, ntiles, dev)
-    out_acc = torch.zeros(C * height * width, D, dtype=dt, device=dev)
-    out_d = torch.zeros(C * height * width, dtype=dt, device=dev)
-    out_T = torch.ones(C * height * width, dtype=dt, device=dev)
+    out_acc = torch.zeros(C * height * width, D, dtype=dtype, device=dev)
+    out_d = torch.zeros(C * height * width, dtype=dtype, device=dev)
+    out_T = torch.ones(C * height * width, dtype=dtype, device=dev)
     G = max(1, budget // (P * chunk))
     need_grad = torch.is_grad_enabled() and any(t.requires_grad for t in (means2d, conics, opac, feat, depths))
     accs, accds, Ts, dests = [], [], [], []
@@ -87,7 +87,7 @@ def composite_torch(
         jb = jobs[g0 : g0 + G]  # [G]
         cam = torch.div(jb, ntiles, rounding_mode="floor")
         tile = jb % ntiles
-        pxy = torch.stack([pix_x[tile], pix_y[tile]], dim=-1).to(dt)  # [G,P,2]
+        pxy = torch.stack([pix_x[tile], pix_y[tile]], dim=-1).to(dtype)  # [G,P,2]
         acc, accd, T = _composite_tiles(flat, jb, cam, N, lens, offsets, isect, pxy, chunk, need_grad)
         ok = pix_ok[tile]  # [G,P]
         dest = (cam[:, None] * height + pix_y[tile]) * width + pix_x[tile]
@@ -135,13 +135,13 @@ def _tile_pixels(width: int, height: int, ts: int, ntx: int, ntiles: int, dev):
 def _composite_tiles(flat, jb, cam, N: int, lens, offsets, isect, pxy, chunk: int, need_grad: bool):
     """Composite a group of G tiles (flat tile indices ``jb``, sorted by list length, longest first) chunk by
     chunk until every pixel's transmittance is <= T_MIN; returns (acc [G,P,D], accd [G,P], T [G,P])."""
-    dev, dt = pxy.device, pxy.dtype
+    dev, dtype = pxy.device, pxy.dtype
     P, D = pxy.shape[1], flat[3].shape[1]
     Lmax = int(lens[jb[0]])
-    T = torch.ones(jb.numel(), P, dtype=dt, device=dev)
+    T = torch.ones(jb.numel(), P, dtype=dtype, device=dev)
     Traw = T.clone()
-    acc = torch.zeros(jb.numel(), P, D, dtype=dt, device=dev)
-    accd = torch.zeros(jb.numel(), P, dtype=dt, device=dev)
+    acc = torch.zeros(jb.numel(), P, D, dtype=dtype, device=dev)
+    accd = torch.zeros(jb.numel(), P, dtype=dtype, device=dev)
     for k0 in range(0, Lmax, chunk):
         if bool((Traw <= T_MIN).all()):
             break

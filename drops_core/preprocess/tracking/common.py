@@ -8,7 +8,7 @@ import numpy as np
 
 from drops_core.formats.tracks import Tracks2D
 from drops_core.params.tracks import Params as TracksParams
-from drops_core.preprocess import flow as F
+from drops_core.preprocess import flow as flow_ops
 
 
 def start_tracks(queries, num_frames: int) -> Tracks2D:
@@ -36,7 +36,7 @@ PATCH = np.stack(np.meshgrid(np.arange(-2, 3), np.arange(-2, 3)), -1).reshape(-1
 def patches(gray, pts):
     """[N, 25] grey values of the 5×5 patches around points [N, 2] (bilinear)."""
     p = (pts[:, None, :] + PATCH[None]).reshape(-1, 2)
-    return F.sample(gray.astype(np.float32), p).reshape(len(pts), -1)
+    return flow_ops.sample(gray.astype(np.float32), p).reshape(len(pts), -1)
 
 
 def photo_ok(g0, p0, g1, p1, tol):
@@ -63,7 +63,7 @@ def mask_ok(mask_dist, pts, margin):
     """mask_dist: [H, W] distance (px) to the object mask (0 inside)."""
     if mask_dist is None:
         return np.ones(len(pts), bool)
-    return F.sample(mask_dist, pts) <= margin
+    return flow_ops.sample(mask_dist, pts) <= margin
 
 
 def mask_distance(mask):
@@ -77,7 +77,7 @@ def flow_ok(err, disp, moved, size, mask_dist, cfg: TracksParams):
     """Flow vectors that pass the forward–backward test (round-trip ``err``, displacement ``disp``) and land
     inside the image (``size`` = (w, h)) and on, or within ``mask_margin`` of, the object mask (``mask_dist``)."""
     return (
-        F.fb_consistent(err, disp, cfg.fb_abs, cfg.fb_rel)
+        flow_ops.fb_consistent(err, disp, cfg.fb_abs, cfg.fb_rel)
         & inside(moved, *size)
         & mask_ok(mask_dist, moved, cfg.mask_margin)
     )
@@ -88,7 +88,7 @@ class CachedFlow:
     from several query frames, forward and backward (the reversed video), share the frame-to-frame flows. Images
     are told apart by identity (the same frame arrays in every run); the cache holds them."""
 
-    def __init__(self, estimator: F.FlowEstimator):
+    def __init__(self, estimator: flow_ops.FlowEstimator):
         self.estimator = estimator
         self._memo: dict[tuple[int, int], tuple] = {}
 

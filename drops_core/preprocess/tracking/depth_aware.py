@@ -12,7 +12,7 @@ import numpy as np
 from drops_core.formats.tracks import Tracks2D
 from drops_core.params.tracks import DepthTracker
 from drops_core.params.tracks import Params as TracksParams
-from drops_core.preprocess import flow as F
+from drops_core.preprocess import flow as flow_ops
 from drops_core.preprocess.tracking.common import (
     inside,
     mask_distance,
@@ -111,7 +111,7 @@ def track_points_depth(
     cross-correlation (clipped to [0, 1]) of its 5×5 patch then with the one where it was last seen: its position
     drifted while hidden, and a point that comes back a few pixels off stays off, so downstream losses weighted by
     confidence should not trust it as much."""
-    flow = flow if flow is not None else F.FlowEstimator(cfg.flow_method, iterations=cfg.flow_iterations)
+    flow = flow if flow is not None else flow_ops.FlowEstimator(cfg.flow_method, iterations=cfg.flow_iterations)
     res = start_tracks(queries, len(frames))
     q = res.queries
     if len(q) == 0 or len(frames) < 2:
@@ -141,7 +141,7 @@ def _depth_video(frames, depths, intrinsics, masks, opts: DepthTracker) -> _Dept
     yy, xx = np.mgrid[:h, :w]
     return _DepthVideo(
         frames=frames,
-        grays=[F.to_gray(f).astype(np.float32) for f in frames],
+        grays=[flow_ops.to_gray(f).astype(np.float32) for f in frames],
         depths=clean,
         masks=bool_masks,
         edges=[edge_distance(clean[t], bool_masks[t], per_frame[t], opts.edge_fp) for t in range(num_frames)],
@@ -202,10 +202,12 @@ def _motion_samples(video: _DepthVideo, t: int, f_fw, f_bw, cfg: TracksParams) -
     pix = video.pixels
     d0, d1 = video.depths[t], video.depths[t + 1]
     tgt = pix + f_fw
-    back = tgt + F.sample(f_bw, tgt.reshape(-1, 2)).reshape(h, w, 2)
-    fb_ok = F.fb_consistent(np.linalg.norm(back - pix, axis=-1), np.linalg.norm(f_fw, axis=-1), cfg.fb_abs, cfg.fb_rel)
+    back = tgt + flow_ops.sample(f_bw, tgt.reshape(-1, 2)).reshape(h, w, 2)
+    fb_ok = flow_ops.fb_consistent(
+        np.linalg.norm(back - pix, axis=-1), np.linalg.norm(f_fw, axis=-1), cfg.fb_abs, cfg.fb_rel
+    )
     z1 = depth_bilinear(d1, tgt.reshape(-1, 2)).reshape(h, w)
-    e1 = F.sample(video.edges[t + 1], tgt.reshape(-1, 2)).reshape(h, w)
+    e1 = flow_ops.sample(video.edges[t + 1], tgt.reshape(-1, 2)).reshape(h, w)
     g_back = cv2.remap(video.grays[t + 1], tgt[..., 0], tgt[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     photo = cv2.blur(np.abs(video.grays[t] - g_back), (5, 5)) <= cfg.photo_tol
     ok = (video.edges[t] >= cfg.depth_tracker.interior_px) & fb_ok & photo & (z1 > 0) & (e1 >= 1.0) & (d0 > 0)
@@ -249,10 +251,12 @@ def _own_flow(video: _DepthVideo, state: _DepthTracks, t: int, f_fw, f_bw, moved
     own = np.nonzero(was & ~placed)[0]
     if not len(own):
         return
-    target, err, disp = F.forward_backward_error(cur[own], f_fw, f_bw)
+    target, err, disp = flow_ops.forward_backward_error(cur[own], f_fw, f_bw)
     z_target = depth_bilinear(d1, target)
     z_start = depth_bilinear(d0, cur[own])
-    consistent = F.fb_consistent(err, disp, cfg.fb_abs, cfg.fb_rel) & (z_target > 0) & inside(target, *video.size)
+    consistent = (
+        flow_ops.fb_consistent(err, disp, cfg.fb_abs, cfg.fb_rel) & (z_target > 0) & inside(target, *video.size)
+    )
     consistent[consistent] &= photo_ok(
         video.grays[t], cur[own[consistent]], video.grays[t + 1], target[consistent], cfg.photo_tol
     )
@@ -305,7 +309,7 @@ def _reacquire(video: _DepthVideo, state: _DepthTracks, t: int, u, ok) -> None:
 def _snap_to_depth(video: _DepthVideo, t: int, moved, u, ok, snap_px: float) -> None:
     """Visible points at least ``snap_px`` from edges take the observed depth of frame t+1 along their viewing
     ray (``moved`` updated in place)."""
-    snap = np.nonzero(ok & (F.sample(video.edges[t + 1], u) >= snap_px))[0]
+    snap = np.nonzero(ok & (flow_ops.sample(video.edges[t + 1], u) >= snap_px))[0]
     if len(snap):
         cam = video.intrinsics[t + 1]
         zb = depth_bilinear(video.depths[t + 1], u[snap])

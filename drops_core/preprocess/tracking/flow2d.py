@@ -10,7 +10,7 @@ import numpy as np
 
 from drops_core.formats.tracks import Tracks2D
 from drops_core.params.tracks import Params as TracksParams
-from drops_core.preprocess import flow as F
+from drops_core.preprocess import flow as flow_ops
 from drops_core.preprocess.tracking.common import flow_ok, mask_distance, photo_ok, progress_steps, start_tracks
 
 
@@ -21,7 +21,7 @@ class _FlowVideo:
 
     frames: list
     grays: list
-    flow: F.FlowEstimator
+    flow: flow_ops.FlowEstimator
     size: tuple[int, int]
     cfg: TracksParams
 
@@ -35,9 +35,9 @@ def track_points(frames, queries: np.ndarray, cfg: TracksParams, masks=None, pro
     (``refind``) are re-found when the long-range flow from their last visible frame is consistent again.
     ``progress`` wraps an iterable (e.g. ``ctx.progress``); ``flow``: the flow estimator (e.g. a shared
     :class:`~drops_core.preprocess.tracking.common.CachedFlow`; default a new one from ``cfg``)."""
-    flow = flow if flow is not None else F.FlowEstimator(cfg.flow_method, iterations=cfg.flow_iterations)
+    flow = flow if flow is not None else flow_ops.FlowEstimator(cfg.flow_method, iterations=cfg.flow_iterations)
     h, w = frames[0].shape[:2]
-    video = _FlowVideo(frames, [F.to_gray(f) for f in frames], flow, (w, h), cfg)
+    video = _FlowVideo(frames, [flow_ops.to_gray(f) for f in frames], flow, (w, h), cfg)
     res = start_tracks(queries, len(frames))
     q = res.queries
     last_frame = np.zeros(len(q), np.int64)  # frame where each point was last visible
@@ -54,7 +54,7 @@ def track_points(frames, queries: np.ndarray, cfg: TracksParams, masks=None, pro
             lost = ~res.visible[t]
             for a in np.unique(last_frame[lost]):
                 idx = np.nonzero(lost & (last_frame == a))[0]
-                warm = F.compose(flows_to_now[a], f_fw) if a in flows_to_now else None
+                warm = flow_ops.compose(flows_to_now[a], f_fw) if a in flows_to_now else None
                 flows_from[int(a)] = _refind(video, a, t, last_xy[idx], warm, mask_dist, (idx, nxt, ok, conf))
         res.xy[t + 1], res.visible[t + 1], res.confidence[t + 1] = nxt, ok, conf
         last_frame = np.where(ok, t + 1, last_frame)
@@ -79,7 +79,7 @@ def _chain_step(video: _FlowVideo, res: Tracks2D, t: int, f_fw, f_bw, mask_dist,
     neighbours. Returns (positions [K, 2], visible [K], confidence [K]: exp(−round-trip error / fb_abs))."""
     cfg = video.cfg
     cur, was = res.xy[t], res.visible[t]
-    moved, err, disp = F.forward_backward_error(cur, f_fw, f_bw)
+    moved, err, disp = flow_ops.forward_backward_error(cur, f_fw, f_bw)
     ok = was & flow_ok(err, disp, moved, video.size, mask_dist, cfg)
     ok[ok] &= photo_ok(video.grays[t], cur[ok], video.grays[t + 1], moved[ok], cfg.photo_tol)
     nxt = moved.copy()
@@ -103,7 +103,7 @@ def _refind(video: _FlowVideo, a, t: int, seen_xy, warm, mask_dist, step):
     cfg = video.cfg
     f_a = video.flow(video.frames[a], video.frames[t + 1], init=warm)
     f_b = video.flow(video.frames[t + 1], video.frames[a])
-    moved, err, disp = F.forward_backward_error(seen_xy, f_a, f_b)
+    moved, err, disp = flow_ops.forward_backward_error(seen_xy, f_a, f_b)
     good = flow_ok(err, disp, moved, video.size, mask_dist, cfg)
     good[good] &= photo_ok(video.grays[a], seen_xy[good], video.grays[t + 1], moved[good], cfg.photo_tol)
     ok[idx[good]] = True

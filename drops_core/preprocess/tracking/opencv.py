@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 from drops_core.formats.tracks import Tracks2D
 from drops_core.params.tracks import Params as TracksParams
-from drops_core.preprocess import flow as F
+from drops_core.preprocess import flow as flow_ops
 from drops_core.preprocess.tracking.clip import MaskQueries, both_ways, track_through_clip
 from drops_core.preprocess.tracking.common import CachedFlow
 from drops_core.preprocess.tracking.depth_aware import track_points_depth
@@ -54,7 +54,7 @@ def opencv_clip(inp: TrackingInput, cfg: TracksParams, frames: list) -> OpenCVCl
     depth = inp.read_depth() if cfg.use_depth else {}
     masks = inp.masks if cfg.use_masks else None
     num_frames = len(frames)
-    flow = CachedFlow(F.FlowEstimator(cfg.flow_method, iterations=cfg.flow_iterations))
+    flow = CachedFlow(flow_ops.FlowEstimator(cfg.flow_method, iterations=cfg.flow_iterations))
     if depth and all(t in depth for t in range(num_frames)):
         cams = [inp.scene.video_frame(t).camera for t in range(num_frames)]
         intrinsics = [(c.fx, c.fy, c.cx, c.cy) for c in cams]
