@@ -28,7 +28,7 @@ import pyarrow as pa
 import yaml
 
 from drops_core.errors import DropsError, InputError
-from drops_core.scene.format import SAFE_NAME_RULE, is_safe_name
+from drops_core.scene.spec import SAFE_NAME_RULE, is_safe_name
 
 METRICS = ("psnr", "ssim", "lpips", "clip", "epe", "delta_0.05", "delta_0.1")
 EXTRA_METRICS = ("psnr_full", "ssim_full", "epe_vis", "delta_0.05_vis", "delta_0.1_vis")

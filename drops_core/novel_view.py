@@ -97,7 +97,8 @@ def read_camera_table(path) -> list[CameraRow]:
 
 def _camera_row(r: dict, i: int, where: str) -> CameraRow:
     """One checked table row → CameraRow; InputError naming the row and the bad value otherwise."""
-    from drops_core.scene.format import MAX_IMAGE_SIDE, SAFE_NAME_RULE, is_safe_name
+    from drops_core.bounds import MAX_IMAGE_SIDE
+    from drops_core.scene.spec import SAFE_NAME_RULE, is_safe_name
 
     split = r.get("split") or "render"
     if not is_safe_name(split):

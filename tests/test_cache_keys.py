@@ -52,7 +52,7 @@ EDITS = {
         'log = logging.getLogger("drops")',
         'log = logging.getLogger("drops")\n_EDITED = 1',
     ],
-    "format": ["drops_core/scene/format.py", "FORMAT_VERSION = 1", "FORMAT_VERSION = 1\n_EDITED = 1"],
+    "format": ["drops_core/scene/spec.py", "FORMAT_VERSION = 1", "FORMAT_VERSION = 1\n_EDITED = 1"],  # via format.py
     "cameras": [
         "drops_core/cameras.py",
         "from __future__ import annotations",
@@ -60,7 +60,7 @@ EDITS = {
     ],
     "kernel": ["drops_core/render/_cpu_kernel.cpp", "#include", "// edited\n#include"],
     "docstring": ["drops_core/pipeline/runner.py", "The DAG runner:", "The DAG runner (a doc edit):"],
-    "comment": ["drops_core/scene/format.py", "FORMAT_VERSION = 1", "# a comment\nFORMAT_VERSION = 1  # and another"],
+    "comment": ["drops_core/scene/spec.py", "FORMAT_VERSION = 1", "# a comment\nFORMAT_VERSION = 1  # and another"],
 }
 
 

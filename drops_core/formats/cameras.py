@@ -1,4 +1,4 @@
-"""The ``cameras`` artifact: ``cameras.parquet`` in scene-format camera columns (drops_core.scene.format
+"""The ``cameras`` artifact: ``cameras.parquet`` in scene-format camera columns (drops_core.scene.spec
 CAMERA_SCHEMA), one row per posed image; image/mask/depth paths relative to the scene folder. Keys are
 (split, frame, view)."""
 
@@ -10,7 +10,7 @@ import numpy as np
 
 from drops_core.cameras import Camera
 from drops_core.io import read_table, write_table
-from drops_core.scene.format import CAMERA_SCHEMA
+from drops_core.scene.spec import CAMERA_SCHEMA
 
 Key = tuple  # (split, frame, view)
 

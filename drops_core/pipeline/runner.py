@@ -38,7 +38,7 @@ from drops_core.pipeline.hashing import FileDigestCache, InputChangedError, code
 from drops_core.pipeline.inputs import param_file_digests
 from drops_core.pipeline.store import ArtifactStore, claim_for_scene
 from drops_core.scene import Scene, load_scene
-from drops_core.scene.format import check_safe_name
+from drops_core.scene.spec import check_safe_name
 
 log = logging.getLogger("drops")
 MAX_LISTED_FILES = 8  # `drops status` names at most this many changed code files per stage

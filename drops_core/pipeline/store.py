@@ -30,7 +30,7 @@ from drops_core.errors import DropsError
 from drops_core.io.checked import disk_write_error, is_disk_full, os_write_error
 from drops_core.pipeline.hashing import sha256_file
 from drops_core.pipeline.lock import SceneLock, StoreBusyError, short_lock
-from drops_core.scene.format import check_safe_name
+from drops_core.scene.spec import check_safe_name
 
 MANIFEST = "manifest.json"
 

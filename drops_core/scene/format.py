@@ -1,4 +1,4 @@
-"""Scene format v1: reading and writing.
+"""Scene format v1: reading and writing (the spec itself, constants and schemas, is drops_core.scene.spec).
 
 A scene is a folder with ``scene.json``, ``cameras.parquet`` (one row per image) and optionally
 ``gt_tracks.parquet``. Cameras are OpenCV pinholes (the centre of the top-left pixel is (0, 0)), ``w2c`` is the
@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -17,62 +16,12 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from drops_core.bounds import MAX_CAMERA_ROWS, MAX_GT_TRACK_CELLS, MAX_IMAGE_SIDE, MAX_NUM_FRAMES  # noqa: F401
+from drops_core.bounds import MAX_GT_TRACK_CELLS
 from drops_core.cameras import Camera
 from drops_core.errors import InputError
 from drops_core.io import read_exr, read_image, read_mask, read_table, write_table
-
-FORMAT_NAME = "drops-scene"
-FORMAT_VERSION = 1
-SPLITS = ("prescan", "video", "test")
-
-# Scene names (and split names of render camera tables) name folders in the artifact store and outputs: a safe slug.
-_SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,127}")
-SAFE_NAME_RULE = "1-128 characters of letters, digits, '.', '_' or '-', starting with a letter or digit"
-# The files a scene folder holds besides its images (each may be a symlink only if it resolves inside the folder).
-SCENE_FILES = ("scene.json", "cameras.parquet", "gt_tracks.parquet")
-
-
-def is_safe_name(name) -> bool:
-    """True when ``name`` is a slug (:data:`SAFE_NAME_RULE`) that is safe as a single folder name."""
-    return isinstance(name, str) and _SAFE_NAME.fullmatch(name) is not None
-
-
-def check_safe_name(name, what: str = "scene name") -> str:
-    """``name`` if it is a safe slug, else InputError naming it (printable even when it is not valid text)."""
-    if not is_safe_name(name):
-        raise InputError(f"{what} {ascii(name)} is not allowed: use {SAFE_NAME_RULE} (it names a folder)")
-    return name
-
-
-CAMERA_SCHEMA = pa.schema(
-    [
-        ("split", pa.string()),
-        ("frame", pa.int32()),
-        ("view", pa.int32()),
-        ("image", pa.string()),
-        ("mask", pa.string()),
-        ("depth", pa.string()),
-        ("width", pa.int32()),
-        ("height", pa.int32()),
-        ("fx", pa.float64()),
-        ("fy", pa.float64()),
-        ("cx", pa.float64()),
-        ("cy", pa.float64()),
-        ("w2c", pa.list_(pa.float64())),
-    ]
-)
-
-GT_TRACK_SCHEMA = pa.schema(
-    [
-        ("track", pa.int32()),
-        ("frame", pa.int32()),
-        ("x", pa.float64()),
-        ("y", pa.float64()),
-        ("z", pa.float64()),
-        ("visible", pa.bool_()),
-    ]
-)
+from drops_core.scene.spec import CAMERA_SCHEMA, FORMAT_NAME, FORMAT_VERSION, GT_TRACK_SCHEMA, SPLITS, UNITS
+from drops_core.scene.validate import validate_scene
 
 
 @dataclass(frozen=True)
@@ -197,8 +146,6 @@ def load_scene(seq, validate: bool = True) -> Scene:
     (:class:`drops_core.errors.SceneValidationError`)."""
     root = resolve_scene(seq)
     if validate:
-        from drops_core.scene.validate import validate_scene
-
         validate_scene(root, raise_on_error=True)
     meta = json.loads((root / "scene.json").read_text())
     tab = read_table(root / "cameras.parquet").to_pylist()
@@ -249,7 +196,7 @@ def write_scene(
         "version": FORMAT_VERSION,
         "name": name,
         "fps": float(fps),
-        "units": "meters",
+        "units": UNITS,
         "num_frames": int(num_frames),
         "background": None if background is None else [float(c) for c in background],
     }
