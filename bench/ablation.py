@@ -9,15 +9,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from drops_core.bench import default_out_dir, load_suite, results_markdown, run_suite, write_results
+from drops_core.pipeline import Runner, load_pipeline
 
-from drops_core.bench import default_out_dir, load_suite, results_markdown, run_suite, write_results  # noqa: E402
-from drops_core.pipeline import Runner, load_pipeline  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def fit_seconds(scene: str, overrides: list[str], profile: str) -> dict:

@@ -23,17 +23,13 @@ Usage: .venv/bin/python bench/animated_mesh.py SCENE... [--set stage.param=value
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from drops_core.pipeline import Runner, load_pipeline  # noqa: E402
+from drops_core.pipeline import Runner, load_pipeline
 
 SAMPLES = 50_000
 

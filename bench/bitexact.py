@@ -20,12 +20,10 @@ import argparse
 import hashlib
 import importlib
 import json
-import sys
 import tempfile
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
 WALL_CLOCK = ("second", "_s", "time", "created")
 

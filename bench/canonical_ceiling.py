@@ -14,18 +14,14 @@ little (on the demo the grid colours least-squares fitted on the held-out views 
 from __future__ import annotations
 
 import argparse
-import sys
-from pathlib import Path
 
 import cv2
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from drops_core.canonical.metrics import PSNR_ARITHMETIC  # noqa: E402
-from drops_core.metrics.image import masked_psnr  # noqa: E402
-from drops_core.render.projection import EPS2D  # noqa: E402
-from drops_core.scene.format import load_scene  # noqa: E402
+from drops_core.canonical.metrics import PSNR_ARITHMETIC
+from drops_core.metrics.image import masked_psnr
+from drops_core.render.projection import EPS2D
+from drops_core.scene.format import load_scene
 
 
 def blur_ceiling(scene, sigmas, every: int = 10) -> dict[float, float]:

@@ -11,26 +11,32 @@ Usage: .venv/bin/python bench/canonical_figure.py SCENE --out FIG.png [--a stage
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from scene_artifacts import stage_artifact  # noqa: E402  (puts the repository on sys.path)
-
-from drops_core.canonical.grids import to_gaussian_set  # noqa: E402
-from drops_core.canonical.render import render  # noqa: E402
-from drops_core.formats.grids import load_canonical  # noqa: E402
-from drops_core.gaussians import GaussianSet  # noqa: E402
-from drops_core.io import write_png  # noqa: E402
-from drops_core.pipeline import Runner, load_pipeline  # noqa: E402
+from drops_core.canonical.grids import to_gaussian_set
+from drops_core.canonical.render import render
+from drops_core.formats.grids import load_canonical
+from drops_core.gaussians import GaussianSet
+from drops_core.io import write_png
+from drops_core.pipeline import Runner, load_pipeline
 
 
 def artifact(scene: str, overrides: list[str], run: bool, stage: str) -> Path:
-    return stage_artifact(scene, overrides, run, stage)[1]
+    """The artifact folder of ``stage`` for ``scene`` with the cpu profile and ``overrides``; with ``run`` the
+    pipeline runs up to ``stage`` first (cached stages reused). Exits naming the command when it is not cached."""
+    r = Runner(load_pipeline(profile="cpu", overrides=overrides), scene, show_progress=False)
+    if run:
+        r.run(until=stage)
+    folder = r.artifact(stage)
+    if not (folder / "manifest.json").is_file():
+        raise SystemExit(
+            f"{scene}: no {stage} artifact for {overrides or 'the defaults'} ({folder}); run `drops run "
+            f"{scene} --until {stage}` with them first, or pass --run"
+        )
+    return folder
 
 
 def splat(gaussians: GaussianSet, camera, background) -> np.ndarray:

@@ -14,19 +14,31 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from scene_artifacts import stage_artifact  # noqa: E402
+from drops_core.pipeline import Runner, load_pipeline
 
 HEAD = (
     "| scene | masked 3DGS | masked grids | gap (dB) | full 3DGS | full grids | gap (dB) | overhang 3DGS / grids "
     "| geometry (% diag) | coverage | max dedup overlap | refine s |"
 )
+
+
+def stage_artifact(scene: str, overrides: list[str], run: bool, stage: str) -> tuple[Runner, Path]:
+    """(runner, artifact folder) of ``stage`` for ``scene`` with the cpu profile and ``overrides``; with ``run`` the
+    pipeline runs up to ``stage`` first (cached stages reused). Exits naming the command when it is not cached."""
+    r = Runner(load_pipeline(profile="cpu", overrides=overrides), scene, show_progress=False)
+    if run:
+        r.run(until=stage)
+    folder = r.artifact(stage)
+    if not (folder / "manifest.json").is_file():
+        raise SystemExit(
+            f"{scene}: no {stage} artifact for {overrides or 'the defaults'} ({folder}); run `drops run "
+            f"{scene} --until {stage}` with them first, or pass --run"
+        )
+    return r, folder
 
 
 def scene_row(scene: str, overrides: list[str], run: bool) -> dict:

@@ -12,21 +12,16 @@ Usage: .venv/bin/python bench/epe_split.py SCENE... [--variants dmp mlp direct] 
 from __future__ import annotations
 
 import argparse
-import sys
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+import numpy as np
+from scipy.ndimage import binary_dilation
 
-import numpy as np  # noqa: E402
-from scipy.ndimage import binary_dilation  # noqa: E402
-
-from drops_core.canonical_grids import depth_of  # noqa: E402
-from drops_core.dynamic import DynamicModel  # noqa: E402
-from drops_core.formats.grids import load_canonical  # noqa: E402
-from drops_core.metrics.tracking import tracking_metrics  # noqa: E402
-from drops_core.motion.frames import depth_edges  # noqa: E402
-from drops_core.pipeline import Runner, load_pipeline  # noqa: E402
+from drops_core.canonical_grids import depth_of
+from drops_core.dynamic import DynamicModel
+from drops_core.formats.grids import load_canonical
+from drops_core.metrics.tracking import tracking_metrics
+from drops_core.motion.frames import depth_edges
+from drops_core.pipeline import Runner, load_pipeline
 
 
 def near_edges(grids, views, footprints: float, dilate: int = 2) -> np.ndarray:

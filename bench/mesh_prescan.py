@@ -20,26 +20,23 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from drops_core.errors import InputError  # noqa: E402
-from drops_core.inthewild.demo_mesh import demo_frame0_parts, export_parts, random_similarity, transformed_parts  # noqa: E402
-from drops_core.inthewild.prescan import prepare_mesh_prescan  # noqa: E402
-from drops_core.inthewild.render_mesh import (  # noqa: E402
+from drops_core.errors import InputError
+from drops_core.inthewild.demo_mesh import demo_frame0_parts, export_parts, random_similarity, transformed_parts
+from drops_core.inthewild.prescan import prepare_mesh_prescan
+from drops_core.inthewild.render_mesh import (
     MeshRenderer,
     decompose_similarity,
-    load_mesh_parts,  # noqa: E402
+    load_mesh_parts,
     parts_bounds,
 )
-from drops_core.scene import load_scene  # noqa: E402
-from drops_core.scene.validate import validate_scene  # noqa: E402
+from drops_core.scene import load_scene
+from drops_core.scene.validate import validate_scene
 
 LIMITS = {"rot_deg": 2.0, "trans_pct": 2.0, "scale_pct": 2.0}
 

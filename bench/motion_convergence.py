@@ -19,27 +19,23 @@ import argparse
 import dataclasses
 import json
 import logging
-import sys
 import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+import torch
 
-import torch  # noqa: E402
-
-from drops_core.metrics.ceilings import ORACLE_K, ORACLE_ROBUST_FRACTION  # noqa: E402
-from drops_core.metrics.evaluate import evaluate_model  # noqa: E402
-from drops_core.motion.fit import export_dynamic, fit  # noqa: E402
-from drops_core.motion.rigid import motion_from_tracks  # noqa: E402
-from drops_core.motion.setup import load_fit_inputs, prepare_fit  # noqa: E402
-from drops_core.motion.warm_start import distill  # noqa: E402
-from drops_core.params.evaluate import Params as EvaluateParams  # noqa: E402
-from drops_core.pipeline import Runner, load_pipeline  # noqa: E402
-from drops_core.pipeline.context import StageContext  # noqa: E402
-from drops_core.pipeline.params import to_dict  # noqa: E402
+from drops_core.metrics.ceilings import ORACLE_K, ORACLE_ROBUST_FRACTION
+from drops_core.metrics.evaluate import evaluate_model
+from drops_core.motion.fit import export_dynamic, fit
+from drops_core.motion.rigid import motion_from_tracks
+from drops_core.motion.setup import load_fit_inputs, prepare_fit
+from drops_core.motion.warm_start import distill
+from drops_core.params.evaluate import Params as EvaluateParams
+from drops_core.pipeline import Runner, load_pipeline
+from drops_core.pipeline.context import StageContext
+from drops_core.pipeline.params import to_dict
 
 METRICS = ("psnr", "epe", "delta_0.05")
 

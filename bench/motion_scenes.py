@@ -13,13 +13,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from drops_core.pipeline import Runner, load_pipeline  # noqa: E402
+from drops_core.pipeline import Runner, load_pipeline
 
 HEAD = (
     "| scene | PSNR | oracle | static | gap to oracle (dB) | EPE (cm) | oracle EPE | static EPE | δ0.05 | "

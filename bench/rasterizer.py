@@ -20,10 +20,6 @@ import statistics
 import subprocess
 import sys
 import time
-from pathlib import Path
-
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 DEFAULT_SIZES = "5000:128,5000:256,20000:128,20000:256,100000:128,100000:256"
 

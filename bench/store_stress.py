@@ -3,7 +3,8 @@ whether refs.json kept both profiles. Run it against any checkout to compare sto
 
     PYTHONPATH=<checkout> python bench/store_stress.py --commits 400 [--same-key]
 
-(the committer is the one tests/test_store_concurrency.py runs; both processes start their first commit together).
+(the committer below is the loop tests/test_store_concurrency.py runs; both processes start their first commit
+together).
 """
 
 from __future__ import annotations
@@ -14,10 +15,31 @@ import os
 import subprocess
 import sys
 import tempfile
+import textwrap
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from test_store_concurrency import COMMITTER  # noqa: E402
+# One committing process: argv = store, who, commits, same|diff, barrier folder; prints "FAILURES n".
+COMMITTER = textwrap.dedent("""
+    import sys, time, traceback
+    from pathlib import Path
+    from drops_core.pipeline import ArtifactStore
+    store, who, n, same = ArtifactStore(sys.argv[1]), sys.argv[2], int(sys.argv[3]), sys.argv[4] == "same"
+    barrier = Path(sys.argv[5])
+    (barrier / who).touch()  # start together: both processes are imported and ready before the first commit
+    while len(list(barrier.iterdir())) < 2:
+        time.sleep(0.001)
+    failures = 0
+    for i in range(n):
+        key = "k" if same else f"{who}-{i % 7}"
+        try:
+            tmp = store.begin("sc", "st", key)
+            (tmp / "out.txt").write_text(f"{who} {i}")
+            store.commit(tmp, "sc", "st", key, {"profile": who, "i": i})
+        except Exception:
+            failures += 1
+            traceback.print_exc()
+    print("FAILURES", failures)
+""")
 
 
 def main():

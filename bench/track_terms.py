@@ -11,19 +11,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+import torch
 
-import torch  # noqa: E402
-
-from drops_core.metrics.ceilings import ORACLE_K, ORACLE_ROBUST_FRACTION  # noqa: E402
-from drops_core.motion.rigid import motion_from_tracks  # noqa: E402
-from drops_core.motion.setup import load_fit_inputs, prepare_fit  # noqa: E402
-from drops_core.motion.warm_start import warm_start_motion  # noqa: E402
-from drops_core.pipeline import Runner, load_pipeline  # noqa: E402
+from drops_core.metrics.ceilings import ORACLE_K, ORACLE_ROBUST_FRACTION
+from drops_core.motion.rigid import motion_from_tracks
+from drops_core.motion.setup import load_fit_inputs, prepare_fit
+from drops_core.motion.warm_start import warm_start_motion
+from drops_core.pipeline import Runner, load_pipeline
 
 TERMS = ("l1", "ssim", "depth", "track", "reproj", "coarse_iso", "dense_iso", "rigid")
 

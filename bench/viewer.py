@@ -13,9 +13,7 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from tests import browser  # noqa: E402
+from drops_core.viewer import browser
 
 FRAME_RATE_JS = """
 const done = arguments[arguments.length - 1];

@@ -1,5 +1,5 @@
 """The CUDA check's harness on CPU tensors: render comparison (drops_core/render/compare.py), the report writer
-(bench/gpu_report.py) and the driver's part isolation (bench/gpu_check.py)."""
+and the driver's part isolation (both bench/gpu_check.py)."""
 
 from __future__ import annotations
 
@@ -118,7 +118,7 @@ def test_report_json_and_markdown(tmp_path, renders):
             },
         },
     }
-    js, md = _load("gpu_report").write_report(report, tmp_path / "r")
+    js, md = _load("gpu_check").write_report(report, tmp_path / "r")
     assert json.loads(js.read_text())["parts"]["compare"]["result"]["rows"][0]["case"] == "all"
     text = md.read_text()
     assert "DRY RUN" in text and "| demo | timeout | 300.0 |" in text

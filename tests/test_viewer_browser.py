@@ -9,7 +9,7 @@ import shutil
 
 import pytest
 
-from tests import browser
+from drops_core.viewer import browser
 
 pytestmark = pytest.mark.slow
 MIN_SHARE = 0.5  # of the pixels where the object's Gaussian centres project (grown by 2 px) must be non-white
