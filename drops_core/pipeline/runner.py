@@ -39,7 +39,7 @@ from drops_core.pipeline.inputs import param_file_digests
 from drops_core.pipeline.status import StageStatus, why_changed
 from drops_core.pipeline.store import ArtifactStore, claim_for_scene
 from drops_core.scene import Scene, load_scene
-from drops_core.scene.format import check_safe_name
+from drops_core.scene.spec import check_safe_name
 
 log = logging.getLogger("drops")
 
