@@ -28,13 +28,14 @@ run: $(STAMP)
 		$(DROPS) prepare demo --out "$${DROPS_SCENES:-scenes}/demo"; fi
 	$(DROPS) run $(SEQ) --profile $(PROFILE) $(ARGS)
 
-# Lint and format first (seconds), then the tests; pytest's exit 5 ("no tests collected") is a failure, not a pass.
+# Lint, format and the import layers first (seconds; docs/architecture.md), then the tests; pytest's exit 5 ("no tests collected") is a failure, not a pass.
 test: $(STAMP) lint
 	@$(PY) -m pytest -q $(ARGS); rc=$$?; if [ $$rc -eq 5 ]; then echo "no tests collected" >&2; exit 1; fi; exit $$rc
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
+	$(VENV)/bin/lint-imports --no-cache
 
 # Rewrites the sources: import order and other safe lint fixes, then the formatter (the AST, and so every cache key,
 # stays the same under formatting).

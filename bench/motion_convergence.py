@@ -2,7 +2,7 @@
 
 For each variant one fit runs to the largest ``--at`` iteration count with the stage's own set-up
 (drops_core.motion.setup.prepare_fit, as stages/dmp_fit.py: inputs, model, trainer, warm start); the model is
-evaluated (drops_core.metrics.evaluate, the evaluate stage's metrics) at every ``--at`` count, 0 = right after
+evaluated (drops_core.evaluation.evaluate, the evaluate stage's metrics) at every ``--at`` count, 0 = right after
 the warm start. Fit time excludes evaluation time. The fit's schedules (``lr_final_factor``, ``anneal``) span the
 largest count, so with a schedule an intermediate row is a snapshot of the long fit, not a shorter fit of its own. The
 static and motion-oracle references of the canonical model are printed once. ``--profile-steps N`` prints instead
@@ -26,8 +26,8 @@ from pathlib import Path
 
 import torch
 
-from drops_core.metrics.ceilings import ORACLE_K, ORACLE_ROBUST_FRACTION
-from drops_core.metrics.evaluate import evaluate_model
+from drops_core.evaluation.ceilings import ORACLE_K, ORACLE_ROBUST_FRACTION
+from drops_core.evaluation.evaluate import evaluate_model
 from drops_core.motion.fit import export_dynamic, fit
 from drops_core.motion.rigid import motion_from_tracks
 from drops_core.motion.setup import load_fit_inputs, prepare_fit

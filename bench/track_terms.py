@@ -14,7 +14,7 @@ import json
 
 import torch
 
-from drops_core.metrics.ceilings import ORACLE_K, ORACLE_ROBUST_FRACTION
+from drops_core.evaluation.ceilings import ORACLE_K, ORACLE_ROBUST_FRACTION
 from drops_core.motion.rigid import motion_from_tracks
 from drops_core.motion.setup import load_fit_inputs, prepare_fit
 from drops_core.motion.warm_start import warm_start_motion

@@ -9,7 +9,7 @@ import torch
 from drops_core.canonical_grids import CanonicalGrids
 from drops_core.dynamic import DynamicModel
 from drops_core.gaussians import GaussianSet
-from drops_core.metrics.ceilings import motion_oracle_model, static_model
+from drops_core.evaluation.ceilings import motion_oracle_model, static_model
 from drops_core.motion import FrameData, build_motion_model
 from drops_core.motion.rigid import motion_from_tracks, weighted_procrustes
 from drops_core.motion.warm_start import distill, lift_tracks, warm_start_motion

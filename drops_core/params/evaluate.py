@@ -1,4 +1,4 @@
-"""Params of stage ``evaluate`` (stages/evaluate.py, drops_core.metrics.evaluate)."""
+"""Params of stage ``evaluate`` (stages/evaluate.py, drops_core.evaluation.evaluate)."""
 
 from __future__ import annotations
 

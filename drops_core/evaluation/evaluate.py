@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from drops_core.dynamic import DynamicModel
-from drops_core.metrics.ceilings import motion_oracle_model, static_model
+from drops_core.evaluation.ceilings import motion_oracle_model, static_model
 from drops_core.metrics.image import masked_psnr, masked_ssim, psnr, ssim_map
 from drops_core.metrics.learned import UNAVAILABLE, load_learned
 from drops_core.metrics.tracking import tracking_metrics
@@ -138,7 +138,7 @@ def _tracking(model: DynamicModel, gt_tracks, fg_threshold: float):
 
 
 def _ceilings(model: DynamicModel, views, bg, gt_tracks, cfg: Params, cols, per_frame, progress=None) -> dict:
-    """Metrics of the reference models (:mod:`drops_core.metrics.ceilings`); their per-view PSNR is added to
+    """Metrics of the reference models (:mod:`drops_core.evaluation.ceilings`); their per-view PSNR is added to
     ``cols`` as ``psnr_<name>`` and their per-frame EPE to ``per_frame`` as ``epe_all_<name>`` (in place)."""
     refs = {"static": static_model(model)}
     if gt_tracks is not None:
