@@ -37,10 +37,14 @@ class DMPMotion(MotionModel):
         self.register_buffer("mask_grid", grids.mask[:, None].float(), persistent=False)  # [V,1,H,W]
         self.register_buffer("valid", grids.mask.clone(), persistent=False)  # [V,H,W]
         self.net = DeepMotionPrior(options, in_pos=3, center=self.center, scale=self.scale)
+        self._mask_plan = None  # the partial convolutions' mask terms of mask_grid, recorded by the first pass
 
     def forward_grid(self, t_index: int) -> tuple[Tensor, Tensor]:
-        """(quat [V,4,H,W], trans [V,3,H,W]) on the grids."""
-        return self.net(self.pos_grid, self.mask_grid, self.t_norm(t_index))
+        """(quat [V,4,H,W], trans [V,3,H,W]) on the grids (the mask terms of the grids' fixed mask are computed by
+        the first pass and reused: a new plan whenever mask_grid is another tensor, e.g. after ``.to(device)``)."""
+        if self._mask_plan is None or self._mask_plan.source is not self.mask_grid:
+            self._mask_plan = self.net.mask_plan(self.mask_grid)
+        return self.net(self.pos_grid, self.mask_grid, self.t_norm(t_index), plan=self._mask_plan)
 
     def forward_frame(self, t_index: int) -> tuple[Tensor, Tensor]:
         quat, trans = self.forward_grid(t_index)

@@ -15,6 +15,8 @@ from torch import Tensor
 
 from drops_core.ssim import ssim
 
+from . import isometry_kernel
+from .isometry_kernel import isometry_sum
 from .neighbours import Neighbours
 
 
@@ -130,12 +132,21 @@ def neighbour_distances(means: Tensor, nb: Neighbours) -> Tensor:
 
 
 def _isometry(means_canon: Tensor, means_t: Tensor, nb: Neighbours, d0: Tensor | None = None) -> Tensor:
+    """The isometry sum over the pairs of ``nb`` divided by |P| and the length scale: by the C++ kernel
+    (drops_core.motion.isometry_kernel) where it is usable, else by :func:`isometry_sum_torch` (the reference)."""
     if nb.k == 0 or nb.anchors.numel() == 0:
         return means_t.sum() * 0.0
     if d0 is None:
         d0 = neighbour_distances(means_canon, nb)  # [P, k]
-    dt = neighbour_distances(means_t, nb)
-    return (nb.weight * (d0 - dt).abs()).sum() / (nb.anchors.numel() * nb.length_scale)
+    total = isometry_sum(means_t, nb, d0) if isometry_kernel.usable(means_t) else isometry_sum_torch(means_t, nb, d0)
+    return total / (nb.anchors.numel() * nb.length_scale)
+
+
+def isometry_sum_torch(means_t: Tensor, nb: Neighbours, d0: Tensor) -> Tensor:
+    """Σ_(a, j) w_aj |d0_aj − ||μ_i − μ_j|| | over the pairs of ``nb`` (i its anchor) in torch: means_t [N, 3],
+    d0 [P, k] -> 0-dim (units of d0)."""
+    posed_distances = neighbour_distances(means_t, nb)  # [P, k]
+    return (nb.weight * (d0 - posed_distances).abs()).sum()
 
 
 def coarse_isometry_loss(means_canon: Tensor, means_t: Tensor, nb: Neighbours, d0: Tensor | None = None) -> Tensor:

@@ -41,7 +41,8 @@ from torch import Tensor, nn
 from drops_core.params.dmp_fit import DMPOptions
 
 from .encoding import time_encoding
-from .pconv import MaskedBatchNorm2d, PartialConv2d
+from .fused_norm import masked_norm_film_act
+from .pconv import MaskedBatchNorm2d, MaskPlan, PartialConv2d
 
 
 class PConvBlock(nn.Module):
@@ -57,9 +58,12 @@ class PConvBlock(nn.Module):
         self, cin: int, cout: int, kernel: int = 3, stride: int = 1, *, negative_slope: float, cond_dim: int = 0
     ):
         super().__init__()
-        self.conv = PartialConv2d(cin, cout, kernel, stride=stride, padding=kernel // 2, bias=True)
+        # no bias: a per-channel constant before the BatchNorm cancels exactly (issue 29; motion_model.pt files of
+        # earlier versions hold one per block, which load with strict=False and change nothing)
+        self.conv = PartialConv2d(cin, cout, kernel, stride=stride, padding=kernel // 2, bias=False)
         self.bn = MaskedBatchNorm2d(cout)
         self.negative_slope = negative_slope
+        self.fused = True  # normalisation, FiLM and activation in one autograd node (False: forward_plain)
         self.film = None
         if cond_dim > 0:
             self.film = nn.Linear(cond_dim, 2 * cout)
@@ -67,9 +71,33 @@ class PConvBlock(nn.Module):
             nn.init.zeros_(self.film.bias)
 
     def forward(
-        self, x: Tensor, mask: Tensor | None, cond: Tensor | None = None, count: Tensor | None = None
+        self,
+        x: Tensor,
+        mask: Tensor | None,
+        cond: Tensor | None = None,
+        count: Tensor | None = None,
+        plan: MaskPlan | None = None,
     ) -> tuple[Tensor, Tensor]:
-        y, m = self.conv(x, mask, count=count)
+        if not self.fused:
+            return self.forward_plain(x, mask, cond, count, plan)
+        y, m = self.conv.renormalised(x, mask, count, plan)
+        if self.film is not None and cond is not None:
+            s, b = self.film(cond).chunk(2)  # [C] each
+        else:
+            s = b = y.new_zeros(y.shape[1])
+        y = masked_norm_film_act(y, m, self.bn.weight, self.bn.bias, s, b, self.bn.eps, self.negative_slope)
+        return y, m
+
+    def forward_plain(
+        self,
+        x: Tensor,
+        mask: Tensor | None,
+        cond: Tensor | None = None,
+        count: Tensor | None = None,
+        plan: MaskPlan | None = None,
+    ) -> tuple[Tensor, Tensor]:
+        """The block as separate modules (the reference of the fused :func:`masked_norm_film_act` path)."""
+        y, m = self.conv(x, mask, count=count, plan=plan)
         y = self.bn(y, m)
         if self.film is not None and cond is not None:
             s, b = self.film(cond).view(1, -1, 1, 1).chunk(2, dim=1)  # [1, C, 1, 1] each
@@ -88,8 +116,11 @@ class DeepMotionPrior(nn.Module):
     ``options``: the architecture (drops_core.params.dmp_fit.DMPOptions: num_freqs, enc, skip, negative_slope,
     time_film); ``center`` [in_pos] and ``scale`` normalise the input positions (see the module docstring).
 
-    forward(pos_grid [V,3,H,W] world, mask [V,1,H,W], t_norm float/0-dim tensor in [0,1])
+    forward(pos_grid [V,3,H,W] world, mask [V,1,H,W], t_norm float/0-dim tensor in [0,1], plan=None)
         -> quat [V,4,H,W] (w,x,y,z, unit), trans [V,3,H,W] (world units).
+    ``plan``: a :class:`~drops_core.motion.pconv.MaskPlan` of ``mask`` (:meth:`mask_plan`), to record the partial
+    convolutions' mask terms on the first call and replay them on the next (the same result; the mask terms are
+    a function of the mask alone).
     """
 
     def __init__(self, options: DMPOptions, in_pos: int = 3, center=None, scale: float = 1.0):
@@ -126,7 +157,16 @@ class DeepMotionPrior(nn.Module):
         nn.init.zeros_(self.head.weight)
         nn.init.zeros_(self.head.bias)
 
-    def forward(self, pos_grid: Tensor, mask: Tensor, t_norm) -> tuple[Tensor, Tensor]:
+    @staticmethod
+    def mask_plan(mask: Tensor) -> MaskPlan:
+        """An empty plan for passes over the input mask ``mask`` [V, 1, H, W]."""
+        return MaskPlan(mask)
+
+    def forward(self, pos_grid: Tensor, mask: Tensor, t_norm, plan: MaskPlan | None = None) -> tuple[Tensor, Tensor]:
+        if plan is not None:
+            if plan.source is not mask:
+                raise ValueError("DeepMotionPrior: the mask plan belongs to another input mask")
+            plan.begin()
         V, _, H, W = pos_grid.shape
         m = mask.to(pos_grid.dtype)  # [V, 1, H, W]
         pos = (pos_grid - self.center.view(1, -1, 1, 1).to(pos_grid)) / self.scale
@@ -137,10 +177,10 @@ class DeepMotionPrior(nn.Module):
 
         feats, masks, skips = [], [], []
         for blk, sk in zip(self.encoder, self.skips):
-            x, m = blk(x, m, cond)
+            x, m = blk(x, m, cond, plan=plan)
             feats.append(x)
             masks.append(m)
-            skips.append(sk(x, m, cond)[0])
+            skips.append(sk(x, m, cond, plan=plan)[0])
 
         # decoder: each concatenation [decoder output, skip] is zero outside its own channels' masks, so the
         # partial convs need only the per-pixel count of valid channels (mc), not a per-channel mask
@@ -151,12 +191,14 @@ class DeepMotionPrior(nn.Module):
             if k > 0:  # upsample the previous level's concatenated output to level i
                 size = feats[i].shape[-2:]
                 d, mc = _up(d, size), _up(mc, size)
-            d, dm = blk(d, md if mc is None else None, cond, count=mc)  # [V, enc[i], h, w]
+            d, dm = blk(d, md if mc is None else None, cond, count=mc, plan=plan)  # [V, enc[i], h, w]
             mc = d.shape[1] * dm + skips[i].shape[1] * masks[i]  # [V, 1, h, w]
             d = torch.cat([d, skips[i]], dim=1)
-        out, _ = self.head(d, count=mc)  # [V, 7, H, W]
+        out, _ = self.head(d, count=mc, plan=plan)  # [V, 7, H, W]
+        if plan is not None:
+            plan.end()
         ident = out.new_tensor([1.0, 0.0, 0.0, 0.0]).view(1, 4, 1, 1)
         q = out[:, :4] + ident
-        quat = q / q.norm(dim=1, keepdim=True).clamp(min=1e-12)
+        quat = q * torch.rsqrt(q.square().sum(dim=1, keepdim=True).clamp(min=1e-24))  # unit (a strided norm is slow)
         trans = out[:, 4:] * self.scale
         return quat, trans
