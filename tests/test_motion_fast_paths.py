@@ -177,9 +177,7 @@ def test_fused_normalisation_gradcheck_and_mask():
     conv = (torch.randn(2, 3, 5, 6, generator=g, dtype=torch.float64) * mask).requires_grad_(True)
     params = [torch.randn(3, generator=g, dtype=torch.float64).requires_grad_(True) for _ in range(4)]
     # the input is zero outside the mask (the block's convolution guarantees it): so is the checked function's
-    assert torch.autograd.gradcheck(
-        lambda c, *p: masked_norm_film_act(c * mask, mask, *p, 1e-5, 0.2), (conv, *params)
-    )
+    assert torch.autograd.gradcheck(lambda c, *p: masked_norm_film_act(c * mask, mask, *p, 1e-5, 0.2), (conv, *params))
     out = masked_norm_film_act(conv, mask, *params, 1e-5, 0.2)
     assert torch.all(out[mask.expand_as(out) == 0] == 0)
 
@@ -188,3 +186,14 @@ def test_unet_quaternions_are_unit():
     net, (pos, mask) = _net(), _grid_inputs()
     quat, _ = net(pos, mask, 0.2)
     assert torch.allclose(quat.norm(dim=1), torch.ones_like(quat[:, 0]), atol=1e-6)
+
+
+def test_channels_last_network_matches_the_contiguous_one():
+    net, (pos, mask) = _net(), _grid_inputs()
+    assert net.memory_format == torch.channels_last
+    fast = _pass(net, pos, mask)
+    net.set_memory_format(torch.contiguous_format)
+    plain = _pass(net, pos, mask)
+    assert torch.allclose(fast[0], plain[0], atol=1e-5) and torch.allclose(fast[1], plain[1], rtol=1e-4, atol=1e-5)
+    for name, grad in plain[2].items():
+        assert torch.allclose(fast[2][name], grad, rtol=1e-3, atol=1e-4 * (float(grad.abs().max()) + 1e-12)), name

@@ -156,6 +156,13 @@ class DeepMotionPrior(nn.Module):
         self.head = PartialConv2d(enc[0] + skip, 7, 1, bias=True)
         nn.init.zeros_(self.head.weight)
         nn.init.zeros_(self.head.bias)
+        self.memory_format = torch.channels_last  # of the activations and conv weights (CPU convs are faster so)
+        self.to(memory_format=self.memory_format)
+
+    def set_memory_format(self, memory_format: torch.memory_format) -> None:
+        """Run the network in ``memory_format`` (torch.contiguous_format: the plain layout, for comparisons)."""
+        self.memory_format = memory_format
+        self.to(memory_format=memory_format)
 
     @staticmethod
     def mask_plan(mask: Tensor) -> MaskPlan:
@@ -173,7 +180,7 @@ class DeepMotionPrior(nn.Module):
         g = time_encoding(t_norm, self.num_freqs, device=pos.device, dtype=pos.dtype)  # [2F]
         cond = g if self.time_film else None
         g = g.reshape(1, -1, 1, 1).expand(V, -1, H, W)
-        x = torch.cat([pos, m, g], dim=1) * m  # [V, 4 + 2F, H, W]
+        x = (torch.cat([pos, m, g], dim=1) * m).contiguous(memory_format=self.memory_format)  # [V, 4 + 2F, H, W]
 
         feats, masks, skips = [], [], []
         for blk, sk in zip(self.encoder, self.skips):
