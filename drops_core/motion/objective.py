@@ -111,6 +111,7 @@ class MotionObjective:
         """The unweighted terms of frame ``frame.t`` at fit step ``step``, rendering the Gaussians ``active`` [N]
         bool (one de-duplication set)."""
         model = self.model
+        active = active.nonzero().squeeze(1)  # [n] ids: one lookup per step, gathered with index_select below
         dq, translation = model.forward_frame(frame.t)  # [N, 4], [N, 3]
         means_t, quats_t = deform(model.canon_means, model.canon_quats, dq, translation, center=model.center)
         out: dict[str, Tensor] = {}
@@ -124,14 +125,15 @@ class MotionObjective:
         return out
 
     def render(self, render_fn, means, quats, active, K, w2c, W, H, background=None):
-        """The ``active`` Gaussians at (means, quats) with the objective's splats, seen by camera (K, w2c)."""
+        """The Gaussians ``active`` [n] (ids) at (means, quats) with the objective's splats, seen by camera (K,
+        w2c)."""
         s = self.splats
         return render_fn(
-            means[active],
-            quats[active],
-            s.scales[active],
-            s.opacities[active],
-            s.colors[active],
+            means.index_select(0, active),
+            quats.index_select(0, active),
+            s.scales.index_select(0, active),
+            s.opacities.index_select(0, active),
+            s.colors.index_select(0, active),
             K,
             w2c,
             W,
@@ -203,11 +205,11 @@ class MotionObjective:
         s = self.splats
         fmap, amap = render_track_features(
             render_fn,
-            means_q[active],
-            quats_q[active],
-            s.scales[active],
-            s.opacities[active],
-            means_t[active],
+            means_q.index_select(0, active),
+            quats_q.index_select(0, active),
+            s.scales.index_select(0, active),
+            s.opacities.index_select(0, active),
+            means_t.index_select(0, active),
             frame.video_K[q],
             frame.video_w2c[q],
             frame.w2c,
