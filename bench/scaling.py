@@ -441,6 +441,7 @@ def plot(results: dict, path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib import ticker
 
     axes = list(results["axes"])
     fig, grid = plt.subplots(2, len(axes), figsize=(4.6 * len(axes), 7.4), squeeze=False)
@@ -466,12 +467,17 @@ def plot(results: dict, path: Path) -> None:
             ax.minorticks_off()
             ax.set_xlabel(AXIS_LABEL[axis].replace(" (res²)", ""))
             ax.set_ylabel(what)
+            if r == 1:  # memory spans a narrow range: plain numbers at linear steps on the log axis
+                ax.yaxis.set_major_locator(ticker.MaxNLocator(6))
+                ax.yaxis.set_major_formatter(ticker.ScalarFormatter())
+                ax.yaxis.set_minor_formatter(ticker.NullFormatter())
             ax.grid(True, which="both", alpha=0.3)
-            ax.legend(fontsize=6, loc="best")
+            ax.legend(fontsize=6, loc="best", framealpha=0.6)
     c = results["center"]
     fig.suptitle(
-        f"drops cost per stage (cpu profile, {results['threads']} threads; others at {c['res']}², {c['frames']} "
-        f"frames, {c['views']} views; k = log-log slope; k of the resolution axis is per pixel)",
+        f"drops cost per stage (cpu profile, {results['threads']} threads); each axis with the others at "
+        f"{c['res']}², {c['frames']} frames, {c['views']} views\nk = log-log slope (resolution: per pixel); "
+        "seconds of iterative stages: measured short fit + per-step cost × the remaining default steps",
         fontsize=9,
     )
     fig.tight_layout()
