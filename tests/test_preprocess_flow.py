@@ -110,3 +110,20 @@ def test_mask_propagation_on_moving_shape():
     ious = [iou(o, m) for o, m in zip(out, masks)]
     assert min(ious) > 0.9
     assert conf.shape == (10,) and (conf > 0.5).all()
+
+
+def test_sample_takes_more_points_than_a_remap_side():
+    """flow.sample of a 256² image's every pixel (65 536 points > cv2.remap's 32 767 map side; the tracks stage
+    failed there) gives, point by point, exactly what one small remap per point gives."""
+    rng = np.random.default_rng(0)
+    field = rng.normal(size=(256, 256, 2)).astype(np.float32)
+    pts = rng.uniform(-3, 259, size=(256 * 256 + 7, 2)).astype(np.float32)  # some outside: clamped to the border
+    got = F.sample(field, pts)
+    assert got.shape == (len(pts), 2)
+    idx = rng.choice(len(pts), 300, replace=False)
+    one = [
+        cv2.remap(field, p[None, None, :1], p[None, None, 1:], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        for p in pts[idx]
+    ]
+    np.testing.assert_array_equal(got[idx], np.stack(one).reshape(-1, 2))
+    assert F.sample(field[..., 0], pts[:5]).shape == (5,) and F.sample(field, pts[:0]).shape == (0, 2)

@@ -76,13 +76,27 @@ def backward_warp_gray(gray: np.ndarray, flow: np.ndarray) -> np.ndarray:
     return cv2.remap(gray, xx + flow[..., 0], yy + flow[..., 1], cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
 
 
+REMAP_WIDTH = 4096  # points per row of the sampling map of `sample`
+
+
 def sample(field: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """Bilinearly sample ``field`` ([H, W, C] or [H, W]) at points ``pts`` ([N, 2] x, y pixels); points outside
     are clamped to the border. Returns [N, C] (or [N])."""
-    pts = np.asarray(pts, dtype=np.float32).reshape(-1, 1, 2)
+    pts = np.asarray(pts, dtype=np.float32).reshape(-1, 2)
     f = np.ascontiguousarray(field, dtype=np.float32)
-    out = cv2.remap(f, pts[..., 0], pts[..., 1], interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    return out.reshape(len(pts), -1) if f.ndim == 3 else out.reshape(len(pts))
+    n = len(pts)
+    if n == 0:  # cv2.remap refuses an empty map
+        return np.zeros((0, f.shape[2]) if f.ndim == 3 else (0,), np.float32)
+    # cv2.remap needs map sides < 32767 (SHRT_MAX): the points go in as rows of at most REMAP_WIDTH (a 256² image's
+    # 65 536 pixel points as one column failed); each point is sampled on its own, so the layout changes no value
+    width = max(1, min(n, REMAP_WIDTH))
+    rows = -(-n // width)
+    grid = np.zeros((rows * width, 2), np.float32)
+    grid[:n] = pts
+    grid = grid.reshape(rows, width, 2)
+    out = cv2.remap(f, grid[..., 0], grid[..., 1], interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    out = out.reshape(rows * width, -1)[:n]
+    return out if f.ndim == 3 else out.reshape(n)
 
 
 def advect(pts: np.ndarray, flow: np.ndarray) -> np.ndarray:
