@@ -344,7 +344,7 @@ def peak(point: dict) -> float:
 def predict(results: dict, res: int, frames: int, views: int) -> dict | None:
     """Full default-length seconds per stage and the peak memory at (res, frames, views) from the separable power
     law fitted per axis around the centre scene: value(centre) × Π_axis (size / centre size)^k. None without the
-    centre scene on every axis."""
+    centre scene, or without a fitted exponent on an axis the target differs on (never a centre figure relabelled)."""
     center, ks = results["center"], results["exponents"]
     want = {"res": res, "frames": frames, "views": views}
     base = None
@@ -354,6 +354,12 @@ def predict(results: dict, res: int, frames: int, views: int) -> dict | None:
                 base = p
     if base is None:
         return None
+    for axis in AXES:
+        if want[axis] != center[axis]:
+            fitted = ks.get(axis, {})
+            kinds = ("full_time", "memory")
+            if any(fitted.get(st, {}).get(kind) is None for st in results["stages"] for kind in kinds):
+                return None
 
     def scaled(value, stage, kind):
         for axis in AXES:
@@ -525,7 +531,6 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     if args.replot:
         results = json.loads(args.replot.read_text())
-        results["axes"] = {a: pts for a, pts in results["axes"].items() if pts}
         report(results, args.json, args.plot or (args.json or args.replot).with_suffix(".png"))
         return 0
 
@@ -582,12 +587,17 @@ def main(argv=None) -> int:
                     load[0],
                     time.strftime("%H:%M:%S"),
                 )
-                measured[key] = {
-                    "scene": scene.name,
-                    "generate_seconds": gen_s,
-                    "load_at_start": load,
-                    "stages": measure_scene(scene, sets, args.profile, store, zygote, default_steps),
-                }
+                try:
+                    figures = measure_scene(scene, sets, args.profile, store, zygote, default_steps)
+                except RuntimeError as e:  # a stage failed on this scene: say so, measure the others
+                    log.error("scene %s: %s", scene.name, e)
+                    results.setdefault("failed", {})[scene.name] = str(e)
+                    measured[key] = None
+                else:
+                    measured[key] = {"scene": scene.name, "generate_seconds": gen_s, "load_at_start": load}
+                    measured[key]["stages"] = figures
+            if measured[key] is None:
+                continue
             results["axes"][axis].append({"value": v, "size": axis_size(axis, v), **measured[key]})
             json_path.parent.mkdir(parents=True, exist_ok=True)
             json_path.write_text(json.dumps(results, indent=1))  # so far (--replot draws a part)
@@ -602,6 +612,7 @@ def main(argv=None) -> int:
 
 def report(results: dict, json_path: Path | None, plot_path: Path) -> None:
     """Fit the exponents and the 256², 60-frame prediction, print the tables, write the JSON and the figure."""
+    results["axes"] = {a: pts for a, pts in results["axes"].items() if pts}
     results["exponents"] = exponents(results)
     results["prediction_256_60"] = predict(results, 256, 60, results["center"]["views"])
     print(format_tables(results))
@@ -615,6 +626,8 @@ def report(results: dict, json_path: Path | None, plot_path: Path) -> None:
         json_path.parent.mkdir(parents=True, exist_ok=True)
         json_path.write_text(json.dumps(results, indent=1))
     plot(results, plot_path)
+    for name, err in (results.get("failed") or {}).items():
+        print(f"FAILED: scene {name}: {err}")
     print(f"wrote {json_path or '(no JSON)'} and {plot_path}")
 
 

@@ -93,6 +93,7 @@ def test_exponents_table_figure_and_prediction_of_made_up_figures(scaling, monke
     assert pred["full_seconds"]["a"] == pytest.approx(4.0 * 4.0 * math.sqrt(2.0))
     assert pred["max_peak_mb"] == pytest.approx(800.0 * 4.0 * math.sqrt(2.0))
     assert pred["total_full_seconds"] == pytest.approx(sum(pred["full_seconds"].values()))
+    assert scaling.predict(res, 256, 60, scaling.CENTER["views"] * 2) is None  # no views axis: no extrapolation
     scaling.plot(res, tmp_path / "fig.png")
     assert (tmp_path / "fig.png").read_bytes()[:4] == b"\x89PNG"
 
