@@ -52,6 +52,7 @@ def object_mesh(model, scene, cfg) -> Mesh:
         view_size=cfg.mesh_view_size,
         fg_threshold=cfg.track_fg_threshold,
         backend=cfg.backend,
+        min_views=cfg.mesh_consistent_views,
     )
     return extract_mesh(model.canonical, ex)
 

@@ -3,8 +3,11 @@
 Two sources: the **pre-scan mesh** where the scene has one (``drops prepare mesh-prescan`` records the mesh file and
 its similarity mesh → world in scene.json's ``mesh_prescan``), else **extracted from the canonical model**: the
 foreground Gaussians are rendered opaque (depth + alpha) from ``views`` cameras on a Fibonacci sphere around them;
-the depths are fused into a truncated signed distance field on a voxel grid over their box (pixels off the object,
-alpha < 0.5, carve free space; free pockets enclosed by the object are filled), the zero level set is triangulated
+each on-object pixel's depth is kept only where at least ``min_views`` other views see the same surface there (its
+back-projected point within one voxel of their depth: the geometric consistency check of multi-view depth fusion);
+the kept depths are fused into a truncated signed distance field on a voxel grid over their box (pixels off the
+object, alpha < 0.5, carve free space; free pockets enclosed by the object are filled), the zero level set is
+triangulated
 by marching cubes (scikit-image), and the mesh is cleaned (largest connected component, degenerate faces dropped)
 and decimated to at most ``max_faces`` faces (quadric decimation, fast-simplification). Vertex colours: the
 inverse-distance blend of the nearest canonical Gaussians' colours.
@@ -41,6 +44,7 @@ class ExtractConfig:
     view_size: int  # their image size, pixels (square)
     fg_threshold: float  # Gaussians with foreground probability >= this are the object
     backend: str  # rasteriser
+    min_views: int = 2  # a pixel's depth is fused only where this many other views agree (0: every depth)
 
 
 def foreground(canonical, fg_threshold: float):
@@ -84,6 +88,55 @@ def render_depths(g, cams: list[Camera], backend: str):
     return out
 
 
+NEIGHBOURS = [(du, dv) for dv in (-1, 0, 1) for du in (-1, 0, 1)]
+
+
+def consistent_depths(renders, cams: list[Camera], tol: float, min_views: int):
+    """``renders`` [(depth, alpha)] with the depth of each on-object pixel (alpha ≥ 0.5) that fewer than
+    ``min_views`` other views confirm set to NaN (unknown: :func:`fuse_tsdf` skips it; alpha kept, so the pixel
+    still does not carve). Confirmed: the pixel's back-projected point projects onto another view's object within
+    ``tol`` of that view's depth.
+
+    Why: the alpha-normalised depth of a splat render is the opacity-weighted mean of the Gaussians a pixel sees —
+    where the front surface does not cover the pixel alone (between splats, at occlusion edges) it mixes in what
+    lies behind or beside it: depths centimetres inside the object or in the free space between parts. A single such
+    view carves the inside of the object (the other views see those voxels far behind their surface and say
+    nothing), leaving inner shells joined to the outer surface; on the demo they were 16 % of the mesh's vertices,
+    2–12 cm inside the GT surface. Such depths agree with no other view, true surface depths with many."""
+    if min_views <= 0 or len(cams) < 2:
+        return renders
+    D = [torch.as_tensor(np.asarray(d), dtype=torch.float32) for d, _ in renders]
+    A = [torch.as_tensor(np.asarray(a), dtype=torch.float32) for _, a in renders]
+    out = []
+    for i, ci in enumerate(cams):
+        vv, uu = torch.nonzero((A[i] >= 0.5) & (D[i] > 0), as_tuple=True)
+        z = D[i][vv, uu]
+        x = torch.stack([(uu - ci.cx) / ci.fx * z, (vv - ci.cy) / ci.fy * z, z], 1)
+        c2w = torch.as_tensor(np.linalg.inv(ci.w2c), dtype=torch.float32)
+        p = x @ c2w[:3, :3].T + c2w[:3, 3]
+        agree = torch.zeros(len(p), dtype=torch.int32)
+        for j, cj in enumerate(cams):
+            if j == i:
+                continue
+            w2c = torch.as_tensor(cj.w2c, dtype=torch.float32)
+            q = p @ w2c[:3, :3].T + w2c[:3, 3]
+            u = torch.round(cj.fx * q[:, 0] / q[:, 2] + cj.cx).long()
+            v = torch.round(cj.fy * q[:, 1] / q[:, 2] + cj.cy).long()
+            ok = (q[:, 2] > 0) & (u >= 0) & (u < cj.width) & (v >= 0) & (v < cj.height)
+            k = torch.nonzero(ok)[:, 0]
+            hit = torch.zeros(len(k), dtype=torch.bool)
+            for du, dv in NEIGHBOURS:  # the point's projection is only known to a pixel: it or a neighbour agrees
+                uj = (u[k] + du).clamp(0, cj.width - 1)
+                vj = (v[k] + dv).clamp(0, cj.height - 1)
+                hit |= (A[j][vj, uj] >= 0.5) & ((q[k, 2] - D[j][vj, uj]).abs() < tol)
+            agree[k] += hit.int()
+        d = D[i].clone()
+        bad = agree < min_views
+        d[vv[bad], uu[bad]] = float("nan")
+        out.append((d.numpy(), renders[i][1]))
+    return out
+
+
 def grid_points(lo: np.ndarray, hi: np.ndarray, resolution: int):
     """(voxel centres [X, Y, Z, 3], voxel size) of a grid over the box [lo, hi] with ``resolution`` voxels along its
     longest side."""
@@ -96,8 +149,9 @@ def grid_points(lo: np.ndarray, hi: np.ndarray, resolution: int):
 def fuse_tsdf(points: np.ndarray, renders, cams: list[Camera], trunc: float):
     """(tsdf [X, Y, Z] in [-1, 1], weight [X, Y, Z]) of voxel centres ``points`` [X, Y, Z, 3]: the mean over views
     of clip((depth − z) / trunc, −1, 1) where the voxel projects onto the object (alpha ≥ 0.5) and lies at most
-    ``trunc`` behind its surface; +1 (free) where it projects off the object. A voxel no view measured (more than
-    ``trunc`` behind the surface wherever it is seen) is inside: −1 (float32, torch on the CPU)."""
+    ``trunc`` behind its surface; +1 (free) where it projects off the object; nothing where the depth is NaN
+    (unknown, :func:`consistent_depths`). A voxel no view measured (more than ``trunc`` behind the surface wherever
+    it is seen) is inside: −1 (float32, torch on the CPU)."""
     p = torch.as_tensor(points.reshape(-1, 3), dtype=torch.float32)
     acc = torch.zeros(len(p))
     wsum = torch.zeros(len(p))
@@ -113,7 +167,7 @@ def fuse_tsdf(points: np.ndarray, renders, cams: list[Camera], trunc: float):
         gap = torch.as_tensor(depth, dtype=torch.float32).reshape(-1)[flat] - z[i]  # > 0: in front of the surface
         on = a >= 0.5
         sdf = torch.where(on, torch.clamp(gap / trunc, -1.0, 1.0), torch.ones_like(gap))
-        use = ~on | (gap > -trunc)
+        use = ~on | (gap > -trunc)  # False for an unknown (NaN) depth
         acc.index_add_(0, i[use], sdf[use])
         wsum.index_add_(0, i[use], torch.ones(int(use.sum())))
     tsdf = torch.where(wsum > 0, acc / wsum.clamp(min=1), -torch.ones_like(acc))
@@ -213,6 +267,7 @@ def extract_mesh(canonical, cfg: ExtractConfig) -> Mesh:
     with torch.no_grad():
         renders = render_depths(g, cams, cfg.backend)
     points, voxel = grid_points(lo, hi, cfg.resolution)
+    renders = consistent_depths(renders, cams, tol=voxel, min_views=cfg.min_views)
     tsdf, _ = fuse_tsdf(points, renders, cams, trunc=3.0 * voxel)
     tsdf = fill_cavities(tsdf)
     verts, faces = marching_cubes(tsdf, lo, voxel)

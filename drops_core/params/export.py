@@ -37,6 +37,9 @@ class Params:
     mesh_resolution: PositiveCount = 128  # extraction: TSDF voxels along the longest side of the foreground box
     mesh_views: PositiveCount = 32  # extraction: cameras (Fibonacci sphere) whose rendered depth is fused
     mesh_view_size: Pixels = 192  # extraction: their image size, pixels
+    # extraction: a rendered depth is fused only where at least this many other views see the same surface (within
+    # a voxel); 0: every depth (drops_core.mesh.extract.consistent_depths)
+    mesh_consistent_views: Count = 2
     mesh_skinning: str = "lbs"  # lbs (blend of the nearest Gaussians' motions) | bones (coarse Gaussians as bones)
     skin_neighbours: PositiveCount = 8  # drivers blended per vertex
     bone_fraction: UnitInterval = 0.01  # mesh_skinning bones: this fraction of the foreground Gaussians are bones
