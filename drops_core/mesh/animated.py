@@ -10,13 +10,14 @@ and USD's ``displayColor`` are linear, so they are converted (IEC 61966-2-1).
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from drops_core.mesh.axes import convert, to_y_up, up_axis
-from drops_core.mesh.extract import ExtractConfig, Mesh, MeshError, extract_mesh, prescan_mesh
+from drops_core.mesh.extract import ExtractConfig, Mesh, MeshError, extract_mesh, prescan_mesh, prescan_mesh_file
 from drops_core.mesh.skinning import skin_mesh
 
 GLB_NAME, USD_NAME = "animated.glb", "animated.usdc"
@@ -43,8 +44,18 @@ def object_mesh(model, scene, cfg) -> Mesh:
         m = prescan_mesh(scene, model.canonical, cfg.mesh_faces)
         if m is not None:
             return m
+        info, _ = prescan_mesh_file(scene)
         if cfg.mesh_source == "prescan":
-            raise MeshError("export.mesh_source prescan: the scene names no pre-scan mesh (scene.json mesh_prescan)")
+            raise MeshError(
+                f"export.mesh_source prescan: the scene's pre-scan mesh {info['mesh']} is not there"
+                if info
+                else "export.mesh_source prescan: the scene names no pre-scan mesh (scene.json mesh_prescan)"
+            )
+        if info:
+            logging.getLogger("drops").warning(
+                "export: the scene's pre-scan mesh %s is not there; extracting the mesh from the canonical model",
+                info["mesh"],
+            )
     ex = ExtractConfig(
         max_faces=cfg.mesh_faces,
         resolution=cfg.mesh_resolution,

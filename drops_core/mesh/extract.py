@@ -275,15 +275,28 @@ def extract_mesh(canonical, cfg: ExtractConfig) -> Mesh:
     return Mesh(verts, faces, vertex_colors(verts, g), "extracted")
 
 
-def prescan_mesh(scene, canonical, max_faces: int) -> Mesh | None:
-    """The scene's pre-scan mesh (scene.json ``mesh_prescan``: ``mesh`` file, ``mesh_to_world`` 4×4 similarity)
-    in the world, cleaned like an extraction; None when the scene names none or its file is gone. Vertex colours
-    from the canonical Gaussians (the model's own colours, whatever the file carries)."""
+def prescan_mesh_file(scene):
+    """(scene.json's ``mesh_prescan`` entry or {} when the scene names no pre-scan mesh, its mesh file or None when
+    that file is not there). A relative ``mesh`` path is tried as recorded (``drops prepare mesh-prescan`` keeps the
+    path it was given), then relative to the scene folder."""
     from pathlib import Path
 
     info = (getattr(scene, "meta", None) or {}).get("mesh_prescan") or {}
-    path = Path(str(info.get("mesh", "")))
-    if not info or not path.is_file() or "mesh_to_world" not in info:
+    if not isinstance(info, dict) or "mesh_to_world" not in info or not info.get("mesh"):
+        return {}, None
+    path = Path(str(info["mesh"]))
+    root = getattr(scene, "root", None)
+    tries = [path] if path.is_absolute() or root is None else [path, Path(root) / path]
+    return info, next((p for p in tries if p.is_file()), None)
+
+
+def prescan_mesh(scene, canonical, max_faces: int) -> Mesh | None:
+    """The scene's pre-scan mesh (scene.json ``mesh_prescan``: ``mesh`` file, ``mesh_to_world`` 4×4 similarity)
+    in the world, cleaned like an extraction; None when the scene names none or its file is gone
+    (:func:`prescan_mesh_file`). Vertex colours from the canonical Gaussians (the model's own colours, whatever the
+    file carries)."""
+    info, path = prescan_mesh_file(scene)
+    if path is None:
         return None
     import trimesh
 
