@@ -9,12 +9,18 @@ bench and batch results).
   failed or interrupted write leaves the previous file (or none), never a truncated one.
 * **Checked:** the free space is compared with the size before writing; a full disk, a read-only folder or a
   permission error is a :class:`~drops_core.errors.DiskWriteError` naming the final file and the fix.
+* **No stale file:** a writer that deliberately leaves out a file it publishes other times (skipped for size, turned
+  off) records it with :func:`mark_withdrawn` in the folder it writes (an artifact, a staging folder); publishing that
+  folder removes the destination's earlier copy (:func:`withdraw_stale`, :func:`withdraw`: no link followed, only a
+  regular file removed) and logs why, so no file from an earlier run looks current.
 """
 
 from __future__ import annotations
 
 import contextlib
 import errno
+import json
+import logging
 import os
 import shutil
 import stat
@@ -24,6 +30,8 @@ from pathlib import Path
 
 from drops_core.errors import DiskWriteError, InputError
 from drops_core.io.checked import free_space, newest_file, os_write_error
+
+log = logging.getLogger("drops")
 
 WHERE = "DROPS_OUTPUTS (or --out)"  # what a user points elsewhere when the destination cannot be written
 
@@ -212,9 +220,81 @@ def staged(out, base, where: str = WHERE) -> Iterator[Path]:
         except OSError as e:
             name = getattr(e, "filename", None) or newest_file(stage) or stage
             raise os_write_error(str(name).replace(f"{stage}/", f"{out}/"), e, where) from e
+        gone = withdrawn(stage)
+        (stage / WITHDRAWN).unlink(missing_ok=True)
         publish_tree(stage, out, base, where, move=True)
+        _withdraw_all(gone, out, base, where)
     finally:
         shutil.rmtree(stage, ignore_errors=True)
+
+
+WITHDRAWN = ".withdrawn.json"  # in a written folder: {file name: why it was left out this time}
+
+
+def mark_withdrawn(folder, name: str, why: str) -> None:
+    """Record in ``folder`` (an artifact, a staging folder) that its file ``name`` (a path relative to it) was
+    deliberately left out this time, and ``why``: publishing the folder removes an earlier copy of ``name`` from the
+    destination (:func:`withdraw_stale`; :func:`staged` does it itself)."""
+    p = Path(folder) / WITHDRAWN
+    marks = withdrawn(folder)
+    marks[str(name)] = str(why)
+    p.write_text(json.dumps(marks, indent=1, sort_keys=True) + "\n")
+
+
+def withdrawn(folder) -> dict[str, str]:
+    """{file name: why} that ``folder`` records as deliberately left out ({} if none)."""
+    p = Path(folder) / WITHDRAWN
+    if not p.is_file() or p.is_symlink():
+        return {}
+    try:
+        marks = json.loads(p.read_text())
+    except (OSError, ValueError):
+        return {}
+    return {str(k): str(v) for k, v in marks.items()} if isinstance(marks, dict) else {}
+
+
+def withdraw(dst, base, where: str = WHERE) -> bool:
+    """Remove the regular file ``dst`` (inside ``base``) if it is there, following no link on the way; True when a
+    file was removed. A link or a folder at ``dst`` is left alone (LinkRefused: drops removes only its own files)."""
+    dst = Path(dst)
+    with _dest_dir(dst, base, where) as (dir_fd, name):
+        try:
+            st = os.lstat(name, dir_fd=dir_fd)
+        except FileNotFoundError:
+            return False
+        if not stat.S_ISREG(st.st_mode):
+            raise (
+                _refuse(dst, dir_fd, name)
+                if stat.S_ISLNK(st.st_mode)
+                else LinkRefused(f"{dst} exists and is not a regular file: remove it and re-run")
+            )
+        try:
+            os.unlink(name, dir_fd=dir_fd)
+        except FileNotFoundError:
+            return False
+        except OSError as e:
+            raise os_write_error(dst, e, where) from e
+    return True
+
+
+def withdraw_stale(src_dir, dst_dir, base, only=None, where: str = WHERE) -> list[Path]:
+    """Remove from ``dst_dir`` each file ``src_dir`` records as left out (:func:`mark_withdrawn`; of those in
+    ``only`` when given, e.g. a stage's ``publish`` list), one log line each with the reason; returns the paths
+    removed."""
+    marks = withdrawn(src_dir)
+    if only is not None:
+        marks = {k: v for k, v in marks.items() if k in set(only)}
+    return _withdraw_all(marks, Path(dst_dir), base, where)
+
+
+def _withdraw_all(marks: dict[str, str], dst_dir: Path, base, where: str) -> list[Path]:
+    out = []
+    for name, why in sorted(marks.items()):
+        dst = Path(dst_dir) / name
+        if withdraw(dst, base, where):
+            log.info("removed %s from an earlier run: this run left it out (%s)", dst, why)
+            out.append(dst)
+    return out
 
 
 def _remove_dead_staging(out: Path):

@@ -84,13 +84,22 @@ def animate_mesh(model, scene, cfg) -> Animated:
 
 
 def export_animated(model, scene, out: Path, cfg, log=None) -> tuple[list[Path], Animated | None]:
-    """Write the files of the module docstring into ``out``: (paths written, the animated mesh or None)."""
+    """Write the files of the module docstring into ``out``: (paths written, the animated mesh or None). A file
+    left out (its param off, over the size bound, nothing to mesh) is recorded with its reason in ``out``
+    (:func:`drops_core.io.publish.mark_withdrawn`), so publishing ``out`` removes an earlier run's copy."""
+    if not cfg.gltf:
+        _withdraw(out, GLB_NAME, "export.gltf is false")
+    if not cfg.usd:
+        _withdraw(out, USD_NAME, "export.usd is false")
     if not (cfg.gltf or cfg.usd):
         return [], None
     try:
         anim = animate_mesh(model, scene, cfg)
     except MeshError as e:
         _say(log, "warning", "export: no %s / %s (%s)", GLB_NAME, USD_NAME, e)
+        for name, on in ((GLB_NAME, cfg.gltf), (USD_NAME, cfg.usd)):
+            if on:
+                _withdraw(out, name, str(e))
         return [], None
     R = to_y_up(anim.up)
     frames = convert(anim.frames, R)
@@ -98,19 +107,28 @@ def export_animated(model, scene, out: Path, cfg, log=None) -> tuple[list[Path],
     fps = float(cfg.fps or scene.fps)
     V, F, T = len(anim.mesh.vertices), len(anim.mesh.faces), anim.frames.shape[0]
     written = []
-    if cfg.gltf and _within(GLB_NAME, _glb_mb(T, V, F), cfg, log, "gltf"):
+    if cfg.gltf and _within(out, GLB_NAME, _glb_mb(T, V, F), cfg, log, "gltf"):
         from drops_core.mesh.gltf import write_glb
 
         written.append(write_glb(out / GLB_NAME, frames, anim.mesh.faces, colors, fps, name=scene.name))
     if cfg.usd:
         pts = _gaussian_points(model, cfg.track_fg_threshold, R)
-        if _within(USD_NAME, _usd_mb(T, V, F, len(pts[1])), cfg, log, "usd"):
+        if _within(out, USD_NAME, _usd_mb(T, V, F, len(pts[1])), cfg, log, "usd"):
             from drops_core.mesh.usd import write_usd
 
             written.append(write_usd(out / USD_NAME, frames, anim.mesh.faces, colors, fps, *pts))
     _say(log, "info", "export: animated mesh (%s, %d vertices, %d faces, %d frames, world %s up → +Y)",
          anim.mesh.source, V, F, T, anim.up)  # fmt: skip
     return written, anim
+
+
+def _withdraw(out: Path, name: str, why: str) -> None:
+    """Record that ``out`` has no ``name`` this time, and why (an earlier export's copy is removed on publishing);
+    nothing when ``out`` is not a folder (then nothing is published from it either)."""
+    from drops_core.io.publish import mark_withdrawn
+
+    if Path(out).is_dir():
+        mark_withdrawn(out, name, why)
 
 
 def _gaussian_points(model, fg_threshold: float, R: np.ndarray):
@@ -134,12 +152,14 @@ def _usd_mb(T, V, F, N) -> float:
     return usd_size(T, V, F, N) / 1e6
 
 
-def _within(name: str, mb: float, cfg, log, param: str) -> bool:
-    """Whether a file of ``mb`` MB is within ``animated_max_mb`` (else one info line says it is skipped)."""
+def _within(out: Path, name: str, mb: float, cfg, log, param: str) -> bool:
+    """Whether a file of ``mb`` MB is within ``animated_max_mb`` (else one info line says it is skipped, and it is
+    recorded as left out of ``out``)."""
     if mb <= cfg.animated_max_mb:
         return True
     _say(log, "info", "export: no %s (%.3g MB > animated_max_mb %s; raise it, or --set export.%s=false to silence)",
          name, mb, cfg.animated_max_mb, param)  # fmt: skip
+    _withdraw(out, name, f"{mb:.3g} MB > export.animated_max_mb {cfg.animated_max_mb}")
     return False
 
 

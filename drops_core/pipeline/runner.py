@@ -31,7 +31,7 @@ from drops_core.io.checked import (
     os_write_error,
     torch_write_failed,
 )
-from drops_core.io.publish import ensure_dir, publish_file, publish_tree
+from drops_core.io.publish import ensure_dir, publish_file, publish_tree, withdraw_stale
 from drops_core.pipeline.config import PipelineConfig
 from drops_core.pipeline.context import StageContext
 from drops_core.pipeline.hashing import FileDigestCache, InputChangedError, code_digest, sha256_json
@@ -340,7 +340,8 @@ class Runner:
 
     def _publish(self, name: str, out_dir: Path):
         """Copy the stage's ``publish`` files (and folders) from its artifact to ``out_dir`` with the one safe
-        publisher (:mod:`drops_core.io.publish`: no link followed, atomic, free space checked)."""
+        publisher (:mod:`drops_core.io.publish`: no link followed, atomic, free space checked); a file the artifact
+        records as left out (``mark_withdrawn``: skipped for size, turned off) is removed from ``out_dir``."""
         spec = self.config.stages[name]
         src = self.artifact(name)
         for rel in spec.publish:
@@ -349,6 +350,7 @@ class Runner:
                 publish_tree(p, out_dir / rel, outputs_root())
             elif p.is_file():
                 publish_file(p, out_dir / rel, outputs_root())
+        withdraw_stale(src, out_dir, outputs_root(), only=spec.publish)
 
     def referenced(self) -> set[tuple[str, str, str]]:
         return {(self.scene.name, n, k) for n, k in self._keys.items()}
