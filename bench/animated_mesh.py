@@ -11,7 +11,10 @@ For each scene it reads the cached ``dmp_fit`` and ``evaluate`` artifacts of the
 * per frame: the animated mesh's vertex error and the foreground Gaussians' centre error against the GT surface,
   both measured the same way — each point's nearest GT surface point at frame 0, moved with its GT part to frame t
   (a dense GT track per point), mean distance (cm); beside the evaluate stage's EPE on the scene's GT tracks; the
-  ratio mesh / Gaussians (goal ≤ 1.2);
+  ratio mesh / Gaussians (goal ≤ 1.2); and the error of the Gaussians each vertex follows (its ``skin_neighbours``
+  nearest foreground Gaussians, mean over vertices) with the ratio mesh / those — the mesh samples the surface
+  evenly while the Gaussians crowd where the fit densified, so the first ratio also compares two samplings of the
+  surface, the second the mesh with the Gaussians that drive it;
 * the time the mesh export takes (extraction + skinning) and the file sizes.
 
 GT surfaces: the built-in demo (its part meshes moved by pybullet forward kinematics, drops_core.scene.demo) and
@@ -149,29 +152,37 @@ def scene_report(scene: str, overrides: list[str], run: bool) -> list[str]:
         f"({diag:.3f} m; mesh → GT {1000 * acc:.1f} mm, GT → mesh {1000 * comp:.1f} mm)",
     ]
     tracking = read_table(r.artifact("evaluate") / "per_frame_tracking.parquet").to_pydict()
-    lines += per_frame_table(model, anim, gt, cfg.track_fg_threshold, tracking)
+    lines += per_frame_table(model, anim, gt, cfg.track_fg_threshold, tracking, cfg.skin_neighbours)
     return lines
 
 
-def per_frame_table(model, anim, gt: GTSurface, fg_threshold: float, tracking: dict) -> list[str]:
-    """Mesh vertices vs foreground Gaussians against dense GT surface tracks, per frame (cm), beside the EPE."""
+def per_frame_table(model, anim, gt: GTSurface, fg_threshold: float, tracking: dict, k: int = 8) -> list[str]:
+    """Mesh vertices vs foreground Gaussians (all; those each vertex follows: its ``k`` nearest) against dense GT
+    surface tracks, per frame (cm), beside the EPE."""
+    from scipy.spatial import cKDTree
+
     fg = model.canonical.fg.numpy() >= fg_threshold
     gauss = model.means.numpy().astype(np.float64)[:, fg]
     err_mesh = np.linalg.norm(anim.frames - gt.tracks(anim.frames[0]), axis=-1).mean(1)  # [T]
-    err_gauss = np.linalg.norm(gauss - gt.tracks(gauss[0]), axis=-1).mean(1)
+    per_gauss = np.linalg.norm(gauss - gt.tracks(gauss[0]), axis=-1)  # [T, N]
+    err_gauss = per_gauss.mean(1)
+    _, near = cKDTree(gauss[0]).query(anim.frames[0], k=min(k, gauss.shape[1]))
+    err_follow = per_gauss[:, np.asarray(near).reshape(len(anim.frames[0]), -1)].mean(axis=(1, 2))
     epe = dict(zip(tracking.get("frame", []), tracking.get("epe_all", [])))
-    out = ["", "| frame | mesh vertices (cm) | fg Gaussians (cm) | mesh / Gaussians | EPE, GT tracks (cm) |",
-           "| --- | --- | --- | --- | --- |"]  # fmt: skip
+    out = ["", "| frame | mesh vertices (cm) | fg Gaussians (cm) | mesh / Gaussians | Gaussians followed (cm) | "
+           "mesh / followed | EPE, GT tracks (cm) |", "| --- | --- | --- | --- | --- | --- | --- |"]  # fmt: skip
     for t in range(len(err_mesh)):
         e = epe.get(t)
         out.append(
             f"| {t} | {100 * err_mesh[t]:.2f} | {100 * err_gauss[t]:.2f} | {err_mesh[t] / err_gauss[t]:.2f} | "
+            f"{100 * err_follow[t]:.2f} | {err_mesh[t] / err_follow[t]:.2f} | "
             f"{'n/a' if e is None else f'{100 * e:.2f}'} |"
         )
     epe_mean = np.nanmean([np.nan if v is None else v for v in epe.values()] or [np.nan])
     out.append(
         f"| mean | {100 * err_mesh.mean():.2f} | {100 * err_gauss.mean():.2f} | "
-        f"{err_mesh.mean() / err_gauss.mean():.2f} | {100 * epe_mean:.2f} |"
+        f"{err_mesh.mean() / err_gauss.mean():.2f} | {100 * err_follow.mean():.2f} | "
+        f"{err_mesh.mean() / err_follow.mean():.2f} | {100 * epe_mean:.2f} |"
     )
     return out
 
