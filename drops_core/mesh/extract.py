@@ -7,9 +7,9 @@ each on-object pixel's depth is kept only where at least ``min_views`` other vie
 back-projected point within one voxel of their depth at its pixel or a neighbour: the geometric consistency check of
 multi-view depth fusion); the kept depths are fused into a truncated signed distance field on a voxel grid over their
 box (pixels off the object, alpha < 0.5, carve free space; free pockets enclosed by the object are filled), the zero
-level set is triangulated by marching cubes (scikit-image), and the mesh is cleaned (largest connected component, degenerate faces dropped)
-and decimated to at most ``max_faces`` faces (quadric decimation, fast-simplification). Vertex colours: the
-inverse-distance blend of the nearest canonical Gaussians' colours.
+level set is triangulated by marching cubes (scikit-image), and the mesh is cleaned (largest connected component,
+degenerate faces dropped) and decimated to at most ``max_faces`` faces (quadric decimation, fast-simplification).
+Vertex colours: the inverse-distance blend of the nearest canonical Gaussians' colours.
 """
 
 from __future__ import annotations
