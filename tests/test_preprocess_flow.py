@@ -118,7 +118,7 @@ def test_sample_takes_more_points_than_a_remap_side():
     rng = np.random.default_rng(0)
     field = rng.normal(size=(256, 256, 2)).astype(np.float32)
     pts = rng.uniform(-3, 259, size=(256 * 256 + 7, 2)).astype(np.float32)  # some outside: clamped to the border
-    got = F.sample(field, pts)
+    got = flow_ops.sample(field, pts)
     assert got.shape == (len(pts), 2)
     idx = rng.choice(len(pts), 300, replace=False)
     one = [
@@ -126,4 +126,4 @@ def test_sample_takes_more_points_than_a_remap_side():
         for p in pts[idx]
     ]
     np.testing.assert_array_equal(got[idx], np.stack(one).reshape(-1, 2))
-    assert F.sample(field[..., 0], pts[:5]).shape == (5,) and F.sample(field, pts[:0]).shape == (0, 2)
+    assert flow_ops.sample(field[..., 0], pts[:5]).shape == (5,) and flow_ops.sample(field, pts[:0]).shape == (0, 2)
