@@ -53,9 +53,9 @@ test-slurm: $(STAMP)
 # `drops view` end to end in headless Chromium (installs chromium + chromium-driver with apt-get when root, skips
 # saying why when no browser can start); screenshots into $(SHOTS) when set.
 test-browser: $(STAMP)
-	DROPS_SCREENSHOTS=$(SHOTS) $(PY) -m pytest -q -m slow -rs tests/test_viewer_browser.py $(ARGS)
+	DROPS_SCREENSHOTS=$(SHOTS) $(PY) -m pytest -q -m slow -rs tests/viewer/test_viewer_browser.py $(ARGS)
 
-# animated.glb / animated.usdc imported, played and rendered in Blender itself (tests/test_blender.py): installs
+# animated.glb / animated.usdc imported, played and rendered in Blender itself (tests/mesh/test_blender.py): installs
 # Blender as a Python module (bpy 4.5 LTS, Python 3.11) into its own environment when missing; the test skips,
 # saying why, when bpy cannot be installed or imported (install log: .venv-blender.log).
 BLENDER_VENV := .venv-blender
@@ -64,7 +64,7 @@ test-blender: $(STAMP)
 	@$(BLENDER_VENV)/bin/python -c "import bpy" 2>/dev/null || { echo "installing $(BPY) into $(BLENDER_VENV) ..."; \
 		( $(PYTHON) -m venv $(BLENDER_VENV) && $(BLENDER_VENV)/bin/pip install --quiet "$(BPY)" numpy ) \
 		> $(BLENDER_VENV).log 2>&1 || echo "test-blender: $(BPY) could not be installed (see $(BLENDER_VENV).log)" >&2; }
-	DROPS_BLENDER_PYTHON=$(BLENDER_VENV)/bin/python $(PY) -m pytest -q -m blender -rs tests/test_blender.py $(ARGS)
+	DROPS_BLENDER_PYTHON=$(BLENDER_VENV)/bin/python $(PY) -m pytest -q -m blender -rs tests/mesh/test_blender.py $(ARGS)
 
 status: $(STAMP)
 	$(DROPS) status $(SEQ)

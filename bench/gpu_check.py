@@ -4,7 +4,7 @@
 
 Parts, each in its own process with its own timeout (a failure or time-out in one does not stop the others):
   env         torch / CUDA / card / gsplat / nvcc versions and the gsplat build record of gpu_check.sh
-  cuda_tests  pytest -m cuda, then tests/test_gsplat_backend.py
+  cuda_tests  pytest -m cuda, then tests/render/test_gsplat_backend.py
   compare     gsplat (CUDA) against the C++ CPU kernel on the same float32 Gaussians: forward colour / depth / alpha
               and gradients, random and edge cases (drops_core/render/compare.py); without CUDA the same harness
               runs the CPU backends against the dense float64 reference, so the harness itself is exercised
@@ -124,7 +124,8 @@ def part_cuda_tests(args, rec: Recorder) -> None:
     if broken and broken != NO_CUDA:
         rec.set("skipped", broken)
         return
-    runs = {"pytest -m cuda": ["-m", "cuda"], "tests/test_gsplat_backend.py": ["tests/test_gsplat_backend.py"]}
+    gsplat = "tests/render/test_gsplat_backend.py"
+    runs = {"pytest -m cuda": ["-m", "cuda"], gsplat: [gsplat]}
     for name, extra in runs.items():
         cmd = [
             sys.executable,

@@ -3,7 +3,7 @@ whether refs.json kept both profiles. Run it against any checkout to compare sto
 
     PYTHONPATH=<checkout> python bench/store_stress.py --commits 400 [--same-key]
 
-(the committer below is the loop tests/test_store_concurrency.py runs; both processes start their first commit
+(the committer below is the loop tests/pipeline/test_store_concurrency.py runs; both processes start their first commit
 together).
 """
 

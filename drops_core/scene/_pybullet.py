@@ -1,6 +1,6 @@
 """pybullet TinyRenderer as a ground-truth camera: OpenCV cameras in, RGB / metric depth / segmentation out.
 
-Conventions (measured, see tests/test_demo_scene.py for the check by back-projecting depth onto the mesh):
+Conventions (measured, see tests/scene/test_demo_scene.py for the check by back-projecting depth onto the mesh):
 
 * TinyRenderer maps NDC x to screen ``(x_ndc + 1) · W / 2`` and samples pixel centres at integer screen
   coordinates, then flips rows (image row ``r`` is screen row ``H − 1 − r``). For a symmetric OpenGL frustum this

@@ -1,5 +1,5 @@
 """Headless Chromium (Debian's ``chromium`` + ``chromium-driver``, software WebGL through SwiftShader) driven by
-Selenium, for the viewer's end-to-end test (tests/test_viewer_browser.py) and ``bench/viewer.py``.
+Selenium, for the viewer's end-to-end test (tests/viewer/test_viewer_browser.py) and ``bench/viewer.py``.
 ``ensure_browser`` installs what is missing (apt-get, pip) when allowed, else says why it cannot."""
 
 from __future__ import annotations
