@@ -16,8 +16,8 @@ import numpy as np
 import pyarrow as pa
 
 from drops_core.dynamic import DynamicModel
-from drops_core.io import write_png, write_table
 from drops_core.evaluation.evaluate import evaluate_model
+from drops_core.io import write_png, write_table
 from drops_core.params.evaluate import Params
 
 VIEW_FIELDS = [("split", pa.string()), ("view", pa.int32()), ("frame", pa.int32())] + [
