@@ -97,12 +97,14 @@ def git(*args: str) -> str:
     return subprocess.run(["git", *args], cwd=ROOT, check=True, capture_output=True, text=True).stdout
 
 
-def move() -> None:
+def move() -> set[Path]:
+    moved = set()
     for name, folder in sorted(FOLDER.items()):
         src, dst = TESTS / f"{name}.py", TESTS / folder / f"{name}.py"
         if src.exists():
             dst.parent.mkdir(exist_ok=True)
             git("mv", str(src.relative_to(ROOT)), str(dst.relative_to(ROOT)))
+            moved.add(dst)
     for d in [TESTS, *{TESTS / f for f in FOLDER.values()}]:  # packages: conftest is tests.conftest, no sys.path games
         init = d / "__init__.py"
         if not init.exists():
@@ -110,6 +112,7 @@ def move() -> None:
             git("add", str(init.relative_to(ROOT)))
     for stray in sorted(TESTS.glob("test_*.py")):
         print(f"not in MAP, left in tests/: {stray.name}", file=sys.stderr)
+    return moved
 
 
 def rewrite(text: str, moved: bool) -> str:
@@ -117,7 +120,7 @@ def rewrite(text: str, moved: bool) -> str:
     text = re.sub(rf"\bfrom ({helpers}) import\b", r"from tests.helpers.\1 import", text)
     text = re.sub(rf"\bfrom tests\.({helpers}) import\b", r"from tests.helpers.\1 import", text)
     text = re.sub(r"\bfrom conftest import\b", "from tests.conftest import", text)
-    if moved:  # the repository root is one level further up
+    if moved:  # moved just now: the repository root is one level further up
         text = text.replace("Path(__file__).resolve().parents[1]", "Path(__file__).resolve().parents[2]")
     return text
 
@@ -130,10 +133,10 @@ def paths(text: str) -> str:
     return text
 
 
-def fix() -> None:
+def fix(moved: set[Path]) -> None:
     for path in sorted(TESTS.rglob("*.py")):
         old = path.read_text()
-        new = paths(rewrite(old, moved=path.parent != TESTS))
+        new = paths(rewrite(old, moved=path in moved))
         if new != old:
             path.write_text(new)
     for rel in git("ls-files").splitlines():
@@ -149,5 +152,4 @@ def fix() -> None:
 
 
 if __name__ == "__main__":
-    move()
-    fix()
+    fix(move())
