@@ -48,7 +48,7 @@ AXIS_LABEL = {"res": "image pixels (res²)", "frames": "video frames", "views": 
 # --quick: tiny scenes, one size per axis besides the shared tiny centre (so every axis still has two points)
 QUICK_CENTER = {"res": 32, "frames": 3, "views": 10}
 QUICK_SIZES = {"res": [32, 40], "frames": [3, 4], "views": [10, 12]}
-QUICK_SETS = [  # as tests/test_end_to_end.py's TINY: every stage runs for real, only the work shrinks
+QUICK_SETS = [  # as tests/e2e/test_end_to_end.py's TINY: every stage runs for real, only the work shrinks
     "prescan_3dgs.iterations=12",
     "prescan_3dgs.densify_from=4",
     "prescan_3dgs.densify_until=9",

@@ -3,9 +3,9 @@
 ``masked_norm_film_act(conv, mask, gamma, beta, film_scale, film_shift, eps, slope)`` is, at every pixel of the
 mask, the plain block of drops_core.motion.unet (:class:`~drops_core.motion.pconv.MaskedBatchNorm2d`, then
 ``y (1 + film_scale) + film_shift``, then LeakyReLU, then ``* mask``) — to float rounding, checked against that
-plain path and by gradcheck in float64 (tests/test_motion_fast_paths.py). Why: autograd runs the plain chain as about
-16 element-wise passes over the [V, C, H, W] activations forward and 30 backward, about a third of a U-Net pass on the
-CPU; this forward makes 8 and its hand-written backward about 12. The per-channel algebra: with
+plain path and by gradcheck in float64 (tests/motion/test_motion_fast_paths.py). Why: autograd runs the plain chain
+as about 16 element-wise passes over the [V, C, H, W] activations forward and 30 backward, about a third of a U-Net
+pass on the CPU; this forward makes 8 and its hand-written backward about 12. The per-channel algebra: with
 centered = (x − μ) · mask, inv = (σ² + eps)^(−1/2), a = γ (1 + s) inv and e = β (1 + s) + b, the output is
 LeakyReLU(a · centered + e) · mask, and the BatchNorm backward is
 dx = a · mask · (dz − Σdz / n − centered · inv² · Σ(dz · centered) / n) over the n valid pixels.

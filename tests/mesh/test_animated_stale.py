@@ -9,12 +9,12 @@ import logging
 import os
 
 import pytest
-from conftest import make_tiny_scene
-from hostile import drops, make_project
-from toy_dynamic import toy_model
 
 from drops_core.io.publish import LinkRefused, mark_withdrawn, staged, withdraw, withdraw_stale, withdrawn
 from drops_core.pipeline.config import stage_config
+from tests.conftest import make_tiny_scene
+from tests.helpers.hostile import drops, make_project
+from tests.helpers.toy_dynamic import toy_model
 
 TINY = dict(mesh_resolution=16, mesh_views=6, mesh_view_size=32, mesh_faces=500)
 

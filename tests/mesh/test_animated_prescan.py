@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 import trimesh
 from click.testing import CliRunner
-from gltf_read import glb_frames
-from toy_dynamic import make_toy_project, toy_model
 
 from drops_core.cli import cli
 from drops_core.mesh import axes
+from tests.helpers.gltf_read import glb_frames
+from tests.helpers.toy_dynamic import make_toy_project, toy_model
 
 S, SHIFT = 2.0, np.array([0.0, 0.0, 0.01])  # the pre-scan mesh's similarity mesh → world: scale, translation
 

@@ -6,9 +6,9 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from toy_dynamic import toy_model
 
 from drops_core.mesh import extract as ex
+from tests.helpers.toy_dynamic import toy_model
 
 
 def _toy_renders(views=12, size=48):
