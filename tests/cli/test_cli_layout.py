@@ -15,7 +15,6 @@ CLI = ROOT / "drops_core" / "cli"
 MAX_MODULE_LINES = 400
 MAX_FUNCTION_LINES = 60
 UNLIMITED_MODULES = ("drops_core/motion/", "drops_core/preprocess/")  # reshaped by the motion-fit issue
-PENDING = {"drops_core/scene/validate.py"}  # split by issue 27's scene-format step
 
 
 def _sources():
@@ -27,7 +26,7 @@ def test_no_module_over_400_lines():
     long = [
         f"{rel}: {len(src.splitlines())} lines"
         for rel, src in _sources()
-        if len(src.splitlines()) > MAX_MODULE_LINES and not rel.startswith(UNLIMITED_MODULES) and rel not in PENDING
+        if len(src.splitlines()) > MAX_MODULE_LINES and not rel.startswith(UNLIMITED_MODULES)
     ]
     assert not long, long
 
@@ -35,8 +34,6 @@ def test_no_module_over_400_lines():
 def test_no_function_over_60_lines():
     long = []
     for rel, src in _sources():
-        if rel in PENDING:
-            continue
         for node in ast.walk(ast.parse(src)):
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
                 n = node.end_lineno - node.lineno + 1
