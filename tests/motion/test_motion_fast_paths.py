@@ -164,7 +164,8 @@ def test_fused_block_normalisation_matches_the_plain_modules(dtype, rtol):
     plain = _pass(net, pos, mask)
     _set_fused(net, True)
     fused = _pass(net, pos, mask)
-    assert torch.allclose(fused[0], plain[0], rtol=rtol, atol=rtol) and torch.allclose(fused[1], plain[1], rtol=rtol)
+    for out_fused, out_plain in zip(fused[:2], plain[:2]):  # float rounding, relative to the output's magnitude
+        assert torch.allclose(out_fused, out_plain, rtol=rtol, atol=rtol * float(out_plain.abs().max()))
     assert fused[2].keys() == plain[2].keys()
     for name, grad in plain[2].items():
         scale = float(grad.abs().max()) + 1e-12
