@@ -165,7 +165,7 @@ def export_all(
 
 def _model_files(model: DynamicModel, scene, out: Path, cfg: Params, log=None) -> list[Path]:
     """canonical.ply, trajectories.parquet, the viewer's inputs, tracks_tapvid3d.npz (``tapvid3d``) and the
-    per-frame PLYs (:func:`per_frame_ply_wanted`)."""
+    per-frame PLYs (:func:`per_frame_ply_wanted`; when left out, ``frames`` is marked so in ``out``)."""
     written = [
         model.canonical.save_ply(out / "canonical.ply"),
         write_trajectories(out / "trajectories.parquet", model.means, model.quats),
@@ -179,6 +179,12 @@ def _model_files(model: DynamicModel, scene, out: Path, cfg: Params, log=None) -
     if per_frame_ply_wanted(cfg.per_frame_ply, cfg.per_frame_ply_max_mb, model, log):
         for t in range(model.num_frames):
             written.append(model.gaussians_at(t).save_ply(out / "frames" / f"frame_{t:04d}.ply"))
+    elif Path(out).is_dir():  # publishing ``out`` removes an earlier export's frames/*.ply
+        from drops_core.io.publish import mark_withdrawn
+
+        mark_withdrawn(
+            out, "frames", f"export.per_frame_ply={cfg.per_frame_ply} (per_frame_ply_max_mb {cfg.per_frame_ply_max_mb})"
+        )
     return written
 
 

@@ -12,7 +12,9 @@ bench and batch results).
 * **No stale file:** a writer that deliberately leaves out a file it publishes other times (skipped for size, turned
   off) records it with :func:`mark_withdrawn` in the folder it writes (an artifact, a staging folder); publishing that
   folder removes the destination's earlier copy (:func:`withdraw_stale`, :func:`withdraw`: no link followed, only a
-  regular file removed) and logs why, so no file from an earlier run looks current.
+  regular file removed) and logs why, so no file from an earlier run looks current. A published *folder* (e.g.
+  ``frames/``) is the writer's whole set: after it is published the destination folder holds its files and no
+  others (:func:`prune_tree`), and a folder recorded as left out loses every file of an earlier run.
 """
 
 from __future__ import annotations
@@ -222,7 +224,10 @@ def staged(out, base, where: str = WHERE) -> Iterator[Path]:
             raise os_write_error(str(name).replace(f"{stage}/", f"{out}/"), e, where) from e
         gone = withdrawn(stage)
         (stage / WITHDRAWN).unlink(missing_ok=True)
+        folders = {p.name: _files_under(p) for p in stage.iterdir() if p.is_dir() and not p.is_symlink()}
         publish_tree(stage, out, base, where, move=True)
+        for name, keep in sorted(folders.items()):  # a folder the writer made is its whole set (publish_mirror)
+            _prune_logged(out / name, keep, base, where)
         _withdraw_all(gone, out, base, where)
     finally:
         shutil.rmtree(stage, ignore_errors=True)
@@ -291,10 +296,60 @@ def _withdraw_all(marks: dict[str, str], dst_dir: Path, base, where: str) -> lis
     out = []
     for name, why in sorted(marks.items()):
         dst = Path(dst_dir) / name
-        if withdraw(dst, base, where):
+        if dst.is_dir() and not dst.is_symlink():  # a folder left out: every file an earlier run published in it
+            gone = prune_tree(dst, set(), base, where)
+            if gone:
+                log.info("removed %d files from %s of an earlier run: this run left it out (%s)", len(gone), dst, why)
+            out += gone
+        elif withdraw(dst, base, where):
             log.info("removed %s from an earlier run: this run left it out (%s)", dst, why)
             out.append(dst)
     return out
+
+
+def prune_tree(dst_dir, keep: set[str], base, where: str = WHERE) -> list[Path]:
+    """Remove every regular file under ``dst_dir`` (inside ``base``) whose path relative to it is not in ``keep``
+    (:func:`withdraw`: no link followed; a link inside is neither followed nor removed); returns the paths removed.
+    Folders stay (they may hold a user's files)."""
+    dst_dir = Path(dst_dir)
+    if not dst_dir.is_dir() or dst_dir.is_symlink():
+        return []
+    out = []
+    for root, dirs, files in os.walk(dst_dir, followlinks=False):
+        dirs[:] = sorted(d for d in dirs if not (Path(root) / d).is_symlink())
+        for f in sorted(files):
+            path = Path(root) / f
+            if str(path.relative_to(dst_dir)) in keep or path.is_symlink() or _in_flight(f):
+                continue
+            if withdraw(path, base, where):
+                out.append(path)
+    return out
+
+
+def _in_flight(name: str) -> bool:
+    """Whether ``name`` is a write in progress (:func:`publishing`'s temporary ``.<name>.<pid>-<ns>.part``)."""
+    return name.startswith(".") and name.endswith(".part")
+
+
+def publish_mirror(src_dir, dst_dir, base, where: str = WHERE, move: bool = False) -> list[Path]:
+    """:func:`publish_tree`, then :func:`prune_tree` of the files ``src_dir`` does not have (one log line when an
+    earlier run's files went): ``dst_dir`` holds this folder's files and no others. Returns the published paths."""
+    keep = _files_under(Path(src_dir))
+    written = publish_tree(src_dir, dst_dir, base, where, move=move)
+    _prune_logged(Path(dst_dir), keep, base, where)
+    return written
+
+
+def _files_under(folder: Path) -> set[str]:
+    """The paths, relative to ``folder``, of the regular files under it (links left out, as publish_tree does)."""
+    return {str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file() and not p.is_symlink()}
+
+
+def _prune_logged(dst_dir: Path, keep: set[str], base, where: str) -> list[Path]:
+    gone = prune_tree(dst_dir, keep, base, where)
+    if gone:
+        log.info("removed %d files from %s that an earlier run wrote and this one did not", len(gone), dst_dir)
+    return gone
 
 
 def _remove_dead_staging(out: Path):

@@ -30,7 +30,7 @@ from drops_core.io.checked import (
     os_write_error,
     torch_write_failed,
 )
-from drops_core.io.publish import ensure_dir, publish_file, publish_tree, withdraw_stale
+from drops_core.io.publish import ensure_dir, publish_file, publish_mirror, withdraw_stale
 from drops_core.pipeline.config import PipelineConfig
 from drops_core.pipeline.context import StageContext
 from drops_core.pipeline.environment import numeric_environment, resolve_device
@@ -327,13 +327,14 @@ class Runner:
     def _publish(self, name: str, out_dir: Path):
         """Copy the stage's ``publish`` files (and folders) from its artifact to ``out_dir`` with the one safe
         publisher (:mod:`drops_core.io.publish`: no link followed, atomic, free space checked); a file the artifact
-        records as left out (``mark_withdrawn``: skipped for size, turned off) is removed from ``out_dir``."""
+        records as left out (``mark_withdrawn``: skipped for size, turned off) is removed from ``out_dir``, and so is
+        a file of a published folder that this artifact's folder does not have."""
         spec = self.config.stages[name]
         src = self.artifact(name)
         for rel in spec.publish:
             p = src / rel
-            if p.is_dir():
-                publish_tree(p, out_dir / rel, outputs_root())
+            if p.is_dir():  # the folder's files and no others (an earlier run's extra files go)
+                publish_mirror(p, out_dir / rel, outputs_root())
             elif p.is_file():
                 publish_file(p, out_dir / rel, outputs_root())
         withdraw_stale(src, out_dir, outputs_root(), only=spec.publish)
