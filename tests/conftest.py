@@ -52,6 +52,22 @@ def make_tiny_scene(root, size=16, frames=3, prescan=2, name="tiny"):
     return root
 
 
+def pytest_configure(config):
+    """Under pytest-xdist (``make test``: ``-n auto``), each worker gets its share of the cores as torch threads,
+    and so do the ``drops`` processes its tests start (OMP_NUM_THREADS), unless the caller set OMP_NUM_THREADS: N
+    workers of two threads each on N cores spin against each other many times slower than one thread each."""
+    import os
+
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "0") or 0)
+    if workers < 2 or "OMP_NUM_THREADS" in os.environ:
+        return
+    import torch
+
+    share = max(1, (os.cpu_count() or 1) // workers)
+    os.environ["OMP_NUM_THREADS"] = str(share)
+    torch.set_num_threads(share)
+
+
 def pytest_collection_modifyitems(config, items):
     """``cuda``-marked tests are skipped on a machine without CUDA (the marker's promise in pyproject.toml)."""
     import torch

@@ -67,7 +67,8 @@ def test_export_all_writes_the_npz(tmp_path):
 
     model = toy_model()
     scene = load_scene(make_toy_scene(tmp_path / "toy", model))
-    written = export_all(model, scene, tmp_path / "out", stage_config("export", orbit_frames=2, num_tracks=5))
+    cfg = stage_config("export", orbit_frames=2, num_tracks=5, gltf=False, usd=False)  # the mesh: tests/mesh/
+    written = export_all(model, scene, tmp_path / "out", cfg)
     assert tmp_path / "out" / "tracks_tapvid3d.npz" in written
     d = load_tapvid3d(tmp_path / "out" / "tracks_tapvid3d.npz")
     assert d["tracks_XYZ"].shape == (scene.num_frames, 20, 3) and d["visibility"].dtype == bool
@@ -79,7 +80,7 @@ def test_export_without_tapvid3d_writes_no_npz(tmp_path):
 
     model = toy_model()
     scene = load_scene(make_toy_scene(tmp_path / "toy", model))
-    cfg = stage_config("export", orbit_frames=2, num_tracks=5, tapvid3d=False, recording=False)
+    cfg = stage_config("export", orbit_frames=2, num_tracks=5, tapvid3d=False, recording=False, gltf=False, usd=False)
     written = export_all(model, scene, tmp_path / "out", cfg)
     assert not (tmp_path / "out" / "tracks_tapvid3d.npz").exists() and not (tmp_path / "out" / "viewer.html").exists()
     assert tmp_path / "out" / "report.html" in written

@@ -59,8 +59,8 @@ def test_drops_export_staging_mirrors_its_folders_and_withdraws_a_folder_left_ou
     with caplog.at_level(logging.INFO, logger="drops"), staged(out, base) as tmp:
         mark_withdrawn(tmp, "frames", "export.per_frame_ply=auto (per_frame_ply_max_mb 1)")
     assert list((out / "frames").iterdir()) == [] and (out / "notes.txt").read_text() == "the user's"
-    line = next(ln for ln in caplog.text.splitlines() if "removed 2 files from" in ln)
-    assert str(out / "frames") in line and "this run left it out (export.per_frame_ply=auto" in line
+    line = next(ln for ln in caplog.text.splitlines() if "this run left it out" in ln)
+    assert f"removed 2 files from {out / 'frames'} of an earlier run" in line and "(export.per_frame_ply=auto" in line
     assert sorted(p.name for p in out.iterdir()) == ["frames", "notes.txt"]  # no marker, no staging folder
 
 
