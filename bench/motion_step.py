@@ -3,11 +3,16 @@
 Builds the fit exactly as the dmp_fit stage does (drops_core.motion.setup.prepare_fit, on the scene's cached
 artifacts; the warm start is skipped: it does not change what a step computes), runs ``--warmup`` steps, then times
 ``--steps`` steps ``--repeat`` times and prints the median seconds per step. ``--profile`` prints instead the torch
-profiler's table of the timed steps (self CPU time per operator). To compare two versions of the code on a loaded
-machine, run each version's script alternately (A B A B …) and compare medians: the ratio is what to quote.
+profiler's table of the timed steps (self CPU time per operator). ``--convs`` prints instead where the Deep
+Motion Prior's time goes against what its convolutions alone cost: every trainable convolution of one U-Net pass
+(shapes recorded from the pass itself), its multiply-accumulates, the seconds of the U-Net pass forward + backward,
+and the seconds of the same convolutions run bare (``F.conv2d`` forward + backward on random tensors of those
+shapes, the same memory layout and threads): the floor that no change outside the convolutions can go below. To
+compare two versions of the code on a loaded machine, run each version's script alternately (A B A B …) and
+compare medians: the ratio is what to quote.
 
 Usage: .venv/bin/python bench/motion_step.py [--scene demo] [--set dmp_fit.param=value]... [--threads 2]
-       [--steps 20] [--repeat 3] [--warmup 3] [--profile] [--json FILE]
+       [--steps 20] [--repeat 3] [--warmup 3] [--profile | --convs] [--json FILE]
 """
 
 from __future__ import annotations
@@ -57,6 +62,84 @@ def time_steps(setup, steps: int) -> tuple[float, float]:
     return (time.perf_counter() - t0) / steps, (time.process_time() - c0) / steps
 
 
+def record_convs(model) -> list[tuple[torch.Size, torch.Tensor, tuple, tuple]]:
+    """(input shape, weight, stride, padding) of every convolution with a trainable weight in one forward pass of
+    ``model`` (a DMPMotion) at frame 0."""
+    import torch.nn.functional as F
+
+    calls, plain = [], F.conv2d
+
+    def spy(x, weight, bias=None, stride=1, padding=0, *args, **kwargs):
+        if weight.requires_grad:
+            calls.append((x.shape, weight.detach(), stride, padding))
+        return plain(x, weight, bias, stride, padding, *args, **kwargs)
+
+    F.conv2d = spy
+    try:
+        with torch.no_grad():
+            model.forward_grid(0)
+    finally:
+        F.conv2d = plain
+    return calls
+
+
+def conv_macs(calls) -> int:
+    """Multiply-accumulates of the recorded convolutions' forward pass."""
+    import torch.nn.functional as F
+
+    total = 0
+    for shape, weight, stride, padding in calls:
+        out = F.conv2d(torch.zeros(1, *shape[1:]), weight, None, stride, padding).shape  # [1, C_out, H', W']
+        total += shape[0] * out[1] * out[2] * out[3] * weight[0].numel()
+    return total
+
+
+def time_unet(model, repeat: int) -> float:
+    """Median seconds of one U-Net pass (all V grids, one frame) forward + backward."""
+    times = []
+    for r in range(repeat + 1):
+        t0 = time.perf_counter()
+        quat, trans = model.forward_grid(r % model.num_frames)
+        (quat.sum() + trans.sum()).backward()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times[1:])
+
+
+def time_bare_convs(calls, memory_format, repeat: int) -> float:
+    """Median seconds of the recorded convolutions alone, forward + backward (the input's gradient too, except
+    for the first layer's, whose input is data)."""
+    import torch.nn.functional as F
+
+    gen = torch.Generator().manual_seed(0)
+    tensors = []
+    for i, (shape, weight, stride, padding) in enumerate(calls):
+        x = torch.randn(shape, generator=gen).contiguous(memory_format=memory_format).requires_grad_(i > 0)
+        w = weight.clone().contiguous(memory_format=memory_format).requires_grad_(True)
+        tensors.append((x, w, stride, padding))
+    times = []
+    for _ in range(repeat + 1):
+        t0 = time.perf_counter()
+        for x, w, stride, padding in tensors:
+            F.conv2d(x, w, None, stride, padding).sum().backward()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times[1:])
+
+
+def print_conv_floor(setup, repeat: int) -> None:
+    model = setup.trainer.model
+    calls = record_convs(model)
+    macs = conv_macs(calls)
+    unet = time_unet(model, repeat)
+    bare = time_bare_convs(calls, model.net.memory_format, repeat)
+    flops = 3 * 2 * macs  # forward + the two backward convolutions (input and weight gradients), 2 FLOP per MAC
+    print(f"U-Net: {len(calls)} trainable convolutions, {macs / 1e9:.3f} GMAC forward (≈ {flops / 1e9:.1f} GFLOP")
+    print("  forward + backward)")
+    print(f"  U-Net pass forward + backward: {unet:.4f} s ({flops / unet / 1e9:.1f} GFLOP/s)")
+    print(f"  the same convolutions bare:    {bare:.4f} s ({flops / bare / 1e9:.1f} GFLOP/s): the floor of a pass")
+    for shape, weight, stride, _ in calls:
+        print(f"    in {tuple(shape)} weight {tuple(weight.shape)} stride {stride}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scene", default="demo")
@@ -66,6 +149,7 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--profile", action="store_true")
+    ap.add_argument("--convs", action="store_true", help="the U-Net pass against its bare convolutions")
     ap.add_argument("--json", type=Path)
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
@@ -76,6 +160,9 @@ def main(argv=None):
     with tempfile.TemporaryDirectory() as tmp:
         setup = fit_setup(runner, Path(tmp))
         time_steps(setup, a.warmup)
+        if a.convs:
+            print_conv_floor(setup, a.repeat)
+            return
         if a.profile:
             from torch.profiler import ProfilerActivity, profile
 
