@@ -7,8 +7,9 @@ profiler's table of the timed steps (self CPU time per operator). ``--convs`` pr
 Motion Prior's time goes against what its convolutions alone cost: every trainable convolution of one U-Net pass
 (shapes recorded from the pass itself), its multiply-accumulates, the seconds of the U-Net pass forward + backward,
 and the seconds of the same convolutions run bare (``F.conv2d`` forward + backward on random tensors of those
-shapes, the same memory layout and threads): the floor that no change outside the convolutions can go below. To
-compare two versions of the code on a loaded machine, run each version's script alternately (A B A B …) and
+shapes, the same memory layout and threads): the floor that no change outside the convolutions can go below; then
+the bare convolutions again in float32 and in bfloat16 (a precision the fit does not use: what it would change).
+To compare two versions of the code on a loaded machine, run each version's script alternately (A B A B …) and
 compare medians: the ratio is what to quote.
 
 Usage: .venv/bin/python bench/motion_step.py [--scene demo] [--set dmp_fit.param=value]... [--threads 2]
@@ -105,16 +106,16 @@ def time_unet(model, repeat: int) -> float:
     return statistics.median(times[1:])
 
 
-def time_bare_convs(calls, memory_format, repeat: int) -> float:
-    """Median seconds of the recorded convolutions alone, forward + backward (the input's gradient too, except
-    for the first layer's, whose input is data)."""
+def time_bare_convs(calls, memory_format, repeat: int, dtype=torch.float32) -> float:
+    """Median seconds of the recorded convolutions alone in ``dtype``, forward + backward (the input's gradient
+    too, except for the first layer's, whose input is data)."""
     import torch.nn.functional as F
 
     gen = torch.Generator().manual_seed(0)
     tensors = []
     for i, (shape, weight, stride, padding) in enumerate(calls):
-        x = torch.randn(shape, generator=gen).contiguous(memory_format=memory_format).requires_grad_(i > 0)
-        w = weight.clone().contiguous(memory_format=memory_format).requires_grad_(True)
+        x = torch.randn(shape, generator=gen).to(dtype).contiguous(memory_format=memory_format).requires_grad_(i > 0)
+        w = weight.to(dtype).contiguous(memory_format=memory_format).requires_grad_(True)
         tensors.append((x, w, stride, padding))
     times = []
     for _ in range(repeat + 1):
@@ -136,6 +137,8 @@ def print_conv_floor(setup, repeat: int) -> None:
     print("  forward + backward)")
     print(f"  U-Net pass forward + backward: {unet:.4f} s ({flops / unet / 1e9:.1f} GFLOP/s)")
     print(f"  the same convolutions bare:    {bare:.4f} s ({flops / bare / 1e9:.1f} GFLOP/s): the floor of a pass")
+    fp32, bf16 = [time_bare_convs(calls, model.net.memory_format, repeat, d) for d in (torch.float32, torch.bfloat16)]
+    print(f"  bare again, float32 / bfloat16: {fp32:.4f} / {bf16:.4f} s (what bfloat16 convolutions would change)")
     for shape, weight, stride, _ in calls:
         print(f"    in {tuple(shape)} weight {tuple(weight.shape)} stride {stride}")
 
