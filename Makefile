@@ -10,7 +10,8 @@ SEQ    ?= demo
 PROFILE ?= cpu
 ARGS   ?=
 SHOTS  ?=
-# test workers (pytest-xdist): auto = one per core; TEST_JOBS=0 runs the tests in this process
+# test workers (pytest-xdist): auto = one per core, at most 8 (each imports torch: ≈ 0.4 GB); TEST_JOBS=0 runs the
+# tests in this process
 TEST_JOBS ?= auto
 
 .PHONY: setup run test lint format test-slow test-slurm test-browser test-blender bench demo status clean-artifacts
@@ -34,7 +35,7 @@ run: $(STAMP)
 # a time (TEST_JOBS of them; a file's module fixtures are built once); pytest's exit 5 ("no tests collected") is a
 # failure, not a pass.
 test: $(STAMP) lint
-	@$(PY) -m pytest -q -n $(TEST_JOBS) --dist loadfile $(ARGS); rc=$$?; if [ $$rc -eq 5 ]; then echo "no tests collected" >&2; exit 1; fi; exit $$rc
+	@$(PY) -m pytest -q -n $(TEST_JOBS) --maxprocesses 8 --dist loadfile $(ARGS); rc=$$?; if [ $$rc -eq 5 ]; then echo "no tests collected" >&2; exit 1; fi; exit $$rc
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
