@@ -2,7 +2,7 @@
 # A throw-away single-node Slurm cluster on this machine, for `pytest -m slurm` and for trying `drops batch
 # --executor slurm`: munged, MariaDB + slurmdbd (accounting, so `sacct` answers), slurmctld and slurmd, all run
 # as root without systemd or cgroups. Everything it writes lives under $DROPS_SLURM_ROOT (default
-# /tmp/drops-slurm); nothing goes to /etc/slurm. Slurm's commands find the cluster through SLURM_CONF:
+# $TMPDIR/drops-slurm, /tmp/drops-slurm without TMPDIR); nothing goes to /etc/slurm. Slurm's commands find the cluster through SLURM_CONF:
 #
 #   tools/slurm-local.sh start        # prints the SLURM_CONF line to export
 #   eval "$(tools/slurm-local.sh env)"
@@ -15,7 +15,7 @@
 # `stop` ends only the daemons this script started (their pid files under $DROPS_SLURM_ROOT/run).
 set -euo pipefail
 
-ROOT=${DROPS_SLURM_ROOT:-/tmp/drops-slurm}
+ROOT=${DROPS_SLURM_ROOT:-${TMPDIR:-/tmp}/drops-slurm}
 PORT_BASE=${DROPS_SLURM_PORT_BASE:-16810}     # slurmctld, slurmd, slurmdbd, mariadb: PORT_BASE + 7, 8, 9, 10
 MEM_MB=${DROPS_SLURM_MEM_MB:-16000}
 PARTITION=${DROPS_SLURM_PARTITION:-debug}
